@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# Create (or refresh) the project's virtual environment in .venv.
+# Sourced by run.sh and test.sh so that one command does all the set-up on a fresh machine.
+# Reinstalls only when pyproject.toml changed since the last install (a stamp in .venv).
+set -euo pipefail
+
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+venv="${SDRE_TUNE_VENV:-$root/.venv}"
+extras="${1:-}"
+python="${PYTHON:-python3}"
+
+if ! "$python" -c 'import sys; sys.exit(sys.version_info < (3, 11))' 2>/dev/null; then
+  echo "sdre-tune: error: Python >= 3.11 is needed (set PYTHON=/path/to/python3.11)" >&2
+  exit 1
+fi
+if [ ! -x "$venv/bin/python" ]; then
+  "$python" -m venv "$venv"
+fi
+stamp="$venv/.sdre-tune-installed"
+want="$(cat "$root/pyproject.toml" | sha256sum | cut -d' ' -f1)-$extras"
+if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
+  spec="$root"
+  [ -n "$extras" ] && spec="$root[$extras]"
+  "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -e "$spec"
+  echo "$want" > "$stamp"
+fi
+export PATH="$venv/bin:$PATH"

@@ -1,0 +1,273 @@
+"""The ``sdre-tune`` command line.
+
+Every failure a user can cause (a bad flag, a missing or malformed gains file, an unknown
+scenario) ends with one line on stderr, ``sdre-tune: error: ...``, and a non-zero exit;
+no traceback. Set ``SDRE_TUNE_DEBUG=1`` to see the traceback of an unexpected error.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+import click
+
+from sim_core import (
+    Gains,
+    ModelInputError,
+    Scenario,
+    SimulationResult,
+    Vehicle,
+    get_scenario,
+    load_gains,
+    scenario_names,
+    simulate,
+)
+from sim_core.vehicle import AXES
+
+#: Exit codes: 1 for invalid input the program understood, 2 for command-line usage errors
+#: (click's convention), 3 for an unexpected internal error.
+EXIT_INPUT = 1
+EXIT_USAGE = 2
+EXIT_INTERNAL = 3
+
+
+def _fail(message: str) -> None:
+    raise click.ClickException(message)
+
+
+def _resolve_gains(spec: str, scenario: Scenario) -> Gains:
+    if spec == "paper":
+        return scenario.paper_gains
+    return load_gains(spec)
+
+
+def _parse_window(value: str | None) -> tuple[float, float] | None:
+    if value is None:
+        return None
+    parts = value.replace(",", ":").split(":")
+    try:
+        t0, t1 = (float(p) for p in parts)
+    except ValueError:
+        raise click.BadParameter(f"expected T0:T1 in seconds, got {value!r}") from None
+    return (t0, t1)
+
+
+def _scenario_from_options(name: str, **opts: Any) -> Scenario:
+    overrides = {k: v for k, v in opts.items() if v is not None}
+    return get_scenario(name, **overrides)
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="sdre-tune")
+def cli() -> None:
+    """Tune the Q/R weights of the Proteo HROV's SDRE controller (COB-2021-0395)."""
+
+
+@cli.command("simulate")
+@click.option(
+    "--scenario",
+    "scenario_name",
+    required=True,
+    metavar="NAME",
+    help=f"One of: {', '.join(scenario_names())}.",
+)
+@click.option(
+    "--gains",
+    "gains_spec",
+    default="paper",
+    show_default=True,
+    metavar="paper|FILE.yaml",
+    help="The paper's weights, or a gains YAML file.",
+)
+@click.option("--duration", type=float, metavar="S", help="Horizon in seconds (default 60).")
+@click.option("--no-saturation", is_flag=True, help="Remove the thruster limits.")
+@click.option(
+    "--saturation",
+    "force_saturation",
+    is_flag=True,
+    help="Impose the thruster limits (e.g. on the spiral, which has them off).",
+)
+@click.option(
+    "--disturbance/--no-disturbance",
+    default=None,
+    help="Switch the ocean/umbilical disturbance Delta_f on or off.",
+)
+@click.option(
+    "--disturbance-known",
+    is_flag=True,
+    default=None,
+    help="Feed Delta_f to the compensator as well.",
+)
+@click.option("--start", type=click.Choice(["origin", "path"]), help="Initial state.")
+@click.option("--heading", type=click.Choice(["fixed", "path"]), help="Desired yaw law.")
+@click.option("--window", metavar="T0:T1", help="Steady-state window in s.")
+@click.option(
+    "--vehicle",
+    metavar="NAME|FILE.toml",
+    help="Parameter set: proteo (default), proteo-paper-literal, or a TOML file.",
+)
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
+@click.option(
+    "--plot",
+    "plot_dir",
+    type=click.Path(file_okay=False),
+    metavar="DIR",
+    help="Write PNG figures like the paper's Figures 3-10 into DIR.",
+)
+@click.option(
+    "--save",
+    "save_path",
+    type=click.Path(dir_okay=False),
+    metavar="FILE",
+    help="Save the trajectory: FILE.csv as CSV, otherwise .npz.",
+)
+def simulate_cmd(
+    scenario_name: str,
+    gains_spec: str,
+    duration: float | None,
+    no_saturation: bool,
+    force_saturation: bool,
+    disturbance: bool | None,
+    disturbance_known: bool | None,
+    start: str | None,
+    heading: str | None,
+    window: str | None,
+    vehicle: str | None,
+    as_json: bool,
+    plot_dir: str | None,
+    save_path: str | None,
+) -> None:
+    """Run one closed-loop scenario and report its errors, efforts and energy."""
+    if no_saturation and force_saturation:
+        raise click.UsageError("--no-saturation and --saturation exclude each other")
+    saturation = False if no_saturation else (True if force_saturation else None)
+    scenario = _scenario_from_options(
+        scenario_name,
+        duration=duration,
+        saturation=saturation,
+        disturbance=disturbance,
+        disturbance_known=disturbance_known,
+        start=start,
+        heading=heading,
+        window=_parse_window(window),
+        vehicle=vehicle,
+    )
+    gains = _resolve_gains(gains_spec, scenario)
+    model = Vehicle.load(scenario.vehicle)
+    result = simulate(scenario, gains, vehicle=model)
+    if save_path:
+        result.save(save_path)
+    if plot_dir:
+        from sdre_tune.plots import plot_result  # matplotlib only when asked for
+
+        plot_result(result, plot_dir, model.tau_max)
+    if as_json:
+        click.echo(json.dumps(result.summary()))
+    else:
+        click.echo(_human_summary(result, gains_spec))
+
+
+def _fmt(v: float | None, spec: str = ".4f") -> str:
+    return "-" if v is None or v != v else format(v, spec)
+
+
+def _human_summary(res: SimulationResult, gains_spec: str) -> str:
+    s = res.summary()
+    sc = res.scenario
+    lines = [
+        f"scenario {sc.name}: {sc.description or sc.reference}",
+        f"  gains {gains_spec}; vehicle {sc.vehicle}; {sc.duration:g} s, dt {sc.dt:g} s; "
+        f"limits {'on' if sc.saturation else 'off'}; "
+        f"Delta_f {'on' if sc.disturbance else 'off'}",
+    ]
+    if res.diverged:
+        lines.append(f"  DIVERGED at t = {_fmt(res.t_diverged, '.2f')} s: {res.reason}")
+    w0, w1 = s["window"]
+    lines.append(f"  max |error| over [{w0:g}, {w1:g}] s:")
+    for ax in AXES:
+        unit = "m" if ax in ("x", "y", "z") else "rad"
+        pct = s["max_error_pct"].get(ax)
+        extra = f"  ({_fmt(pct, '.1f')} % of size)" if pct is not None else ""
+        lines.append(f"    {ax:<6}{_fmt(s['max_error'][ax])} {unit}{extra}")
+    lines.append("  peak |tau|: " + ", ".join(f"{v:.1f}" for v in s["peak_tau"]) + " (N, N m)")
+    lines.append(
+        f"  energy {s['energy']:.4g}; saturated {100 * s['saturated_fraction']:.1f} %"
+        f" of steps; IAE(position) {s['iae_position']:.4g} m s"
+    )
+    lines.append(f"  simulated in {res.elapsed_s:.2f} s ({res.engine} engine)")
+    return "\n".join(lines)
+
+
+@cli.command("reproduce")
+@click.option(
+    "--vehicle",
+    default="proteo",
+    show_default=True,
+    metavar="NAME|FILE.toml",
+    help="Parameter set (proteo-paper-literal: Table 3's printed signs).",
+)
+@click.option("--duration", type=float, metavar="S", help="Horizon in seconds (default 60).")
+@click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
+def reproduce_cmd(vehicle: str, duration: float | None, as_json: bool) -> None:
+    """Print Tables 1 and 2 of the paper beside this project's figures for its gains."""
+    from sdre_tune.reproduce import format_tables, run_reproduction
+
+    report = run_reproduction(
+        vehicle=vehicle, duration=duration, progress=None if as_json else _progress
+    )
+    click.echo(json.dumps(report) if as_json else format_tables(report))
+
+
+def _progress(message: str) -> None:
+    click.echo(message, err=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    try:
+        cli.main(
+            args=list(argv) if argv is not None else None,
+            prog_name="sdre-tune",
+            standalone_mode=False,
+        )
+    except click.exceptions.Exit as exc:
+        return int(exc.exit_code)
+    except click.exceptions.Abort:
+        click.echo("sdre-tune: aborted", err=True)
+        return 130
+    except click.UsageError as exc:
+        # click would print the usage block too; one line names the problem.
+        hint = f" (see 'sdre-tune {exc.ctx.command.name} --help')" if exc.ctx else ""
+        click.echo(f"sdre-tune: error: {exc.format_message()}{hint}", err=True)
+        return EXIT_USAGE
+    except click.ClickException as exc:
+        click.echo(f"sdre-tune: error: {exc.format_message()}", err=True)
+        return EXIT_INPUT
+    except ModelInputError as exc:
+        click.echo(f"sdre-tune: error: {exc}", err=True)
+        return EXIT_INPUT
+    except OSError as exc:
+        where = f" ({exc.filename})" if exc.filename else ""
+        click.echo(f"sdre-tune: error: {exc.strerror or exc}{where}", err=True)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        click.echo("sdre-tune: interrupted", err=True)
+        return 130
+    except Exception as exc:
+        if os.environ.get("SDRE_TUNE_DEBUG"):
+            raise
+        click.echo(
+            f"sdre-tune: internal error: {type(exc).__name__}: {exc} "
+            "(set SDRE_TUNE_DEBUG=1 for the traceback)",
+            err=True,
+        )
+        return EXIT_INTERNAL
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

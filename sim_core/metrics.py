@@ -1,0 +1,136 @@
+"""Performance figures of one closed-loop run: the paper's Tables 1-2 and what tuning needs.
+
+All errors are reference minus state (e = z - x, eq. 13), angles wrapped to (-pi, pi].
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_core.vehicle import AXES
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Figures of merit of one run.
+
+    Attributes
+    ----------
+    window : (float, float)
+        Steady-state window [t0, t1] in s.
+    max_error : dict
+        Maximum |e| over the window per axis x, y, z (m), phi, theta, psi (rad);
+        NaN when the run ended (diverged) before the window.
+    max_error_pct : dict
+        max_error of x, y, z in % of the vehicle's length, width and height (Tables 1-2).
+    iae : dict
+        Integral of |e| over the whole run per position axis x, y, z, m s.
+    iae_position : float
+        Sum of the three position IAEs, m s.
+    energy : float
+        Control energy, integral of tau^T tau of the applied tau, N^2 s (mixed units).
+    peak_tau : tuple of 6 floats
+        Peak |tau| per axis of the applied tau (N, N m).
+    saturated_fraction : float
+        Fraction of steps in which the commanded tau exceeded a thruster limit on some axis
+        (those steps were clipped when saturation is on).
+    """
+
+    window: tuple[float, float]
+    max_error: dict[str, float]
+    max_error_pct: dict[str, float]
+    iae: dict[str, float]
+    iae_position: float
+    energy: float
+    peak_tau: tuple[float, ...]
+    saturated_fraction: float
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain-Python form for JSON, with NaN turned into None."""
+        out: dict[str, Any] = _json_safe(asdict(self))
+        return out
+
+
+def _json_safe(obj: Any) -> Any:
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_json_safe(v) for v in obj]
+    return obj
+
+
+def tracking_error(x: Array, z: Array) -> Array:
+    """e = z - x for the six positions/angles, angles wrapped to (-pi, pi], (N, 6)."""
+    e = z[:, 0::2] - x[:, 0::2]
+    e[:, 3:] = np.angle(np.exp(1j * e[:, 3:]))
+    return np.asarray(e)
+
+
+def compute_metrics(
+    t: Array,
+    x: Array,
+    z: Array,
+    tau: Array,
+    tau_cmd: Array,
+    *,
+    dt: float,
+    window: tuple[float, float],
+    tau_max: Array,
+    size: tuple[float, float, float],
+) -> Metrics:
+    """Metrics of a run from its sampled trajectory.
+
+    Parameters
+    ----------
+    t : (N+1,) ndarray
+        Sample times.
+    x, z : (N+1, 12) ndarray
+        State and reference at the sample times.
+    tau, tau_cmd : (N+1, 6) ndarray
+        Applied and commanded control at each sample; sample k is held over [t_k, t_k+1),
+        so the last sample enters the peaks but not the integrals.
+    dt : float
+        Step, s.
+    window : (float, float)
+        Steady-state window.
+    tau_max : (6,) ndarray
+        Thruster limits.
+    size : (3,) tuple
+        Vehicle length, width, height in m.
+    """
+    e = tracking_error(x, z)
+    # A half-step tolerance so that a window edge on the grid includes that sample.
+    tol = 0.5 * dt
+    in_win = (t >= window[0] - tol) & (t <= window[1] + tol)
+    reached = t.size > 0 and t[-1] >= window[1] - tol
+    if reached and np.any(in_win):
+        max_abs = np.max(np.abs(e[in_win]), axis=0)
+    else:
+        max_abs = np.full(6, np.nan)
+    max_error = {ax: float(v) for ax, v in zip(AXES, max_abs, strict=True)}
+    pct = {ax: float(100.0 * max_abs[i] / size[i]) for i, ax in enumerate(AXES[:3])}
+    held = slice(0, max(t.size - 1, 0))
+    iae_axes = np.sum(np.abs(e[held, :3]), axis=0) * dt
+    energy = float(np.sum(tau[held] ** 2) * dt)
+    peak = np.max(np.abs(tau), axis=0) if tau.size else np.zeros(6)
+    over = np.any(np.abs(tau_cmd[held]) > tau_max, axis=1)
+    sat_frac = float(np.mean(over)) if over.size else 0.0
+    return Metrics(
+        window=(float(window[0]), float(window[1])),
+        max_error=max_error,
+        max_error_pct=pct,
+        iae={ax: float(v) for ax, v in zip(AXES[:3], iae_axes, strict=True)},
+        iae_position=float(np.sum(iae_axes)),
+        energy=energy,
+        peak_tau=tuple(float(v) for v in peak),
+        saturated_fraction=sat_frac,
+    )

@@ -1,0 +1,461 @@
+"""The 6-DOF model of the Proteo HROV: kinematics, rigid-body and hydrodynamic terms.
+
+The body-frame dynamics are eq. (7) of COB-2021-0395 (Fossen, 2011)::
+
+    M nu_dot + C(nu) nu + D(nu) nu + g(eta2) = tau + Delta_f,        eta_dot = J(eta2) nu,
+
+and the Earth-frame form used by the controller is eq. (9)::
+
+    eta_ddot = (-J M^-1 (C + D) J^-1 + Jdot J^-1) eta_dot + J M^-1 (tau + d),   d = Delta_f - g.
+
+The state of eq. (10) interleaves positions and rates:
+``x = [x, xdot, y, ydot, z, zdot, phi, phidot, theta, thetadot, psi, psidot]``, so
+``eta = x[0::2]`` and ``eta_dot = x[1::2]``.
+
+The general building blocks (``rotation_matrix``, ``euler_rate_matrix``,
+``coriolis_matrix``, ``restoring_forces``) accept any symmetric inertia matrix and any centre
+of gravity and buoyancy, so they can be checked against independent values (MODEL-NOTES,
+"Independent checks"); :class:`Vehicle` specializes them to the Proteo data of Table 3.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_core.errors import EulerSingularityError, ParameterFileError
+
+Array = NDArray[np.float64]
+
+#: Largest |pitch| the Euler-angle kinematics accept. J2 has tan(theta) and 1/cos(theta);
+#: past 89 deg they exceed 57 and grow without bound, so states beyond are refused.
+PITCH_LIMIT = math.radians(89.0)
+
+#: Names of the six degrees of freedom, in the order of eta, nu and tau.
+AXES = ("x", "y", "z", "phi", "theta", "psi")
+
+_DOF = ("u", "v", "w", "p", "q", "r")
+_ADDED = ("X_udot", "Y_vdot", "Z_wdot", "K_pdot", "M_qdot", "N_rdot")
+_LINEAR = ("X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r")
+_QUADRATIC = ("X_uu", "Y_vv", "Z_ww", "K_pp", "M_qq", "N_rr")
+
+
+def skew(v: Array) -> Array:
+    """Return the cross-product matrix S(v), so that ``skew(a) @ b == np.cross(a, b)``."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]], dtype=np.float64)
+
+
+def rotation_matrix(eta2: Array) -> Array:
+    """Body-to-Earth rotation J1(eta2) of eq. (6) (zyx convention, Fossen's Rzyx).
+
+    Parameters
+    ----------
+    eta2 : (3,) array
+        Roll, pitch and yaw (phi, theta, psi) in rad.
+
+    Returns
+    -------
+    (3, 3) ndarray, orthonormal with determinant 1.
+    """
+    phi, theta, psi = float(eta2[0]), float(eta2[1]), float(eta2[2])
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    cpsi, spsi = math.cos(psi), math.sin(psi)
+    return np.array(
+        [
+            [cpsi * cth, -spsi * cphi + cpsi * sth * sphi, spsi * sphi + cpsi * cphi * sth],
+            [spsi * cth, cpsi * cphi + sphi * sth * spsi, -cpsi * sphi + sth * spsi * cphi],
+            [-sth, cth * sphi, cth * cphi],
+        ]
+    )
+
+
+def _check_pitch(theta: float) -> None:
+    # |cos(theta)| rather than |theta| so that any representation of the angle works.
+    if not math.isfinite(theta) or abs(math.cos(theta)) < math.cos(PITCH_LIMIT):
+        raise EulerSingularityError(
+            f"pitch theta = {math.degrees(theta):.3f} deg is within "
+            f"{90.0 - math.degrees(PITCH_LIMIT):.1f} deg of the Euler singularity at "
+            "+-90 deg; the Euler-angle model is not defined there"
+        )
+
+
+def euler_rate_matrix(eta2: Array) -> Array:
+    """Angular-velocity transformation J2(eta2) of eq. (6) (Fossen's Tzyx).
+
+    Maps body rates (p, q, r) to Euler-angle rates.
+
+    Raises
+    ------
+    EulerSingularityError
+        If |cos(theta)| < cos(PITCH_LIMIT): J2 is singular at theta = +-90 deg.
+    """
+    phi, theta = float(eta2[0]), float(eta2[1])
+    _check_pitch(theta)
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, tth = math.cos(theta), math.tan(theta)
+    return np.array(
+        [
+            [1.0, sphi * tth, cphi * tth],
+            [0.0, cphi, -sphi],
+            [0.0, sphi / cth, cphi / cth],
+        ]
+    )
+
+
+def euler_rate_matrix_inverse(eta2: Array) -> Array:
+    """Inverse of J2: maps Euler-angle rates to body rates (p, q, r).
+
+    Raises
+    ------
+    EulerSingularityError
+        As :func:`euler_rate_matrix`; the inverse exists at the singularity, but the
+        state is outside the model's domain there.
+    """
+    phi, theta = float(eta2[0]), float(eta2[1])
+    _check_pitch(theta)
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, sth = math.cos(theta), math.sin(theta)
+    return np.array([[1.0, 0.0, -sth], [0.0, cphi, cth * sphi], [0.0, -sphi, cth * cphi]])
+
+
+def jacobian(eta2: Array) -> Array:
+    """Block-diagonal kinematic Jacobian J(eta2) = diag(J1, J2) of eq. (5), (6, 6)."""
+    J = np.zeros((6, 6))
+    J[:3, :3] = rotation_matrix(eta2)
+    J[3:, 3:] = euler_rate_matrix(eta2)
+    return J
+
+
+def jacobian_inverse(eta2: Array) -> Array:
+    """Inverse of J(eta2): diag(J1^T, J2^-1), (6, 6)."""
+    Ji = np.zeros((6, 6))
+    Ji[:3, :3] = rotation_matrix(eta2).T
+    Ji[3:, 3:] = euler_rate_matrix_inverse(eta2)
+    return Ji
+
+
+def jacobian_derivative(eta2: Array, nu: Array) -> Array:
+    """Time derivative Jdot of J(eta2) along the motion with body velocity nu, (6, 6).
+
+    J1dot = J1 S(omega) with omega = (p, q, r); J2dot follows from differentiating J2 with
+    respect to phi and theta, whose rates are J2 omega.
+    """
+    phi, theta = float(eta2[0]), float(eta2[1])
+    omega = np.asarray(nu[3:6], dtype=np.float64)
+    J1 = rotation_matrix(eta2)
+    J2 = euler_rate_matrix(eta2)
+    phidot, thetadot, _ = J2 @ omega
+    cphi, sphi = math.cos(phi), math.sin(phi)
+    cth, sth, tth = math.cos(theta), math.sin(theta), math.tan(theta)
+    sec2 = 1.0 / (cth * cth)
+    dJ2_dphi = np.array(
+        [[0.0, cphi * tth, -sphi * tth], [0.0, -sphi, -cphi], [0.0, cphi / cth, -sphi / cth]]
+    )
+    dJ2_dtheta = np.array(
+        [
+            [0.0, sphi * sec2, cphi * sec2],
+            [0.0, 0.0, 0.0],
+            [0.0, sphi * sth * sec2, cphi * sth * sec2],
+        ]
+    )
+    Jd = np.zeros((6, 6))
+    Jd[:3, :3] = J1 @ skew(omega)
+    Jd[3:, 3:] = dJ2_dphi * phidot + dJ2_dtheta * thetadot
+    return Jd
+
+
+def coriolis_matrix(M: Array, nu: Array) -> Array:
+    """Coriolis-centripetal matrix C(nu) from a symmetric inertia matrix (Fossen's m2c).
+
+    ``C = [[0, -S(M11 nu1 + M12 nu2)], [-S(M11 nu1 + M12 nu2), -S(M21 nu1 + M22 nu2)]]``.
+    It is skew-symmetric for any nu. For the diagonal M of the appendix it is the matrix
+    printed there, with the factor u that the print drops restored (MODEL-NOTES).
+    """
+    Ms = 0.5 * (M + M.T)
+    nu1, nu2 = nu[:3], nu[3:]
+    a = Ms[:3, :3] @ nu1 + Ms[:3, 3:] @ nu2
+    b = Ms[3:, :3] @ nu1 + Ms[3:, 3:] @ nu2
+    C = np.zeros((6, 6))
+    Sa = skew(a)
+    C[:3, 3:] = -Sa
+    C[3:, :3] = -Sa
+    C[3:, 3:] = -skew(b)
+    return C
+
+
+def restoring_forces(weight: float, buoyancy: float, r_g: Array, r_b: Array, eta2: Array) -> Array:
+    """Gravity and buoyancy vector g(eta2) in the body frame (Fossen's gvect), (6,).
+
+    With the centre of gravity at the origin this is the appendix's g(eta2).
+    """
+    phi, theta = float(eta2[0]), float(eta2[1])
+    sth, cth = math.sin(theta), math.cos(theta)
+    sphi, cphi = math.sin(phi), math.cos(phi)
+    W, B = weight, buoyancy
+    xg, yg, zg = r_g
+    xb, yb, zb = r_b
+    return np.array(
+        [
+            (W - B) * sth,
+            -(W - B) * cth * sphi,
+            -(W - B) * cth * cphi,
+            -(yg * W - yb * B) * cth * cphi + (zg * W - zb * B) * cth * sphi,
+            (zg * W - zb * B) * sth + (xg * W - xb * B) * cth * cphi,
+            -(xg * W - xb * B) * cth * sphi - (yg * W - yb * B) * sth,
+        ]
+    )
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Parameters of Table 3, loaded from a TOML data file.
+
+    All six-vectors are ordered as (surge, sway, heave, roll, pitch, yaw). Hydrodynamic
+    derivatives use SNAME signs (added mass and damping derivatives are negative).
+    """
+
+    name: str
+    description: str
+    m: float
+    weight: float
+    buoyancy: float
+    inertia: tuple[float, float, float]
+    r_g: tuple[float, float, float]
+    r_b: tuple[float, float, float]
+    added_mass: tuple[float, ...]
+    linear_damping: tuple[float, ...]
+    quadratic_damping: tuple[float, ...]
+    tau_max: tuple[float, ...]
+    size: tuple[float, float, float]
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        for label, vec, n in (
+            ("inertia", self.inertia, 3),
+            ("r_g", self.r_g, 3),
+            ("r_b", self.r_b, 3),
+            ("added_mass", self.added_mass, 6),
+            ("linear_damping", self.linear_damping, 6),
+            ("quadratic_damping", self.quadratic_damping, 6),
+            ("tau_max", self.tau_max, 6),
+            ("size", self.size, 3),
+        ):
+            if len(vec) != n or not all(math.isfinite(v) for v in vec):
+                raise ParameterFileError(f"{self.name}: {label} needs {n} finite numbers")
+        scalars = (self.m, self.weight, self.buoyancy)
+        if not all(math.isfinite(v) and v > 0 for v in scalars):
+            raise ParameterFileError(f"{self.name}: m, weight and buoyancy must be positive")
+        if min(self.tau_max) <= 0 or min(self.size) <= 0:
+            raise ParameterFileError(f"{self.name}: tau_max and size must be positive")
+        if min(self.mass_diagonal) <= 0:
+            raise ParameterFileError(f"{self.name}: M = M_RB + M_A must be positive definite")
+
+    @property
+    def mass_diagonal(self) -> tuple[float, ...]:
+        """Diagonal of M = diag(m - X_udot, ..., I_z - N_rdot)."""
+        rigid = (self.m, self.m, self.m, *self.inertia)
+        return tuple(r - a for r, a in zip(rigid, self.added_mass, strict=True))
+
+
+def _flatten(doc: dict[str, Any], source: str) -> VehicleParams:
+    try:
+        rb = doc["rigid_body"]
+        return VehicleParams(
+            name=str(doc["name"]),
+            description=str(doc.get("description", "")),
+            m=float(rb["m"]),
+            weight=float(rb["weight"]),
+            buoyancy=float(rb["buoyancy"]),
+            inertia=(float(rb["Ix"]), float(rb["Iy"]), float(rb["Iz"])),
+            r_g=tuple(float(v) for v in rb["r_g"]),  # type: ignore[arg-type]
+            r_b=tuple(float(v) for v in rb["r_b"]),  # type: ignore[arg-type]
+            added_mass=tuple(float(doc["added_mass"][k]) for k in _ADDED),
+            linear_damping=tuple(float(doc["linear_damping"][k]) for k in _LINEAR),
+            quadratic_damping=tuple(float(doc["quadratic_damping"][k]) for k in _QUADRATIC),
+            tau_max=tuple(float(v) for v in doc["thrusters"]["tau_max"]),
+            size=(
+                float(doc["size"]["length"]),
+                float(doc["size"]["width"]),
+                float(doc["size"]["height"]),
+            ),
+            source=source,
+        )
+    except (KeyError, TypeError, ValueError) as exc:
+        if isinstance(exc, ParameterFileError):
+            raise
+        raise ParameterFileError(f"{source}: missing or malformed entry ({exc})") from None
+
+
+def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(out.get(key), dict):
+            out[key] = _merge(out[key], value)
+        else:
+            out[key] = value
+    return out
+
+
+def _read_toml(path: Path | str, text: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ParameterFileError(f"{path}: not valid TOML ({exc})") from None
+
+
+def _bundled_text(name: str) -> str:
+    res = resources.files("sim_core").joinpath("data", f"{name}.toml")
+    if not res.is_file():
+        known = ", ".join(bundled_parameter_sets())
+        raise ParameterFileError(f"unknown vehicle parameter set {name!r} (known: {known})")
+    return res.read_text(encoding="utf-8")
+
+
+def bundled_parameter_sets() -> list[str]:
+    """Names of the parameter files shipped with the package ("proteo", ...)."""
+    data = resources.files("sim_core").joinpath("data")
+    return sorted(p.name.removesuffix(".toml") for p in data.iterdir() if p.name.endswith(".toml"))
+
+
+def load_params(name_or_path: str | Path = "proteo") -> VehicleParams:
+    """Load vehicle parameters by bundled name ("proteo", "proteo-paper-literal") or path.
+
+    A file may name a ``base`` parameter set; its tables then override the base's entries.
+    """
+    path = Path(name_or_path)
+    if path.suffix == ".toml":
+        if not path.is_file():
+            raise ParameterFileError(f"{path}: no such parameter file")
+        doc = _read_toml(path, path.read_text(encoding="utf-8"))
+        source = str(path)
+    else:
+        source = str(name_or_path)
+        doc = _read_toml(source, _bundled_text(source))
+    seen = {source}
+    while "base" in doc:
+        base_name = str(doc.pop("base"))
+        if base_name in seen:
+            raise ParameterFileError(f"{source}: circular base {base_name!r}")
+        seen.add(base_name)
+        doc = _merge(_read_toml(base_name, _bundled_text(base_name)), doc)
+    return _flatten(doc, source)
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    """The Proteo HROV model: M, C(nu), D(nu), g(eta2), the plant and its SDC form.
+
+    Parameters
+    ----------
+    params : VehicleParams
+        Table 3 data (see :func:`load_params`).
+    """
+
+    params: VehicleParams
+    M: Array = field(init=False, repr=False)
+    M_inv: Array = field(init=False, repr=False)
+    tau_max: Array = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        M = np.diag(np.array(self.params.mass_diagonal))
+        M_inv = np.diag(1.0 / np.array(self.params.mass_diagonal))
+        tau_max = np.array(self.params.tau_max)
+        for arr in (M, M_inv, tau_max):
+            arr.flags.writeable = False
+        object.__setattr__(self, "M", M)
+        object.__setattr__(self, "M_inv", M_inv)
+        object.__setattr__(self, "tau_max", tau_max)
+
+    @classmethod
+    def load(cls, name_or_path: str | Path = "proteo") -> Vehicle:
+        """Build the vehicle from a bundled parameter set name or a TOML file path."""
+        return cls(load_params(name_or_path))
+
+    def C(self, nu: Array) -> Array:
+        """Coriolis-centripetal matrix C(nu) (rigid body plus added mass), (6, 6)."""
+        return coriolis_matrix(self.M, nu)
+
+    def D(self, nu: Array) -> Array:
+        """Damping matrix D(nu) = -diag(X_u + X_uu|u|, ..., N_r + N_rr|r|), (6, 6)."""
+        lin = np.array(self.params.linear_damping)
+        quad = np.array(self.params.quadratic_damping)
+        return np.diag(-(lin + quad * np.abs(nu)))
+
+    def g(self, eta2: Array) -> Array:
+        """Restoring force and moment vector g(eta2) of the appendix, (6,)."""
+        p = self.params
+        return restoring_forces(
+            p.weight, p.buoyancy, np.array(p.r_g), np.array(p.r_b), np.asarray(eta2)
+        )
+
+    def body_acceleration(self, nu: Array, eta2: Array, tau: Array, delta_f: Array) -> Array:
+        """nu_dot from eq. (7): M^-1 (tau + Delta_f - C(nu) nu - D(nu) nu - g(eta2))."""
+        rhs = tau + delta_f - self.C(nu) @ nu - self.D(nu) @ nu - self.g(eta2)
+        return np.asarray(self.M_inv @ rhs)
+
+    def derivative(self, x: Array, tau: Array, delta_f: Array) -> Array:
+        """Plant derivative x_dot = f(x, tau, Delta_f) of eq. (10), computed in the body frame.
+
+        nu = J^-1 eta_dot, nu_dot from eq. (7), and eta_ddot = Jdot nu + J nu_dot (eq. 8).
+        This is computed independently of :meth:`sdc` so that the two can check each other.
+        """
+        eta2 = x[6::2]
+        etadot = x[1::2]
+        nu = jacobian_inverse(eta2) @ etadot
+        nudot = self.body_acceleration(nu, eta2, tau, delta_f)
+        etaddot = jacobian_derivative(eta2, nu) @ nu + jacobian(eta2) @ nudot
+        xdot = np.empty(12)
+        xdot[0::2] = etadot
+        xdot[1::2] = etaddot
+        return xdot
+
+    def sdc(self, x: Array) -> tuple[Array, Array]:
+        """State-dependent coefficient factorization A(x), B(x) of eqs. (9) and (12).
+
+        ``f(x, tau, Delta_f) = A(x) x + B(x) (tau + d)`` exactly, with d = Delta_f - g(eta2).
+
+        Returns
+        -------
+        A : (12, 12) ndarray
+            Position rows hold the kinematic identity; velocity rows hold
+            -J M^-1 (C + D) J^-1 + Jdot J^-1 acting on the rates.
+        B : (12, 6) ndarray
+            J M^-1 in the velocity rows.
+        """
+        eta2 = x[6::2]
+        etadot = x[1::2]
+        J = jacobian(eta2)
+        J_inv = jacobian_inverse(eta2)
+        nu = J_inv @ etadot
+        JMi = J @ self.M_inv
+        A_eta = -JMi @ (self.C(nu) + self.D(nu)) @ J_inv + jacobian_derivative(eta2, nu) @ J_inv
+        A = np.zeros((12, 12))
+        A[0::2, 1::2] = np.eye(6)
+        A[1::2, 1::2] = A_eta
+        B = np.zeros((12, 6))
+        B[1::2, :] = JMi
+        return A, B
+
+    def kinetic_energy(self, nu: Array) -> float:
+        """Kinetic energy 0.5 nu^T M nu (rigid body plus added mass), J."""
+        return float(0.5 * nu @ self.M @ nu)
+
+    def potential_energy(self, eta: Array) -> float:
+        """Potential of gravity and buoyancy, J, zero at the origin upright (NED: z down).
+
+        The restoring vector g is its gradient along the motion: d/dt U = nu^T g(eta2).
+        """
+        p = self.params
+        R = rotation_matrix(eta[3:])
+        z_cg = eta[2] + (R @ np.array(p.r_g))[2]
+        z_cb = eta[2] + (R @ np.array(p.r_b))[2]
+        rest = -p.weight * p.r_g[2] + p.buoyancy * p.r_b[2]
+        return float(-p.weight * z_cg + p.buoyancy * z_cb - rest)

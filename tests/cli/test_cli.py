@@ -1,0 +1,166 @@
+"""The ``sdre-tune`` command line: simulate, reproduce, and bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_core import PAPER_GAINS, dump_gains
+from tests.cli.conftest import assert_one_line_error, run_cli
+
+GOOD_Q = "[1000, 100, 1000, 100, 1000, 100, 1000, 100, 1000, 100, 1000, 100]"
+NAN_Q = "[1000, .nan, 1000, 100, 1000, 100, 1000, 100, 1000, 100, 1000, 100]"
+INF_Q = "[1000, 100, 1000, 100, 1000, 100, 1000, 100, 1000, 100, 1000, .inf]"
+GOOD_R = "[0.1, 0.1, 0.1, 0.1, 0.1, 0.1]"
+
+
+def test_simulate_json_has_the_documented_keys() -> None:
+    p = run_cli("simulate", "--scenario", "spiral", "--duration", "1", "--json")
+    assert p.returncode == 0, p.stderr
+    out = json.loads(p.stdout)
+    for key in (
+        "scenario",
+        "max_error",
+        "window",
+        "peak_tau",
+        "energy",
+        "saturated_fraction",
+        "diverged",
+        "elapsed_s",
+    ):
+        assert key in out
+    assert out["scenario"] == "spiral" and out["window"] == [0.5, 1.0]
+    assert set(out["max_error"]) == {"x", "y", "z", "phi", "theta", "psi"}
+    assert len(out["peak_tau"]) == 6 and out["diverged"] is False
+    assert 0 < out["elapsed_s"] < 60
+
+
+def test_simulate_human_output_and_overrides() -> None:
+    p = run_cli(
+        "simulate",
+        "--scenario",
+        "spiral",
+        "--duration",
+        "0.5",
+        "--saturation",
+        "--heading",
+        "path",
+        "--start",
+        "path",
+        "--window",
+        "0.1:0.4",
+    )
+    assert p.returncode == 0, p.stderr
+    assert "limits on" in p.stdout and "over [0.1, 0.4] s" in p.stdout
+
+
+def test_gains_file_round_trip(tmp_path: Path) -> None:
+    f = tmp_path / "gains.yaml"
+    f.write_text(dump_gains(PAPER_GAINS["station"], {"note": "ignored"}))
+    a = json.loads(
+        run_cli(
+            "simulate", "--scenario", "station", "--duration", "0.5", "--json", "--gains", str(f)
+        ).stdout
+    )
+    b = json.loads(
+        run_cli("simulate", "--scenario", "station", "--duration", "0.5", "--json").stdout
+    )
+    assert a["max_error"] == b["max_error"] and a["Q"] == b["Q"]
+
+
+def test_no_saturation_flag() -> None:
+    out = json.loads(
+        run_cli(
+            "simulate", "--scenario", "station", "--duration", "0.5", "--no-saturation", "--json"
+        ).stdout
+    )
+    assert out["saturation"] is False and out["peak_tau"][0] > 250
+
+
+def test_plot_and_save(tmp_path: Path) -> None:
+    p = run_cli(
+        "simulate",
+        "--scenario",
+        "spiral",
+        "--duration",
+        "1",
+        "--plot",
+        str(tmp_path / "figs"),
+        "--save",
+        str(tmp_path / "run.npz"),
+    )
+    assert p.returncode == 0, p.stderr
+    names = sorted(f.name for f in (tmp_path / "figs").iterdir())
+    assert names == [
+        "spiral_attitude.png",
+        "spiral_forces.png",
+        "spiral_moments.png",
+        "spiral_path.png",
+        "spiral_position.png",
+    ]
+    for f in (tmp_path / "figs").iterdir():
+        assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and f.stat().st_size > 10_000
+    with np.load(tmp_path / "run.npz") as data:
+        assert data["x"].shape == (101, 12)
+
+
+def test_reproduce_prints_both_tables() -> None:
+    p = run_cli("reproduce", "--duration", "1")
+    assert p.returncode == 0, p.stderr
+    assert "Table 1." in p.stdout and "Table 2." in p.stdout and "Settings:" in p.stdout
+    assert "0.110 (10%)" in p.stdout  # the paper's spiral x error
+    data = json.loads(run_cli("reproduce", "--duration", "1", "--json").stdout)
+    assert set(data["cases"]) == {"station", "station-dist", "spiral", "spiral-dist"}
+
+
+@pytest.mark.parametrize(
+    ("content", "needle"),
+    [
+        ("Q: [1, 2\nR: [", "malformed YAML"),
+        (f"Q: [1, 2, 3]\nR: {GOOD_R}\n", "12 diagonal entries, got 3"),
+        (f"Q: {GOOD_Q}\nR: [1, 1, 1]\n", "6 diagonal entries, got 3"),
+        (f"Q: {GOOD_Q.replace('1000', '0', 1)}\nR: {GOOD_R}\n", "Q[0] must be positive"),
+        (f"Q: {GOOD_Q}\nR: [0.1, -0.1, 0.1, 0.1, 0.1, 0.1]\n", "R[1] must be positive"),
+        (f"Q: {NAN_Q}\nR: {GOOD_R}\n", "Q[1] must be finite"),
+        (f"Q: {INF_Q}\nR: {GOOD_R}\n", "Q[11] must be finite"),
+        (f"Q: {GOOD_Q}\n", "missing key R"),
+        ("just a string\n", "expected a mapping"),
+    ],
+)
+def test_bad_gains_file(tmp_path: Path, content: str, needle: str) -> None:
+    f = tmp_path / "bad.yaml"
+    f.write_text(content)
+    assert_one_line_error(run_cli("simulate", "--scenario", "station", "--gains", str(f)), needle)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("simulate", "--scenario", "circle"), "unknown scenario 'circle'"),
+        (("simulate", "--scenario", "station", "--gains", "/no/such.yaml"), "no such gains file"),
+        (("simulate",), "Missing option '--scenario'"),
+        (("simulate", "--scenario", "station", "--duration", "abc"), "not a valid float"),
+        (("simulate", "--scenario", "station", "--duration", "-5"), "duration"),
+        (("simulate", "--scenario", "station", "--duration", "nan"), "duration"),
+        (("simulate", "--scenario", "station", "--window", "x"), "T0:T1"),
+        (("simulate", "--scenario", "station", "--window", "9:1"), "window"),
+        (("simulate", "--scenario", "station", "--vehicle", "sub"), "unknown vehicle"),
+        (("simulate", "--scenario", "station", "--heading", "path"), "moving reference"),
+        (("simulate", "--scenario", "station", "--no-saturation", "--saturation"), "exclude"),
+        (("frobnicate",), "No such command"),
+        (("reproduce", "--vehicle", "/no/such.toml"), "no such parameter file"),
+    ],
+)
+def test_bad_arguments(args: tuple[str, ...], needle: str) -> None:
+    assert_one_line_error(run_cli(*args), needle)
+
+
+def test_unwritable_save_path(tmp_path: Path) -> None:
+    target = tmp_path / "missing-dir" / "run.csv"
+    assert_one_line_error(
+        run_cli("simulate", "--scenario", "station", "--duration", "0.1", "--save", str(target)),
+        "missing-dir",
+    )

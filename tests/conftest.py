@@ -1,0 +1,26 @@
+"""Shared fixtures: the default vehicle and seeded random states."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim_core import Vehicle
+
+
+@pytest.fixture(scope="session")
+def vehicle() -> Vehicle:
+    """The default Proteo model (dissipative linear damping)."""
+    return Vehicle.load("proteo")
+
+
+def random_state(rng: np.random.Generator) -> np.ndarray:
+    """A state of eq. (10) in the model's domain: |pitch| < 80 deg, moderate rates."""
+    x = np.empty(12)
+    x[0:6:2] = rng.uniform(-10, 10, 3)
+    x[1:6:2] = rng.uniform(-2, 2, 3)
+    x[6] = rng.uniform(-np.pi, np.pi)
+    x[8] = rng.uniform(-np.radians(80), np.radians(80))
+    x[10] = rng.uniform(-np.pi, np.pi)
+    x[7:12:2] = rng.uniform(-1, 1, 3)
+    return x
