@@ -110,6 +110,13 @@ def cli() -> None:
     metavar="NAME|FILE.toml",
     help="Parameter set: proteo (default), proteo-paper-literal, or a TOML file.",
 )
+@click.option(
+    "--engine",
+    type=click.Choice(["fast", "reference"]),
+    default="fast",
+    show_default=True,
+    help="fast: compiled warm-start engine; reference: SciPy's full solve at every step.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
 @click.option(
     "--plot",
@@ -137,6 +144,7 @@ def simulate_cmd(
     heading: str | None,
     window: str | None,
     vehicle: str | None,
+    engine: str,
     as_json: bool,
     plot_dir: str | None,
     save_path: str | None,
@@ -158,7 +166,7 @@ def simulate_cmd(
     )
     gains = _resolve_gains(gains_spec, scenario)
     model = Vehicle.load(scenario.vehicle)
-    result = simulate(scenario, gains, vehicle=model)
+    result = simulate(scenario, gains, vehicle=model, engine=engine)
     if save_path:
         result.save(save_path)
     if plot_dir:
@@ -211,13 +219,23 @@ def _human_summary(res: SimulationResult, gains_spec: str) -> str:
     help="Parameter set (proteo-paper-literal: Table 3's printed signs).",
 )
 @click.option("--duration", type=float, metavar="S", help="Horizon in seconds (default 60).")
+@click.option(
+    "--engine",
+    type=click.Choice(["fast", "reference"]),
+    default="fast",
+    show_default=True,
+    help="Simulation engine (both compute the same trajectory).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
-def reproduce_cmd(vehicle: str, duration: float | None, as_json: bool) -> None:
+def reproduce_cmd(vehicle: str, duration: float | None, engine: str, as_json: bool) -> None:
     """Print Tables 1 and 2 of the paper beside this project's figures for its gains."""
     from sdre_tune.reproduce import format_tables, run_reproduction
 
     report = run_reproduction(
-        vehicle=vehicle, duration=duration, progress=None if as_json else _progress
+        vehicle=vehicle,
+        duration=duration,
+        engine=engine,
+        progress=None if as_json else _progress,
     )
     click.echo(json.dumps(report) if as_json else format_tables(report))
 

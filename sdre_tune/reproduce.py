@@ -15,11 +15,17 @@ from sim_core.vehicle import AXES
 
 CASES = ("station", "station-dist", "spiral", "spiral-dist")
 
+ENGINE_TEXT = {
+    "fast": "fast (warm-started Newton-Kleinman Riccati solves, compiled)",
+    "reference": "reference (SciPy solve_continuous_are at every step)",
+}
+
 
 def run_reproduction(
     *,
     vehicle: str = "proteo",
     duration: float | None = None,
+    engine: str = "fast",
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
     """Run the paper's four cases with its gains; return the comparison as a dict."""
@@ -33,7 +39,7 @@ def run_reproduction(
         sc = get_scenario(name, **overrides)
         if progress:
             progress(f"running {name} ({sc.duration:g} s simulated) ...")
-        res = simulate(sc, vehicle=model)
+        res = simulate(sc, vehicle=model, engine=engine)
         summary = res.summary()
         paper = TABLE_1.get(name) or TABLE_2[name]
         cases[name] = {
@@ -46,6 +52,7 @@ def run_reproduction(
             "peak_tau": summary["peak_tau"],
             "saturated_fraction": summary["saturated_fraction"],
             "elapsed_s": res.elapsed_s,
+            "engine_stats": res.engine_stats,
         }
         settings[name] = {
             "saturation": sc.saturation,
@@ -65,7 +72,7 @@ def run_reproduction(
         "vehicle": vehicle,
         "vehicle_description": model.params.description,
         "integrator": f"RK4, dt = {first.dt:g} s, control held over each step",
-        "engine": "reference (SciPy solve_continuous_are at every step)",
+        "engine": ENGINE_TEXT[engine],
         "compensator": "d = -g(eta2); Delta_f unknown to the controller",
         "error_definition": "max |z - x| per axis over the steady-state window",
         "cases": cases,
@@ -85,7 +92,7 @@ def _cell(v: float | None, pct: float | None = None) -> str:
 def _table(title: str, names: tuple[str, str], report: dict[str, Any]) -> list[str]:
     c0, c1 = (report["cases"][n] for n in names)
     head = (
-        f"{'axis':<7}| {'paper ' + names[0]:<18}| {'ours':<16}| "
+        f"{'axis':<10}| {'paper ' + names[0]:<18}| {'ours':<16}| "
         f"{'paper ' + names[1]:<20}| {'ours':<16}"
     )
     lines = [title, head, "-" * len(head)]
@@ -97,7 +104,7 @@ def _table(title: str, names: tuple[str, str], report: dict[str, Any]) -> list[s
             op = c["ours_pct"].get(ax)
             cells.append((_cell(c["paper"][ax], pp), _cell(c["ours"][ax], op)))
         lines.append(
-            f"{ax + ' ' + unit:<7}| {cells[0][0]:<18}| {cells[0][1]:<16}| "
+            f"{ax + ' ' + unit:<10}| {cells[0][0]:<18}| {cells[0][1]:<16}| "
             f"{cells[1][0]:<20}| {cells[1][1]:<16}"
         )
     return lines
@@ -137,4 +144,10 @@ def format_tables(report: dict[str, Any]) -> str:
         out.append(f"      Q = diag({q}), R = diag({r})")
         if c["diverged"]:
             out.append(f"      DIVERGED: {c['reason']}")
+        if c.get("engine_stats"):
+            es = c["engine_stats"]
+            out.append(
+                f"      fast engine: {es['steps']} warm-started Riccati solves, "
+                f"{es['full_solves']} full solves ({es['fallbacks']} fall-backs)"
+            )
     return "\n".join(out)

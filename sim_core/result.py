@@ -49,6 +49,8 @@ class SimulationResult:
         Wall-clock time of the simulation loop, s.
     engine : str
         Engine that produced the run ("reference" or "fast").
+    engine_stats : dict or None
+        The fast engine's Riccati statistics (warm starts, iterations, fall-backs).
     """
 
     scenario: Scenario
@@ -64,6 +66,7 @@ class SimulationResult:
     t_diverged: float | None
     elapsed_s: float
     engine: str
+    engine_stats: dict[str, int] | None = None
 
     def summary(self) -> dict[str, Any]:
         """The JSON object of ``sdre-tune simulate --json``."""
@@ -87,6 +90,7 @@ class SimulationResult:
             "reason": self.reason,
             "t_diverged": self.t_diverged,
             "elapsed_s": self.elapsed_s,
+            "engine_stats": self.engine_stats,
             "Q": list(self.gains.q),
             "R": list(self.gains.r),
         }

@@ -1,18 +1,30 @@
 """Closed-loop simulation: RK4 with the SDRE control held over each step.
 
-This is the reference engine: SciPy's full Riccati solve at every step on the numpy model,
-kept straightforward so that it can serve as the oracle for faster engines.
+Two engines compute the same thing:
+
+- ``reference``: SciPy's full Riccati solve at every step on the numpy model, kept
+  straightforward so that it serves as the oracle for the fast engine;
+- ``fast`` (default): the compiled loop of :mod:`sim_core.engines.fast`, warm-started
+  Newton-Kleinman Riccati solves with a fall-back to the full solve.
+
+:func:`simulate_batch` evaluates many gain candidates on one scenario (the tuner's
+populations and parallel trials), on one or several processes.
 """
 
 from __future__ import annotations
 
+import itertools
 import time
+from collections.abc import Sequence
+from concurrent.futures import Executor, ProcessPoolExecutor
+from multiprocessing import get_context
 
 import numpy as np
 from numpy.typing import NDArray
 
 from sim_core.controller import SDREController, saturate
-from sim_core.errors import EulerSingularityError, RiccatiError
+from sim_core.engines import ENGINES
+from sim_core.errors import EulerSingularityError, ModelInputError, RiccatiError
 from sim_core.gains import Gains
 from sim_core.metrics import compute_metrics
 from sim_core.result import SimulationResult
@@ -44,33 +56,14 @@ def _divergence(x: Array, z: Array, bound: float) -> str | None:
     return None
 
 
-def simulate(
-    scenario: Scenario, gains: Gains | None = None, *, vehicle: Vehicle | None = None
-) -> SimulationResult:
-    """Run one scenario in closed loop with the SDRE controller.
-
-    Parameters
-    ----------
-    scenario : Scenario
-    gains : Gains, optional
-        Q/R diagonals; the scenario's paper gains when omitted.
-    vehicle : Vehicle, optional
-        Defaults to the scenario's parameter set.
-
-    Returns
-    -------
-    SimulationResult
-        Never raises for a numerical failure: a non-finite state, a Riccati failure, the
-        Euler singularity or an error past the scenario's bound ends the run early with
-        ``diverged=True`` and the reason.
-    """
-    gains = gains if gains is not None else scenario.paper_gains
-    vehicle = vehicle if vehicle is not None else Vehicle.load(scenario.vehicle)
+def _run_reference(
+    scenario: Scenario, gains: Gains, vehicle: Vehicle, z: Array
+) -> tuple[Array, Array, Array, int, str | None, float]:
+    """The reference loop; returns x, tau, tau_cmd, the last valid step, reason, seconds."""
     controller = SDREController(vehicle, gains)
     dt = scenario.dt
     n = scenario.n_steps
     t = np.arange(n + 1, dtype=np.float64) * dt
-    z = scenario.reference_trajectory(t)
     x = np.empty((n + 1, 12))
     tau = np.empty((n + 1, 6))
     tau_cmd = np.empty((n + 1, 6))
@@ -97,7 +90,82 @@ def simulate(
                 reason = f"{type(exc).__name__}: {exc}"
                 last = k
                 break
-    elapsed = time.perf_counter() - start
+    return x, tau, tau_cmd, last, reason, time.perf_counter() - start
+
+
+def _check_engine(engine: str) -> None:
+    if engine not in ENGINES:
+        raise ModelInputError(f"unknown engine {engine!r} (known: {', '.join(ENGINES)})")
+
+
+def simulate(
+    scenario: Scenario,
+    gains: Gains | None = None,
+    *,
+    vehicle: Vehicle | None = None,
+    engine: str = "fast",
+) -> SimulationResult:
+    """Run one scenario in closed loop with the SDRE controller.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    gains : Gains, optional
+        Q/R diagonals; the scenario's paper gains when omitted.
+    vehicle : Vehicle, optional
+        Defaults to the scenario's parameter set.
+    engine : {"fast", "reference"}
+        The compiled warm-start engine, or SciPy's full solve at every step.
+
+    Returns
+    -------
+    SimulationResult
+        Never raises for a numerical failure: a non-finite state, a Riccati failure, the
+        Euler singularity or an error past the scenario's bound ends the run early with
+        ``diverged=True`` and the reason.
+    """
+    _check_engine(engine)
+    gains = gains if gains is not None else scenario.paper_gains
+    vehicle = vehicle if vehicle is not None else Vehicle.load(scenario.vehicle)
+    t = np.arange(scenario.n_steps + 1, dtype=np.float64) * scenario.dt
+    z = scenario.reference_trajectory(t)
+    fast_stats = None
+    if engine == "reference":
+        x, tau, tau_cmd, last, reason, elapsed = _run_reference(scenario, gains, vehicle, z)
+    else:
+        from sim_core.engines.fast import run_fast  # numba only when the fast engine runs
+
+        run = run_fast(scenario, gains, vehicle, z)
+        x, tau, tau_cmd, last, reason, elapsed = (
+            run.x,
+            run.tau,
+            run.tau_cmd,
+            run.last,
+            run.reason,
+            run.elapsed_s,
+        )
+        fast_stats = run.stats.to_dict()
+    return _assemble(
+        scenario, gains, vehicle, t, z, x, tau, tau_cmd, last, reason, elapsed, engine, fast_stats
+    )
+
+
+def _assemble(
+    scenario: Scenario,
+    gains: Gains,
+    vehicle: Vehicle,
+    t: Array,
+    z: Array,
+    x: Array,
+    tau: Array,
+    tau_cmd: Array,
+    last: int,
+    reason: str | None,
+    elapsed: float,
+    engine: str,
+    fast_stats: dict[str, int] | None,
+) -> SimulationResult:
+    n = scenario.n_steps
     diverged = reason is not None
     t_div = float(t[last + 1]) if diverged and last + 1 <= n else None
     keep = slice(0, max(last + 1, 0))
@@ -107,23 +175,107 @@ def simulate(
         z[keep],
         tau[keep],
         tau_cmd[keep],
-        dt=dt,
+        dt=scenario.dt,
         window=scenario.steady_window,
         tau_max=vehicle.tau_max,
         size=vehicle.params.size,
     )
+    # Views, not copies: a batch's candidates share one t and z, and no array is doubled.
+    arrays = [a[keep] for a in (t, x, z, tau, tau_cmd)]
+    for a in arrays:
+        a.flags.writeable = False
     return SimulationResult(
         scenario=scenario,
         gains=gains,
-        t=t[keep].copy(),
-        x=x[keep].copy(),
-        z=z[keep].copy(),
-        tau=tau[keep].copy(),
-        tau_cmd=tau_cmd[keep].copy(),
+        t=arrays[0],
+        x=arrays[1],
+        z=arrays[2],
+        tau=arrays[3],
+        tau_cmd=arrays[4],
         metrics=metrics,
         diverged=diverged,
         reason=reason,
         t_diverged=t_div,
         elapsed_s=elapsed,
-        engine="reference",
+        engine=engine,
+        engine_stats=fast_stats,
     )
+
+
+def evaluate_chunk(
+    scenario: Scenario, gains: Sequence[Gains], engine: str = "fast"
+) -> list[SimulationResult]:
+    """Evaluate candidates one after another in this process (a batch's unit of work).
+
+    The reference trajectory, the disturbance samples and the kernels' scratch arrays are
+    made once and shared by all candidates of the chunk.
+    """
+    vehicle = Vehicle.load(scenario.vehicle)
+    if engine == "reference":
+        return [simulate(scenario, g, vehicle=vehicle, engine=engine) for g in gains]
+    from sim_core.engines import _kernels
+    from sim_core.engines.fast import disturbance_half_steps, run_fast
+
+    t = np.arange(scenario.n_steps + 1, dtype=np.float64) * scenario.dt
+    z = scenario.reference_trajectory(t)
+    df = disturbance_half_steps(scenario)
+    ws = _kernels.Workspace()
+    out = []
+    for g in gains:
+        r = run_fast(scenario, g, vehicle, z, df=df, workspace=ws)
+        out.append(
+            _assemble(
+                scenario,
+                g,
+                vehicle,
+                t,
+                z,
+                r.x,
+                r.tau,
+                r.tau_cmd,
+                r.last,
+                r.reason,
+                r.elapsed_s,
+                engine,
+                r.stats.to_dict(),
+            )
+        )
+    return out
+
+
+def simulate_batch(
+    scenario: Scenario,
+    candidates: Sequence[Gains],
+    *,
+    engine: str = "fast",
+    processes: int = 1,
+    executor: Executor | None = None,
+) -> list[SimulationResult]:
+    """Evaluate N gain candidates on one scenario; results in the candidates' order.
+
+    Parameters
+    ----------
+    processes : int
+        1 runs in this process; more split the candidates into that many contiguous chunks,
+        one per worker process (one core each).
+    executor : concurrent.futures.Executor, optional
+        A pool to run the chunks on, kept warm by the caller (worker start-up, imports and
+        loading the compiled kernels cost about a second per process). Without one, a pool
+        of spawned processes is made for this call.
+    """
+    _check_engine(engine)
+    if processes < 1:
+        raise ModelInputError(f"processes must be at least 1, got {processes}")
+    cands = list(candidates)
+    if processes == 1 or len(cands) <= 1:
+        return evaluate_chunk(scenario, cands, engine)
+    workers = min(processes, len(cands))
+    bounds = np.linspace(0, len(cands), workers + 1).round().astype(int)
+    chunks = [cands[a:b] for a, b in itertools.pairwise(bounds)]
+    args = ([scenario] * workers, chunks, [engine] * workers)
+    if executor is not None:
+        parts = list(executor.map(evaluate_chunk, *args))
+    else:
+        with ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn")) as pool:
+            parts = list(pool.map(evaluate_chunk, *args))
+    return [r for part in parts for r in part]

@@ -71,6 +71,16 @@ def test_gains_file_round_trip(tmp_path: Path) -> None:
     assert a["max_error"] == b["max_error"] and a["Q"] == b["Q"]
 
 
+def test_engine_choice() -> None:
+    common = ("simulate", "--scenario", "station-dist", "--duration", "0.5", "--json")
+    ref = json.loads(run_cli(*common, "--engine", "reference").stdout)
+    fast = json.loads(run_cli(*common).stdout)
+    assert ref["engine"] == "reference" and fast["engine"] == "fast"
+    for ax, v in ref["max_error"].items():
+        assert fast["max_error"][ax] == pytest.approx(v, rel=1e-6)
+    assert fast["engine_stats"]["full_solves"] >= 1 and ref["engine_stats"] is None
+
+
 def test_no_saturation_flag() -> None:
     out = json.loads(
         run_cli(
@@ -151,6 +161,7 @@ def test_bad_gains_file(tmp_path: Path, content: str, needle: str) -> None:
         (("simulate", "--scenario", "station", "--heading", "path"), "moving reference"),
         (("simulate", "--scenario", "station", "--no-saturation", "--saturation"), "exclude"),
         (("frobnicate",), "No such command"),
+        (("simulate", "--scenario", "station", "--engine", "turbo"), "'turbo' is not one of"),
         (("reproduce", "--vehicle", "/no/such.toml"), "no such parameter file"),
     ],
 )

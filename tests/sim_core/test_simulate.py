@@ -13,8 +13,14 @@ from sim_core import Gains, get_scenario, simulate
 from sim_core.scenarios import Scenario
 
 
-def test_short_run_shapes_and_metrics() -> None:
-    r = simulate(get_scenario("station-dist", duration=1.0))
+@pytest.fixture(params=["reference", "fast"])
+def engine(request: pytest.FixtureRequest) -> str:
+    """Both engines must behave the same on every test of this module."""
+    return str(request.param)
+
+
+def test_short_run_shapes_and_metrics(engine: str) -> None:
+    r = simulate(get_scenario("station-dist", duration=1.0), engine=engine)
     assert not r.diverged and r.reason is None and r.t_diverged is None
     assert r.t.shape == (101,) and r.x.shape == r.z.shape == (101, 12)
     assert r.tau.shape == r.tau_cmd.shape == (101, 6)
@@ -26,47 +32,53 @@ def test_short_run_shapes_and_metrics() -> None:
     assert m.max_error_pct["x"] == pytest.approx(100 * m.max_error["x"] / 1.076)
     assert m.energy == pytest.approx(np.sum(r.tau[:-1] ** 2) * 0.01)
     assert 0.0 < m.saturated_fraction <= 1.0
-    assert r.engine == "reference" and r.elapsed_s > 0
+    assert r.engine == engine and r.elapsed_s > 0
 
 
-def test_saturation_switch() -> None:
-    on = simulate(get_scenario("station", duration=0.5))
-    off = simulate(get_scenario("station", duration=0.5, saturation=False))
+def test_saturation_switch(engine: str) -> None:
+    on = simulate(get_scenario("station", duration=0.5), engine=engine)
+    off = simulate(get_scenario("station", duration=0.5, saturation=False), engine=engine)
     assert np.max(np.abs(on.tau[:, 0])) == 250.0
     assert np.max(np.abs(off.tau[:, 0])) > 250.0
     np.testing.assert_array_equal(off.tau, off.tau_cmd)
 
 
-def test_riccati_failure_is_a_diverged_result() -> None:
+def test_riccati_failure_is_a_diverged_result(engine: str) -> None:
     # Q/R ratios of 1e18 leave the Schur solver's residual above tolerance: refused.
-    r = simulate(get_scenario("spiral", duration=1.0), Gains((1e12,) * 12, (1e-6,) * 6))
+    r = simulate(
+        get_scenario("spiral", duration=1.0), Gains((1e12,) * 12, (1e-6,) * 6), engine=engine
+    )
     assert r.diverged and r.reason is not None and r.reason.startswith("RiccatiError")
     assert r.t_diverged == 0.0 and r.t.size == 0
     assert np.isnan(r.metrics.max_error["x"])
     assert json.dumps(r.summary())  # NaN becomes null: still valid JSON
 
 
-def test_blow_up_is_a_diverged_result() -> None:
+def test_blow_up_is_a_diverged_result(engine: str) -> None:
     # Poles far beyond RK4's stability region at dt = 0.01 s: the state explodes.
-    r = simulate(get_scenario("spiral", duration=2.0), Gains((1e14, 1.0) * 6, (1e-4,) * 6))
+    r = simulate(
+        get_scenario("spiral", duration=2.0), Gains((1e14, 1.0) * 6, (1e-4,) * 6), engine=engine
+    )
     assert r.diverged and r.reason is not None and "exceeds the bound" in r.reason
     assert r.t_diverged is not None and 0 < r.t_diverged < 2.0
     assert np.all(np.isfinite(r.x))
 
 
-def test_euler_singularity_is_a_diverged_result(monkeypatch: pytest.MonkeyPatch) -> None:
+def test_euler_singularity_is_a_diverged_result(
+    monkeypatch: pytest.MonkeyPatch, engine: str
+) -> None:
     def tumbled(self: Scenario) -> np.ndarray:
         x = np.zeros(12)
         x[8] = np.radians(89.5)
         return x
 
     monkeypatch.setattr(Scenario, "initial_state", tumbled)
-    r = simulate(get_scenario("station", duration=1.0))
+    r = simulate(get_scenario("station", duration=1.0), engine=engine)
     assert r.diverged and r.reason is not None and "EulerSingularityError" in r.reason
 
 
-def test_error_bound_is_a_diverged_result() -> None:
-    r = simulate(get_scenario("station", duration=1.0, divergence_bound=0.5))
+def test_error_bound_is_a_diverged_result(engine: str) -> None:
+    r = simulate(get_scenario("station", duration=1.0, divergence_bound=0.5), engine=engine)
     assert r.diverged and r.t_diverged == 0.0 and "bound 0.5 m" in (r.reason or "")
 
 

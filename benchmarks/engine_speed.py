@@ -1,0 +1,243 @@
+"""Reference engine against fast engine: speed, agreement and memory, on one core.
+
+Runs the 60 s ``spiral`` and ``station-dist`` scenarios with the paper's gains, side by side
+in one process with BLAS and OpenMP threads set to 1, and prints a table (``--json``: one
+JSON object). Figures are medians over ``--repeats`` runs.
+
+    python benchmarks/engine_speed.py            # table
+    python benchmarks/engine_speed.py --json     # machine-readable
+    python benchmarks/engine_speed.py --quick    # 1 repeat, batch of 8 (smoke test)
+
+What it measures:
+
+- ``reference_s_per_run`` / ``fast_s_per_run``: wall time of one 60 s run (the engines'
+  own loop time, start-up and compilation excluded; the first fast run is a warm-up);
+- ``speedup``: reference over fast, single run;
+- ``batch_speedup``: reference time per run over the fast engine's time per run in a batch
+  of 64 on one core (``simulate_batch``, whole call timed);
+- ``batch_runs_per_s``: runs per second of that batch on 1 process and on 2 processes
+  (a pool started and warmed before timing; its start-up is reported separately);
+- ``max_state_diff``: largest |x_fast - x_reference| over both trajectories, m and rad;
+- ``peak_rss_mb``: peak resident memory of a fresh process that runs the batch of 64;
+- ``levers``: microseconds per step with each speed-up switched on in turn.
+"""
+
+from __future__ import annotations
+
+import os
+
+# One core for BLAS/OpenMP, before numpy is imported anywhere.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import resource  # noqa: E402
+import statistics  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from concurrent.futures import ProcessPoolExecutor  # noqa: E402
+from multiprocessing import get_context  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from sim_core import Gains, Vehicle, get_scenario, simulate  # noqa: E402
+from sim_core.engines.fast import run_fast  # noqa: E402
+from sim_core.simulate import evaluate_chunk, simulate_batch  # noqa: E402
+
+SCENARIOS = ("spiral", "station-dist")
+
+
+def _candidates(name: str, n: int, seed: int = 0) -> list[Gains]:
+    """The paper's gains and n - 1 log-uniform variations within a factor 10."""
+    base = get_scenario(name).paper_gains
+    rng = np.random.default_rng(seed)
+    out = [base]
+    for _ in range(n - 1):
+        f = np.exp(rng.uniform(-np.log(10), np.log(10), 18))
+        out.append(Gains(tuple(np.array(base.q) * f[:12]), tuple(np.array(base.r) * f[12:])))
+    return out
+
+
+def _rss_child(name: str, batch: int) -> dict[str, float]:
+    """Run the batch in a fresh interpreter and read its peak RSS.
+
+    VmHWM, not getrusage: Linux carries ru_maxrss across fork and exec, so a child of this
+    (large) process would report this process's peak instead of its own.
+    """
+    code = (
+        "import os, json, resource, time\n"
+        "for v in ('OPENBLAS_NUM_THREADS','OMP_NUM_THREADS','MKL_NUM_THREADS'):"
+        " os.environ[v] = '1'\n"
+        "import sys; sys.path.insert(0, os.getcwd())\n"
+        "from benchmarks.engine_speed import _candidates\n"
+        "from sim_core import get_scenario\n"
+        "from sim_core.simulate import simulate_batch\n"
+        f"sc = get_scenario({name!r}); c = _candidates({name!r}, {batch})\n"
+        "t = time.perf_counter(); r = simulate_batch(sc, c); t = time.perf_counter() - t\n"
+        "hwm = [l for l in open('/proc/self/status') if l.startswith('VmHWM')][0]\n"
+        "print(json.dumps({'rss_mb': int(hwm.split()[1]) / 1024, 'seconds': t, 'runs': len(r)}))\n"
+    )
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=root, capture_output=True, text=True, check=True
+    )
+    result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def _levers(name: str) -> dict[str, float]:
+    """Microseconds per step of the fast engine with its refinements switched on in turn."""
+    sc = get_scenario(name)
+    v = Vehicle.load(sc.vehicle)
+    z = sc.reference_trajectory(np.arange(sc.n_steps + 1) * sc.dt)
+    variants = {
+        "compiled model, SciPy full solve every step": {"max_iter": 0},
+        "+ Newton-Kleinman warm start (LAPACK dgees/dtrsyl)": {
+            "chord": False,
+            "extrapolate": False,
+        },
+        "+ extrapolated start": {"chord": False},
+        "+ chord (reused Schur form) = default": {},
+    }
+    out = {}
+    for label, kw in variants.items():
+        times = []
+        for _ in range(3):
+            r = run_fast(sc, sc.paper_gains, v, z, **kw)  # type: ignore[arg-type]
+            times.append(r.elapsed_s)
+        out[label] = 1e6 * statistics.median(times) / sc.n_steps
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--repeats", type=int, default=3, help="runs per engine and scenario")
+    ap.add_argument("--batch", type=int, default=64, help="candidates in the batch")
+    ap.add_argument("--quick", action="store_true", help="1 repeat, batch of 8")
+    args = ap.parse_args()
+    if args.quick:
+        args.repeats, args.batch = 1, 8
+    log = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr))
+
+    simulate(get_scenario("spiral", duration=0.1), engine="fast")  # compile or load the cache
+    per: dict[str, dict[str, Any]] = {}
+    for name in SCENARIOS:
+        sc = get_scenario(name)
+        log(f"{name}: reference x{args.repeats} ...")
+        ref = [simulate(sc, engine="reference") for _ in range(args.repeats)]
+        log(f"{name}: fast x{max(args.repeats, 5)} ...")
+        fast = [simulate(sc, engine="fast") for _ in range(max(args.repeats, 5))]
+        diff = float(np.max(np.abs(fast[0].x - ref[0].x)))
+        log(f"{name}: batch of {args.batch} on 1 process ...")
+        cands = _candidates(name, args.batch)
+        t0 = time.perf_counter()
+        simulate_batch(sc, cands)
+        t_batch1 = time.perf_counter() - t0
+        log(f"{name}: batch of {args.batch} on 2 processes ...")
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(max_workers=2, mp_context=get_context("spawn")) as pool:
+            list(
+                pool.map(
+                    evaluate_chunk, [get_scenario(name, duration=0.1)] * 2, [cands[:1], cands[:1]]
+                )
+            )
+            t_start = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            simulate_batch(sc, cands, processes=2, executor=pool)
+            t_batch2 = time.perf_counter() - t0
+        per[name] = {
+            "reference_s_per_run": statistics.median(r.elapsed_s for r in ref),
+            "fast_s_per_run": statistics.median(r.elapsed_s for r in fast),
+            "batch_s_per_run_1proc": t_batch1 / args.batch,
+            "batch_runs_per_s": {"1": args.batch / t_batch1, "2": args.batch / t_batch2},
+            "pool_start_s_2proc": t_start,
+            "max_state_diff": diff,
+            "max_error_diff": max(
+                abs(fast[0].metrics.max_error[a] - ref[0].metrics.max_error[a])
+                for a in ref[0].metrics.max_error
+            ),
+            "fast_stats": fast[0].engine_stats,
+        }
+        log(f"{name}: levers ...")
+        per[name]["levers_us_per_step"] = _levers(name)
+        per[name]["reference_us_per_step"] = 1e6 * per[name]["reference_s_per_run"] / sc.n_steps
+    log("peak memory of a fresh process running the batch ...")
+    rss = _rss_child("spiral", args.batch)
+
+    def mean(key: str) -> float:
+        return float(np.mean([per[n][key] for n in SCENARIOS]))
+
+    ref_s, fast_s, batch_s = (
+        mean("reference_s_per_run"),
+        mean("fast_s_per_run"),
+        mean("batch_s_per_run_1proc"),
+    )
+    report = {
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+            "numpy": np.__version__,
+        },
+        "repeats": args.repeats,
+        "batch": args.batch,
+        "reference_s_per_run": ref_s,
+        "fast_s_per_run": fast_s,
+        "speedup": ref_s / fast_s,
+        "batch_speedup": ref_s / batch_s,
+        "batch_runs_per_s": {
+            "1": float(np.mean([per[n]["batch_runs_per_s"]["1"] for n in SCENARIOS])),
+            "2": float(np.mean([per[n]["batch_runs_per_s"]["2"] for n in SCENARIOS])),
+        },
+        "max_state_diff": max(per[n]["max_state_diff"] for n in SCENARIOS),
+        "peak_rss_mb": rss["rss_mb"],
+        "benchmark_process_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "scenarios": per,
+    }
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return
+    print(f"{'':34}{'spiral':>14}{'station-dist':>14}")
+    rows = [
+        ("reference s/run", "reference_s_per_run", "{:.3f}"),
+        ("fast s/run", "fast_s_per_run", "{:.4f}"),
+        ("fast s/run in a batch (1 proc)", "batch_s_per_run_1proc", "{:.4f}"),
+        ("max |x_fast - x_ref|", "max_state_diff", "{:.2e}"),
+    ]
+    for label, key, fmt in rows:
+        print(f"{label:34}" + "".join(f"{fmt.format(per[n][key]):>14}" for n in SCENARIOS))
+    for procs in ("1", "2"):
+        print(
+            f"{'batch runs/s on ' + procs + ' proc':34}"
+            + "".join(f"{per[n]['batch_runs_per_s'][procs]:>14.1f}" for n in SCENARIOS)
+        )
+    print(
+        f"{'fast-engine fall-backs':34}"
+        + "".join(f"{per[n]['fast_stats']['fallbacks']:>14d}" for n in SCENARIOS)
+    )
+    print()
+    print(f"{'us per step':50}{'spiral':>12}{'station-dist':>14}")
+    print(
+        f"{'reference (numpy model, SciPy CARE every step)':50}"
+        + "".join(f"{per[n]['reference_us_per_step']:>12.1f}" for n in SCENARIOS)
+    )
+    for label in per[SCENARIOS[0]]["levers_us_per_step"]:
+        print(
+            f"{label:50}"
+            + "".join(f"{per[n]['levers_us_per_step'][label]:>12.1f}" for n in SCENARIOS)
+        )
+    print()
+    print(
+        f"speedup {report['speedup']:.1f}x, batch_speedup {report['batch_speedup']:.1f}x, "
+        f"max_state_diff {report['max_state_diff']:.2e}, "
+        f"peak RSS of a batch of {args.batch}: {report['peak_rss_mb']:.0f} MB"
+    )
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,809 @@
+"""Compiled (numba) kernels of the fast engine: the model, the warm-started Riccati solve
+and the closed-loop RK4 loop, with no allocation per step.
+
+The model here is the same as :mod:`sim_core.vehicle` written out for a diagonal inertia
+matrix; ``tests/sim_core/test_fast_engine.py`` checks it against the numpy model entry by
+entry, and whole runs against the reference engine.
+
+Riccati: Newton-Kleinman iterations warm-started from the previous step's solution (or its
+linear extrapolation from the last two steps, whichever has the smaller residual). Each
+iteration is one Lyapunov solve by Bartels-Stewart with LAPACK's dgees and dtrsyl, called
+directly through ``scipy.linalg.cython_lapack``. The kernel returns to Python for a full
+Schur-method solve whenever the warm start loses stability or stops converging.
+"""
+
+from __future__ import annotations
+
+import math
+
+import llvmlite.binding as llvm  # type: ignore[import-untyped]
+import numpy as np
+from numba import njit, types
+from numba.extending import get_cython_function_address
+from numpy.typing import NDArray
+
+F = NDArray[np.float64]
+I32 = NDArray[np.int32]
+I64 = NDArray[np.int64]
+U8 = NDArray[np.uint8]
+
+# Kernel exit codes.
+DONE = 0
+NEED_SOLVE = 1
+NONFINITE = 2
+BOUND = 3
+EULER = 4
+
+# Layout of the parameter vector ``prm``.
+P_MASS = 0  # 6 diagonal entries of M
+P_LIN = 6  # 6 linear damping derivatives
+P_QUAD = 12  # 6 quadratic damping derivatives
+P_W = 18
+P_B = 19
+P_RG = 20  # 3
+P_RB = 23  # 3
+P_TAUMAX = 26  # 6
+P_COSLIM = 32  # cos of the pitch limit
+N_PRM = 33
+
+# Layout of the statistics vector ``stats`` (int64).
+S_STEPS = 0  # Riccati solves done in the kernel
+S_ACCEPT_GUESS = 1  # warm start accepted without iterating
+S_ITERS = 2  # Newton-Kleinman iterations in all
+S_MAX_ITERS = 3  # most iterations one step needed
+S_EXTRAPOLATED = 4  # steps where the extrapolated guess was the better start
+S_SCHUR = 5  # Schur factorizations (dgees) computed
+S_CHORD = 6  # chord iterations (reusing a Schur form)
+N_STATS = 7
+
+# LAPACK through SciPy's Cython exports, bound by symbol name so that numba can cache the
+# compiled kernels (a ctypes function pointer would be a "dynamic global" and forbid it).
+llvm.add_symbol(
+    "sdre_tune_dgees", get_cython_function_address("scipy.linalg.cython_lapack", "dgees")
+)
+llvm.add_symbol(
+    "sdre_tune_dtrsyl", get_cython_function_address("scipy.linalg.cython_lapack", "dtrsyl")
+)
+_u8p = types.CPointer(types.uint8)  # type: ignore[no-untyped-call]
+_ip = types.CPointer(types.int32)  # type: ignore[no-untyped-call]
+_dp = types.CPointer(types.float64)  # type: ignore[no-untyped-call]
+_dgees = types.ExternalFunction(
+    "sdre_tune_dgees",
+    types.void(_u8p, _u8p, _ip, _ip, _dp, _ip, _ip, _dp, _dp, _dp, _ip, _dp, _ip, _ip, _ip),
+)
+_dtrsyl = types.ExternalFunction(
+    "sdre_tune_dtrsyl",
+    types.void(_u8p, _u8p, _ip, _ip, _ip, _dp, _ip, _dp, _ip, _dp, _ip, _dp, _ip),
+)
+
+N = 12
+LWORK = 16 * N
+
+
+class Workspace:
+    """Scratch arrays of the kernels, allocated once per run (or once per batch)."""
+
+    def __init__(self) -> None:
+        f = np.zeros
+        self.mats = f((16, N, N))  # 12x12 scratch matrices, see the M_* indices
+        self.cols = f((6, N * N))  # column-major LAPACK buffers, see the C_* indices
+        self.vecs = f((16, N))  # 12-vectors, see the V_* indices
+        self.m6 = f((10, 6, 6))  # model scratch: J, J^-1, C + D, T, A_eta, B_v, G
+        self.m3 = f((5, 3, 3))  # J1, J2, J2^-1, J1dot, J2dot
+        self.work = f(LWORK)
+        self.scale = f(1)
+        self.ints = np.array([N, LWORK, 0, 0, 1, 0, 0, 0], dtype=np.int32)
+        self.chars = np.array([ord("V"), ord("N"), ord("T"), ord("N")], dtype=np.uint8)
+        self.piv = np.zeros(N, dtype=np.int64)
+
+    def arrays(self) -> tuple[F, F, F, F, F, F, F, I32, U8, I64]:
+        """The arrays in the order the kernels take them."""
+        return (
+            self.mats,
+            self.cols,
+            self.vecs,
+            self.m6,
+            self.m3,
+            self.work,
+            self.scale,
+            self.ints,
+            self.chars,
+            self.piv,
+        )
+
+
+# Indices into Workspace.mats
+M_A, M_E, M_ACL, M_W, M_X, M_T1, M_PE, M_R1, M_RES, M_LU, M_Q, M_PP2 = range(12)
+# Indices into Workspace.cols
+C_T, C_U, C_C, C_TMP = range(4)
+# Indices into Workspace.vecs
+V_WR, V_WI, V_G6, V_RHS, V_S, V_V12, V_K1, V_K2, V_K3, V_K4, V_XS, V_NU, V_TMP = range(13)
+# Indices into Workspace.m6
+W_J, W_JI, W_CD, W_T, W_AETA, W_BV, W_AETA2, W_BV2, W_G = range(9)
+
+
+# ----------------------------------------------------------------------------- model
+
+
+@njit(cache=True, inline="always")
+def _ok_pitch(theta: float, coslim: float) -> bool:
+    return math.isfinite(theta) and abs(math.cos(theta)) >= coslim
+
+
+@njit(cache=True)
+def jacobians(eta2: F, J1: F, J2: F, J2i: F) -> None:
+    """J1 (body to Earth), J2 (body rates to Euler rates) and J2^-1 at eta2."""
+    phi, th, psi = eta2[0], eta2[1], eta2[2]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(th), math.sin(th)
+    cp, sp = math.cos(psi), math.sin(psi)
+    tt = st / ct
+    J1[0, 0] = cp * ct
+    J1[0, 1] = -sp * cf + cp * st * sf
+    J1[0, 2] = sp * sf + cp * cf * st
+    J1[1, 0] = sp * ct
+    J1[1, 1] = cp * cf + sf * st * sp
+    J1[1, 2] = -cp * sf + st * sp * cf
+    J1[2, 0] = -st
+    J1[2, 1] = ct * sf
+    J1[2, 2] = ct * cf
+    J2[0, 0] = 1.0
+    J2[0, 1] = sf * tt
+    J2[0, 2] = cf * tt
+    J2[1, 0] = 0.0
+    J2[1, 1] = cf
+    J2[1, 2] = -sf
+    J2[2, 0] = 0.0
+    J2[2, 1] = sf / ct
+    J2[2, 2] = cf / ct
+    J2i[0, 0] = 1.0
+    J2i[0, 1] = 0.0
+    J2i[0, 2] = -st
+    J2i[1, 0] = 0.0
+    J2i[1, 1] = cf
+    J2i[1, 2] = ct * sf
+    J2i[2, 0] = 0.0
+    J2i[2, 1] = -sf
+    J2i[2, 2] = ct * cf
+
+
+@njit(cache=True)
+def jdot_blocks(eta2: F, omega: F, J1: F, J2: F, J1d: F, J2d: F) -> None:
+    """J1dot = J1 S(omega) and J2dot = dJ2/dphi phidot + dJ2/dtheta thetadot."""
+    wx, wy, wz = omega[0], omega[1], omega[2]
+    for i in range(3):
+        a0, a1, a2 = J1[i, 0], J1[i, 1], J1[i, 2]
+        # (J1 S(w))[i, :] with S(w) = [[0,-wz,wy],[wz,0,-wx],[-wy,wx,0]]
+        J1d[i, 0] = a1 * wz - a2 * wy
+        J1d[i, 1] = -a0 * wz + a2 * wx
+        J1d[i, 2] = a0 * wy - a1 * wx
+    phid = J2[0, 0] * wx + J2[0, 1] * wy + J2[0, 2] * wz
+    thd = J2[1, 1] * wy + J2[1, 2] * wz
+    phi, th = eta2[0], eta2[1]
+    cf, sf = math.cos(phi), math.sin(phi)
+    ct, st = math.cos(th), math.sin(th)
+    tt = st / ct
+    sec2 = 1.0 / (ct * ct)
+    J2d[0, 0] = 0.0
+    J2d[0, 1] = cf * tt * phid + sf * sec2 * thd
+    J2d[0, 2] = -sf * tt * phid + cf * sec2 * thd
+    J2d[1, 0] = 0.0
+    J2d[1, 1] = -sf * phid
+    J2d[1, 2] = -cf * phid
+    J2d[2, 0] = 0.0
+    J2d[2, 1] = cf / ct * phid + sf * st * sec2 * thd
+    J2d[2, 2] = -sf / ct * phid + cf * st * sec2 * thd
+
+
+@njit(cache=True)
+def restoring(eta2: F, prm: F, g: F) -> None:
+    """g(eta2) of the appendix (Fossen's gvect), into g (6,)."""
+    th, phi = eta2[1], eta2[0]
+    st, ct = math.sin(th), math.cos(th)
+    sf, cf = math.sin(phi), math.cos(phi)
+    W, B = prm[P_W], prm[P_B]
+    xg, yg, zg = prm[P_RG], prm[P_RG + 1], prm[P_RG + 2]
+    xb, yb, zb = prm[P_RB], prm[P_RB + 1], prm[P_RB + 2]
+    g[0] = (W - B) * st
+    g[1] = -(W - B) * ct * sf
+    g[2] = -(W - B) * ct * cf
+    g[3] = -(yg * W - yb * B) * ct * cf + (zg * W - zb * B) * ct * sf
+    g[4] = (zg * W - zb * B) * st + (xg * W - xb * B) * ct * cf
+    g[5] = -(xg * W - xb * B) * ct * sf - (yg * W - yb * B) * st
+
+
+@njit(cache=True)
+def coriolis_damping(nu: F, prm: F, CD: F) -> None:
+    """C(nu) + D(nu) for a diagonal M (the appendix's matrices), into CD (6, 6)."""
+    m1, m2, m3 = prm[P_MASS], prm[P_MASS + 1], prm[P_MASS + 2]
+    i1, i2, i3 = prm[P_MASS + 3], prm[P_MASS + 4], prm[P_MASS + 5]
+    u, v, w, p, q, r = nu[0], nu[1], nu[2], nu[3], nu[4], nu[5]
+    for i in range(6):
+        for j in range(6):
+            CD[i, j] = 0.0
+    CD[0, 4] = m3 * w
+    CD[0, 5] = -m2 * v
+    CD[1, 3] = -m3 * w
+    CD[1, 5] = m1 * u
+    CD[2, 3] = m2 * v
+    CD[2, 4] = -m1 * u
+    CD[3, 1] = m3 * w
+    CD[3, 2] = -m2 * v
+    CD[3, 4] = i3 * r
+    CD[3, 5] = -i2 * q
+    CD[4, 0] = -m3 * w
+    CD[4, 2] = m1 * u
+    CD[4, 3] = -i3 * r
+    CD[4, 5] = i1 * p
+    CD[5, 0] = m2 * v
+    CD[5, 1] = -m1 * u
+    CD[5, 3] = i2 * q
+    CD[5, 4] = -i1 * p
+    for i in range(6):
+        CD[i, i] -= prm[P_LIN + i] + prm[P_QUAD + i] * abs(nu[i])
+
+
+@njit(cache=True)
+def model(x: F, prm: F, Aeta: F, Bv: F, nu: F, m6: F, m3: F) -> None:
+    """SDC blocks at x: A_eta = -J M^-1 (C + D) J^-1 + Jdot J^-1 and B_v = J M^-1 (6x6).
+
+    Also leaves nu = J^-1 eta_dot in ``nu``. The caller has checked the pitch.
+    """
+    eta2 = x[6::2]
+    J1, J2, J2i, J1d, J2d = m3[0], m3[1], m3[2], m3[3], m3[4]
+    J, Ji, CD, T = m6[W_J], m6[W_JI], m6[W_CD], m6[W_T]
+    jacobians(eta2, J1, J2, J2i)
+    for i in range(6):
+        for j in range(6):
+            J[i, j] = 0.0
+            Ji[i, j] = 0.0
+    for i in range(3):
+        for j in range(3):
+            J[i, j] = J1[i, j]
+            J[3 + i, 3 + j] = J2[i, j]
+            Ji[i, j] = J1[j, i]
+            Ji[3 + i, 3 + j] = J2i[i, j]
+    for i in range(6):
+        s = 0.0
+        for j in range(6):
+            s += Ji[i, j] * x[2 * j + 1]
+        nu[i] = s
+    jdot_blocks(eta2, nu[3:], J1, J2, J1d, J2d)
+    coriolis_damping(nu, prm, CD)
+    for i in range(6):
+        for j in range(6):
+            Bv[i, j] = J[i, j] / prm[P_MASS + j]
+    # A_eta = (-B_v (C + D) + Jdot) J^-1
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s -= Bv[i, k] * CD[k, j]
+            T[i, j] = s
+    for i in range(3):
+        for j in range(3):
+            T[i, j] += J1d[i, j]
+            T[3 + i, 3 + j] += J2d[i, j]
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += T[i, k] * Ji[k, j]
+            Aeta[i, j] = s
+
+
+@njit(cache=True)
+def derivative(x: F, tau: F, df: F, prm: F, xdot: F, g6: F, nu: F, m6: F, m3: F) -> None:
+    """Plant derivative: A(x) x + B(x) (tau + Delta_f - g), the exact SDC form of eq. (9)."""
+    Aeta, Bv = m6[W_AETA2], m6[W_BV2]
+    model(x, prm, Aeta, Bv, nu, m6, m3)
+    restoring(x[6::2], prm, g6)
+    for i in range(6):
+        xdot[2 * i] = x[2 * i + 1]
+        s = 0.0
+        for j in range(6):
+            s += Aeta[i, j] * x[2 * j + 1] + Bv[i, j] * (tau[j] + df[j] - g6[j])
+        xdot[2 * i + 1] = s
+
+
+# ----------------------------------------------------------------------------- algebra
+
+
+@njit(cache=True, inline="always")
+def _matmul(A: F, B: F, C: F) -> None:
+    """C = A @ B for square arrays."""
+    n = A.shape[0]
+    for i in range(n):
+        for j in range(n):
+            C[i, j] = 0.0
+        for k in range(n):
+            a = A[i, k]
+            if a != 0.0:
+                for j in range(n):
+                    C[i, j] += a * B[k, j]
+
+
+@njit(cache=True)
+def residual(P: F, Aeta: F, G: F, qd: F, RES: F, PA: F, PE: F) -> float:
+    """CARE residual RES = P A + A^T P - P E P + Q; returns it relative to the terms' norms.
+
+    The same measure as ``sim_core.riccati.care_residual``, computed from the structure of
+    the SDC form: with positions at even and rates at odd indices, A has the identity from
+    each rate to its position and A_eta among the rates, and E = B R^-1 B^T is G among the
+    rates only. That cuts the three 12x12 products to a third of their cost.
+    """
+    n = 12
+    for r in range(n):
+        for j in range(6):
+            s_pa = P[r, 2 * j]
+            s_pe = 0.0
+            for m in range(6):
+                prv = P[r, 2 * m + 1]
+                s_pa += prv * Aeta[m, j]
+                s_pe += prv * G[m, j]
+            PA[r, 2 * j] = 0.0
+            PA[r, 2 * j + 1] = s_pa
+            PE[r, 2 * j] = 0.0
+            PE[r, 2 * j + 1] = s_pe
+    npa = 0.0
+    res = 0.0
+    npep = 0.0
+    nq = 0.0
+    for r in range(n):
+        for c in range(n):
+            pep = 0.0
+            for m in range(6):
+                pep += PE[r, 2 * m + 1] * P[2 * m + 1, c]
+            q = qd[r] if r == c else 0.0
+            v = PA[r, c] + PA[c, r] - pep + q
+            RES[r, c] = v
+            res += v * v
+            npa += PA[r, c] * PA[r, c]
+            npep += pep * pep
+            nq += q * q
+    scale = 2.0 * math.sqrt(npa) + math.sqrt(npep) + math.sqrt(nq)
+    return math.sqrt(res) / max(scale, 1e-300)
+
+
+@njit(cache=True)
+def schur(Acl: F, Tf: F, Uf: F, wr: F, wi: F, work: F, ints: I32, chars: U8) -> float:
+    """Real Schur form Acl = U T U^T into column-major Tf, Uf; returns max Re(eig(Acl)).
+
+    Returns +inf when LAPACK reports a failure.
+    """
+    n = Acl.shape[0]
+    for j in range(n):
+        for i in range(n):
+            Tf[i + j * n] = Acl[i, j]
+    _dgees(  # type: ignore[call-overload]
+        chars[0:].ctypes,
+        chars[1:].ctypes,
+        ints[5:].ctypes,
+        ints[0:].ctypes,
+        Tf.ctypes,
+        ints[0:].ctypes,
+        ints[2:].ctypes,
+        wr.ctypes,
+        wi.ctypes,
+        Uf.ctypes,
+        ints[0:].ctypes,
+        work.ctypes,
+        ints[1:].ctypes,
+        ints[6:].ctypes,
+        ints[3:].ctypes,
+    )
+    if ints[3] != 0:
+        return np.inf
+    max_re = -np.inf
+    for i in range(n):
+        max_re = max(max_re, wr[i])
+    return max_re
+
+
+@njit(cache=True)
+def lyap_solve(Tf: F, Uf: F, W: F, X: F, Cf: F, Sf: F, scale: F, ints: I32, chars: U8) -> bool:
+    """Solve Acl^T X + X Acl = -W given Acl's Schur form (Bartels-Stewart); False on failure."""
+    n = W.shape[0]
+    # C = -U^T W U (X as scratch: X = W U)
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += W[i, k] * Uf[k + j * n]
+            X[i, j] = s
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += Uf[k + i * n] * X[k, j]
+            Cf[i + j * n] = -s
+    # T^T Y + Y T = scale C
+    _dtrsyl(  # type: ignore[call-overload]
+        chars[2:].ctypes,
+        chars[3:].ctypes,
+        ints[4:].ctypes,
+        ints[0:].ctypes,
+        ints[0:].ctypes,
+        Tf.ctypes,
+        ints[0:].ctypes,
+        Tf.ctypes,
+        ints[0:].ctypes,
+        Cf.ctypes,
+        ints[0:].ctypes,
+        scale.ctypes,
+        ints[3:].ctypes,
+    )
+    if ints[3] < 0 or scale[0] == 0.0:
+        return False
+    # X = U Y U^T / scale
+    for i in range(n):
+        for j in range(n):
+            s = 0.0
+            for k in range(n):
+                s += Uf[i + k * n] * Cf[k + j * n]
+            Sf[i + j * n] = s
+    inv = 1.0 / scale[0]
+    for i in range(n):
+        for j in range(i, n):
+            s = 0.0
+            for k in range(n):
+                s += Sf[i + k * n] * Uf[j + k * n]
+            X[i, j] = s * inv
+            X[j, i] = s * inv
+    return True
+
+
+@njit(cache=True)
+def lu_solve(M: F, b: F, LU: F, piv: I64, out: F) -> bool:
+    """Solve M out = b by LU with partial pivoting (M is not modified); False if singular."""
+    n = M.shape[0]
+    for i in range(n):
+        for j in range(n):
+            LU[i, j] = M[i, j]
+        out[i] = b[i]
+    for k in range(n):
+        p = k
+        big = abs(LU[k, k])
+        for i in range(k + 1, n):
+            if abs(LU[i, k]) > big:
+                big = abs(LU[i, k])
+                p = i
+        piv[k] = p
+        if p != k:
+            for j in range(n):
+                LU[k, j], LU[p, j] = LU[p, j], LU[k, j]
+            out[k], out[p] = out[p], out[k]
+        d = LU[k, k]
+        if d == 0.0:
+            return False
+        for i in range(k + 1, n):
+            f = LU[i, k] / d
+            if f != 0.0:
+                for j in range(k + 1, n):
+                    LU[i, j] -= f * LU[k, j]
+                out[i] -= f * out[k]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for j in range(i + 1, n):
+            s -= LU[i, j] * out[j]
+        out[i] = s / LU[i, i]
+    return True
+
+
+#: A simplified-Newton (chord) step must shrink the residual at least this much to be kept
+#: on; otherwise the chord is paused for CHORD_PAUSE steps and full Newton steps are used.
+CHORD_RHO = 0.05
+CHORD_PAUSE = 25
+
+
+@njit(cache=True)
+def riccati_step(
+    P: F,
+    P_prev: F,
+    P_prev2: F,
+    hist: int,
+    A: F,
+    E: F,
+    Aeta: F,
+    G: F,
+    qd: F,
+    tol: float,
+    max_iter: int,
+    extrapolate: bool,
+    chord: bool,
+    have_schur: bool,
+    cstate: F,
+    stats: I64,
+    mats: F,
+    cols: F,
+    vecs: F,
+    work: F,
+    scale: F,
+    ints: I32,
+    chars: U8,
+) -> int:
+    """Warm-started solve of eq. (19) at the current A, E, updating P in place.
+
+    The start is the previous solution P or its linear or quadratic extrapolation from the
+    last ``hist`` (0-2) earlier solutions, whichever has the smallest residual. Returns 0
+    when the step must be handed back for a full solve; otherwise 1 if a Schur form of a
+    recent closed loop is kept in ``cols`` (for the next step's chord), else 2.
+
+    Each iteration solves the Newton correction (A - E P)^T D + D (A - E P) = -RES(P).
+    A full Newton-Kleinman iteration factors the current closed loop (dgees); a chord
+    iteration reuses the last factorization, which is cheap while the closed loop moves
+    slowly. ``cstate[0]`` counts the steps the chord stays paused after it contracted badly.
+    """
+    n = 12
+    RES, PA, PE = mats[M_RES], mats[M_PE], mats[M_R1]
+    Acl, X, Pe = mats[M_ACL], mats[M_X], mats[M_T1]
+    Tf, Uf, Cf, Sf = cols[C_T], cols[C_U], cols[C_C], cols[C_TMP]
+    wr, wi = vecs[V_WR], vecs[V_WI]
+    best = 0
+    r0 = residual(P, Aeta, G, qd, RES, PA, PE)
+    if extrapolate:
+        for order in range(1, hist + 1):
+            for i in range(n):
+                for j in range(n):
+                    if order == 1:
+                        Pe[i, j] = 2.0 * P[i, j] - P_prev[i, j]
+                    else:
+                        Pe[i, j] = 3.0 * (P[i, j] - P_prev[i, j]) + P_prev2[i, j]
+            r1 = residual(Pe, Aeta, G, qd, X, PA, PE)
+            if r1 < r0:
+                best = order
+                r0 = r1
+                for i in range(n):
+                    for j in range(n):
+                        RES[i, j] = X[i, j]
+                        Acl[i, j] = Pe[i, j]  # Acl is free until the iterations
+    for i in range(n):
+        for j in range(n):
+            P_prev2[i, j] = P_prev[i, j]
+            P_prev[i, j] = P[i, j]
+            if best > 0:
+                P[i, j] = Acl[i, j]
+    if best > 0:
+        stats[S_EXTRAPOLATED] += 1
+    stats[S_STEPS] += 1
+    if cstate[0] > 0:
+        cstate[0] -= 1
+    if r0 <= tol:
+        stats[S_ACCEPT_GUESS] += 1
+        return 1 if have_schur else 2
+    it = 0
+    ok = False
+    res = r0
+    schur_ok = have_schur
+    while it < max_iter:
+        it += 1
+        use_chord = chord and schur_ok and cstate[0] <= 0
+        if not use_chord:
+            _matmul(E, P, Acl)
+            for i in range(n):
+                for j in range(n):
+                    Acl[i, j] = A[i, j] - Acl[i, j]
+            max_re = schur(Acl, Tf, Uf, wr, wi, work, ints, chars)
+            if not max_re < 0.0:
+                schur_ok = False
+                break  # the iterate does not stabilize: hand back
+            schur_ok = True
+            stats[S_SCHUR] += 1
+        if not lyap_solve(Tf, Uf, RES, X, Cf, Sf, scale, ints, chars):
+            schur_ok = False
+            break
+        for i in range(n):
+            for j in range(n):
+                P[i, j] += X[i, j]
+        res_new = residual(P, Aeta, G, qd, RES, PA, PE)
+        if use_chord:
+            stats[S_CHORD] += 1
+            if res_new > CHORD_RHO * res:
+                cstate[0] = CHORD_PAUSE
+                if res_new > res:  # the stale form made it worse: undo
+                    for i in range(n):
+                        for j in range(n):
+                            P[i, j] -= X[i, j]
+                    res_new = residual(P, Aeta, G, qd, RES, PA, PE)
+        elif res_new > 0.5 * res and res_new > tol:
+            res = res_new
+            break  # even a true Newton step stalls: hand back
+        res = res_new
+        if res <= tol:
+            ok = True
+            break
+    stats[S_ITERS] += it
+    if it > stats[S_MAX_ITERS]:
+        stats[S_MAX_ITERS] = it
+    if not ok:
+        for i in range(n):
+            for j in range(n):
+                P[i, j] = P_prev[i, j]
+        return 0
+    return 1 if schur_ok else 2
+
+
+# ----------------------------------------------------------------------------- loop
+
+
+@njit(cache=True)
+def run(
+    k0: int,
+    fresh: bool,
+    n_steps: int,
+    dt: float,
+    x: F,
+    z: F,
+    df: F,
+    tau: F,
+    tau_cmd: F,
+    prm: F,
+    qd: F,
+    rd: F,
+    P: F,
+    P_prev: F,
+    hist: int,
+    saturation: bool,
+    dist_known: bool,
+    bound: float,
+    tol: float,
+    max_iter: int,
+    extrapolate: bool,
+    chord: bool,
+    stats: I64,
+    mats: F,
+    cols: F,
+    vecs: F,
+    m6: F,
+    m3: F,
+    work: F,
+    scale: F,
+    ints: I32,
+    chars: U8,
+    piv: I64,
+) -> tuple[int, int]:
+    """Advance the closed loop from step k0; returns (code, k).
+
+    ``fresh`` says that P already solves the Riccati equation at x[k0] (a full solve by the
+    caller). On NEED_SOLVE the caller solves at x[k] and calls again with k0 = k.
+    ``df`` holds Delta_f on the half-step grid (2 n_steps + 1, 6).
+    """
+    n = 12
+    coslim = prm[P_COSLIM]
+    A, E, F, LU, Q = mats[M_A], mats[M_E], mats[M_ACL], mats[M_LU], mats[M_Q]
+    PE = mats[M_R1]
+    g6, rhs, svec, v12 = vecs[V_G6], vecs[V_RHS], vecs[V_S], vecs[V_V12]
+    k1, k2, k3, k4, xs, nu, tmp = (
+        vecs[V_K1],
+        vecs[V_K2],
+        vecs[V_K3],
+        vecs[V_K4],
+        vecs[V_XS],
+        vecs[V_NU],
+        vecs[V_TMP],
+    )
+    Aeta, Bv, G = m6[W_AETA], m6[W_BV], m6[W_G]
+    P_prev2 = mats[M_PP2]
+    for i in range(n):
+        for j in range(n):
+            A[i, j] = 0.0
+            Q[i, j] = qd[i] if i == j else 0.0
+    for i in range(6):
+        A[2 * i, 2 * i + 1] = 1.0  # the kinematic rows never change
+    have_schur = False
+    cstate = np.zeros(1)
+    for k in range(k0, n_steps + 1):
+        xk = x[k]
+        for i in range(n):
+            if not math.isfinite(xk[i]):
+                return NONFINITE, k
+        err = 0.0
+        for i in range(3):
+            err = max(err, abs(z[k, 2 * i] - xk[2 * i]))
+        if err > bound:
+            return BOUND, k
+        if not _ok_pitch(xk[8], coslim):
+            return EULER, k
+        model(xk, prm, Aeta, Bv, nu, m6, m3)
+        for i in range(6):
+            for j in range(6):
+                A[2 * i + 1, 2 * j + 1] = Aeta[i, j]
+        # E = B R^-1 B^T: non-zero only between velocity rows, B = B_v there.
+        for i in range(n):
+            for j in range(n):
+                E[i, j] = 0.0
+        for i in range(6):
+            for j in range(6):
+                s = 0.0
+                for m in range(6):
+                    s += Bv[i, m] * Bv[j, m] / rd[m]
+                G[i, j] = s
+                E[2 * i + 1, 2 * j + 1] = s
+        if not (fresh and k == k0):
+            status = riccati_step(
+                P,
+                P_prev,
+                P_prev2,
+                hist,
+                A,
+                E,
+                Aeta,
+                G,
+                qd,
+                tol,
+                max_iter,
+                extrapolate,
+                chord,
+                have_schur,
+                cstate,
+                stats,
+                mats,
+                cols,
+                vecs,
+                work,
+                scale,
+                ints,
+                chars,
+            )
+            if status == 0:
+                return NEED_SOLVE, k
+            have_schur = status == 1
+            hist = min(hist + 1, 2)
+        # Control, eqs. (20)-(22): s = (P E - A^T)^-1 (Q z - P B d6), u = -R^-1 B^T (P x - s)
+        restoring(xk[6::2], prm, g6)
+        for i in range(6):
+            tmp[i] = -g6[i] + (df[2 * k, i] if dist_known else 0.0)
+        for i in range(n):
+            v12[i] = 0.0
+        for i in range(6):
+            s = 0.0
+            for j in range(6):
+                s += Bv[i, j] * tmp[j]
+            v12[2 * i + 1] = s  # B d6
+        _matmul(P, E, PE)
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += P[i, j] * v12[j]
+                F[i, j] = PE[i, j] - A[j, i]
+            rhs[i] = qd[i] * z[k, i] - s
+        if not lu_solve(F, rhs, LU, piv, svec):
+            return NEED_SOLVE, k
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += P[i, j] * xk[j]
+            v12[i] = s - svec[i]
+        for m in range(6):
+            s = 0.0
+            for i in range(6):
+                s += Bv[i, m] * v12[2 * i + 1]
+            u = -s / rd[m]
+            tau_cmd[k, m] = u
+            lim = prm[P_TAUMAX + m]
+            if saturation:
+                u = min(max(u, -lim), lim)
+            tau[k, m] = u
+        if k == n_steps:
+            break
+        # RK4 with tau held; Delta_f at the stage times (half-step grid).
+        tk = tau[k]
+        derivative(xk, tk, df[2 * k], prm, k1, g6, nu, m6, m3)
+        for i in range(n):
+            xs[i] = xk[i] + 0.5 * dt * k1[i]
+        if not _ok_pitch(xs[8], coslim):
+            return EULER, k + 1
+        derivative(xs, tk, df[2 * k + 1], prm, k2, g6, nu, m6, m3)
+        for i in range(n):
+            xs[i] = xk[i] + 0.5 * dt * k2[i]
+        if not _ok_pitch(xs[8], coslim):
+            return EULER, k + 1
+        derivative(xs, tk, df[2 * k + 1], prm, k3, g6, nu, m6, m3)
+        for i in range(n):
+            xs[i] = xk[i] + dt * k3[i]
+        if not _ok_pitch(xs[8], coslim):
+            return EULER, k + 1
+        derivative(xs, tk, df[2 * k + 2], prm, k4, g6, nu, m6, m3)
+        for i in range(n):
+            x[k + 1, i] = xk[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return DONE, n_steps

@@ -1,0 +1,225 @@
+"""The fast engine: the compiled closed loop of ``_kernels`` with a full-solve fall-back.
+
+The kernel warm-starts each step's Riccati solve from the last one. When that cannot be
+trusted (the first step, a warm start that loses stability or stops converging, a singular
+tracking matrix) the kernel hands the step back here, SciPy's Schur-method solver
+(:func:`sim_core.riccati.solve_care`, the reference engine's) solves it from scratch, and
+the kernel continues. Every hand-back is counted in :class:`FastStats`, so the engine never
+silently differs from the reference.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_core.engines import _kernels as K  # noqa: N812  (K for kernels, as in the math)
+from sim_core.errors import RiccatiError
+from sim_core.gains import Gains
+from sim_core.riccati import solve_care
+from sim_core.scenarios import Scenario
+from sim_core.vehicle import PITCH_LIMIT, Vehicle
+
+Array = NDArray[np.float64]
+
+#: Relative CARE residual a warm-started solution must reach. SciPy's own solutions sit at
+#: 1e-15..1e-14 on the paper's cases. Measured on the 60 s spiral with the paper's gains:
+#: 1e-8 leaves the trajectory 1.1e-6 from the reference's, 1e-10 leaves 4e-9, 1e-12 6e-11.
+DEFAULT_TOL = 1e-10
+
+#: Newton-Kleinman iterations per step before handing the step back for a full solve.
+DEFAULT_MAX_ITER = 8
+
+
+@dataclass(frozen=True)
+class FastStats:
+    """How the fast engine solved the Riccati equation over one run.
+
+    Attributes
+    ----------
+    steps : int
+        Steps whose Riccati equation the kernel solved by warm start.
+    full_solves : int
+        Steps solved from scratch by SciPy (the first step included).
+    fallbacks : int
+        Of those, steps where the warm start failed (``full_solves`` minus the first step).
+    accepted_guess : int
+        Warm starts already within tolerance, with no iteration.
+    iterations : int
+        Newton-Kleinman iterations (one Lyapunov solve each) in all.
+    max_iterations : int
+        Most iterations one step needed.
+    extrapolated : int
+        Steps where the linear extrapolation from the last two solutions was the better start.
+    schur_factorizations : int
+        Real Schur forms computed (LAPACK dgees): one per full Newton-Kleinman iteration.
+    chord_iterations : int
+        Simplified-Newton iterations that reused a recent Schur form instead.
+    """
+
+    steps: int
+    full_solves: int
+    fallbacks: int
+    accepted_guess: int
+    iterations: int
+    max_iterations: int
+    extrapolated: int
+    schur_factorizations: int
+    chord_iterations: int
+
+    def to_dict(self) -> dict[str, int]:
+        """Plain mapping for JSON."""
+        return dict(self.__dict__)
+
+
+def vehicle_vector(vehicle: Vehicle) -> Array:
+    """Pack the model parameters in the layout the kernels read."""
+    p = vehicle.params
+    prm = np.zeros(K.N_PRM)
+    prm[K.P_MASS : K.P_MASS + 6] = p.mass_diagonal
+    prm[K.P_LIN : K.P_LIN + 6] = p.linear_damping
+    prm[K.P_QUAD : K.P_QUAD + 6] = p.quadratic_damping
+    prm[K.P_W] = p.weight
+    prm[K.P_B] = p.buoyancy
+    prm[K.P_RG : K.P_RG + 3] = p.r_g
+    prm[K.P_RB : K.P_RB + 3] = p.r_b
+    prm[K.P_TAUMAX : K.P_TAUMAX + 6] = p.tau_max
+    prm[K.P_COSLIM] = math.cos(PITCH_LIMIT)
+    return prm
+
+
+def disturbance_half_steps(scenario: Scenario) -> Array:
+    """Delta_f on the half-step grid t = j dt / 2, j = 0 .. 2 n_steps, (2 n + 1, 6)."""
+    n = scenario.n_steps
+    t = np.arange(2 * n + 1, dtype=np.float64) * (0.5 * scenario.dt)
+    return (
+        np.array([scenario.disturbance_at(float(tj)) for tj in t])
+        if scenario.disturbance
+        else np.zeros((2 * n + 1, 6))
+    )
+
+
+@dataclass
+class FastRun:
+    """Raw output of one fast run, before metrics (shared with the batch path)."""
+
+    x: Array
+    tau: Array
+    tau_cmd: Array
+    last: int
+    reason: str | None
+    stats: FastStats
+    elapsed_s: float
+
+
+def run_fast(
+    scenario: Scenario,
+    gains: Gains,
+    vehicle: Vehicle,
+    z: Array,
+    *,
+    df: Array | None = None,
+    tol: float = DEFAULT_TOL,
+    max_iter: int = DEFAULT_MAX_ITER,
+    extrapolate: bool = True,
+    chord: bool = True,
+    workspace: K.Workspace | None = None,
+) -> FastRun:
+    """Run the closed loop in the kernel; same semantics as the reference engine's loop.
+
+    ``extrapolate`` and ``chord`` switch the two warm-start refinements (for benchmarks);
+    ``workspace`` lets a batch reuse one set of scratch arrays.
+    """
+    n = scenario.n_steps
+    dt = scenario.dt
+    prm = vehicle_vector(vehicle)
+    qd = np.array(gains.q)
+    rd = np.array(gains.r)
+    Q, R = gains.Q, gains.R
+    if df is None:
+        df = disturbance_half_steps(scenario)
+    ws = (workspace if workspace is not None else K.Workspace()).arrays()
+    x = np.empty((n + 1, 12))
+    tau = np.empty((n + 1, 6))
+    tau_cmd = np.empty((n + 1, 6))
+    x[0] = scenario.initial_state()
+    P = np.zeros((12, 12))
+    P_prev = np.zeros((12, 12))
+    stats = np.zeros(K.N_STATS, dtype=np.int64)
+    full = 0
+    k0 = 0
+    reason: str | None = None
+    last = n
+    start = time.perf_counter()
+    fresh = False
+    while True:
+        code, k = K.run(
+            k0,
+            fresh,
+            n,
+            dt,
+            x,
+            z,
+            df,
+            tau,
+            tau_cmd,
+            prm,
+            qd,
+            rd,
+            P,
+            P_prev,
+            min(k0, 2),
+            scenario.saturation,
+            scenario.disturbance_known,
+            scenario.divergence_bound,
+            tol,
+            max_iter,
+            extrapolate,
+            chord,
+            stats,
+            *ws,
+        )
+        if code == K.DONE:
+            break
+        if code == K.NEED_SOLVE:
+            try:
+                A, B = vehicle.sdc(x[k])
+                P[:] = solve_care(A, B, Q, R)
+            except RiccatiError as exc:
+                reason, last = f"RiccatiError: {exc}", k - 1
+                break
+            full += 1
+            k0, fresh = k, True
+            continue
+        if code == K.NONFINITE:
+            reason = "non-finite state"
+        elif code == K.BOUND:
+            err = float(np.max(np.abs(z[k, 0:6:2] - x[k, 0:6:2])))
+            reason = f"position error {err:.3g} m exceeds the bound {scenario.divergence_bound:g} m"
+        else:
+            reason = (
+                "EulerSingularityError: pitch within "
+                f"{90.0 - math.degrees(PITCH_LIMIT):.1f} deg of the Euler singularity at +-90 deg"
+            )
+        last = k - 1
+        break
+    elapsed = time.perf_counter() - start
+    s = stats
+    fs = FastStats(
+        steps=int(s[K.S_STEPS]),
+        full_solves=full,
+        fallbacks=max(full - 1, 0),
+        accepted_guess=int(s[K.S_ACCEPT_GUESS]),
+        iterations=int(s[K.S_ITERS]),
+        max_iterations=int(s[K.S_MAX_ITERS]),
+        extrapolated=int(s[K.S_EXTRAPOLATED]),
+        schur_factorizations=int(s[K.S_SCHUR]),
+        chord_iterations=int(s[K.S_CHORD]),
+    )
+    return FastRun(
+        x=x, tau=tau, tau_cmd=tau_cmd, last=last, reason=reason, stats=fs, elapsed_s=elapsed
+    )
