@@ -147,7 +147,7 @@ def format_tables(report: dict[str, Any]) -> str:
         if c.get("engine_stats"):
             es = c["engine_stats"]
             out.append(
-                f"      fast engine: {es['steps']} warm-started Riccati solves, "
-                f"{es['full_solves']} full solves ({es['fallbacks']} fall-backs)"
+                f"      fast engine: {es['steps']} warm-started Riccati solves; "
+                f"full solves: {es['full_solves']} (fall-backs: {es['fallbacks']})"
             )
     return "\n".join(out)

@@ -629,7 +629,6 @@ def riccati_step(
 @njit(cache=True)
 def run(
     k0: int,
-    fresh: bool,
     n_steps: int,
     dt: float,
     x: F,
@@ -664,8 +663,8 @@ def run(
 ) -> tuple[int, int]:
     """Advance the closed loop from step k0; returns (code, k).
 
-    ``fresh`` says that P already solves the Riccati equation at x[k0] (a full solve by the
-    caller). On NEED_SOLVE the caller solves at x[k] and calls again with k0 = k.
+    P must already solve the Riccati equation at x[k0] (the caller's full solve). On
+    NEED_SOLVE the caller solves at x[k] and calls again with k0 = k.
     ``df`` holds Delta_f on the half-step grid (2 n_steps + 1, 6).
     """
     n = 12
@@ -719,7 +718,7 @@ def run(
                     s += Bv[i, m] * Bv[j, m] / rd[m]
                 G[i, j] = s
                 E[2 * i + 1, 2 * j + 1] = s
-        if not (fresh and k == k0):
+        if k != k0:
             status = riccati_step(
                 P,
                 P_prev,

@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim_core.engines import _kernels as K  # noqa: N812  (K for kernels, as in the math)
-from sim_core.errors import RiccatiError
+from sim_core.errors import EulerSingularityError, RiccatiError
 from sim_core.gains import Gains
 from sim_core.riccati import solve_care
 from sim_core.scenarios import Scenario
@@ -42,7 +42,8 @@ class FastStats:
     Attributes
     ----------
     steps : int
-        Steps whose Riccati equation the kernel solved by warm start.
+        Steps whose Riccati equation the kernel tried to solve by warm start (all but the
+        first); those it handed back are the fall-backs.
     full_solves : int
         Steps solved from scratch by SciPy (the first step included).
     fallbacks : int
@@ -103,6 +104,28 @@ def disturbance_half_steps(scenario: Scenario) -> Array:
     )
 
 
+def _divergence_code(x: Array, z: Array, bound: float) -> int | None:
+    """The kernel's divergence test, for the steps Python solves before the kernel runs."""
+    if not np.all(np.isfinite(x)):
+        return K.NONFINITE
+    if float(np.max(np.abs(z[0:6:2] - x[0:6:2]))) > bound:
+        return K.BOUND
+    return None
+
+
+def _reason(code: int, x: Array, z: Array, bound: float) -> str:
+    """The reference engine's wording for a kernel exit code."""
+    if code == K.NONFINITE:
+        return "non-finite state"
+    if code == K.BOUND:
+        err = float(np.max(np.abs(z[0:6:2] - x[0:6:2])))
+        return f"position error {err:.3g} m exceeds the bound {bound:g} m"
+    return (
+        "EulerSingularityError: pitch within "
+        f"{90.0 - math.degrees(PITCH_LIMIT):.1f} deg of the Euler singularity at +-90 deg"
+    )
+
+
 @dataclass
 class FastRun:
     """Raw output of one fast run, before metrics (shared with the batch path)."""
@@ -151,61 +174,51 @@ def run_fast(
     P_prev = np.zeros((12, 12))
     stats = np.zeros(K.N_STATS, dtype=np.int64)
     full = 0
-    k0 = 0
     reason: str | None = None
     last = n
     start = time.perf_counter()
-    fresh = False
+    bound = scenario.divergence_bound
+    k = 0  # the step that needs a full solve: the first always does (no previous P)
     while True:
-        code, k = K.run(
-            k0,
-            fresh,
-            n,
-            dt,
-            x,
-            z,
-            df,
-            tau,
-            tau_cmd,
-            prm,
-            qd,
-            rd,
-            P,
-            P_prev,
-            min(k0, 2),
-            scenario.saturation,
-            scenario.disturbance_known,
-            scenario.divergence_bound,
-            tol,
-            max_iter,
-            extrapolate,
-            chord,
-            stats,
-            *ws,
-        )
-        if code == K.DONE:
-            break
-        if code == K.NEED_SOLVE:
+        code = _divergence_code(x[k], z[k], bound)
+        if code is None:
             try:
                 A, B = vehicle.sdc(x[k])
                 P[:] = solve_care(A, B, Q, R)
-            except RiccatiError as exc:
-                reason, last = f"RiccatiError: {exc}", k - 1
+            except (RiccatiError, EulerSingularityError) as exc:
+                reason, last = f"{type(exc).__name__}: {exc}", k - 1
                 break
             full += 1
-            k0, fresh = k, True
-            continue
-        if code == K.NONFINITE:
-            reason = "non-finite state"
-        elif code == K.BOUND:
-            err = float(np.max(np.abs(z[k, 0:6:2] - x[k, 0:6:2])))
-            reason = f"position error {err:.3g} m exceeds the bound {scenario.divergence_bound:g} m"
-        else:
-            reason = (
-                "EulerSingularityError: pitch within "
-                f"{90.0 - math.degrees(PITCH_LIMIT):.1f} deg of the Euler singularity at +-90 deg"
+            code, k = K.run(
+                k,
+                n,
+                dt,
+                x,
+                z,
+                df,
+                tau,
+                tau_cmd,
+                prm,
+                qd,
+                rd,
+                P,
+                P_prev,
+                min(k, 2),
+                scenario.saturation,
+                scenario.disturbance_known,
+                bound,
+                tol,
+                max_iter,
+                extrapolate,
+                chord,
+                stats,
+                *ws,
             )
-        last = k - 1
+        if code == K.DONE:
+            break
+        if code == K.NEED_SOLVE:
+            continue  # the kernel handed step k back
+        reason, last = _reason(code, x[k], z[k], bound), k - 1
         break
     elapsed = time.perf_counter() - start
     s = stats
