@@ -51,6 +51,8 @@ class SimulationResult:
         Engine that produced the run ("reference" or "fast").
     engine_stats : dict or None
         The fast engine's Riccati statistics (warm starts, iterations, fall-backs).
+    stopped : bool
+        The caller stopped the run at a checkpoint (pruning); the trajectory is partial.
     """
 
     scenario: Scenario
@@ -67,6 +69,7 @@ class SimulationResult:
     elapsed_s: float
     engine: str
     engine_stats: dict[str, int] | None = None
+    stopped: bool = False
 
     def summary(self) -> dict[str, Any]:
         """The JSON object of ``sdre-tune simulate --json``."""
@@ -87,6 +90,7 @@ class SimulationResult:
             "energy": m["energy"],
             "saturated_fraction": m["saturated_fraction"],
             "diverged": self.diverged,
+            "stopped": self.stopped,
             "reason": self.reason,
             "t_diverged": self.t_diverged,
             "elapsed_s": self.elapsed_s,

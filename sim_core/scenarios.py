@@ -220,6 +220,17 @@ _SCENARIOS: dict[str, Scenario] = {
             disturbance=True,
             description="Spiral with the ocean/umbilical disturbance, limits off",
         ),
+        Scenario(
+            "spiral-path",
+            "spiral",
+            PAPER_GAINS["spiral"],
+            saturation=True,
+            disturbance=True,
+            start="path",
+            heading="path",
+            description="The spiral a real vehicle can fly: limits on, heading along the path, "
+            "Delta_f, starting on the path",
+        ),
     )
 }
 

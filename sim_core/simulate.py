@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import itertools
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
 from multiprocessing import get_context
 
@@ -32,6 +32,9 @@ from sim_core.scenarios import Scenario
 from sim_core.vehicle import Vehicle
 
 Array = NDArray[np.float64]
+
+#: Step-indexed checkpoint hook of the engines: (k, x[:k+1], tau[:k]) -> go on?
+Checkpoint = Callable[[int, NDArray[np.float64], NDArray[np.float64]], bool]
 
 
 def rk4_step(
@@ -57,9 +60,14 @@ def _divergence(x: Array, z: Array, bound: float) -> str | None:
 
 
 def _run_reference(
-    scenario: Scenario, gains: Gains, vehicle: Vehicle, z: Array
-) -> tuple[Array, Array, Array, int, str | None, float]:
-    """The reference loop; returns x, tau, tau_cmd, the last valid step, reason, seconds."""
+    scenario: Scenario,
+    gains: Gains,
+    vehicle: Vehicle,
+    z: Array,
+    stops: Sequence[int] = (),
+    on_checkpoint: Checkpoint | None = None,
+) -> tuple[Array, Array, Array, int, str | None, float, bool]:
+    """The reference loop; returns x, tau, tau_cmd, last valid step, reason, seconds, stopped."""
     controller = SDREController(vehicle, gains)
     dt = scenario.dt
     n = scenario.n_steps
@@ -70,8 +78,13 @@ def _run_reference(
     x[0] = scenario.initial_state()
     reason: str | None = None
     last = n
+    stop_at = set(stops)
+    stopped = False
     start = time.perf_counter()
     for k in range(n + 1):
+        if k in stop_at and on_checkpoint is not None and not on_checkpoint(k, x[: k + 1], tau[:k]):
+            stopped, last = True, k - 1
+            break
         reason = _divergence(x[k], z[k], scenario.divergence_bound)
         if reason is None:
             try:
@@ -90,7 +103,7 @@ def _run_reference(
                 reason = f"{type(exc).__name__}: {exc}"
                 last = k
                 break
-    return x, tau, tau_cmd, last, reason, time.perf_counter() - start
+    return x, tau, tau_cmd, last, reason, time.perf_counter() - start, stopped
 
 
 def _check_engine(engine: str) -> None:
@@ -104,6 +117,8 @@ def simulate(
     *,
     vehicle: Vehicle | None = None,
     engine: str = "fast",
+    checkpoints: Sequence[float] = (),
+    on_checkpoint: Callable[[float, Array, Array], bool] | None = None,
 ) -> SimulationResult:
     """Run one scenario in closed loop with the SDRE controller.
 
@@ -116,6 +131,10 @@ def simulate(
         Defaults to the scenario's parameter set.
     engine : {"fast", "reference"}
         The compiled warm-start engine, or SciPy's full solve at every step.
+    checkpoints, on_checkpoint : optional
+        At each time in ``checkpoints`` (s) the run calls ``on_checkpoint(t, x, tau)`` with
+        the trajectory so far; a False answer stops it there (``stopped=True``; not a
+        divergence). The tuner uses this to report intermediate values to Optuna's pruners.
 
     Returns
     -------
@@ -130,23 +149,47 @@ def simulate(
     t = np.arange(scenario.n_steps + 1, dtype=np.float64) * scenario.dt
     z = scenario.reference_trajectory(t)
     fast_stats = None
+    stops = sorted({round(c / scenario.dt) for c in checkpoints if 0 < c <= scenario.duration})
+    hook: Checkpoint | None = None
+    if on_checkpoint is not None:
+        callback = on_checkpoint
+
+        def hook(k: int, x_so_far: Array, tau_so_far: Array) -> bool:
+            return callback(float(t[k]), x_so_far, tau_so_far)
+
     if engine == "reference":
-        x, tau, tau_cmd, last, reason, elapsed = _run_reference(scenario, gains, vehicle, z)
+        x, tau, tau_cmd, last, reason, elapsed, stopped = _run_reference(
+            scenario, gains, vehicle, z, stops, hook
+        )
     else:
         from sim_core.engines.fast import run_fast  # numba only when the fast engine runs
 
-        run = run_fast(scenario, gains, vehicle, z)
-        x, tau, tau_cmd, last, reason, elapsed = (
+        run = run_fast(scenario, gains, vehicle, z, checkpoints=stops, on_checkpoint=hook)
+        x, tau, tau_cmd, last, reason, elapsed, stopped = (
             run.x,
             run.tau,
             run.tau_cmd,
             run.last,
             run.reason,
             run.elapsed_s,
+            run.stopped,
         )
         fast_stats = run.stats.to_dict()
     return _assemble(
-        scenario, gains, vehicle, t, z, x, tau, tau_cmd, last, reason, elapsed, engine, fast_stats
+        scenario,
+        gains,
+        vehicle,
+        t,
+        z,
+        x,
+        tau,
+        tau_cmd,
+        last,
+        reason,
+        elapsed,
+        engine,
+        fast_stats,
+        stopped,
     )
 
 
@@ -164,6 +207,7 @@ def _assemble(
     elapsed: float,
     engine: str,
     fast_stats: dict[str, int] | None,
+    stopped: bool = False,
 ) -> SimulationResult:
     n = scenario.n_steps
     diverged = reason is not None
@@ -199,6 +243,7 @@ def _assemble(
         elapsed_s=elapsed,
         engine=engine,
         engine_stats=fast_stats,
+        stopped=stopped,
     )
 
 

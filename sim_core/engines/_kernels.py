@@ -33,6 +33,7 @@ NEED_SOLVE = 1
 NONFINITE = 2
 BOUND = 3
 EULER = 4
+PAUSED = 5  # reached k_stop: the caller may inspect the trajectory and call again
 
 # Layout of the parameter vector ``prm``.
 P_MASS = 0  # 6 diagonal entries of M
@@ -629,6 +630,8 @@ def riccati_step(
 @njit(cache=True)
 def run(
     k0: int,
+    k_stop: int,
+    fresh: bool,
     n_steps: int,
     dt: float,
     x: F,
@@ -663,8 +666,11 @@ def run(
 ) -> tuple[int, int]:
     """Advance the closed loop from step k0; returns (code, k).
 
-    P must already solve the Riccati equation at x[k0] (the caller's full solve). On
-    NEED_SOLVE the caller solves at x[k] and calls again with k0 = k.
+    With ``fresh``, P already solves the Riccati equation at x[k0] (the caller's full
+    solve); otherwise P is the previous step's solution and step k0 is warm-started too. On
+    NEED_SOLVE the caller solves at x[k] and calls again with k0 = k. At step ``k_stop``
+    (when k_stop > k0) the kernel returns PAUSED before touching that step, so a caller can
+    look at the trajectory so far (a pruning checkpoint) and resume from k_stop.
     ``df`` holds Delta_f on the half-step grid (2 n_steps + 1, 6).
     """
     n = 12
@@ -692,6 +698,8 @@ def run(
     have_schur = False
     cstate = np.zeros(1)
     for k in range(k0, n_steps + 1):
+        if k == k_stop and k != k0:
+            return PAUSED, k
         xk = x[k]
         for i in range(n):
             if not math.isfinite(xk[i]):
@@ -718,7 +726,7 @@ def run(
                     s += Bv[i, m] * Bv[j, m] / rd[m]
                 G[i, j] = s
                 E[2 * i + 1, 2 * j + 1] = s
-        if k != k0:
+        if not (fresh and k == k0):
             status = riccati_step(
                 P,
                 P_prev,

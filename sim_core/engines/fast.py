@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -137,6 +138,7 @@ class FastRun:
     reason: str | None
     stats: FastStats
     elapsed_s: float
+    stopped: bool = False
 
 
 def run_fast(
@@ -151,11 +153,15 @@ def run_fast(
     extrapolate: bool = True,
     chord: bool = True,
     workspace: K.Workspace | None = None,
+    checkpoints: Sequence[int] = (),
+    on_checkpoint: Callable[[int, Array, Array], bool] | None = None,
 ) -> FastRun:
     """Run the closed loop in the kernel; same semantics as the reference engine's loop.
 
     ``extrapolate`` and ``chord`` switch the two warm-start refinements (for benchmarks);
-    ``workspace`` lets a batch reuse one set of scratch arrays.
+    ``workspace`` lets a batch reuse one set of scratch arrays. At each step index in
+    ``checkpoints`` the loop pauses and calls ``on_checkpoint(k, x[:k+1], tau[:k])``; a False
+    answer stops the run there (``stopped``), for pruning a hopeless candidate early.
     """
     n = scenario.n_steps
     dt = scenario.dt
@@ -178,19 +184,28 @@ def run_fast(
     last = n
     start = time.perf_counter()
     bound = scenario.divergence_bound
-    k = 0  # the step that needs a full solve: the first always does (no previous P)
+    stops = sorted({int(c) for c in checkpoints if 0 < int(c) <= n}) if checkpoints else []
+    stopped = False
+    k = 0
+    solve_here = True  # the first step has no previous solution to start from
     while True:
-        code = _divergence_code(x[k], z[k], bound)
+        code: int | None = None
+        if solve_here:
+            code = _divergence_code(x[k], z[k], bound)
+            if code is None:
+                try:
+                    A, B = vehicle.sdc(x[k])
+                    P[:] = solve_care(A, B, Q, R)
+                except (RiccatiError, EulerSingularityError) as exc:
+                    reason, last = f"{type(exc).__name__}: {exc}", k - 1
+                    break
+                full += 1
         if code is None:
-            try:
-                A, B = vehicle.sdc(x[k])
-                P[:] = solve_care(A, B, Q, R)
-            except (RiccatiError, EulerSingularityError) as exc:
-                reason, last = f"{type(exc).__name__}: {exc}", k - 1
-                break
-            full += 1
+            k_stop = next((c for c in stops if c > k), n + 1)
             code, k = K.run(
                 k,
+                k_stop,
+                solve_here,
                 n,
                 dt,
                 x,
@@ -217,7 +232,15 @@ def run_fast(
         if code == K.DONE:
             break
         if code == K.NEED_SOLVE:
-            continue  # the kernel handed step k back
+            solve_here = True  # the kernel handed step k back
+            continue
+        if code == K.PAUSED:
+            assert on_checkpoint is not None
+            if not on_checkpoint(k, x[: k + 1], tau[:k]):
+                stopped, last = True, k - 1
+                break
+            solve_here = False
+            continue
         reason, last = _reason(code, x[k], z[k], bound), k - 1
         break
     elapsed = time.perf_counter() - start
@@ -234,5 +257,12 @@ def run_fast(
         chord_iterations=int(s[K.S_CHORD]),
     )
     return FastRun(
-        x=x, tau=tau, tau_cmd=tau_cmd, last=last, reason=reason, stats=fs, elapsed_s=elapsed
+        x=x,
+        tau=tau,
+        tau_cmd=tau_cmd,
+        last=last,
+        reason=reason,
+        stats=fs,
+        elapsed_s=elapsed,
+        stopped=stopped,
     )

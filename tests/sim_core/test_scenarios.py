@@ -10,7 +10,7 @@ from sim_core.scenarios import DISTURBANCE_AMPLITUDE
 
 
 def test_the_four_paper_cases() -> None:
-    assert scenario_names() == ["station", "station-dist", "spiral", "spiral-dist"]
+    assert scenario_names() == ["station", "station-dist", "spiral", "spiral-dist", "spiral-path"]
     st, sd = get_scenario("station"), get_scenario("station-dist")
     sp, spd = get_scenario("spiral"), get_scenario("spiral-dist")
     assert st.saturation and sd.saturation and not sp.saturation and not spd.saturation
@@ -102,3 +102,10 @@ def test_start_on_path_takes_the_path_state() -> None:
     np.testing.assert_allclose(x0, s.reference_trajectory(np.zeros(1))[0])
     assert x0[2] == 5.0 and x0[1] == pytest.approx(5 * np.pi / 30)
     np.testing.assert_array_equal(get_scenario("spiral").initial_state(), np.zeros(12))
+
+
+def test_spiral_path_is_the_flyable_spiral() -> None:
+    s = get_scenario("spiral-path")
+    assert s.reference == "spiral" and s.saturation and s.disturbance
+    assert s.start == "path" and s.heading == "path"
+    assert s.paper_gains == PAPER_GAINS["spiral"]

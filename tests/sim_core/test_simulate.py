@@ -104,3 +104,29 @@ def test_save_npz_and_csv(tmp_path: Path) -> None:
     assert rows[0][:3] == ["t", "x", "xdot"] and len(rows) == r.t.size + 1
     assert len(rows[0]) == 1 + 12 + 12 + 6 + 6
     np.testing.assert_allclose([float(v) for v in rows[-1][1:13]], r.x[-1], rtol=1e-9)
+
+
+def test_checkpoints_pause_and_resume_without_changing_the_run(engine: str) -> None:
+    sc = get_scenario("spiral-dist", duration=3.0)
+    seen: list[tuple[float, int]] = []
+
+    def go_on(t: float, x: np.ndarray, tau: np.ndarray) -> bool:
+        seen.append((t, x.shape[0]))
+        assert tau.shape[0] == x.shape[0] - 1
+        return True
+
+    plain = simulate(sc, engine=engine)
+    paused = simulate(sc, engine=engine, checkpoints=[1.0, 2.0], on_checkpoint=go_on)
+    assert seen == [(1.0, 101), (2.0, 201)]
+    assert not paused.stopped
+    # Resuming restarts the fast engine's warm-start bookkeeping (chord state), so the
+    # iterates differ within the Riccati tolerance: nanometres, not bits.
+    np.testing.assert_allclose(paused.x, plain.x, rtol=0, atol=1e-7)
+
+
+def test_checkpoint_can_stop_a_run(engine: str) -> None:
+    sc = get_scenario("station", duration=3.0)
+    r = simulate(sc, engine=engine, checkpoints=[1.0, 2.0], on_checkpoint=lambda t, x, u: t < 2)
+    assert r.stopped and not r.diverged and r.reason is None
+    assert r.t[-1] == pytest.approx(1.99)
+    assert np.isnan(r.metrics.max_error["x"])  # the window (1.5, 3] s was not completed
