@@ -27,6 +27,9 @@ from sim_core import (
     simulate,
 )
 from sim_core.vehicle import AXES
+from tuner.samplers import SamplerError
+from tuner.space import SearchSpaceError
+from tuner.study import TunerError
 
 #: Exit codes: 1 for invalid input the program understood, 2 for command-line usage errors
 #: (click's convention), 3 for an unexpected internal error.
@@ -240,6 +243,108 @@ def reproduce_cmd(vehicle: str, duration: float | None, engine: str, as_json: bo
     click.echo(json.dumps(report) if as_json else format_tables(report))
 
 
+@cli.command("tune")
+@click.option(
+    "--scenario",
+    "scenarios",
+    required=True,
+    metavar="NAME[,NAME...]",
+    help="Scenario(s) the candidates are scored on.",
+)
+@click.option(
+    "--sampler",
+    default="tpe",
+    show_default=True,
+    help="tpe, cmaes, gp, nsga2, qmc, random, ga (genetic) or hill (hill climbing).",
+)
+@click.option(
+    "--trials",
+    "n_trials",
+    type=int,
+    default=100,
+    show_default=True,
+    help="Trial budget of the study (a resume counts the trials already run).",
+)
+@click.option("--seed", type=int, help="Seed of the sampler.")
+@click.option(
+    "--storage",
+    default=None,
+    metavar="URL",
+    help="Optuna storage URL (default sqlite:///sdre-tune.db in this folder).",
+)
+@click.option(
+    "--study",
+    "study_name",
+    metavar="NAME",
+    help="Study name; rerunning with the same name resumes it.",
+)
+@click.option("--jobs", type=int, default=1, show_default=True, help="Trials run in parallel.")
+@click.option(
+    "--objective",
+    "objective_kind",
+    type=click.Choice(["scalar", "multi"]),
+    default="scalar",
+    show_default=True,
+    help="scalar: weighted sum; multi: (error, energy) Pareto front.",
+)
+@click.option(
+    "--space",
+    "space_file",
+    metavar="FILE.yaml",
+    help="Search space: bounds, fixed and tied entries, overall scale.",
+)
+@click.option(
+    "--pruner",
+    type=click.Choice(["median", "halving", "none"]),
+    default="median",
+    show_default=True,
+    help="Pruner for hopeless candidates (scalar objective).",
+)
+@click.option("--duration", type=float, metavar="S", help="Override the scenarios' horizon.")
+@click.option(
+    "--export",
+    "export_file",
+    metavar="FILE.yaml",
+    help="Write the best gains (with provenance) to FILE.yaml at the end.",
+)
+@click.option("--no-progress", is_flag=True, help="No progress bar (for logs).")
+def tune_cmd(
+    scenarios: str,
+    sampler: str,
+    n_trials: int,
+    seed: int | None,
+    storage: str | None,
+    study_name: str | None,
+    jobs: int,
+    objective_kind: str,
+    space_file: str | None,
+    pruner: str,
+    duration: float | None,
+    export_file: str | None,
+    no_progress: bool,
+) -> None:
+    """Search the diagonal Q/R weights with an Optuna study; resumable by name."""
+    from sdre_tune.tuning import run_tune_command
+
+    if jobs < 1:
+        raise click.BadParameter("must be at least 1", param_hint="--jobs")
+    run_tune_command(
+        scenarios=[s.strip() for s in scenarios.split(",") if s.strip()],
+        sampler=sampler,
+        n_trials=n_trials,
+        seed=seed,
+        storage=storage,
+        study_name=study_name,
+        jobs=jobs,
+        objective_kind=objective_kind,
+        space_file=space_file,
+        pruner=pruner,
+        duration=duration,
+        export_file=export_file,
+        progress=not no_progress,
+    )
+
+
 def _progress(message: str) -> None:
     click.echo(message, err=True)
 
@@ -265,7 +370,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except click.ClickException as exc:
         click.echo(f"sdre-tune: error: {exc.format_message()}", err=True)
         return EXIT_INPUT
-    except ModelInputError as exc:
+    except (ModelInputError, TunerError, SearchSpaceError, SamplerError) as exc:
         click.echo(f"sdre-tune: error: {exc}", err=True)
         return EXIT_INPUT
     except OSError as exc:

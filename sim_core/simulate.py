@@ -119,6 +119,7 @@ def simulate(
     engine: str = "fast",
     checkpoints: Sequence[float] = (),
     on_checkpoint: Callable[[float, Array, Array], bool] | None = None,
+    max_fallbacks: int | None = None,
 ) -> SimulationResult:
     """Run one scenario in closed loop with the SDRE controller.
 
@@ -135,6 +136,9 @@ def simulate(
         At each time in ``checkpoints`` (s) the run calls ``on_checkpoint(t, x, tau)`` with
         the trajectory so far; a False answer stops it there (``stopped=True``; not a
         divergence). The tuner uses this to report intermediate values to Optuna's pruners.
+    max_fallbacks : int, optional
+        Fast engine only: end the run as diverged ("too stiff") once more steps than this
+        needed a full Riccati solve. None (the default) never does, so both engines agree.
 
     Returns
     -------
@@ -164,7 +168,15 @@ def simulate(
     else:
         from sim_core.engines.fast import run_fast  # numba only when the fast engine runs
 
-        run = run_fast(scenario, gains, vehicle, z, checkpoints=stops, on_checkpoint=hook)
+        run = run_fast(
+            scenario,
+            gains,
+            vehicle,
+            z,
+            checkpoints=stops,
+            on_checkpoint=hook,
+            max_fallbacks=max_fallbacks,
+        )
         x, tau, tau_cmd, last, reason, elapsed, stopped = (
             run.x,
             run.tau,

@@ -155,6 +155,7 @@ def run_fast(
     workspace: K.Workspace | None = None,
     checkpoints: Sequence[int] = (),
     on_checkpoint: Callable[[int, Array, Array], bool] | None = None,
+    max_fallbacks: int | None = None,
 ) -> FastRun:
     """Run the closed loop in the kernel; same semantics as the reference engine's loop.
 
@@ -162,6 +163,10 @@ def run_fast(
     ``workspace`` lets a batch reuse one set of scratch arrays. At each step index in
     ``checkpoints`` the loop pauses and calls ``on_checkpoint(k, x[:k+1], tau[:k])``; a False
     answer stops the run there (``stopped``), for pruning a hopeless candidate early.
+    ``max_fallbacks`` (default: no limit) ends a run as diverged once more steps than that
+    needed a full solve: it happens when the closed loop moves so much within one 10 ms step
+    that each step's solution is far from the last, which is a sampled-data controller too
+    stiff for its control period. A tuner uses it to spend seconds, not minutes, on those.
     """
     n = scenario.n_steps
     dt = scenario.dt
@@ -233,6 +238,13 @@ def run_fast(
             break
         if code == K.NEED_SOLVE:
             solve_here = True  # the kernel handed step k back
+            if max_fallbacks is not None and full > max_fallbacks:
+                reason = (
+                    f"too stiff: {full} of {k} steps needed a full Riccati solve (the closed "
+                    "loop changes faster than the control period can follow)"
+                )
+                last = k - 1
+                break
             continue
         if code == K.PAUSED:
             assert on_checkpoint is not None

@@ -1,0 +1,69 @@
+"""Export tuned gains to the YAML gains file, with provenance.
+
+The file is the one ``sdre-tune simulate --gains FILE`` reads: ``Q`` and ``R`` at the top,
+and a ``provenance`` block (study, trial, sampler, seed, scenarios, values, metrics,
+sdre-tune version, time) that readers ignore.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+from typing import Any
+
+import optuna
+from optuna.trial import FrozenTrial
+
+from sim_core import dump_gains
+from tuner.study import trial_gains
+
+try:
+    from importlib.metadata import version
+
+    _VERSION = version("sdre-tune")
+except Exception:  # a source tree that was never installed
+    _VERSION = "0+unknown"
+
+
+def provenance(study: optuna.Study, trial: FrozenTrial) -> dict[str, Any]:
+    """Where a trial's gains came from, as plain data."""
+    spec = json.loads(study.user_attrs.get("sdre_tune_spec", "{}"))
+    paper = next(
+        (
+            t
+            for t in study.get_trials(deepcopy=False)
+            if t.user_attrs.get("paper") and t.values is not None
+        ),
+        None,
+    )
+    return {
+        "study": study.study_name,
+        "trial": trial.number,
+        "sampler": spec.get("sampler"),
+        "seed": spec.get("seed"),
+        "scenarios": spec.get("scenarios"),
+        "objective": spec.get("objective", {}).get("kind"),
+        "values": list(trial.values or []),
+        "paper_values": list(paper.values) if paper is not None and paper.values else None,
+        "metrics": trial.user_attrs.get("metrics"),
+        "sdre_tune_version": _VERSION,
+        "exported_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+    }
+
+
+def export_yaml(study: optuna.Study, trial: FrozenTrial | None = None) -> str:
+    """The gains file of ``trial`` (default: the best trial, single-objective studies).
+
+    Raises
+    ------
+    ValueError
+        No completed trial to export (or a multi-objective study without ``trial``).
+    """
+    if trial is None:
+        if len(study.directions) > 1:
+            raise ValueError("a multi-objective study has a Pareto front: name the trial")
+        try:
+            trial = study.best_trial
+        except ValueError:
+            raise ValueError(f"study {study.study_name!r} has no completed trial yet") from None
+    return dump_gains(trial_gains(trial), {"provenance": provenance(study, trial)})

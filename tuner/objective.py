@@ -1,0 +1,288 @@
+"""What a candidate's weights are worth: simulate it on the study's scenarios and score it.
+
+Every term is normalized by the same term for the paper's gains on that scenario, so 1.0 means
+"as good as the hand tuning" and the weights of the terms are comparable:
+
+- ``error``: the largest of the x, y, z steady-state errors (the quantity of Tables 1-2),
+  over the paper's (floored at 1 mm, since the paper's station case reaches ~0);
+- ``iae``: integral of the absolute position error over the whole run;
+- ``energy``: integral of tau^T tau;
+- ``peak``: the largest peak |tau_i| / tau_max_i over the six axes;
+- ``saturation``: share of steps whose command exceeded a thruster limit (not normalized).
+
+The scalar objective is the weighted sum averaged over scenarios. The defaults put the error
+first and charge energy and peak effort so that, on the limits-off spiral, the winner is not
+an absurdly stiff controller. The multi-objective form returns (error, energy), both averaged
+over scenarios, for a Pareto front.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import BaseModel, ConfigDict, field_validator
+
+from sim_core import Gains, Scenario, SimulationResult, Vehicle, simulate
+
+#: Floor of the paper's error used for normalization, m.
+ERROR_FLOOR = 1e-3
+
+#: Full Riccati solves a candidate may need before it counts as too stiff (see
+#: ``sim_core.simulate``); measured: paper-like gains need 1-2 per 60 s run, candidates whose
+#: closed loop outruns the 10 ms control period need one at nearly every step (8 s per run).
+MAX_FALLBACKS = 100
+
+#: Sample rate of the trajectories stored with the best trials, Hz.
+TRAJECTORY_HZ = 2.0
+
+
+class ObjectiveWeights(BaseModel):
+    """Weights of the normalized terms of the scalar objective."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    error: float = 1.0
+    iae: float = 0.1
+    energy: float = 0.1
+    peak: float = 0.1
+    saturation: float = 0.1
+
+    @field_validator("*")
+    @classmethod
+    def _non_negative(cls, v: float) -> float:
+        if not (math.isfinite(v) and v >= 0.0):
+            raise ValueError("must be a finite number >= 0")
+        return v
+
+
+class ObjectiveSpec(BaseModel):
+    """Kind of objective and its weights; ``checkpoints`` per scenario for pruning."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    kind: Literal["scalar", "multi"] = "scalar"
+    weights: ObjectiveWeights = ObjectiveWeights()
+    checkpoints: int = 3
+
+    @field_validator("checkpoints")
+    @classmethod
+    def _checkpoints(cls, v: int) -> int:
+        if not 0 <= v <= 20:
+            raise ValueError("must be between 0 and 20")
+        return v
+
+    @property
+    def n_objectives(self) -> int:
+        """1 for the scalar objective, 2 for (error, energy)."""
+        return 1 if self.kind == "scalar" else 2
+
+
+class CandidateFailed(Exception):  # noqa: N818  (a trial outcome, not a program error)
+    """A candidate diverged (or its Riccati equation failed) on some scenario."""
+
+
+@dataclass(frozen=True)
+class Terms:
+    """The raw figures of one run that the objective normalizes."""
+
+    error: float
+    iae: float
+    energy: float
+    peak: float
+    saturation: float
+
+    @classmethod
+    def of(cls, res: SimulationResult, tau_max: NDArray[np.float64]) -> Terms:
+        """Terms of a finished run."""
+        m = res.metrics
+        return cls(
+            error=max(m.max_error[a] for a in ("x", "y", "z")),
+            iae=m.iae_position,
+            energy=m.energy,
+            peak=float(np.max(np.array(m.peak_tau) / tau_max)),
+            saturation=m.saturated_fraction,
+        )
+
+
+def _partial_iae(x: NDArray[np.float64], z: NDArray[np.float64], dt: float) -> float:
+    n = x.shape[0] - 1
+    return float(np.sum(np.abs(z[:n, 0:6:2] - x[:n, 0:6:2])) * dt)
+
+
+@dataclass
+class Baseline:
+    """The paper's gains on one scenario: the normalizers and the pruning references."""
+
+    scenario: Scenario
+    terms: Terms
+    checkpoint_times: list[float]
+    checkpoint_iae: list[float]
+    result: SimulationResult
+
+    @classmethod
+    def of(cls, scenario: Scenario, n_checkpoints: int, engine: str) -> Baseline:
+        """Simulate the scenario's paper gains once."""
+        vehicle = Vehicle.load(scenario.vehicle)
+        times = [scenario.duration * (i + 1) / (n_checkpoints + 1) for i in range(n_checkpoints)]
+        times = [round(t / scenario.dt) * scenario.dt for t in times]
+        iaes: list[float] = []
+
+        def record(t: float, x: NDArray[np.float64], tau: NDArray[np.float64]) -> bool:
+            z = scenario.reference_trajectory(np.arange(x.shape[0], dtype=np.float64) * scenario.dt)
+            iaes.append(_partial_iae(x, z, scenario.dt))
+            return True
+
+        res = simulate(
+            scenario, vehicle=vehicle, engine=engine, checkpoints=times, on_checkpoint=record
+        )
+        if res.diverged:
+            raise CandidateFailed(f"the paper's gains diverge on {scenario.name}: {res.reason}")
+        return cls(scenario, Terms.of(res, vehicle.tau_max), times, iaes, res)
+
+
+@dataclass
+class Evaluation:
+    """Outcome of one candidate: value(s), per-scenario metrics, failure, trajectories."""
+
+    values: tuple[float, ...] | None
+    metrics: dict[str, dict[str, Any]] = field(default_factory=dict)
+    normalized: dict[str, dict[str, float]] = field(default_factory=dict)
+    failure: str | None = None
+    pruned: bool = False
+    results: dict[str, SimulationResult] = field(default_factory=dict)
+
+
+def downsample(res: SimulationResult, hz: float = TRAJECTORY_HZ) -> dict[str, Any]:
+    """A compact trajectory (positions/angles, their references, tau) for run histories."""
+    step = max(1, round(1.0 / (hz * res.scenario.dt)))
+    idx = np.arange(0, res.t.size, step)
+
+    def rnd(a: NDArray[np.float64]) -> list[Any]:
+        return np.round(a, 6).tolist()  # type: ignore[no-any-return]
+
+    return {
+        "t": rnd(res.t[idx]),
+        "eta": rnd(res.x[idx][:, 0::2]),
+        "eta_ref": rnd(res.z[idx][:, 0::2]),
+        "tau": rnd(res.tau[idx]),
+        "tau_max": list(Vehicle.load(res.scenario.vehicle).params.tau_max),
+    }
+
+
+class SdreObjective:
+    """Evaluates candidates on a list of scenarios against the paper's gains.
+
+    Parameters
+    ----------
+    scenarios : sequence of Scenario
+    spec : ObjectiveSpec
+    engine : {"fast", "reference"}
+    """
+
+    def __init__(
+        self, scenarios: Sequence[Scenario], spec: ObjectiveSpec | None = None, engine: str = "fast"
+    ) -> None:
+        if not scenarios:
+            raise ValueError("an objective needs at least one scenario")
+        self.scenarios = list(scenarios)
+        self.spec = spec or ObjectiveSpec()
+        self.engine = engine
+        self.baselines = [Baseline.of(s, self.spec.checkpoints, engine) for s in self.scenarios]
+        self._vehicles = {s.vehicle: Vehicle.load(s.vehicle) for s in self.scenarios}
+
+    @property
+    def n_checkpoints(self) -> int:
+        """Intermediate reports per scenario (checkpoints plus the scenario's end)."""
+        return self.spec.checkpoints + 1
+
+    def normalize(self, terms: Terms, base: Terms) -> dict[str, float]:
+        """Each term over the paper's; saturation stays a fraction."""
+        return {
+            "error": terms.error / max(base.error, ERROR_FLOOR),
+            "iae": terms.iae / base.iae,
+            "energy": terms.energy / base.energy,
+            "peak": terms.peak / base.peak,
+            "saturation": terms.saturation,
+        }
+
+    def scalar(self, norm: dict[str, float]) -> float:
+        """Weighted sum of the normalized terms of one scenario."""
+        w = self.spec.weights
+        return (
+            w.error * norm["error"]
+            + w.iae * norm["iae"]
+            + w.energy * norm["energy"]
+            + w.peak * norm["peak"]
+            + w.saturation * norm["saturation"]
+        )
+
+    def evaluate(
+        self, gains: Gains, report: Callable[[float, int], bool] | None = None
+    ) -> Evaluation:
+        """Simulate ``gains`` on every scenario and score it.
+
+        ``report(value, step)`` is called with intermediate values (scalar objective only);
+        returning True prunes the candidate (the evaluation stops, ``pruned`` is set).
+        """
+        ev = Evaluation(values=None)
+        done: list[float] = []
+        for si, (sc, base) in enumerate(zip(self.scenarios, self.baselines, strict=True)):
+            state = {"pruned": False}
+
+            def hook(
+                t: float,
+                x: NDArray[np.float64],
+                tau: NDArray[np.float64],
+                sc: Scenario = sc,
+                base: Baseline = base,
+                si: int = si,
+                state: dict[str, bool] = state,
+            ) -> bool:
+                if report is None:
+                    return True
+                ci = base.checkpoint_times.index(t) if t in base.checkpoint_times else 0
+                z = sc.reference_trajectory(np.arange(x.shape[0], dtype=np.float64) * sc.dt)
+                part = _partial_iae(x, z, sc.dt) / max(base.checkpoint_iae[ci], 1e-12)
+                value = (sum(done) + part) / (len(done) + 1)
+                if report(value, si * self.n_checkpoints + ci):
+                    state["pruned"] = True
+                    return False
+                return True
+
+            res = simulate(
+                sc,
+                gains,
+                max_fallbacks=MAX_FALLBACKS,
+                vehicle=self._vehicles[sc.vehicle],
+                engine=self.engine,
+                checkpoints=base.checkpoint_times if report else (),
+                on_checkpoint=hook if report else None,
+            )
+            if state["pruned"]:
+                ev.pruned = True
+                return ev
+            if res.diverged:
+                ev.failure = f"{sc.name}: diverged at t = {res.t_diverged} s: {res.reason}"
+                return ev
+            terms = Terms.of(res, self._vehicles[sc.vehicle].tau_max)
+            norm = self.normalize(terms, base.terms)
+            ev.metrics[sc.name] = res.summary() | {"terms": terms.__dict__}
+            ev.normalized[sc.name] = norm
+            ev.results[sc.name] = res
+            done.append(self.scalar(norm))
+            last_step = (si + 1) * self.n_checkpoints - 1
+            if report is not None and report(sum(done) / len(done), last_step):
+                ev.pruned = True
+                return ev
+        if self.spec.kind == "scalar":
+            ev.values = (float(np.mean(done)),)
+        else:
+            err = float(np.mean([n["error"] for n in ev.normalized.values()]))
+            energy = float(np.mean([n["energy"] for n in ev.normalized.values()]))
+            ev.values = (err, energy)
+        return ev

@@ -1,0 +1,246 @@
+"""The search space over the diagonal SDRE weights: 12 Q entries and 6 R entries.
+
+Each free entry is one Optuna parameter, log-uniform between bounds (by default the
+scenario's paper weight divided and multiplied by ``factor`` = 1e3). Entries can be fixed,
+tied to another entry (one parameter sets both, e.g. x = y, roll = pitch), and an optional
+overall scale multiplies every Q entry (the Q/R ratio is what shapes an LQR design; scaling Q
+and R together changes nothing).
+
+A space is described by a small mapping, from YAML or from the API's JSON::
+
+    factor: 1000                    # default bounds: paper / factor .. paper * factor
+    bounds: {q_x: [1.0e+6, 1.0e+12]}
+    fixed: {r_K: 100}
+    tied: [[q_x, q_y], [q_xdot, q_ydot], [q_phi, q_theta]]
+    scale: [0.01, 100]              # optional overall Q multiplier
+
+Entry names are ``q_<state>`` (``q_x``, ``q_xdot``, ..., ``q_psidot``) and ``r_<force>``
+(``r_X``, ..., ``r_N``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+from optuna.distributions import FloatDistribution
+from optuna.trial import BaseTrial
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
+
+from sim_core import Gains
+from sim_core.gains import Q_NAMES, R_NAMES
+
+#: The 18 entry names, in the order Q (state order) then R (tau order).
+ENTRY_NAMES: tuple[str, ...] = tuple(f"q_{n}" for n in Q_NAMES) + tuple(f"r_{n}" for n in R_NAMES)
+
+#: Name of the overall Q scale parameter.
+SCALE_PARAM = "q_scale"
+
+
+class SearchSpaceError(ValueError):
+    """A search-space description is invalid; the message names the problem in one line."""
+
+
+class SearchSpaceSpec(BaseModel):
+    """The user's description of a search space (validated structure, no semantics yet)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    factor: float = 1000.0
+    bounds: dict[str, tuple[float, float]] = {}
+    fixed: dict[str, float] = {}
+    tied: list[list[str]] = []
+    scale: tuple[float, float] | None = None
+
+    @field_validator("factor")
+    @classmethod
+    def _factor(cls, v: float) -> float:
+        if not (math.isfinite(v) and v > 1.0):
+            raise ValueError("must be a finite number greater than 1")
+        return v
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One Optuna parameter: its bounds and the entries it sets."""
+
+    name: str
+    low: float
+    high: float
+    entries: tuple[str, ...]
+
+    @property
+    def distribution(self) -> FloatDistribution:
+        """Log-uniform distribution over [low, high]."""
+        return FloatDistribution(self.low, self.high, log=True)
+
+
+def _one_line(exc: ValidationError) -> str:
+    parts = []
+    for err in exc.errors():
+        where = ".".join(str(p) for p in err["loc"]) or "search space"
+        parts.append(f"{where}: {err['msg']}")
+    return "; ".join(parts)
+
+
+def _positive_pair(label: str, pair: tuple[float, float]) -> tuple[float, float]:
+    low, high = pair
+    if not (math.isfinite(low) and math.isfinite(high)):
+        raise SearchSpaceError(f"bounds of {label} must be finite, got [{low}, {high}]")
+    if low <= 0.0:
+        raise SearchSpaceError(f"bounds of {label} must be positive, got [{low:g}, {high:g}]")
+    if not low < high:
+        raise SearchSpaceError(
+            f"bounds of {label} are empty or inverted: [{low:g}, {high:g}] (need low < high)"
+        )
+    return (float(low), float(high))
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """A validated search space anchored on a set of reference (paper) weights.
+
+    Build one with :meth:`build`; it maps Optuna parameters to :class:`sim_core.Gains`.
+    """
+
+    base: Gains
+    parameters: tuple[Parameter, ...]
+    fixed: Mapping[str, float]
+    ties: Mapping[str, str]  # entry -> the parameter that sets it
+    spec: SearchSpaceSpec
+
+    @classmethod
+    def build(
+        cls, base: Gains, spec: SearchSpaceSpec | Mapping[str, Any] | None = None
+    ) -> SearchSpace:
+        """Validate ``spec`` against the 18 entries and anchor it on ``base``.
+
+        Raises
+        ------
+        SearchSpaceError
+            Unknown entry names, empty or inverted bounds, a tie naming a missing entry, an
+            entry both fixed and tied, a fixed value that is not a positive number.
+        """
+        if spec is None:
+            spec = SearchSpaceSpec()
+        elif not isinstance(spec, SearchSpaceSpec):
+            if not isinstance(spec, Mapping):
+                raise SearchSpaceError("search space must be a mapping")
+            try:
+                spec = SearchSpaceSpec.model_validate(dict(spec))
+            except ValidationError as exc:
+                raise SearchSpaceError(f"search space: {_one_line(exc)}") from None
+        known = set(ENTRY_NAMES)
+
+        def check(name: str, where: str) -> None:
+            if name not in known:
+                raise SearchSpaceError(
+                    f"{where} names unknown entry {name!r} (entries: q_x, q_xdot, ..., "
+                    "q_psidot, r_X, ..., r_N)"
+                )
+
+        base_values = dict(zip(ENTRY_NAMES, (*base.q, *base.r), strict=True))
+        for name in spec.bounds:
+            check(name, "bounds")
+        fixed: dict[str, float] = {}
+        for name, value in spec.fixed.items():
+            check(name, "fixed")
+            if not (math.isfinite(value) and value > 0):
+                raise SearchSpaceError(f"fixed value of {name} must be positive and finite")
+            fixed[name] = float(value)
+        ties: dict[str, str] = {}
+        for group in spec.tied:
+            if len(group) < 2:
+                raise SearchSpaceError(f"a tie needs at least two entries, got {group}")
+            for name in group:
+                check(name, "tied")
+                if name in fixed:
+                    raise SearchSpaceError(f"{name} is both fixed and tied")
+                if name in ties:
+                    raise SearchSpaceError(f"{name} appears in more than one tie")
+            kinds = {name[0] for name in group}
+            if len(kinds) > 1:
+                raise SearchSpaceError(f"a tie mixes Q and R entries: {group}")
+            for name in group:
+                ties[name] = group[0]
+        params = []
+        for name in ENTRY_NAMES:
+            if name in fixed or (name in ties and ties[name] != name):
+                continue
+            members = tuple(n for n in ENTRY_NAMES if ties.get(n, n) == name and n not in fixed)
+            if name in spec.bounds:
+                low, high = _positive_pair(name, spec.bounds[name])
+            else:
+                ref = base_values[name]
+                low, high = ref / spec.factor, ref * spec.factor
+            for other in members[1:]:
+                if other in spec.bounds:
+                    raise SearchSpaceError(
+                        f"bounds of {other} are set by its tie; give them for {name} instead"
+                    )
+            params.append(Parameter(name, low, high, members))
+        if spec.scale is not None:
+            params.append(Parameter(SCALE_PARAM, *_positive_pair("scale", spec.scale), ()))
+        if not params:
+            raise SearchSpaceError("the search space has no free entry (all fixed)")
+        return cls(base=base, parameters=tuple(params), fixed=fixed, ties=ties, spec=spec)
+
+    @classmethod
+    def from_yaml(cls, base: Gains, path: str | Path) -> SearchSpace:
+        """Read a search-space YAML file; errors name the file and the problem."""
+        p = Path(path)
+        try:
+            doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise SearchSpaceError(f"{p}: no such search-space file") from None
+        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+            raise SearchSpaceError(
+                f"{p}: cannot read search space ({type(exc).__name__})"
+            ) from None
+        try:
+            return cls.build(base, doc or {})
+        except SearchSpaceError as exc:
+            raise SearchSpaceError(f"{p}: {exc}") from None
+
+    @property
+    def distributions(self) -> dict[str, FloatDistribution]:
+        """Optuna distributions of the free parameters."""
+        return {p.name: p.distribution for p in self.parameters}
+
+    def suggest(self, trial: BaseTrial) -> Gains:
+        """Ask the trial for every free parameter and return the weights they make."""
+        values = {
+            p.name: trial.suggest_float(p.name, p.low, p.high, log=True) for p in self.parameters
+        }
+        return self.to_gains(values)
+
+    def to_gains(self, values: Mapping[str, float]) -> Gains:
+        """Weights from parameter values (fixed entries and ties applied, scale on Q)."""
+        base = dict(zip(ENTRY_NAMES, (*self.base.q, *self.base.r), strict=True))
+        out: dict[str, float] = {}
+        for name in ENTRY_NAMES:
+            if name in self.fixed:
+                out[name] = self.fixed[name]
+            else:
+                out[name] = float(values.get(self.ties.get(name, name), base[name]))
+        scale = float(values.get(SCALE_PARAM, 1.0))
+        q = tuple(out[n] * scale for n in ENTRY_NAMES[:12])
+        r = tuple(out[n] for n in ENTRY_NAMES[12:])
+        return Gains(q, r)
+
+    def params_for(self, gains: Gains) -> dict[str, float]:
+        """Parameter values that reproduce ``gains`` as closely as the space allows.
+
+        Used to enqueue the paper's weights: each parameter takes its first entry's value
+        (clipped into its bounds); the scale, if any, is 1 (or its nearest bound).
+        """
+        values = dict(zip(ENTRY_NAMES, (*gains.q, *gains.r), strict=True))
+        out = {}
+        for p in self.parameters:
+            v = 1.0 if p.name == SCALE_PARAM else values[p.entries[0]]
+            out[p.name] = min(max(v, p.low), p.high)
+        return out

@@ -1,0 +1,317 @@
+"""Tuning studies: a validated spec, an Optuna study on a storage URL, and the trial loop.
+
+Everything a study needs is checked before anything is written (scenarios, sampler, search
+space, objective, budget, storage), so bad input never leaves a half-made study behind. A
+study's spec is stored with it (study user attribute ``sdre_tune_spec``); opening an existing
+study name resumes it, and refuses a spec that would change what the study means.
+
+Every study first evaluates the paper's gains for its first scenario (an enqueued trial with
+user attribute ``paper``), so its improvement over the hand tuning is always on record.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import optuna
+from optuna.trial import FrozenTrial, TrialState
+from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
+
+from sim_core import Gains, ScenarioError, get_scenario, scenario_names
+from tuner.objective import CandidateFailed, ObjectiveSpec, SdreObjective, downsample
+from tuner.samplers import SamplerError, make_sampler, sampler_names
+from tuner.space import SearchSpace, SearchSpaceError, SearchSpaceSpec
+
+DEFAULT_STORAGE = "sqlite:///sdre-tune.db"
+MAX_TRIALS = 100_000
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$")
+
+
+class TunerError(ValueError):
+    """A study cannot be made or resumed as asked; the message says why in one line."""
+
+
+def _one_line(exc: ValidationError) -> str:
+    return "; ".join(
+        f"{'.'.join(str(p) for p in e['loc']) or 'study'}: {e['msg']}" for e in exc.errors()
+    )
+
+
+class StudySpec(BaseModel):
+    """What to tune: scenarios, objective, sampler, budget, seed and search space."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    name: str
+    scenarios: list[str]
+    sampler: str = "tpe"
+    n_trials: int = 100
+    seed: int | None = None
+    objective: ObjectiveSpec = ObjectiveSpec()
+    space: SearchSpaceSpec = SearchSpaceSpec()
+    pruner: Literal["median", "halving", "none"] = "median"
+    duration: float | None = None
+    population_size: int | None = None
+
+    @field_validator("name")
+    @classmethod
+    def _name(cls, v: str) -> str:
+        if not _NAME.match(v):
+            raise ValueError(
+                "use 1-100 letters, digits, '.', '_' or '-', starting with a letter or digit"
+            )
+        return v
+
+    @field_validator("scenarios")
+    @classmethod
+    def _scenarios(cls, v: list[str]) -> list[str]:
+        if not v:
+            raise ValueError("name at least one scenario")
+        known = scenario_names()
+        for s in v:
+            if s not in known:
+                raise ValueError(f"unknown scenario {s!r} (known: {', '.join(known)})")
+        if len(set(v)) != len(v):
+            raise ValueError("a scenario is named twice")
+        return v
+
+    @field_validator("sampler")
+    @classmethod
+    def _sampler(cls, v: str) -> str:
+        if v not in sampler_names():
+            raise ValueError(f"unknown sampler {v!r} (known: {', '.join(sampler_names())})")
+        return v
+
+    @field_validator("n_trials")
+    @classmethod
+    def _trials(cls, v: int) -> int:
+        if not 1 <= v <= MAX_TRIALS:
+            raise ValueError(f"must be between 1 and {MAX_TRIALS}")
+        return v
+
+    @field_validator("duration")
+    @classmethod
+    def _duration(cls, v: float | None) -> float | None:
+        if v is not None and not (math.isfinite(v) and 1.0 <= v <= 600.0):
+            raise ValueError("must be between 1 and 600 s")
+        return v
+
+    @field_validator("seed")
+    @classmethod
+    def _seed(cls, v: int | None) -> int | None:
+        if v is not None and not 0 <= v < 2**32:
+            raise ValueError("must be between 0 and 2**32 - 1")
+        return v
+
+    @classmethod
+    def parse(cls, data: dict[str, Any]) -> StudySpec:
+        """Validate a mapping; TunerError with a one-line message on any problem."""
+        try:
+            return cls.model_validate(data)
+        except ValidationError as exc:
+            raise TunerError(_one_line(exc)) from None
+
+    def identity(self) -> dict[str, Any]:
+        """The fields that make a study what it is (a resume must not change them)."""
+        d = self.model_dump(mode="json")
+        d.pop("n_trials")
+        return d
+
+
+@dataclass
+class Tuning:
+    """A ready study: the Optuna study, its objective and search space."""
+
+    spec: StudySpec
+    study: optuna.Study
+    space: SearchSpace
+    objective: SdreObjective
+    storage_url: str
+    _best_lock: threading.Lock
+
+    @property
+    def n_objectives(self) -> int:
+        """1 or 2."""
+        return self.spec.objective.n_objectives
+
+    def finished_trials(self) -> list[FrozenTrial]:
+        """Trials that are complete, pruned or failed (they count against the budget)."""
+        return [t for t in self.study.get_trials(deepcopy=False) if t.state.is_finished()]
+
+    def remaining(self) -> int:
+        """Trials left in the budget."""
+        return max(0, self.spec.n_trials - len(self.finished_trials()))
+
+    def paper_trial(self) -> FrozenTrial | None:
+        """The enqueued trial with the paper's gains, once it has finished."""
+        for t in self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+            if t.user_attrs.get("paper"):
+                return t
+        return None
+
+    def _store_if_best(self, trial: optuna.Trial, values: tuple[float, ...], ev: Any) -> None:
+        if self.n_objectives != 1:
+            return
+        with self._best_lock:
+            try:
+                best = self.study.best_value
+            except ValueError:
+                best = math.inf
+            if values[0] < best or trial.user_attrs.get("paper"):
+                trial.set_user_attr(
+                    "trajectory", {name: downsample(r) for name, r in ev.results.items()}
+                )
+
+    def objective_fn(self, trial: optuna.Trial) -> float | tuple[float, ...]:
+        """The function handed to ``study.optimize``."""
+        gains = self.space.suggest(trial)
+        trial.set_user_attr("Q", list(gains.q))
+        trial.set_user_attr("R", list(gains.r))
+        prune = self.n_objectives == 1 and self.spec.pruner != "none"
+
+        def report(value: float, step: int) -> bool:
+            trial.report(value, step)
+            return trial.should_prune()
+
+        ev = self.objective.evaluate(gains, report if prune else None)
+        if ev.pruned:
+            raise optuna.TrialPruned()
+        if ev.failure is not None or ev.values is None:
+            reason = ev.failure or "no value"
+            trial.set_user_attr("failure", reason)
+            raise CandidateFailed(reason)
+        trial.set_user_attr("metrics", _compact(ev.metrics))
+        trial.set_user_attr("normalized", ev.normalized)
+        self._store_if_best(trial, ev.values, ev)
+        return ev.values[0] if self.n_objectives == 1 else ev.values
+
+
+def _compact(metrics: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    keep = (
+        "max_error",
+        "max_error_pct",
+        "iae_position",
+        "energy",
+        "peak_tau",
+        "saturated_fraction",
+        "window",
+    )
+    return {s: {k: m[k] for k in keep} for s, m in metrics.items()}
+
+
+def _pruner(name: str) -> optuna.pruners.BasePruner:
+    if name == "median":
+        return optuna.pruners.MedianPruner(n_startup_trials=10, n_warmup_steps=0)
+    if name == "halving":
+        return optuna.pruners.SuccessiveHalvingPruner()
+    return optuna.pruners.NopPruner()
+
+
+def _storage(url: str) -> optuna.storages.BaseStorage:
+    if not isinstance(url, str) or not url.strip():
+        raise TunerError("storage URL is empty")
+    try:
+        return optuna.storages.RDBStorage(
+            url,
+            engine_kwargs={"pool_pre_ping": True} if not url.startswith("sqlite") else None,
+        )
+    except Exception as exc:  # SQLAlchemy raises many kinds; all mean "cannot open it"
+        msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise TunerError(f"cannot open storage {url!r}: {msg}") from None
+
+
+def open_tuning(
+    spec: StudySpec, storage_url: str = DEFAULT_STORAGE, *, engine: str = "fast"
+) -> Tuning:
+    """Validate everything, then create the study or resume the one of that name.
+
+    Raises
+    ------
+    TunerError
+        Bad space, sampler, scenario override, storage, or a resume that changes the spec.
+    """
+    overrides = {"duration": spec.duration} if spec.duration is not None else {}
+    try:
+        scenarios = [get_scenario(s, **overrides) for s in spec.scenarios]
+        space = SearchSpace.build(scenarios[0].paper_gains, spec.space)
+        sampler = make_sampler(
+            spec.sampler,
+            seed=spec.seed,
+            n_objectives=spec.objective.n_objectives,
+            population_size=spec.population_size,
+        )
+    except (ScenarioError, SearchSpaceError, SamplerError) as exc:
+        raise TunerError(str(exc)) from None
+    storage = _storage(storage_url)
+    existing = {s.study_name: s for s in storage.get_all_studies()}
+    if spec.name in existing:
+        stored = existing[spec.name].user_attrs.get("sdre_tune_spec")
+        if stored is not None and json.loads(stored) != spec.identity():
+            raise TunerError(
+                f"study {spec.name!r} exists with other settings; resume it with the same "
+                "scenarios, sampler, seed, objective and space, or choose another --study name"
+            )
+    objective = SdreObjective(scenarios, spec.objective, engine=engine)
+    directions: list[optuna.study.StudyDirection] = [
+        optuna.study.StudyDirection.MINIMIZE
+    ] * spec.objective.n_objectives
+    study = optuna.create_study(
+        storage=storage,
+        study_name=spec.name,
+        sampler=sampler,
+        pruner=_pruner(spec.pruner),
+        directions=directions,
+        load_if_exists=True,
+    )
+    if "sdre_tune_spec" not in study.user_attrs:
+        study.set_user_attr("sdre_tune_spec", json.dumps(spec.identity()))
+        study.set_user_attr("n_trials", spec.n_trials)
+    if spec.n_trials != study.user_attrs.get("n_trials"):
+        study.set_user_attr("n_trials", spec.n_trials)  # a resume may extend the budget
+    tuning = Tuning(spec, study, space, objective, storage_url, threading.Lock())
+    if not any(t.user_attrs.get("paper") for t in study.get_trials(deepcopy=False)):
+        study.enqueue_trial(space.params_for(scenarios[0].paper_gains), user_attrs={"paper": True})
+    return tuning
+
+
+def run_tuning(
+    tuning: Tuning,
+    *,
+    n_jobs: int = 1,
+    callbacks: list[Callable[[optuna.Study, FrozenTrial], None]] | None = None,
+) -> None:
+    """Run the trials left in the budget; failed candidates are recorded, never fatal."""
+    remaining = tuning.remaining()
+    if remaining == 0:
+        return
+    cbs: list[Callable[[optuna.Study, FrozenTrial], None]] = [
+        optuna.study.MaxTrialsCallback(tuning.spec.n_trials, states=None),
+        *(callbacks or []),
+    ]
+    tuning.study.optimize(
+        tuning.objective_fn,
+        n_trials=remaining,
+        n_jobs=n_jobs,
+        catch=(CandidateFailed,),
+        callbacks=cbs,
+        gc_after_trial=False,
+    )
+
+
+def best_trials(tuning: Tuning) -> list[FrozenTrial]:
+    """The best trial (single objective) or the Pareto front (multi-objective)."""
+    try:
+        return list(tuning.study.best_trials)
+    except ValueError:
+        return []
+
+
+def trial_gains(trial: FrozenTrial) -> Gains:
+    """The weights a trial evaluated."""
+    return Gains(tuple(trial.user_attrs["Q"]), tuple(trial.user_attrs["R"]))
