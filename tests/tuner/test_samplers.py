@@ -32,12 +32,18 @@ class TestHillConformance(BasicSamplerTestCase, RelativeSamplerTestCase, SingleO
 
 def _sphere(trial: optuna.Trial) -> float:
     xs = [trial.suggest_float(f"w{i}", 1e-3, 1e3, log=True) for i in range(4)]
-    return sum((optuna.distributions.FloatDistribution(1e-3, 1e3, log=True).to_internal_repr(x)
-                and (__import__("math").log10(x) - 1) ** 2) for x in xs)  # fmt: skip
+    return sum(
+        (
+            optuna.distributions.FloatDistribution(1e-3, 1e3, log=True).to_internal_repr(x)
+            and (__import__("math").log10(x) - 1) ** 2
+        )
+        for x in xs
+    )
 
 
-@pytest.mark.parametrize("factory", [lambda s: GASampler(population_size=8, seed=s),
-                                     lambda s: HillClimbSampler(seed=s)])  # fmt: skip
+@pytest.mark.parametrize(
+    "factory", [lambda s: GASampler(population_size=8, seed=s), lambda s: HillClimbSampler(seed=s)]
+)
 def test_seeded_runs_are_reproducible(factory: Callable[[int], BaseSampler]) -> None:
     def run(seed: int) -> list[dict[str, float]]:
         study = optuna.create_study(sampler=factory(seed))
@@ -48,8 +54,9 @@ def test_seeded_runs_are_reproducible(factory: Callable[[int], BaseSampler]) -> 
     assert run(7) != run(8)
 
 
-@pytest.mark.parametrize("factory", [lambda: GASampler(population_size=8, seed=3),
-                                     lambda: HillClimbSampler(seed=3)])  # fmt: skip
+@pytest.mark.parametrize(
+    "factory", [lambda: GASampler(population_size=8, seed=3), lambda: HillClimbSampler(seed=3)]
+)
 def test_samplers_improve_on_random(factory: Callable[[], BaseSampler]) -> None:
     ours = optuna.create_study(sampler=factory())
     ours.optimize(_sphere, n_trials=150)
@@ -77,12 +84,15 @@ def test_state_lives_in_the_storage(tmp_path) -> None:  # type: ignore[no-untype
     ]
 
 
-@pytest.mark.parametrize(("name", "kw", "message"), [
-    ("annealing", {}, "unknown sampler 'annealing'"),
-    ("ga", {"n_objectives": 2}, "single-objective"),
-    ("hill", {"n_objectives": 2}, "single-objective"),
-    ("cmaes", {"n_objectives": 2}, "single-objective"),
-])  # fmt: skip
+@pytest.mark.parametrize(
+    ("name", "kw", "message"),
+    [
+        ("annealing", {}, "unknown sampler 'annealing'"),
+        ("ga", {"n_objectives": 2}, "single-objective"),
+        ("hill", {"n_objectives": 2}, "single-objective"),
+        ("cmaes", {"n_objectives": 2}, "single-objective"),
+    ],
+)
 def test_bad_sampler_requests(name: str, kw: dict[str, int], message: str) -> None:
     with pytest.raises(SamplerError, match=message):
         make_sampler(name, **kw)

@@ -1,0 +1,100 @@
+"""``sdre-tune tune``: a real study on a SQLite file, resume, export, and bad input."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tests.cli.conftest import assert_one_line_error, run_cli
+
+
+def test_tune_export_resume_and_resimulate(tmp_path: Path) -> None:
+    db = tmp_path / "studies.db"
+    common = (
+        "tune",
+        "--scenario",
+        "station-dist",
+        "--sampler",
+        "ga",
+        "--seed",
+        "2",
+        "--storage",
+        f"sqlite:///{db}",
+        "--duration",
+        "5",
+        "--study",
+        "cli1",
+    )
+    p = run_cli(*common, "--trials", "6", "--export", str(tmp_path / "best.yaml"))
+    assert p.returncode == 0, p.stderr
+    assert "study cli1" in p.stdout and "paper's gains: value" in p.stdout
+    assert (tmp_path / "best.yaml").read_text().startswith("Q: ")
+    again = run_cli(*common, "--trials", "8")
+    assert again.returncode == 0, again.stderr
+    assert "resuming study 'cli1': 6 of 8 trials done" in again.stderr
+    assert "8 trials" in again.stdout
+    sim = run_cli(
+        "simulate",
+        "--scenario",
+        "station-dist",
+        "--duration",
+        "5",
+        "--json",
+        "--gains",
+        str(tmp_path / "best.yaml"),
+    )
+    assert sim.returncode == 0, sim.stderr
+    assert json.loads(sim.stdout)["diverged"] is False
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--sampler", "annealing"), "unknown sampler 'annealing'"),
+        (("--scenario", "moon"), "unknown scenario 'moon'"),
+        (("--trials", "0"), "n_trials: Value error, must be between 1 and"),
+        (("--jobs", "0"), "--jobs"),
+        (("--storage", "nosuchdb://x"), "cannot open storage"),
+        (("--sampler", "ga", "--objective", "multi"), "single-objective"),
+        (("--study", "a/b"), "name"),
+    ],
+)
+def test_tune_bad_input(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
+    base = {
+        "--scenario": "station-dist",
+        "--trials": "3",
+        "--storage": f"sqlite:///{tmp_path / 'x.db'}",
+        "--duration": "5",
+    }
+    for i in range(0, len(args), 2):
+        base[args[i]] = args[i + 1]
+    flat = [v for kv in base.items() for v in kv]
+    assert_one_line_error(run_cli("tune", *flat), needle)
+
+
+@pytest.mark.parametrize(
+    ("space", "needle"),
+    [
+        ("bounds: {q_x: [10, 1]}\n", "empty or inverted"),
+        ("tied: [[q_x, q_nope]]\n", "unknown entry 'q_nope'"),
+        ("bounds: {q_x: [1, 2\n", "cannot read search space"),
+        ("- 1\n- 2\n", "a search space is a mapping"),
+    ],
+)
+def test_tune_bad_space_file(tmp_path: Path, space: str, needle: str) -> None:
+    f = tmp_path / "space.yaml"
+    f.write_text(space)
+    p = run_cli(
+        "tune",
+        "--scenario",
+        "station-dist",
+        "--trials",
+        "2",
+        "--space",
+        str(f),
+        "--storage",
+        f"sqlite:///{tmp_path / 'x.db'}",
+    )
+    assert_one_line_error(p, needle)

@@ -1,0 +1,174 @@
+"""Objectives, studies on a real SQLite file, resume, export, and bad input."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+import optuna
+import pytest
+from optuna.trial import TrialState
+
+from sim_core import Gains, get_scenario, load_gains, simulate
+from tuner import (
+    ObjectiveSpec,
+    SdreObjective,
+    StudySpec,
+    TunerError,
+    export_yaml,
+    open_tuning,
+    run_tuning,
+    trial_gains,
+)
+
+optuna.logging.set_verbosity(optuna.logging.ERROR)
+SHORT = 6.0  # s: long enough for a steady-state window, short enough for many trials
+
+
+def _spec(**kw: object) -> StudySpec:
+    base: dict[str, object] = {
+        "name": "t1",
+        "scenarios": ["station-dist"],
+        "sampler": "hill",
+        "n_trials": 8,
+        "seed": 3,
+        "duration": SHORT,
+    }
+    return StudySpec.parse(base | kw)
+
+
+def test_paper_gains_score_their_own_weights() -> None:
+    sc = get_scenario("spiral-path", duration=SHORT)
+    obj = SdreObjective([sc])
+    ev = obj.evaluate(sc.paper_gains)
+    norm = ev.normalized["spiral-path"]
+    for k in ("error", "iae", "energy", "peak"):
+        assert norm[k] == pytest.approx(1.0, rel=1e-6)  # baseline ran with pause points
+    w = obj.spec.weights
+    expected = w.error + w.iae + w.energy + w.peak + w.saturation * norm["saturation"]
+    assert ev.values == (pytest.approx(expected),)
+    multi = SdreObjective([sc], ObjectiveSpec(kind="multi")).evaluate(sc.paper_gains)
+    assert multi.values == (pytest.approx(1.0), pytest.approx(1.0))
+
+
+def test_diverging_candidate_is_a_failure_with_reason() -> None:
+    sc = get_scenario("spiral", duration=2.0)
+    ev = SdreObjective([sc]).evaluate(Gains((1e14, 1.0) * 6, (1e-4,) * 6))
+    assert ev.values is None and ev.failure is not None and "diverged" in ev.failure
+
+
+def test_intermediate_reports_can_prune() -> None:
+    sc = get_scenario("station-dist", duration=SHORT)
+    obj = SdreObjective([sc])
+    steps: list[int] = []
+
+    def report(value: float, step: int) -> bool:
+        steps.append(step)
+        return step >= 1
+
+    ev = obj.evaluate(sc.paper_gains, report)
+    assert ev.pruned and steps == [0, 1]
+
+
+def test_study_records_everything_and_resumes(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'studies.db'}"
+    tuning = open_tuning(_spec(), url)
+    run_tuning(tuning)
+    trials = tuning.study.get_trials()
+    assert len(trials) == 8
+    first = trials[0]
+    assert first.user_attrs["paper"] is True and first.state == TrialState.COMPLETE
+    assert trial_gains(first) == get_scenario("station-dist").paper_gains
+    assert "trajectory" in first.user_attrs  # the paper's run is kept for comparison
+    for t in trials:
+        assert len(t.user_attrs["Q"]) == 12 and len(t.user_attrs["R"]) == 6
+        if t.state == TrialState.COMPLETE:
+            m = t.user_attrs["metrics"]["station-dist"]
+            assert set(m["max_error"]) == {"x", "y", "z", "phi", "theta", "psi"}
+        if t.state == TrialState.FAIL:
+            assert t.user_attrs["failure"]
+    best = tuning.study.best_trial
+    assert best.user_attrs["trajectory"]["station-dist"]["t"][-1] == pytest.approx(SHORT)
+    # Resume: a new process would do the same; the budget counts what is there.
+    again = open_tuning(_spec(n_trials=12), url)
+    assert len(again.finished_trials()) == 8 and again.remaining() == 4
+    run_tuning(again)
+    assert len(again.study.get_trials()) == 12
+    assert sum(bool(t.user_attrs.get("paper")) for t in again.study.get_trials()) == 1
+
+
+def test_resume_with_other_settings_is_refused(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    run_tuning(open_tuning(_spec(n_trials=2), url))
+    with pytest.raises(TunerError, match="exists with other settings"):
+        open_tuning(_spec(sampler="tpe"), url)
+
+
+def test_export_round_trip(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    tuning = open_tuning(_spec(n_trials=6), url)
+    run_tuning(tuning)
+    text = export_yaml(tuning.study)
+    f = tmp_path / "best.yaml"
+    f.write_text(text)
+    gains = load_gains(f)
+    best = tuning.study.best_trial
+    assert gains == trial_gains(best)
+    prov = __import__("yaml").safe_load(text)["provenance"]
+    assert prov["study"] == "t1" and prov["trial"] == best.number and prov["sampler"] == "hill"
+    assert prov["seed"] == 3 and prov["scenarios"] == ["station-dist"]
+    assert prov["sdre_tune_version"] and prov["exported_at"]
+    # The exported gains reproduce the trial's metrics.
+    res = simulate(get_scenario("station-dist", duration=SHORT), gains)
+    stored = best.user_attrs["metrics"]["station-dist"]["max_error"]
+    assert res.metrics.max_error["x"] == pytest.approx(stored["x"], rel=1e-9)
+
+
+def test_multi_objective_study(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'm.db'}"
+    tuning = open_tuning(
+        _spec(name="m", sampler="nsga2", objective={"kind": "multi"}, n_trials=10), url
+    )
+    run_tuning(tuning)
+    front = tuning.study.best_trials
+    assert front and all(len(t.values) == 2 for t in front)
+    paper = tuning.paper_trial()
+    assert paper is not None and paper.values == [pytest.approx(1.0), pytest.approx(1.0)]
+
+
+@pytest.mark.parametrize(
+    ("kw", "message"),
+    [
+        ({"sampler": "annealing"}, "unknown sampler 'annealing'"),
+        ({"scenarios": ["moon"]}, "unknown scenario 'moon'"),
+        ({"scenarios": []}, "at least one scenario"),
+        ({"n_trials": 0}, "between 1 and"),
+        ({"name": "../etc/passwd"}, "name"),
+        ({"space": {"bounds": {"q_x": [5.0, 1.0]}}}, "empty or inverted"),
+        ({"space": {"tied": [["q_x", "q_gone"]]}}, "unknown entry 'q_gone'"),
+        ({"sampler": "ga", "objective": {"kind": "multi"}}, "single-objective"),
+        ({"duration": -3.0}, "between 1 and 600"),
+    ],
+)
+def test_bad_specs_leave_no_study(tmp_path: Path, kw: dict[str, object], message: str) -> None:
+    url = f"sqlite:///{tmp_path / 'bad.db'}"
+    with pytest.raises(TunerError, match=message):
+        open_tuning(_spec(**kw), url)
+    db = tmp_path / "bad.db"
+    if db.exists():
+        with sqlite3.connect(db) as con:
+            assert con.execute("select count(*) from studies").fetchone()[0] == 0
+
+
+@pytest.mark.parametrize("url", ["nosuchdb://x", "sqlite:////no/such/dir/x.db", ""])
+def test_unreadable_storage(url: str) -> None:
+    with pytest.raises(TunerError, match="storage"):
+        open_tuning(_spec(), url)
+
+
+def test_spec_is_stored_with_the_study(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 's.db'}"
+    tuning = open_tuning(_spec(n_trials=1), url)
+    stored = json.loads(tuning.study.user_attrs["sdre_tune_spec"])
+    assert stored["sampler"] == "hill" and stored["scenarios"] == ["station-dist"]
