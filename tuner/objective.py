@@ -5,6 +5,8 @@ Every term is normalized by the same term for the paper's gains on that scenario
 
 - ``error``: the largest of the x, y, z steady-state errors (the quantity of Tables 1-2),
   over the paper's (floored at 1 mm, since the paper's station case reaches ~0);
+- ``attitude``: the largest of the roll, pitch, yaw steady-state errors over the paper's
+  (floored at 0.01 rad), so that position is not bought with a vehicle that leans or turns;
 - ``iae``: integral of the absolute position error over the whole run;
 - ``energy``: integral of tau^T tau;
 - ``peak``: the largest peak |tau_i| / tau_max_i over the six axes;
@@ -12,8 +14,9 @@ Every term is normalized by the same term for the paper's gains on that scenario
 
 The scalar objective is the weighted sum averaged over scenarios. The defaults put the error
 first and charge energy and peak effort so that, on the limits-off spiral, the winner is not
-an absurdly stiff controller. The multi-objective form returns (error, energy), both averaged
-over scenarios, for a Pareto front.
+an absurdly stiff controller. The multi-objective form returns (tracking error, energy), both
+averaged over scenarios, for a Pareto front; its tracking error is the larger of the error and
+attitude terms.
 """
 
 from __future__ import annotations
@@ -29,8 +32,9 @@ from pydantic import BaseModel, ConfigDict, field_validator
 
 from sim_core import Gains, Scenario, SimulationResult, Vehicle, simulate
 
-#: Floor of the paper's error used for normalization, m.
+#: Floors of the paper's errors used for normalization, m and rad.
 ERROR_FLOOR = 1e-3
+ATTITUDE_FLOOR = 1e-2
 
 #: Full Riccati solves a candidate may need before it counts as too stiff (see
 #: ``sim_core.simulate``); measured: paper-like gains need 1-2 per 60 s run, candidates whose
@@ -47,6 +51,7 @@ class ObjectiveWeights(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True)
 
     error: float = 1.0
+    attitude: float = 0.5
     iae: float = 0.1
     energy: float = 0.1
     peak: float = 0.1
@@ -91,6 +96,7 @@ class Terms:
     """The raw figures of one run that the objective normalizes."""
 
     error: float
+    attitude: float
     iae: float
     energy: float
     peak: float
@@ -102,6 +108,7 @@ class Terms:
         m = res.metrics
         return cls(
             error=max(m.max_error[a] for a in ("x", "y", "z")),
+            attitude=max(m.max_error[a] for a in ("phi", "theta", "psi")),
             iae=m.iae_position,
             energy=m.energy,
             peak=float(np.max(np.array(m.peak_tau) / tau_max)),
@@ -204,6 +211,7 @@ class SdreObjective:
         """Each term over the paper's; saturation stays a fraction."""
         return {
             "error": terms.error / max(base.error, ERROR_FLOOR),
+            "attitude": terms.attitude / max(base.attitude, ATTITUDE_FLOOR),
             "iae": terms.iae / base.iae,
             "energy": terms.energy / base.energy,
             "peak": terms.peak / base.peak,
@@ -215,6 +223,7 @@ class SdreObjective:
         w = self.spec.weights
         return (
             w.error * norm["error"]
+            + w.attitude * norm["attitude"]
             + w.iae * norm["iae"]
             + w.energy * norm["energy"]
             + w.peak * norm["peak"]
@@ -282,7 +291,7 @@ class SdreObjective:
         if self.spec.kind == "scalar":
             ev.values = (float(np.mean(done)),)
         else:
-            err = float(np.mean([n["error"] for n in ev.normalized.values()]))
+            err = float(np.mean([max(n["error"], n["attitude"]) for n in ev.normalized.values()]))
             energy = float(np.mean([n["energy"] for n in ev.normalized.values()]))
             ev.values = (err, energy)
         return ev

@@ -357,7 +357,7 @@ def make_sampler(
         return s.CmaEsSampler(seed=seed, warn_independent_sampling=False)
     if name == "gp":
         try:
-            import torch  # type: ignore[import-not-found]  # noqa: F401  (imported late by GPSampler)
+            import torch  # noqa: F401  (GPSampler imports it late, mid-study)
         except ImportError:
             raise SamplerError(
                 "the gp sampler needs PyTorch (pip install 'sdre-tune[gp]')"

@@ -98,7 +98,7 @@ def test_bad_sampler_requests(name: str, kw: dict[str, int], message: str) -> No
         make_sampler(name, **kw)
 
 
-@pytest.mark.parametrize("name", ["tpe", "cmaes", "nsga2", "qmc", "random", "ga", "hill"])
+@pytest.mark.parametrize("name", ["tpe", "cmaes", "gp", "nsga2", "qmc", "random", "ga", "hill"])
 def test_every_sampler_runs(name: str) -> None:
     study = optuna.create_study(sampler=make_sampler(name, seed=0, population_size=4))
     study.optimize(_sphere, n_trials=12)

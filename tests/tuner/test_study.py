@@ -46,10 +46,15 @@ def test_paper_gains_score_their_own_weights() -> None:
     for k in ("error", "iae", "energy", "peak"):
         assert norm[k] == pytest.approx(1.0, rel=1e-6)  # baseline ran with pause points
     w = obj.spec.weights
-    expected = w.error + w.iae + w.energy + w.peak + w.saturation * norm["saturation"]
+    att = norm["attitude"]  # 1 unless the paper's attitude error is below the 0.01 rad floor
+    assert att == pytest.approx(
+        ev.metrics["spiral-path"]["terms"]["attitude"] / max(obj.baselines[0].terms.attitude, 0.01)
+    )
+    expected = w.error + w.attitude * att + w.iae + w.energy + w.peak
+    expected += w.saturation * norm["saturation"]
     assert ev.values == (pytest.approx(expected),)
     multi = SdreObjective([sc], ObjectiveSpec(kind="multi")).evaluate(sc.paper_gains)
-    assert multi.values == (pytest.approx(1.0), pytest.approx(1.0))
+    assert multi.values == (pytest.approx(max(1.0, att)), pytest.approx(1.0))
 
 
 def test_diverging_candidate_is_a_failure_with_reason() -> None:
@@ -134,7 +139,7 @@ def test_multi_objective_study(tmp_path: Path) -> None:
     front = tuning.study.best_trials
     assert front and all(len(t.values) == 2 for t in front)
     paper = tuning.paper_trial()
-    assert paper is not None and paper.values == [pytest.approx(1.0), pytest.approx(1.0)]
+    assert paper is not None and paper.values[1] == pytest.approx(1.0)
 
 
 @pytest.mark.parametrize(
