@@ -308,41 +308,15 @@ def reproduce_cmd(vehicle: str, duration: float | None, engine: str, as_json: bo
     help="Write the best gains (with provenance) to FILE.yaml at the end.",
 )
 @click.option("--no-progress", is_flag=True, help="No progress bar (for logs).")
-def tune_cmd(
-    scenarios: str,
-    sampler: str,
-    n_trials: int,
-    seed: int | None,
-    storage: str | None,
-    study_name: str | None,
-    jobs: int,
-    objective_kind: str,
-    space_file: str | None,
-    pruner: str,
-    duration: float | None,
-    export_file: str | None,
-    no_progress: bool,
-) -> None:
+def tune_cmd(jobs: int, **options: Any) -> None:
     """Search the diagonal Q/R weights with an Optuna study; resumable by name."""
     from sdre_tune.tuning import run_tune_command
 
     if jobs < 1:
         raise click.BadParameter("must be at least 1", param_hint="--jobs")
-    run_tune_command(
-        scenarios=[s.strip() for s in scenarios.split(",") if s.strip()],
-        sampler=sampler,
-        n_trials=n_trials,
-        seed=seed,
-        storage=storage,
-        study_name=study_name,
-        jobs=jobs,
-        objective_kind=objective_kind,
-        space_file=space_file,
-        pruner=pruner,
-        duration=duration,
-        export_file=export_file,
-        progress=not no_progress,
-    )
+    scenarios = [s.strip() for s in options.pop("scenarios").split(",") if s.strip()]
+    progress = not options.pop("no_progress")
+    run_tune_command(scenarios=scenarios, jobs=jobs, progress=progress, **options)
 
 
 def _progress(message: str) -> None:

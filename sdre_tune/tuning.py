@@ -10,7 +10,6 @@ from typing import Any
 
 import click
 import optuna
-import yaml
 from optuna.trial import FrozenTrial, TrialState
 from rich.console import Console
 from rich.progress import (
@@ -24,7 +23,6 @@ from rich.progress import (
 
 from tuner import (
     DEFAULT_STORAGE,
-    SearchSpaceError,
     StudySpec,
     TunerError,
     best_trials,
@@ -32,23 +30,7 @@ from tuner import (
     open_tuning,
     run_tuning,
 )
-
-
-def _space_doc(path: str | None) -> dict[str, Any]:
-    if path is None:
-        return {}
-    p = Path(path)
-    try:
-        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SearchSpaceError(f"{p}: no such search-space file") from None
-    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-        raise SearchSpaceError(f"{p}: cannot read search space ({type(exc).__name__})") from None
-    if doc is None:
-        return {}
-    if not isinstance(doc, dict):
-        raise SearchSpaceError(f"{p}: a search space is a mapping")
-    return doc
+from tuner.space import read_space_file
 
 
 def run_tune_command(
@@ -80,7 +62,7 @@ def run_tune_command(
             "n_trials": n_trials,
             "seed": seed,
             "objective": {"kind": objective_kind},
-            "space": _space_doc(space_file),
+            "space": read_space_file(space_file) if space_file else {},
             "pruner": pruner,
             "duration": duration,
         }

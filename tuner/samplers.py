@@ -79,7 +79,42 @@ def _untransform(trans: _SearchSpaceTransform, point: np.ndarray) -> dict[str, A
     return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in params.items()}
 
 
-class GASampler(BaseGASampler):
+class _StoredStateSampler(BaseSampler):
+    """What both our samplers share: per-trial random streams, the intersection search space,
+    random independent sampling, and refusing multi-objective studies."""
+
+    _who = "sampler"
+
+    def _init_streams(self, seed: int | None) -> None:
+        self._streams = _Seeded(seed)
+        self._random = RandomSampler(seed=seed)
+        self._space = IntersectionSearchSpace()
+
+    def reseed_rng(self) -> None:
+        """New random streams (Optuna calls this for parallel workers)."""
+        self._streams.reseed()
+        self._random.reseed_rng()
+
+    def infer_relative_search_space(
+        self, study: Study, trial: FrozenTrial
+    ) -> dict[str, BaseDistribution]:
+        """The parameters every completed trial has, excluding single-valued ones."""
+        _single_objective(study, self._who)
+        return _relative_space(self._space, study)
+
+    def sample_independent(
+        self,
+        study: Study,
+        trial: FrozenTrial,
+        param_name: str,
+        param_distribution: BaseDistribution,
+    ) -> Any:
+        """Parameters outside the relative space: uniformly at random."""
+        _single_objective(study, self._who)
+        return self._random.sample_independent(study, trial, param_name, param_distribution)
+
+
+class GASampler(_StoredStateSampler, BaseGASampler):
     """Genetic algorithm on the (log-)weights: tournament selection, SBX or blend crossover,
     Gaussian mutation, elitism.
 
@@ -102,6 +137,8 @@ class GASampler(BaseGASampler):
         Standard deviation of the Gaussian mutation in the [0, 1]-scaled space.
     seed : int, optional
     """
+
+    _who = "GASampler"
 
     def __init__(
         self,
@@ -128,21 +165,7 @@ class GASampler(BaseGASampler):
         self._alpha = blend_alpha
         self._pm = mutation_prob
         self._sigma = mutation_sigma
-        self._streams = _Seeded(seed)
-        self._random = RandomSampler(seed=seed)
-        self._space = IntersectionSearchSpace()
-
-    def reseed_rng(self) -> None:
-        """New random streams (Optuna calls this for parallel workers)."""
-        self._streams.reseed()
-        self._random.reseed_rng()
-
-    def infer_relative_search_space(
-        self, study: Study, trial: FrozenTrial
-    ) -> dict[str, BaseDistribution]:
-        """The parameters every completed trial has, excluding single-valued ones."""
-        _single_objective(study, "GASampler")
-        return _relative_space(self._space, study)
+        self._init_streams(seed)
 
     def select_parent(self, study: Study, generation: int) -> list[FrozenTrial]:
         """Elitist selection: best of generation - 1 and of its parents."""
@@ -160,7 +183,7 @@ class GASampler(BaseGASampler):
         self, study: Study, trial: FrozenTrial, search_space: dict[str, BaseDistribution]
     ) -> dict[str, Any]:
         """A child of two tournament winners, or a random point in generation 0."""
-        _single_objective(study, "GASampler")
+        _single_objective(study, self._who)
         if not search_space:
             return {}
         trans = _SearchSpaceTransform(
@@ -209,19 +232,8 @@ class GASampler(BaseGASampler):
         child = np.where(swap, c2, c1)
         return np.asarray(np.where(pick, child, a))
 
-    def sample_independent(
-        self,
-        study: Study,
-        trial: FrozenTrial,
-        param_name: str,
-        param_distribution: BaseDistribution,
-    ) -> Any:
-        """Parameters outside the relative space: uniformly at random."""
-        _single_objective(study, "GASampler")
-        return self._random.sample_independent(study, trial, param_name, param_distribution)
 
-
-class HillClimbSampler(BaseSampler):
+class HillClimbSampler(_StoredStateSampler):
     """Stochastic hill climbing in the [0, 1]-scaled (log) space with adaptive step size and
     random restarts.
 
@@ -241,6 +253,7 @@ class HillClimbSampler(BaseSampler):
     seed : int, optional
     """
 
+    _who = "HillClimbSampler"
     _EPOCH_KEY = "HillClimbSampler:climb"
     _SIGMA_KEY = "HillClimbSampler:sigma"
 
@@ -260,21 +273,7 @@ class HillClimbSampler(BaseSampler):
             raise SamplerError("need grow > 1 and patience >= 1")
         self._sigma0, self._smin, self._smax = sigma0, sigma_min, sigma_max
         self._grow, self._patience = grow, patience
-        self._streams = _Seeded(seed)
-        self._random = RandomSampler(seed=seed)
-        self._space = IntersectionSearchSpace()
-
-    def reseed_rng(self) -> None:
-        """New random streams (Optuna calls this for parallel workers)."""
-        self._streams.reseed()
-        self._random.reseed_rng()
-
-    def infer_relative_search_space(
-        self, study: Study, trial: FrozenTrial
-    ) -> dict[str, BaseDistribution]:
-        """The parameters every completed trial has, excluding single-valued ones."""
-        _single_objective(study, "HillClimbSampler")
-        return _relative_space(self._space, study)
+        self._init_streams(seed)
 
     def climb_state(self, study: Study) -> tuple[int, FrozenTrial | None, float, bool]:
         """(climb number, incumbent, sigma, restart due) replayed from the stored trials."""
@@ -303,7 +302,7 @@ class HillClimbSampler(BaseSampler):
         self, study: Study, trial: FrozenTrial, search_space: dict[str, BaseDistribution]
     ) -> dict[str, Any]:
         """A Gaussian step from the incumbent, or a random point when a climb (re)starts."""
-        _single_objective(study, "HillClimbSampler")
+        _single_objective(study, self._who)
         if not search_space:
             return {}
         trans = _SearchSpaceTransform(
@@ -326,17 +325,6 @@ class HillClimbSampler(BaseSampler):
         point = np.where(point < 0, -point, point)
         point = np.where(point > 1, 2 - point, point)
         return _untransform(trans, point)
-
-    def sample_independent(
-        self,
-        study: Study,
-        trial: FrozenTrial,
-        param_name: str,
-        param_distribution: BaseDistribution,
-    ) -> Any:
-        """Parameters outside the relative space: uniformly at random."""
-        _single_objective(study, "HillClimbSampler")
-        return self._random.sample_independent(study, trial, param_name, param_distribution)
 
 
 def make_sampler(

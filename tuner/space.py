@@ -64,6 +64,22 @@ class SearchSpaceSpec(BaseModel):
         return v
 
 
+def read_space_file(path: str | Path) -> dict[str, Any]:
+    """The mapping in a search-space YAML file ({} for an empty file)."""
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SearchSpaceError(f"{p}: no such search-space file") from None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise SearchSpaceError(f"{p}: cannot read search space ({type(exc).__name__})") from None
+    if doc is None:
+        return {}
+    if not isinstance(doc, dict):
+        raise SearchSpaceError(f"{p}: a search space is a mapping")
+    return doc
+
+
 @dataclass(frozen=True)
 class Parameter:
     """One Optuna parameter: its bounds and the entries it sets."""
@@ -192,19 +208,11 @@ class SearchSpace:
     @classmethod
     def from_yaml(cls, base: Gains, path: str | Path) -> SearchSpace:
         """Read a search-space YAML file; errors name the file and the problem."""
-        p = Path(path)
+        doc = read_space_file(path)
         try:
-            doc = yaml.safe_load(p.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise SearchSpaceError(f"{p}: no such search-space file") from None
-        except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
-            raise SearchSpaceError(
-                f"{p}: cannot read search space ({type(exc).__name__})"
-            ) from None
-        try:
-            return cls.build(base, doc or {})
+            return cls.build(base, doc)
         except SearchSpaceError as exc:
-            raise SearchSpaceError(f"{p}: {exc}") from None
+            raise SearchSpaceError(f"{path}: {exc}") from None
 
     @property
     def distributions(self) -> dict[str, FloatDistribution]:

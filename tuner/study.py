@@ -15,8 +15,11 @@ import json
 import math
 import re
 import threading
+import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
+from multiprocessing import get_context
 from typing import Any, Literal
 
 import optuna
@@ -286,22 +289,64 @@ def run_tuning(
     n_jobs: int = 1,
     callbacks: list[Callable[[optuna.Study, FrozenTrial], None]] | None = None,
 ) -> None:
-    """Run the trials left in the budget; failed candidates are recorded, never fatal."""
-    remaining = tuning.remaining()
-    if remaining == 0:
+    """Run the trials left in the budget; failed candidates are recorded, never fatal.
+
+    ``n_jobs`` > 1 runs that many worker processes on the study's storage (the samplers keep
+    their state there, so the workers cooperate). Processes rather than Optuna's threads:
+    measured, two threads on one SQLite study sometimes told the same trial twice ("Cannot
+    tell a COMPLETE trial"), and the simulations need cores, not a shared interpreter.
+    Callbacks then run in this process, once per trial the workers finish. Each worker stops
+    when the study holds ``n_trials`` trials, so the total can exceed the budget by at most
+    ``n_jobs - 1`` trials that were already running.
+    """
+    if tuning.remaining() == 0:
         return
+    if n_jobs <= 1:
+        _optimize(tuning, callbacks or [])
+        return
+    seen = {t.number for t in tuning.finished_trials()}
+    with ProcessPoolExecutor(max_workers=n_jobs, mp_context=get_context("spawn")) as pool:
+        futures = [
+            pool.submit(
+                _worker,
+                tuning.spec.model_dump(mode="json"),
+                tuning.storage_url,
+                tuning.objective.engine,
+            )
+            for _ in range(n_jobs)
+        ]
+        while True:
+            done = all(f.done() for f in futures)
+            for t in tuning.finished_trials():
+                if t.number not in seen:
+                    seen.add(t.number)
+                    for cb in callbacks or []:
+                        cb(tuning.study, t)
+            if done:
+                break
+            time.sleep(0.5)
+        for f in futures:
+            f.result()  # re-raise a worker's unexpected error here
+
+
+def _optimize(tuning: Tuning, callbacks: list[Callable[[optuna.Study, FrozenTrial], None]]) -> None:
     cbs: list[Callable[[optuna.Study, FrozenTrial], None]] = [
         optuna.study.MaxTrialsCallback(tuning.spec.n_trials, states=None),
-        *(callbacks or []),
+        *callbacks,
     ]
     tuning.study.optimize(
         tuning.objective_fn,
-        n_trials=remaining,
-        n_jobs=n_jobs,
+        n_trials=tuning.remaining(),
         catch=(CandidateFailed,),
         callbacks=cbs,
         gc_after_trial=False,
     )
+
+
+def _worker(spec: dict[str, Any], storage_url: str, engine: str) -> None:
+    """One worker process of ``run_tuning``: resume the study and run until the budget."""
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    _optimize(open_tuning(StudySpec.parse(spec), storage_url, engine=engine), [])
 
 
 def best_trials(tuning: Tuning) -> list[FrozenTrial]:

@@ -627,7 +627,8 @@ def riccati_step(
 # ----------------------------------------------------------------------------- loop
 
 
-@njit(cache=True)
+# nogil: the tuner runs trials in threads (``--jobs``); each call has its own workspace.
+@njit(cache=True, nogil=True)
 def run(
     k0: int,
     k_stop: int,

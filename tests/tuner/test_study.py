@@ -177,3 +177,15 @@ def test_spec_is_stored_with_the_study(tmp_path: Path) -> None:
     tuning = open_tuning(_spec(n_trials=1), url)
     stored = json.loads(tuning.study.user_attrs["sdre_tune_spec"])
     assert stored["sampler"] == "hill" and stored["scenarios"] == ["station-dist"]
+
+
+def test_parallel_jobs_share_one_study(tmp_path: Path) -> None:
+    url = f"sqlite:///{tmp_path / 'j.db'}"
+    tuning = open_tuning(_spec(name="jobs", sampler="tpe", n_trials=10), url)
+    run_tuning(tuning, n_jobs=2)
+    trials = tuning.study.get_trials()
+    # Two worker processes: each stops once the study holds 10 trials, so one trial that
+    # was already running may come on top.
+    assert 10 <= len(trials) <= 11 and all(t.state.is_finished() for t in trials)
+    assert len({t.number for t in trials}) == len(trials)
+    assert sum(bool(t.user_attrs.get("paper")) for t in trials) == 1
