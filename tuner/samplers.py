@@ -95,6 +95,15 @@ class _StoredStateSampler(BaseSampler):
         self._streams.reseed()
         self._random.reseed_rng()
 
+    def _scaled(
+        self, search_space: dict[str, BaseDistribution], trial: FrozenTrial
+    ) -> tuple[_SearchSpaceTransform, np.random.Generator]:
+        """The [0, 1]-scaled (log) space of search_space, and this trial's random stream."""
+        trans = _SearchSpaceTransform(
+            search_space, transform_log=True, transform_step=True, transform_0_1=True
+        )
+        return trans, self._streams.rng(trial)
+
     def infer_relative_search_space(
         self, study: Study, trial: FrozenTrial
     ) -> dict[str, BaseDistribution]:
@@ -186,10 +195,7 @@ class GASampler(_StoredStateSampler, BaseGASampler):
         _single_objective(study, self._who)
         if not search_space:
             return {}
-        trans = _SearchSpaceTransform(
-            search_space, transform_log=True, transform_step=True, transform_0_1=True
-        )
-        rng = self._streams.rng(trial)
+        trans, rng = self._scaled(search_space, trial)
         generation = self.get_trial_generation(study, trial)
         parents = [
             p
@@ -305,10 +311,7 @@ class HillClimbSampler(_StoredStateSampler):
         _single_objective(study, self._who)
         if not search_space:
             return {}
-        trans = _SearchSpaceTransform(
-            search_space, transform_log=True, transform_step=True, transform_0_1=True
-        )
-        rng = self._streams.rng(trial)
+        trans, rng = self._scaled(search_space, trial)
         climb, best, sigma, restart = self.climb_state(study)
         storage = study._storage
         if best is None or restart or not all(n in best.params for n in search_space):
