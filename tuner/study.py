@@ -220,10 +220,14 @@ def _storage(url: str) -> optuna.storages.BaseStorage:
     if not isinstance(url, str) or not url.strip():
         raise TunerError("storage URL is empty")
     try:
-        return optuna.storages.RDBStorage(
-            url,
-            engine_kwargs={"pool_pre_ping": True} if not url.startswith("sqlite") else None,
+        # SQLite: wait up to 30 s for a lock (several worker processes write one file);
+        # a server database: check pooled connections before use.
+        kwargs: dict[str, Any] = (
+            {"connect_args": {"timeout": 30}}
+            if url.startswith("sqlite")
+            else {"pool_pre_ping": True}
         )
+        return optuna.storages.RDBStorage(url, engine_kwargs=kwargs)
     except Exception as exc:  # SQLAlchemy raises many kinds; all mean "cannot open it"
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise TunerError(f"cannot open storage {url!r}: {msg}") from None
@@ -304,6 +308,14 @@ def run_tuning(
     if n_jobs <= 1:
         _optimize(tuning, callbacks or [])
         return
+    # Enqueued (waiting) trials run here first: with SQLite, Optuna cannot stop two processes
+    # from popping the same waiting trial (measured: "Cannot tell a COMPLETE trial" in CI;
+    # optuna/optuna#4621), so the workers must only ever ask for new trials.
+    waiting = tuning.study.get_trials(deepcopy=False, states=(TrialState.WAITING,))
+    if waiting:
+        _optimize(tuning, callbacks or [], n_trials=len(waiting))
+        if tuning.remaining() == 0:
+            return
     seen = {t.number for t in tuning.finished_trials()}
     with ProcessPoolExecutor(max_workers=n_jobs, mp_context=get_context("spawn")) as pool:
         futures = [
@@ -329,14 +341,18 @@ def run_tuning(
             f.result()  # re-raise a worker's unexpected error here
 
 
-def _optimize(tuning: Tuning, callbacks: list[Callable[[optuna.Study, FrozenTrial], None]]) -> None:
+def _optimize(
+    tuning: Tuning,
+    callbacks: list[Callable[[optuna.Study, FrozenTrial], None]],
+    n_trials: int | None = None,
+) -> None:
     cbs: list[Callable[[optuna.Study, FrozenTrial], None]] = [
         optuna.study.MaxTrialsCallback(tuning.spec.n_trials, states=None),
         *callbacks,
     ]
     tuning.study.optimize(
         tuning.objective_fn,
-        n_trials=tuning.remaining(),
+        n_trials=tuning.remaining() if n_trials is None else min(n_trials, tuning.remaining()),
         catch=(CandidateFailed,),
         callbacks=cbs,
         gc_after_trial=False,
