@@ -17,8 +17,11 @@ if [ ! -x "$venv/bin/python" ]; then
   "$python" -m venv "$venv"
 fi
 stamp="$venv/.sdre-tune-installed"
-want="$(cat "$root/pyproject.toml" | sha256sum | cut -d' ' -f1)-$extras"
-if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
+hash="$(sha256sum < "$root/pyproject.toml" | cut -d' ' -f1)"
+want="$hash-$extras"
+have="$(cat "$stamp" 2>/dev/null || true)"
+# The dev install is a superset of the plain one: run.sh after test.sh needs nothing more.
+if [ "$have" != "$want" ] && ! { [ -z "$extras" ] && [ "$have" = "$hash-dev" ]; }; then
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check --upgrade pip
   spec="$root"
   [ -n "$extras" ] && spec="$root[$extras]"
