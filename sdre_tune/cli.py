@@ -26,6 +26,7 @@ from sim_core import (
     scenario_names,
     simulate,
 )
+from sim_core.engines import ENGINES
 from sim_core.vehicle import AXES
 from tuner.samplers import SamplerError
 from tuner.space import SearchSpaceError
@@ -62,6 +63,16 @@ def _parse_window(value: str | None) -> tuple[float, float] | None:
 def _scenario_from_options(name: str, **opts: Any) -> Scenario:
     overrides = {k: v for k, v in opts.items() if v is not None}
     return get_scenario(name, **overrides)
+
+
+#: The engine choice shared by simulate and reproduce (both engines compute the same run).
+_engine_option = click.option(
+    "--engine",
+    type=click.Choice(list(ENGINES)),
+    default="fast",
+    show_default=True,
+    help="fast: compiled warm-start engine; reference: SciPy's full solve at every step.",
+)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -113,13 +124,7 @@ def cli() -> None:
     metavar="NAME|FILE.toml",
     help="Parameter set: proteo (default), proteo-paper-literal, or a TOML file.",
 )
-@click.option(
-    "--engine",
-    type=click.Choice(["fast", "reference"]),
-    default="fast",
-    show_default=True,
-    help="fast: compiled warm-start engine; reference: SciPy's full solve at every step.",
-)
+@_engine_option
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object on stdout.")
 @click.option(
     "--plot",
@@ -222,13 +227,7 @@ def _human_summary(res: SimulationResult, gains_spec: str) -> str:
     help="Parameter set (proteo-paper-literal: Table 3's printed signs).",
 )
 @click.option("--duration", type=float, metavar="S", help="Horizon in seconds (default 60).")
-@click.option(
-    "--engine",
-    type=click.Choice(["fast", "reference"]),
-    default="fast",
-    show_default=True,
-    help="Simulation engine (both compute the same trajectory).",
-)
+@_engine_option
 @click.option("--json", "as_json", is_flag=True, help="Print the comparison as JSON.")
 def reproduce_cmd(vehicle: str, duration: float | None, engine: str, as_json: bool) -> None:
     """Print Tables 1 and 2 of the paper beside this project's figures for its gains."""

@@ -86,7 +86,7 @@ class Workspace:
 
     def __init__(self) -> None:
         f = np.zeros
-        self.mats = f((16, N, N))  # 12x12 scratch matrices, see the M_* indices
+        self.mats = f((10, N, N))  # 12x12 scratch matrices, see the M_* indices
         self.cols = f((6, N * N))  # column-major LAPACK buffers, see the C_* indices
         self.vecs = f((16, N))  # 12-vectors, see the V_* indices
         self.m6 = f((10, 6, 6))  # model scratch: J, J^-1, C + D, T, A_eta, B_v, G
@@ -114,7 +114,7 @@ class Workspace:
 
 
 # Indices into Workspace.mats
-M_A, M_E, M_ACL, M_W, M_X, M_T1, M_PE, M_R1, M_RES, M_LU, M_Q, M_PP2 = range(12)
+M_A, M_E, M_ACL, M_X, M_T1, M_PE, M_R1, M_RES, M_LU, M_PP2 = range(10)
 # Indices into Workspace.cols
 C_T, C_U, C_C, C_TMP = range(4)
 # Indices into Workspace.vecs
@@ -676,7 +676,7 @@ def run(
     """
     n = 12
     coslim = prm[P_COSLIM]
-    A, E, F, LU, Q = mats[M_A], mats[M_E], mats[M_ACL], mats[M_LU], mats[M_Q]
+    A, E, F, LU = mats[M_A], mats[M_E], mats[M_ACL], mats[M_LU]
     PE = mats[M_R1]
     g6, rhs, svec, v12 = vecs[V_G6], vecs[V_RHS], vecs[V_S], vecs[V_V12]
     k1, k2, k3, k4, xs, nu, tmp = (
@@ -693,7 +693,6 @@ def run(
     for i in range(n):
         for j in range(n):
             A[i, j] = 0.0
-            Q[i, j] = qd[i] if i == j else 0.0
     for i in range(6):
         A[2 * i, 2 * i + 1] = 1.0  # the kinematic rows never change
     have_schur = False
