@@ -15,6 +15,9 @@ from typing import Any
 
 import click
 
+from api.client import ClientError
+from api.db import DatabaseError
+from sdre_tune.service_cli import register as register_service_commands
 from sim_core import (
     Gains,
     ModelInputError,
@@ -318,6 +321,9 @@ def tune_cmd(jobs: int, **options: Any) -> None:
     run_tune_command(scenarios=scenarios, jobs=jobs, progress=progress, **options)
 
 
+register_service_commands(cli)
+
+
 def _progress(message: str) -> None:
     click.echo(message, err=True)
 
@@ -343,7 +349,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except click.ClickException as exc:
         click.echo(f"sdre-tune: error: {exc.format_message()}", err=True)
         return EXIT_INPUT
-    except (ModelInputError, TunerError, SearchSpaceError, SamplerError) as exc:
+    except (
+        ModelInputError,
+        TunerError,
+        SearchSpaceError,
+        SamplerError,
+        ClientError,
+        DatabaseError,
+    ) as exc:
         click.echo(f"sdre-tune: error: {exc}", err=True)
         return EXIT_INPUT
     except OSError as exc:

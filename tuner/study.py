@@ -26,7 +26,7 @@ import optuna
 from optuna.trial import FrozenTrial, TrialState
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
-from sim_core import Gains, ScenarioError, get_scenario, scenario_names
+from sim_core import Gains, Scenario, ScenarioError, get_scenario, scenario_names
 from tuner.objective import CandidateFailed, ObjectiveSpec, SdreObjective, downsample
 from tuner.samplers import SamplerError, make_sampler, sampler_names
 from tuner.space import SearchSpace, SearchSpaceError, SearchSpaceSpec
@@ -216,7 +216,8 @@ def _pruner(name: str) -> optuna.pruners.BasePruner:
     return optuna.pruners.NopPruner()
 
 
-def _storage(url: str) -> optuna.storages.BaseStorage:
+def open_storage(url: str) -> optuna.storages.RDBStorage:
+    """Optuna's RDB storage on ``url``; TunerError with one line if it cannot be opened."""
     if not isinstance(url, str) or not url.strip():
         raise TunerError("storage URL is empty")
     try:
@@ -233,15 +234,22 @@ def _storage(url: str) -> optuna.storages.BaseStorage:
         raise TunerError(f"cannot open storage {url!r}: {msg}") from None
 
 
-def open_tuning(
-    spec: StudySpec, storage_url: str = DEFAULT_STORAGE, *, engine: str = "fast"
-) -> Tuning:
-    """Validate everything, then create the study or resume the one of that name.
+@dataclass(frozen=True)
+class Prepared:
+    """What a valid spec resolves to: its scenarios, search space and sampler."""
+
+    scenarios: list[Scenario]
+    space: SearchSpace
+    sampler: optuna.samplers.BaseSampler
+
+
+def prepare(spec: StudySpec) -> Prepared:
+    """Resolve and check everything in ``spec`` that is not the storage; nothing is written.
 
     Raises
     ------
     TunerError
-        Bad space, sampler, scenario override, storage, or a resume that changes the spec.
+        Bad space, sampler or scenario override.
     """
     overrides = {"duration": spec.duration} if spec.duration is not None else {}
     try:
@@ -255,7 +263,27 @@ def open_tuning(
         )
     except (ScenarioError, SearchSpaceError, SamplerError) as exc:
         raise TunerError(str(exc)) from None
-    storage = _storage(storage_url)
+    return Prepared(scenarios, space, sampler)
+
+
+def create_study(
+    spec: StudySpec,
+    storage: optuna.storages.BaseStorage,
+    prepared: Prepared,
+    *,
+    new: bool = False,
+) -> optuna.Study:
+    """Create the Optuna study of ``spec`` (or load the one of that name) on ``storage``.
+
+    The spec goes into the study's user attributes and the paper's gains are enqueued as the
+    first trial; no simulation runs here, so the service can call it inside a request.
+    ``new`` refuses an existing study (``optuna.exceptions.DuplicatedStudyError``).
+
+    Raises
+    ------
+    TunerError
+        A study of that name exists with other settings.
+    """
     existing = {s.study_name: s for s in storage.get_all_studies()}
     if spec.name in existing:
         stored = existing[spec.name].user_attrs.get("sdre_tune_spec")
@@ -264,27 +292,57 @@ def open_tuning(
                 f"study {spec.name!r} exists with other settings; resume it with the same "
                 "scenarios, sampler, seed, objective and space, or choose another --study name"
             )
-    objective = SdreObjective(scenarios, spec.objective, engine=engine)
     directions: list[optuna.study.StudyDirection] = [
         optuna.study.StudyDirection.MINIMIZE
     ] * spec.objective.n_objectives
     study = optuna.create_study(
         storage=storage,
         study_name=spec.name,
-        sampler=sampler,
+        sampler=prepared.sampler,
         pruner=_pruner(spec.pruner),
         directions=directions,
-        load_if_exists=True,
+        load_if_exists=not new,
     )
     if "sdre_tune_spec" not in study.user_attrs:
         study.set_user_attr("sdre_tune_spec", json.dumps(spec.identity()))
         study.set_user_attr("n_trials", spec.n_trials)
     if spec.n_trials != study.user_attrs.get("n_trials"):
         study.set_user_attr("n_trials", spec.n_trials)  # a resume may extend the budget
-    tuning = Tuning(spec, study, space, objective, storage_url, threading.Lock())
     if not any(t.user_attrs.get("paper") for t in study.get_trials(deepcopy=False)):
-        study.enqueue_trial(space.params_for(scenarios[0].paper_gains), user_attrs={"paper": True})
-    return tuning
+        enqueue_paper(study, prepared)
+    return study
+
+
+def enqueue_paper(study: optuna.Study, prepared: Prepared) -> None:
+    """Enqueue the paper's gains of the study's first scenario (user attribute ``paper``)."""
+    params = prepared.space.params_for(prepared.scenarios[0].paper_gains)
+    study.enqueue_trial(params, user_attrs={"paper": True})
+
+
+def open_tuning(
+    spec: StudySpec,
+    storage_url: str = DEFAULT_STORAGE,
+    *,
+    engine: str = "fast",
+    storage: optuna.storages.BaseStorage | None = None,
+) -> Tuning:
+    """Validate everything, then create the study or resume the one of that name.
+
+    ``storage`` reuses an open storage on ``storage_url`` (the service's workers do).
+
+    Raises
+    ------
+    TunerError
+        Bad space, sampler, scenario override, storage, or a resume that changes the spec.
+    """
+    prepared = prepare(spec)
+    if storage is None:
+        storage = open_storage(storage_url)
+    # The paper's runs (the normalizers) come before anything is written: if the paper's
+    # gains fail on a scenario, no half-made study is left behind.
+    objective = SdreObjective(prepared.scenarios, spec.objective, engine=engine)
+    study = create_study(spec, storage, prepared)
+    return Tuning(spec, study, prepared.space, objective, storage_url, threading.Lock())
 
 
 def run_tuning(

@@ -1,0 +1,49 @@
+"""A small client of the REST API for the CLI (``sdre-tune studies ...``).
+
+Errors come back as ``ClientError`` with one line: the service's own ``detail`` for a 4xx,
+or what went wrong reaching it.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import httpx
+
+#: Where the CLI looks for the service unless told (``--url`` or ``SDRE_TUNE_URL``).
+DEFAULT_URL = "http://127.0.0.1:8000"
+
+
+class ClientError(Exception):
+    """A request failed; the message is one line."""
+
+
+class Client:
+    """Talks to ``base_url``; sends ``SDRE_TUNE_API_TOKEN`` as a bearer token if set."""
+
+    def __init__(self, base_url: str | None = None, token: str | None = None) -> None:
+        self.base_url = (base_url or os.environ.get("SDRE_TUNE_URL") or DEFAULT_URL).rstrip("/")
+        token = token if token is not None else os.environ.get("SDRE_TUNE_API_TOKEN")
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        if not self.base_url.startswith(("http://", "https://")):
+            raise ClientError(f"service URL must start with http:// or https://: {self.base_url}")
+        self._http = httpx.Client(base_url=self.base_url + "/api/v1", headers=headers, timeout=60)
+
+    def request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
+        """One request; a ClientError for anything but a 2xx."""
+        try:
+            r = self._http.request(method, path, **kwargs)
+        except httpx.HTTPError as exc:
+            raise ClientError(f"cannot reach the service at {self.base_url}: {exc}") from None
+        if r.status_code >= 400:
+            try:
+                detail = r.json().get("detail", r.text)
+            except ValueError:
+                detail = r.text.strip() or r.reason_phrase
+            raise ClientError(f"the service answered {r.status_code}: {detail}")
+        return r
+
+    def json(self, method: str, path: str, **kwargs: Any) -> Any:
+        """A request whose answer is JSON."""
+        return self.request(method, path, **kwargs).json()

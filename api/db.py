@@ -1,0 +1,283 @@
+"""The service's tables (SQLAlchemy 2.0), its engine, and setting up a database.
+
+One database URL holds both these tables and Optuna's storage. Our tables are prefixed
+``sdre_`` and Alembic keeps our schema version in ``sdre_alembic_version``, because Optuna
+runs its own Alembic migrations with the default ``alembic_version`` table in the same
+database.
+
+SQLite is the embedded default: WAL mode (readers do not block the writer, so the API can
+serve while workers write) and a 30 s busy timeout on every connection. PostgreSQL works by
+URL; its connections are checked before use so that a restarted server is reconnected.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as dt
+import fcntl
+import os
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import sqlalchemy as sa
+from sqlalchemy import event
+from sqlalchemy.engine import Engine, make_url
+from sqlalchemy.exc import ArgumentError
+from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, sessionmaker
+
+#: Default database: a SQLite file in the working directory (the tuner's default too).
+DEFAULT_DB = "sqlite:///sdre-tune.db"
+
+#: Seconds a SQLite connection waits for a lock before "database is locked".
+SQLITE_BUSY_TIMEOUT = 30.0
+
+#: Study states; ``queued -> running -> completed | failed | cancelled``.
+QUEUED, RUNNING, COMPLETED, FAILED, CANCELLED = (
+    "queued",
+    "running",
+    "completed",
+    "failed",
+    "cancelled",
+)
+STATES = (QUEUED, RUNNING, COMPLETED, FAILED, CANCELLED)
+ACTIVE_STATES = (QUEUED, RUNNING)
+
+#: Claim (lease) states: a worker holds ``active`` claims; ``done`` counted against the
+#: budget; ``lost`` when its worker stopped renewing it (the slot goes back to the budget).
+CLAIM_ACTIVE, CLAIM_DONE, CLAIM_LOST = "active", "done", "lost"
+
+
+class DatabaseError(ValueError):
+    """The database URL is unusable; the message says why in one line."""
+
+
+def utcnow() -> dt.datetime:
+    """Timezone-aware now (stored as UTC)."""
+    return dt.datetime.now(dt.UTC)
+
+
+class UTCDateTime(sa.types.TypeDecorator[dt.datetime]):
+    """A timestamp that comes back timezone-aware on SQLite too (which drops the zone)."""
+
+    impl = sa.DateTime(timezone=True)
+    cache_ok = True
+
+    def process_bind_param(self, value: dt.datetime | None, dialect: Any) -> dt.datetime | None:
+        if value is not None and value.tzinfo is None:
+            value = value.replace(tzinfo=dt.UTC)
+        return value.astimezone(dt.UTC) if value is not None else None
+
+    def process_result_value(self, value: dt.datetime | None, dialect: Any) -> dt.datetime | None:
+        if value is not None and value.tzinfo is None:
+            value = value.replace(tzinfo=dt.UTC)
+        return value
+
+
+class Base(DeclarativeBase):
+    """Declarative base of the service's tables."""
+
+
+class StudyRow(Base):
+    """A tuning study as the queue sees it; its trials live in Optuna's storage.
+
+    ``n_claimed`` counts the trial slots workers hold or have finished; a worker claims a
+    slot with one guarded ``UPDATE ... WHERE n_claimed < n_trials``, which is what keeps the
+    budget exact with many workers. ``n_done`` counts trials that finished (complete, pruned
+    or failed candidates); trials lost with a crashed worker do not count.
+    """
+
+    __tablename__ = "sdre_studies"
+
+    id: Mapped[int] = mapped_column(primary_key=True, autoincrement=True)
+    name: Mapped[str] = mapped_column(sa.String(100), unique=True)
+    spec: Mapped[dict[str, Any]] = mapped_column(sa.JSON)
+    state: Mapped[str] = mapped_column(sa.String(16), index=True, default=QUEUED)
+    n_trials: Mapped[int] = mapped_column(sa.Integer)
+    n_claimed: Mapped[int] = mapped_column(sa.Integer, default=0)
+    n_done: Mapped[int] = mapped_column(sa.Integer, default=0)
+    n_complete: Mapped[int] = mapped_column(sa.Integer, default=0)
+    n_pruned: Mapped[int] = mapped_column(sa.Integer, default=0)
+    n_failed: Mapped[int] = mapped_column(sa.Integer, default=0)
+    n_lost: Mapped[int] = mapped_column(sa.Integer, default=0)
+    best_value: Mapped[float | None] = mapped_column(sa.Float, nullable=True)
+    best_trial: Mapped[int | None] = mapped_column(sa.Integer, nullable=True)
+    paper_value: Mapped[float | None] = mapped_column(sa.Float, nullable=True)
+    error: Mapped[str | None] = mapped_column(sa.Text, nullable=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    started_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    finished_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class ClaimRow(Base):
+    """One trial slot a worker holds: a lease it renews while the trial runs."""
+
+    __tablename__ = "sdre_claims"
+    __table_args__ = (sa.Index("ix_sdre_claims_state_heartbeat", "state", "heartbeat_at"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True, autoincrement=True)
+    study_id: Mapped[int] = mapped_column(sa.ForeignKey("sdre_studies.id", ondelete="CASCADE"))
+    worker: Mapped[str] = mapped_column(sa.String(100))
+    trial_number: Mapped[int | None] = mapped_column(sa.Integer, nullable=True)
+    state: Mapped[str] = mapped_column(sa.String(16), default=CLAIM_ACTIVE)
+    claimed_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    heartbeat_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class WorkerRow(Base):
+    """A worker process, for ``/healthz`` and the dashboard (last heartbeat)."""
+
+    __tablename__ = "sdre_workers"
+
+    id: Mapped[str] = mapped_column(sa.String(100), primary_key=True)
+    host: Mapped[str] = mapped_column(sa.String(255))
+    pid: Mapped[int] = mapped_column(sa.Integer)
+    started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    heartbeat_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    trials_done: Mapped[int] = mapped_column(sa.Integer, default=0)
+
+
+def check_url(url: str) -> str:
+    """Refuse URLs the service cannot share between processes; returns the URL."""
+    if not isinstance(url, str) or not url.strip():
+        raise DatabaseError("database URL is empty")
+    try:
+        u = make_url(url)
+    except ArgumentError:
+        raise DatabaseError(
+            f"cannot parse database URL {url!r} (expected e.g. sqlite:///sdre-tune.db or "
+            "postgresql+psycopg://user@host/db)"
+        ) from None
+    if u.get_backend_name() == "sqlite":
+        if not u.database or u.database == ":memory:":
+            raise DatabaseError(
+                "an in-memory SQLite database cannot be shared with worker processes; "
+                "give a file, e.g. sqlite:///sdre-tune.db"
+            )
+    elif u.get_backend_name() != "postgresql":
+        raise DatabaseError(
+            f"unsupported database {u.get_backend_name()!r}: use sqlite:/// or postgresql://"
+        )
+    return url
+
+
+def is_sqlite(url: str) -> bool:
+    """True for SQLite URLs."""
+    return make_url(url).get_backend_name() == "sqlite"
+
+
+def engine_kwargs(url: str) -> dict[str, Any]:
+    """Engine options shared by our engine and Optuna's storage on the same URL."""
+    if is_sqlite(url):
+        return {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT}}
+    return {"pool_pre_ping": True}
+
+
+def make_engine(url: str) -> Engine:
+    """An engine on ``url`` (checked with ``check_url``)."""
+    check_url(url)
+    try:
+        engine = sa.create_engine(url, **engine_kwargs(url))
+    except Exception as exc:  # a missing driver, a bad option: one line for the user
+        raise DatabaseError(f"cannot open database {url!r}: {_first_line(exc)}") from None
+    if is_sqlite(url):
+
+        @event.listens_for(engine, "connect")
+        def _pragmas(dbapi_conn: Any, _record: Any) -> None:
+            cur = dbapi_conn.cursor()
+            cur.execute(f"PRAGMA busy_timeout = {int(SQLITE_BUSY_TIMEOUT * 1000)}")
+            cur.execute("PRAGMA foreign_keys = ON")
+            cur.close()
+
+    return engine
+
+
+def session_factory(engine: Engine) -> sessionmaker[Any]:
+    """Sessions that keep loaded rows usable after commit (responses are built after it)."""
+    return sessionmaker(engine, expire_on_commit=False)
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0] if text else type(exc).__name__
+
+
+def sqlite_path(url: str) -> Path | None:
+    """The file of a SQLite URL, else None."""
+    if not is_sqlite(url):
+        return None
+    db = make_url(url).database
+    return Path(db) if db else None
+
+
+@contextlib.contextmanager
+def file_lock(path: Path) -> Iterator[None]:
+    """An exclusive inter-process lock on a side file next to a SQLite database.
+
+    Why: SQLite cannot lock rows, and Optuna pops an enqueued trial with a read followed by a
+    write, so two processes can pop the same one; the processes of one SQLite database all run
+    on one machine, where an ``flock`` serializes them.
+    """
+    lock = path.with_name(path.name + ".lock")
+    fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def setup_lock(url: str, engine: Engine) -> Iterator[None]:
+    """Serialize schema set-up between processes that start together on one database."""
+    path = sqlite_path(url)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with file_lock(path):
+            yield
+        return
+    with engine.connect() as conn:
+        # A session-level advisory lock: migrations of several starting workers queue here.
+        conn.execute(sa.text("SELECT pg_advisory_lock(72411)"))
+        conn.commit()
+        try:
+            yield
+        finally:
+            conn.execute(sa.text("SELECT pg_advisory_unlock(72411)"))
+            conn.commit()
+
+
+def init_db(url: str) -> Engine:
+    """Bring the database on ``url`` up to date: our migrations and Optuna's tables.
+
+    Safe to call from several processes at once (see ``setup_lock``); returns our engine.
+
+    Raises
+    ------
+    DatabaseError
+        The URL is unusable or the server cannot be reached.
+    """
+    from alembic import command
+
+    from api.migrations import alembic_config
+
+    engine = make_engine(url)
+    try:
+        with setup_lock(url, engine):
+            if is_sqlite(url):
+                with engine.connect() as conn:
+                    # WAL is a property of the file: set once, every connection then uses it.
+                    conn.exec_driver_sql("PRAGMA journal_mode=WAL")
+            command.upgrade(alembic_config(url), "head")
+            import optuna
+
+            # Creating Optuna's tables here, once, rather than in each starting worker: two
+            # processes creating them together fail on Optuna's own alembic_version row.
+            optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs(url))
+    except DatabaseError:
+        raise
+    except Exception as exc:
+        raise DatabaseError(f"cannot set up database {url!r}: {_first_line(exc)}") from None
+    return engine

@@ -1,0 +1,403 @@
+"""The study queue: submitting, claiming trial slots, leases, counters and cancelling.
+
+Every state change is one guarded ``UPDATE ... WHERE <expected state>`` whose row count says
+whether this process won; that is atomic on SQLite (one writer at a time) and on PostgreSQL
+(the row is locked and the condition re-checked), so no lock is held across a trial and the
+budget stays exact however many workers share a study:
+
+- a worker claims a slot with ``n_claimed = n_claimed + 1 WHERE n_claimed < n_trials``;
+- it renews the claim's ``heartbeat_at`` while the trial runs (its lease);
+- a claim whose heartbeat is older than the lease is *lost*: any worker marks its Optuna
+  trial failed ("worker lost") and gives the slot back (``n_claimed - 1``), so the trial is
+  run again by someone else and the study still finishes its budget.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import logging
+from dataclasses import dataclass
+from typing import Any
+
+import optuna
+import sqlalchemy as sa
+from optuna.trial import TrialState
+from sqlalchemy.engine import Engine
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from api.db import (
+    ACTIVE_STATES,
+    CANCELLED,
+    CLAIM_ACTIVE,
+    CLAIM_DONE,
+    CLAIM_LOST,
+    COMPLETED,
+    FAILED,
+    QUEUED,
+    RUNNING,
+    ClaimRow,
+    StudyRow,
+    WorkerRow,
+    utcnow,
+)
+from tuner.study import StudySpec, create_study, enqueue_paper, prepare
+
+log = logging.getLogger("sdre_tune.queue")
+
+
+class ConflictError(Exception):
+    """The request conflicts with the study's state (HTTP 409)."""
+
+
+class NotFoundError(Exception):
+    """No such study or trial (HTTP 404)."""
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A trial slot a worker holds."""
+
+    id: int
+    study_id: int
+    study_name: str
+    spec: dict[str, Any]
+
+
+def submit(session: Session, storage: optuna.storages.BaseStorage, spec: StudySpec) -> StudyRow:
+    """Validate ``spec``, create its Optuna study (paper's gains enqueued) and queue it.
+
+    Raises
+    ------
+    TunerError
+        The spec does not resolve (sampler, space, scenario options).
+    ConflictError
+        A study of that name exists (in the queue or in the Optuna storage).
+    """
+    prepared = prepare(spec)
+    if session.scalar(sa.select(StudyRow.id).where(StudyRow.name == spec.name)) is not None:
+        raise ConflictError(f"a study named {spec.name!r} exists; choose another name")
+    if any(s.study_name == spec.name for s in storage.get_all_studies()):
+        raise ConflictError(
+            f"the storage already holds an Optuna study named {spec.name!r} (made outside the "
+            "service); choose another name"
+        )
+    # Optuna's study first, committed on its own connection (SQLite has one writer: holding
+    # our insert open while Optuna writes would lock us out); ``load_if_exists=False`` makes a
+    # concurrent POST of the same name fail here rather than share the study.
+    try:
+        create_study(spec, storage, prepared, new=True)
+    except optuna.exceptions.DuplicatedStudyError:
+        raise ConflictError(f"a study named {spec.name!r} exists; choose another name") from None
+    now = utcnow()
+    row = StudyRow(
+        name=spec.name,
+        spec=spec.model_dump(mode="json"),
+        state=QUEUED,
+        n_trials=spec.n_trials,
+        n_claimed=0,
+        n_done=0,
+        n_complete=0,
+        n_pruned=0,
+        n_failed=0,
+        n_lost=0,
+        created_at=now,
+        updated_at=now,
+    )
+    session.add(row)
+    try:
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise ConflictError(f"a study named {spec.name!r} exists; choose another name") from None
+    return row
+
+
+def claim(engine: Engine, worker: str) -> Claim | None:
+    """Claim one trial slot of the oldest study that has one free; None when none has."""
+    with Session(engine) as s:
+        candidates = s.execute(
+            sa.select(StudyRow.id, StudyRow.name, StudyRow.spec)
+            .where(StudyRow.state.in_(ACTIVE_STATES), StudyRow.n_claimed < StudyRow.n_trials)
+            .order_by(StudyRow.id)
+            .limit(20)
+        ).all()
+    for sid, name, spec in candidates:
+        now = utcnow()
+        with engine.begin() as conn:
+            won = conn.execute(
+                sa.update(StudyRow)
+                .where(
+                    StudyRow.id == sid,
+                    StudyRow.state.in_(ACTIVE_STATES),
+                    StudyRow.n_claimed < StudyRow.n_trials,
+                )
+                .values(
+                    n_claimed=StudyRow.n_claimed + 1,
+                    state=RUNNING,
+                    started_at=sa.func.coalesce(StudyRow.started_at, now),
+                    updated_at=now,
+                )
+            ).rowcount
+            if won != 1:
+                continue
+            cid = conn.execute(
+                sa.insert(ClaimRow)
+                .values(
+                    study_id=sid,
+                    worker=worker,
+                    state=CLAIM_ACTIVE,
+                    claimed_at=now,
+                    heartbeat_at=now,
+                )
+                .returning(ClaimRow.id)
+            ).scalar_one()
+        return Claim(cid, sid, name, spec)
+    return None
+
+
+def set_trial(engine: Engine, claim_id: int, number: int) -> None:
+    """Record which Optuna trial a claim is running (for the reaper)."""
+    with engine.begin() as conn:
+        conn.execute(sa.update(ClaimRow).where(ClaimRow.id == claim_id).values(trial_number=number))
+
+
+def finish(
+    engine: Engine,
+    claim: Claim,
+    *,
+    state: TrialState,
+    value: float | None,
+    number: int,
+    paper: bool,
+) -> bool:
+    """Count a told trial against the budget; completes the study at its last trial.
+
+    Returns False when the claim was no longer active (it was reaped as lost: its slot has
+    been given back, so this trial must not be counted twice).
+    """
+    now = utcnow()
+    with engine.begin() as conn:
+        ok = conn.execute(
+            sa.update(ClaimRow)
+            .where(ClaimRow.id == claim.id, ClaimRow.state == CLAIM_ACTIVE)
+            .values(state=CLAIM_DONE, heartbeat_at=now)
+        ).rowcount
+        if ok != 1:
+            return False
+        values: dict[str, Any] = {"n_done": StudyRow.n_done + 1, "updated_at": now}
+        if state == TrialState.COMPLETE:
+            values["n_complete"] = StudyRow.n_complete + 1
+        elif state == TrialState.PRUNED:
+            values["n_pruned"] = StudyRow.n_pruned + 1
+        else:
+            values["n_failed"] = StudyRow.n_failed + 1
+        if state == TrialState.COMPLETE and value is not None:
+            # Every SET expression sees the row's old values, so both CASEs agree.
+            better = sa.or_(StudyRow.best_value.is_(None), StudyRow.best_value > value)
+            values["best_value"] = sa.case((better, value), else_=StudyRow.best_value)
+            values["best_trial"] = sa.case((better, number), else_=StudyRow.best_trial)
+            if paper:
+                values["paper_value"] = value
+        conn.execute(sa.update(StudyRow).where(StudyRow.id == claim.study_id).values(**values))
+        conn.execute(
+            sa.update(StudyRow)
+            .where(
+                StudyRow.id == claim.study_id,
+                StudyRow.state == RUNNING,
+                StudyRow.n_done >= StudyRow.n_trials,
+            )
+            .values(state=COMPLETED, finished_at=now)
+        )
+        conn.execute(
+            sa.update(WorkerRow)
+            .where(
+                WorkerRow.id
+                == sa.select(ClaimRow.worker).where(ClaimRow.id == claim.id).scalar_subquery()
+            )
+            .values(trials_done=WorkerRow.trials_done + 1)
+        )
+    return True
+
+
+def release(engine: Engine, claim: Claim) -> None:
+    """Give an unused slot back (the worker could not start a trial on it)."""
+    with engine.begin() as conn:
+        ok = conn.execute(
+            sa.update(ClaimRow)
+            .where(ClaimRow.id == claim.id, ClaimRow.state == CLAIM_ACTIVE)
+            .values(state=CLAIM_LOST)
+        ).rowcount
+        if ok == 1:
+            conn.execute(
+                sa.update(StudyRow)
+                .where(StudyRow.id == claim.study_id)
+                .values(n_claimed=StudyRow.n_claimed - 1, updated_at=utcnow())
+            )
+
+
+def fail_study(engine: Engine, study_id: int, message: str) -> None:
+    """End a study that cannot run at all (e.g. the paper's gains fail on its scenario)."""
+    with engine.begin() as conn:
+        conn.execute(
+            sa.update(StudyRow)
+            .where(StudyRow.id == study_id, StudyRow.state.in_(ACTIVE_STATES))
+            .values(state=FAILED, error=message[:2000], finished_at=utcnow(), updated_at=utcnow())
+        )
+
+
+def cancel(engine: Engine, study_id: int) -> None:
+    """Cancel a queued or running study; running trials finish, no new ones start.
+
+    Raises
+    ------
+    NotFoundError
+        No such study.
+    ConflictError
+        The study has already ended.
+    """
+    with engine.begin() as conn:
+        state = conn.scalar(sa.select(StudyRow.state).where(StudyRow.id == study_id))
+        if state is None:
+            raise NotFoundError(f"no study with id {study_id}")
+        now = utcnow()
+        ok = conn.execute(
+            sa.update(StudyRow)
+            .where(StudyRow.id == study_id, StudyRow.state.in_(ACTIVE_STATES))
+            .values(state=CANCELLED, finished_at=now, updated_at=now)
+        ).rowcount
+        if ok != 1:
+            raise ConflictError(f"study {study_id} is {state}: it has ended, nothing to cancel")
+
+
+def register_worker(engine: Engine, worker: str, host: str, pid: int) -> None:
+    """Record a starting worker."""
+    now = utcnow()
+    with engine.begin() as conn:
+        conn.execute(sa.delete(WorkerRow).where(WorkerRow.id == worker))
+        conn.execute(
+            sa.insert(WorkerRow).values(
+                id=worker, host=host, pid=pid, started_at=now, heartbeat_at=now, trials_done=0
+            )
+        )
+
+
+def heartbeat(engine: Engine, worker: str) -> None:
+    """Renew the leases of a worker's active claims and its own last-seen time."""
+    now = utcnow()
+    with engine.begin() as conn:
+        conn.execute(
+            sa.update(ClaimRow)
+            .where(ClaimRow.worker == worker, ClaimRow.state == CLAIM_ACTIVE)
+            .values(heartbeat_at=now)
+        )
+        conn.execute(sa.update(WorkerRow).where(WorkerRow.id == worker).values(heartbeat_at=now))
+
+
+def unregister_worker(engine: Engine, worker: str) -> None:
+    """Remove a worker that stops cleanly."""
+    with engine.begin() as conn:
+        conn.execute(sa.delete(WorkerRow).where(WorkerRow.id == worker))
+
+
+def reap(engine: Engine, storage: optuna.storages.BaseStorage, lease: float) -> int:
+    """Take back the slots of claims whose worker stopped renewing them; returns how many.
+
+    The lost trial is marked failed in Optuna with the reason, so the run history shows it;
+    its slot returns to the budget. A lost paper trial is enqueued again, so that every
+    study keeps its comparison with the hand tuning.
+    """
+    cutoff = utcnow() - dt.timedelta(seconds=lease)
+    with Session(engine) as s:
+        stale = s.execute(
+            sa.select(ClaimRow.id, ClaimRow.study_id, ClaimRow.trial_number, StudyRow.name)
+            .join(StudyRow, StudyRow.id == ClaimRow.study_id)
+            .where(ClaimRow.state == CLAIM_ACTIVE, ClaimRow.heartbeat_at < cutoff)
+        ).all()
+    n = 0
+    for cid, sid, number, name in stale:
+        with engine.begin() as conn:
+            ok = conn.execute(
+                sa.update(ClaimRow)
+                .where(ClaimRow.id == cid, ClaimRow.state == CLAIM_ACTIVE)
+                .values(state=CLAIM_LOST)
+            ).rowcount
+            if ok != 1:
+                continue  # another worker reaped it first
+            conn.execute(
+                sa.update(StudyRow)
+                .where(StudyRow.id == sid)
+                .values(
+                    n_claimed=StudyRow.n_claimed - 1,
+                    n_lost=StudyRow.n_lost + 1,
+                    updated_at=utcnow(),
+                )
+            )
+        n += 1
+        log.warning("study %s: claim %s expired (trial %s); slot returned", sid, cid, number)
+        if number is not None:
+            _fail_lost_trial(storage, name, number, lease)
+        else:
+            _sweep_orphans(engine, storage, sid, name, cutoff, lease)
+    return n
+
+
+def _sweep_orphans(
+    engine: Engine,
+    storage: optuna.storages.BaseStorage,
+    study_id: int,
+    study_name: str,
+    cutoff: dt.datetime,
+    lease: float,
+) -> None:
+    """Fail running trials no active claim knows (a worker died between ask and record)."""
+    with Session(engine) as s:
+        known = set(
+            s.scalars(
+                sa.select(ClaimRow.trial_number).where(
+                    ClaimRow.study_id == study_id,
+                    ClaimRow.state == CLAIM_ACTIVE,
+                    ClaimRow.trial_number.is_not(None),
+                )
+            )
+        )
+    try:
+        oid = storage.get_study_id_from_name(study_name)
+    except KeyError:
+        return
+    for t in storage.get_all_trials(oid, deepcopy=False, states=(TrialState.RUNNING,)):
+        # Optuna stores naive local times; astimezone() reads a naive time as local.
+        start = t.datetime_start.astimezone(dt.UTC) if t.datetime_start else None
+        if t.number not in known and start is not None and start < cutoff:
+            _fail_lost_trial(storage, study_name, t.number, lease)
+
+
+def _fail_lost_trial(
+    storage: optuna.storages.BaseStorage, study_name: str, number: int, lease: float
+) -> None:
+    try:
+        study_id = storage.get_study_id_from_name(study_name)
+        trial_id = storage.get_trial_id_from_study_id_trial_number(study_id, number)
+        trial = storage.get_trial(trial_id)
+    except KeyError:
+        return
+    if trial.state != TrialState.RUNNING:
+        return
+    storage.set_trial_user_attr(
+        trial_id, "failure", f"worker lost: no heartbeat for {lease:g} s; the trial is run again"
+    )
+    storage.set_trial_user_attr(trial_id, "lost", True)
+    storage.set_trial_state_values(trial_id, TrialState.FAIL)
+    if trial.user_attrs.get("paper"):
+        study = optuna.load_study(study_name=study_name, storage=storage)
+        spec = StudySpec.parse(_spec_of(storage, study_id))
+        enqueue_paper(study, prepare(spec))
+
+
+def _spec_of(storage: optuna.storages.BaseStorage, study_id: int) -> dict[str, Any]:
+    import json
+
+    attrs = storage.get_study_user_attrs(study_id)
+    spec: dict[str, Any] = json.loads(attrs["sdre_tune_spec"])
+    spec["n_trials"] = attrs.get("n_trials", 1)
+    return spec

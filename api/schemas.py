@@ -1,0 +1,167 @@
+"""Request and response bodies of the REST API (pydantic), with their bounds.
+
+A study's request body is the tuner's own ``StudySpec`` (one definition of what a study is,
+validated the same way from the CLI, a YAML file or JSON); the rest is defined here.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import math
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+from sim_core.gains import Q_NAMES, R_NAMES
+
+#: Longest horizon ``POST /simulate`` runs (s): a request must not hold a core for minutes.
+MAX_SIMULATE_DURATION = 120.0
+
+#: Largest page of a list.
+MAX_PAGE = 500
+
+
+class Problem(BaseModel):
+    """Every error response: a one-line ``detail`` and, for invalid bodies, the fields."""
+
+    detail: str
+    errors: list[dict[str, Any]] | None = None
+
+
+class StudyOut(BaseModel):
+    """A study as the queue and its counters see it."""
+
+    id: int
+    name: str
+    state: Literal["queued", "running", "completed", "failed", "cancelled"]
+    sampler: str
+    scenarios: list[str]
+    objective: Literal["scalar", "multi"]
+    seed: int | None
+    n_trials: int = Field(description="The trial budget.")
+    n_done: int = Field(description="Finished trials counted against the budget.")
+    n_complete: int
+    n_pruned: int
+    n_failed: int = Field(description="Candidates that diverged or failed (recorded).")
+    n_lost: int = Field(description="Trials lost with a crashed worker and run again.")
+    n_running: int
+    best_value: float | None = Field(description="Best scalar objective (single-objective).")
+    best_trial: int | None
+    paper_value: float | None = Field(description="Objective of the paper's gains.")
+    improvement: float | None = Field(description="paper_value / best_value.")
+    error: str | None
+    created_at: dt.datetime
+    started_at: dt.datetime | None
+    finished_at: dt.datetime | None
+    elapsed_s: float | None
+    eta_s: float | None = Field(description="Estimated seconds to the end of the budget.")
+    spec: dict[str, Any]
+
+
+class StudyPage(BaseModel):
+    """One page of studies, newest first."""
+
+    items: list[StudyOut]
+    total: int
+    offset: int
+    limit: int
+
+
+class TrialOut(BaseModel):
+    """One trial of the run history."""
+
+    number: int
+    state: str
+    values: list[float] | None
+    Q: list[float] | None
+    R: list[float] | None
+    params: dict[str, float]
+    metrics: dict[str, Any] | None
+    normalized: dict[str, Any] | None
+    failure: str | None
+    paper: bool
+    has_trajectory: bool
+    started_at: dt.datetime | None
+    completed_at: dt.datetime | None
+    duration_s: float | None
+
+
+class TrialPage(BaseModel):
+    """One page of a study's trials, by number."""
+
+    items: list[TrialOut]
+    total: int
+    offset: int
+    limit: int
+
+
+class BestOut(BaseModel):
+    """The best gains of a study and what they give."""
+
+    study: str
+    trial: int
+    value: float = Field(description="The (first) objective value.")
+    values: list[float]
+    Q: list[float] = Field(description="The 12 diagonal entries of Q.")
+    R: list[float] = Field(description="The 6 diagonal entries of R.")
+    metrics: dict[str, Any] | None
+    paper_values: list[float] | None
+    K: list[list[float]] | None = Field(
+        description="The 6x12 feedback gain K of eq. (23) at the scenario's target state."
+    )
+    K_state: list[float] = Field(description="The state K is computed at.")
+    K_error: str | None = None
+    pareto_front: list[dict[str, Any]] | None = Field(
+        default=None, description="Multi-objective studies: the front's trials and values."
+    )
+
+
+class SimulateIn(BaseModel):
+    """Evaluate given gains (default: the paper's) on a scenario, for a bounded horizon."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    scenario: str = Field(pattern=r"^[a-z0-9-]{1,40}$")
+    Q: list[float] | None = Field(default=None, description="12 positive numbers.")
+    R: list[float] | None = Field(default=None, description="6 positive numbers.")
+    duration: float | None = Field(default=None, description="Seconds, 1 to 120.")
+    engine: Literal["fast", "reference"] = "fast"
+    trajectory_hz: float = Field(default=2.0, ge=0.1, le=20.0)
+
+    @field_validator("Q")
+    @classmethod
+    def _q(cls, v: list[float] | None) -> list[float] | None:
+        return _weights(v, len(Q_NAMES), "Q")
+
+    @field_validator("R")
+    @classmethod
+    def _r(cls, v: list[float] | None) -> list[float] | None:
+        return _weights(v, len(R_NAMES), "R")
+
+    @field_validator("duration")
+    @classmethod
+    def _duration(cls, v: float | None) -> float | None:
+        if v is not None and not (math.isfinite(v) and 1.0 <= v <= MAX_SIMULATE_DURATION):
+            raise ValueError(f"must be between 1 and {MAX_SIMULATE_DURATION:g} s")
+        return v
+
+
+def _weights(v: list[float] | None, n: int, label: str) -> list[float] | None:
+    if v is None:
+        return v
+    if len(v) != n:
+        raise ValueError(f"{label} needs {n} numbers, got {len(v)}")
+    for x in v:
+        if not (math.isfinite(x) and 0.0 < x < 1e300):
+            raise ValueError(f"{label} entries must be finite and positive, got {x!r}")
+    return v
+
+
+class Health(BaseModel):
+    """``GET /healthz``."""
+
+    status: Literal["ok"]
+    database: str
+    version: str
+    workers: int = Field(description="Workers seen within two lease periods.")
+    studies: dict[str, int]

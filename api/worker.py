@@ -1,0 +1,289 @@
+"""A worker process: claim a trial slot, run one trial, count it, repeat.
+
+A worker needs nothing but the database URL, so ``sdre-tune worker --db URL`` can run on any
+machine that reaches the database. It keeps one ``Tuning`` (objective with the paper's
+baseline runs, search space, sampler) per study it has worked on, asks Optuna for a trial,
+evaluates it, tells the result and counts it in the queue. A background thread renews the
+leases of its claims; database errors (a restarting PostgreSQL) are retried, not fatal.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+import traceback
+import uuid
+from collections.abc import Callable, Iterator
+from typing import Any, TypeVar
+
+import optuna
+from optuna.trial import TrialState
+from sqlalchemy.exc import DBAPIError, OperationalError
+
+from api import queue
+from api.db import engine_kwargs, file_lock, init_db, sqlite_path
+from tuner.objective import CandidateFailed
+from tuner.study import StudySpec, TunerError, Tuning, open_tuning
+
+log = logging.getLogger("sdre_tune.worker")
+
+#: Default lease: a claim not renewed for this many seconds is taken back.
+DEFAULT_LEASE = 60.0
+
+T = TypeVar("T")
+
+
+def lease_from_env() -> float:
+    """Lease seconds from ``SDRE_TUNE_LEASE_SECONDS`` (tests use a short one)."""
+    raw = os.environ.get("SDRE_TUNE_LEASE_SECONDS")
+    try:
+        v = float(raw) if raw else DEFAULT_LEASE
+    except ValueError:
+        v = DEFAULT_LEASE
+    return v if v >= 1.0 else DEFAULT_LEASE
+
+
+class Worker:
+    """Runs trials of queued studies until stopped.
+
+    Parameters
+    ----------
+    url : str
+        Database URL (our tables and Optuna's storage).
+    lease : float
+        Seconds after which a claim that was not renewed is lost.
+    poll : float
+        Seconds to wait when there is no work.
+    engine : {"fast", "reference"}
+        Simulation engine.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        lease: float = DEFAULT_LEASE,
+        poll: float = 1.0,
+        engine: str = "fast",
+    ) -> None:
+        self.url = url
+        self.lease = lease
+        self.poll = poll
+        self.sim_engine = engine
+        self.id = f"{socket.gethostname()}:{os.getpid()}:{uuid.uuid4().hex[:6]}"
+        self.db = init_db(url)
+        self.storage = optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs(url))
+        self._tunings: dict[int, Tuning] = {}
+        self._stop = threading.Event()
+        self._last_reap = 0.0
+        self.trials_run = 0
+
+    # -- control -------------------------------------------------------------------------
+    def stop(self) -> None:
+        """Stop after the current trial."""
+        self._stop.set()
+
+    def install_signal_handlers(self) -> None:
+        """SIGTERM/SIGINT finish the current trial, then exit."""
+
+        def handler(signum: int, _frame: Any) -> None:
+            log.info("worker %s: signal %d, stopping after the current trial", self.id, signum)
+            self.stop()
+
+        signal.signal(signal.SIGTERM, handler)
+        signal.signal(signal.SIGINT, handler)
+
+    def run(self, *, max_trials: int | None = None, exit_when_idle: bool = False) -> int:
+        """Work until stopped (or ``max_trials`` run, or idle with ``exit_when_idle``)."""
+        host, pid = socket.gethostname(), os.getpid()
+        self._retry(lambda: queue.register_worker(self.db, self.id, host, pid))
+        beat = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
+        beat.start()
+        log.info("worker %s: started on %s", self.id, _safe_url(self.url))
+        try:
+            while not self._stop.is_set():
+                if max_trials is not None and self.trials_run >= max_trials:
+                    break
+                try:
+                    self._maybe_reap()
+                    c = queue.claim(self.db, self.id)
+                except (OperationalError, DBAPIError) as exc:
+                    log.warning("worker %s: database unavailable (%s)", self.id, _line(exc))
+                    self._stop.wait(min(5.0, self.poll * 2))
+                    continue
+                if c is None:
+                    if exit_when_idle:
+                        break
+                    self._stop.wait(self.poll)
+                    continue
+                self._run_claim(c)
+        finally:
+            self._stop.set()
+            with contextlib.suppress(Exception):
+                queue.unregister_worker(self.db, self.id)
+        return self.trials_run
+
+    # -- one trial -----------------------------------------------------------------------
+    def _tuning(self, c: queue.Claim) -> Tuning:
+        t = self._tunings.get(c.study_id)
+        if t is None:
+            spec = StudySpec.parse(c.spec)
+            t = open_tuning(spec, self.url, engine=self.sim_engine, storage=self.storage)
+            # Optuna's samplers are seeded per process: without a reseed, every worker of a
+            # seeded study would draw the same candidates. Ours (ga, hill) seed per trial
+            # number and ignore this.
+            t.study.sampler.reseed_rng()
+            self._tunings[c.study_id] = t
+        return t
+
+    def _run_claim(self, c: queue.Claim) -> None:
+        try:
+            tuning = self._retry(lambda: self._tuning(c))
+        except (TunerError, CandidateFailed) as exc:
+            message = str(exc)
+            log.error("study %s: cannot run: %s", c.study_id, message)
+            self._retry(lambda: queue.fail_study(self.db, c.study_id, message))
+            self._retry(lambda: queue.release(self.db, c))
+            return
+        try:
+            with self._ask_lock():
+                trial = self._retry(tuning.study.ask)
+        except Exception as exc:
+            log.error("study %s: cannot start a trial: %s", c.study_id, _line(exc))
+            self._retry(lambda: queue.release(self.db, c))
+            self._stop.wait(self.poll)
+            return
+        self._retry(lambda: queue.set_trial(self.db, c.id, trial.number))
+        t0 = time.perf_counter()
+        value: float | tuple[float, ...] | None = None
+        state = TrialState.COMPLETE
+        try:
+            value = tuning.objective_fn(trial)
+        except optuna.TrialPruned:
+            state = TrialState.PRUNED
+        except CandidateFailed:
+            state = TrialState.FAIL  # the reason is on the trial already
+        except Exception as exc:
+            # Anything else is still a recorded outcome of this trial, never a dead worker.
+            state = TrialState.FAIL
+            reason = f"internal error: {type(exc).__name__}: {_line(exc)}"
+            log.error(
+                "study %s trial %d: %s\n%s",
+                c.study_id,
+                trial.number,
+                reason,
+                traceback.format_exc(),
+            )
+            with contextlib.suppress(Exception):
+                trial.set_user_attr("failure", reason)
+        told = self._tell(tuning, trial, state, value)
+        if not told:
+            return
+        scalar = value if isinstance(value, float) else None
+        counted = self._retry(
+            lambda: queue.finish(
+                self.db,
+                c,
+                state=state,
+                value=scalar,
+                number=trial.number,
+                paper=bool(trial.user_attrs.get("paper")),
+            )
+        )
+        self.trials_run += 1
+        log.info(
+            "study %s trial %d: %s%s in %.2f s%s",
+            c.study_id,
+            trial.number,
+            state.name.lower(),
+            f" {value}" if value is not None else "",
+            time.perf_counter() - t0,
+            "" if counted else " (lease had expired: not counted)",
+        )
+
+    def _tell(
+        self,
+        tuning: Tuning,
+        trial: optuna.Trial,
+        state: TrialState,
+        value: float | tuple[float, ...] | None,
+    ) -> bool:
+        def tell() -> None:
+            if state == TrialState.COMPLETE:
+                assert value is not None
+                tuning.study.tell(trial, value)
+            else:
+                tuning.study.tell(trial, state=state)
+
+        try:
+            self._retry(tell)
+        except RuntimeError as exc:
+            # The trial was finished by someone else: our lease expired and it was reaped.
+            log.warning("trial %d: not told (%s)", trial.number, _line(exc))
+            return False
+        return True
+
+    @contextlib.contextmanager
+    def _ask_lock(self) -> Iterator[None]:
+        path = sqlite_path(self.url)
+        if path is None:
+            yield  # PostgreSQL locks the waiting trial's row itself
+        else:
+            with file_lock(path):
+                yield
+
+    # -- leases --------------------------------------------------------------------------
+    def _heartbeat_loop(self) -> None:
+        interval = max(0.2, self.lease / 4.0)
+        while not self._stop.wait(interval):
+            try:
+                queue.heartbeat(self.db, self.id)
+            except Exception as exc:  # the next beat retries; the lease covers a few misses
+                log.warning("worker %s: heartbeat failed: %s", self.id, _line(exc))
+
+    def _maybe_reap(self) -> None:
+        now = time.monotonic()
+        if now - self._last_reap < self.lease / 2.0:
+            return
+        self._last_reap = now
+        queue.reap(self.db, self.storage, self.lease)
+
+    def _retry(self, fn: Callable[[], T], *, attempts: int = 60) -> T:
+        """Call ``fn``, retrying database outages with back-off (about 2 minutes in all)."""
+        delay = 0.5
+        for i in range(attempts):
+            try:
+                return fn()
+            except (OperationalError, DBAPIError) as exc:
+                if i == attempts - 1:
+                    raise
+                log.warning(
+                    "worker %s: database error (%s); retry in %.1f s", self.id, _line(exc), delay
+                )
+                time.sleep(delay)
+                delay = min(delay * 2, 5.0)
+        raise AssertionError("unreachable")
+
+
+def _line(exc: BaseException) -> str:
+    text = str(exc).strip()
+    return text.splitlines()[0][:300] if text else type(exc).__name__
+
+
+def _safe_url(url: str) -> str:
+    from sqlalchemy.engine import make_url
+
+    return make_url(url).render_as_string(hide_password=True)
+
+
+def run_worker(url: str, *, lease: float | None = None, poll: float = 1.0) -> int:
+    """Entry point of ``sdre-tune worker``: run until SIGTERM/SIGINT."""
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    w = Worker(url, lease=lease if lease is not None else lease_from_env(), poll=poll)
+    w.install_signal_handlers()
+    return w.run()

@@ -1,0 +1,247 @@
+"""The service's commands: ``serve``, ``worker`` and ``studies ...`` (a REST client).
+
+``studies`` talks to a running service (``--url``, default ``SDRE_TUNE_URL`` or
+http://127.0.0.1:8000) so that nobody has to hand-write curl; every command takes
+``--json`` for the raw answer.
+"""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+import click
+
+from api.client import Client
+from api.db import DEFAULT_DB
+
+_db_option = click.option(
+    "--db",
+    "db_url",
+    default=lambda: os.environ.get("SDRE_TUNE_DB", DEFAULT_DB),
+    show_default="SDRE_TUNE_DB or sqlite:///sdre-tune.db",
+    metavar="URL",
+    help="Database URL (our tables and Optuna's storage): a SQLite file or PostgreSQL.",
+)
+_lease_option = click.option(
+    "--lease",
+    type=click.FloatRange(min=1.0, max=3600.0),
+    default=None,
+    metavar="S",
+    help="Seconds after which a silent worker's trial is taken back (default 60).",
+)
+_url_option = click.option(
+    "--url",
+    default=None,
+    metavar="URL",
+    help="The service (default SDRE_TUNE_URL or http://127.0.0.1:8000).",
+)
+_json_option = click.option("--json", "as_json", is_flag=True, help="Print the raw JSON.")
+
+
+def register(cli: click.Group) -> None:
+    """Add the service's commands to the ``sdre-tune`` group."""
+    cli.add_command(serve_cmd)
+    cli.add_command(worker_cmd)
+    cli.add_command(studies)
+
+
+@click.command("serve")
+@click.option("--host", default="127.0.0.1", show_default=True, help="Address to bind.")
+@click.option(
+    "--port", type=click.IntRange(1, 65535), default=8000, show_default=True, help="TCP port."
+)
+@click.option(
+    "--workers",
+    type=click.IntRange(0, 256),
+    default=None,
+    help="Worker processes (default: one per core; 0 for an API-only server).",
+)
+@_db_option
+@_lease_option
+def serve_cmd(host: str, port: int, workers: int | None, db_url: str, lease: float | None) -> None:
+    """Run the REST API (docs at /docs) and the worker processes on one database."""
+    import logging
+
+    from api.serve import serve
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    serve(host, port, workers, db_url, lease)
+
+
+@click.command("worker")
+@_db_option
+@_lease_option
+@click.option(
+    "--max-trials", type=click.IntRange(min=1), default=None, help="Exit after this many trials."
+)
+@click.option("--exit-when-idle", is_flag=True, help="Exit when no study has work left.")
+def worker_cmd(
+    db_url: str, lease: float | None, max_trials: int | None, exit_when_idle: bool
+) -> None:
+    """Run one worker alone, on any machine that reaches the database."""
+    import logging
+
+    import optuna
+
+    from api.worker import Worker, lease_from_env
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    optuna.logging.set_verbosity(optuna.logging.ERROR)
+    w = Worker(db_url, lease=lease if lease is not None else lease_from_env())
+    w.install_signal_handlers()
+    n = w.run(max_trials=max_trials, exit_when_idle=exit_when_idle)
+    click.echo(f"worker {w.id}: {n} trials", err=True)
+
+
+@click.group("studies")
+def studies() -> None:
+    """List, create, follow, cancel and export studies of a running service."""
+
+
+def _print(data: Any, as_json: bool, text: str) -> None:
+    click.echo(json.dumps(data, indent=2) if as_json else text)
+
+
+def _fmt(v: float | None, spec: str = ".4g") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+def _duration(s: float | None) -> str:
+    if s is None:
+        return "-"
+    return str(dt.timedelta(seconds=round(s)))
+
+
+@studies.command("list")
+@_url_option
+@click.option("--state", default=None, help="Only studies in this state.")
+@click.option("--limit", type=click.IntRange(1, 500), default=50, show_default=True)
+@_json_option
+def list_cmd(url: str | None, state: str | None, limit: int, as_json: bool) -> None:
+    """Studies, newest first."""
+    params: dict[str, Any] = {"limit": limit}
+    if state:
+        params["state"] = state
+    page = Client(url).json("GET", "/studies", params=params)
+    lines = [f"{'id':>4}  {'name':<28} {'state':<10} {'sampler':<7} {'trials':>11}  best"]
+    for s in page["items"]:
+        lines.append(
+            f"{s['id']:>4}  {s['name'][:28]:<28} {s['state']:<10} {s['sampler']:<7} "
+            f"{s['n_done']:>5}/{s['n_trials']:<5}  {_fmt(s['best_value'])}"
+        )
+    lines.append(f"({len(page['items'])} of {page['total']})")
+    _print(page, as_json, "\n".join(lines))
+
+
+@studies.command("show")
+@click.argument("study_id", type=int)
+@_url_option
+@_json_option
+def show_cmd(study_id: int, url: str | None, as_json: bool) -> None:
+    """One study: progress, best value against the paper's."""
+    s = Client(url).json("GET", f"/studies/{study_id}")
+    text = "\n".join(
+        [
+            f"study {s['id']} {s['name']}: {s['state']}",
+            f"  scenarios {', '.join(s['scenarios'])}; sampler {s['sampler']}; "
+            f"objective {s['objective']}; seed {s['seed']}",
+            f"  trials {s['n_done']}/{s['n_trials']} (complete {s['n_complete']}, pruned "
+            f"{s['n_pruned']}, failed {s['n_failed']}, running {s['n_running']}, lost "
+            f"{s['n_lost']})",
+            f"  best {_fmt(s['best_value'])} (trial {s['best_trial']}); paper's gains "
+            f"{_fmt(s['paper_value'])}; improvement x{_fmt(s['improvement'], '.3g')}",
+            f"  elapsed {_duration(s['elapsed_s'])}; ETA {_duration(s['eta_s'])}",
+        ]
+        + ([f"  error: {s['error']}"] if s["error"] else [])
+    )
+    _print(s, as_json, text)
+
+
+@studies.command("create")
+@click.option("--name", required=True, help="Study name (letters, digits, '.', '_', '-').")
+@click.option("--scenario", "scenarios", required=True, metavar="NAME[,NAME...]")
+@click.option("--sampler", default="tpe", show_default=True)
+@click.option("--trials", "n_trials", type=int, default=100, show_default=True)
+@click.option("--seed", type=int, default=None)
+@click.option("--objective", type=click.Choice(["scalar", "multi"]), default="scalar")
+@click.option("--duration", type=float, default=None, metavar="S")
+@click.option("--space", "space_file", metavar="FILE.yaml", help="Search space file.")
+@_url_option
+@_json_option
+def create_cmd(
+    name: str,
+    scenarios: str,
+    sampler: str,
+    n_trials: int,
+    seed: int | None,
+    objective: str,
+    duration: float | None,
+    space_file: str | None,
+    url: str | None,
+    as_json: bool,
+) -> None:
+    """Queue a study on the service."""
+    from tuner.space import read_space_file
+
+    body: dict[str, Any] = {
+        "name": name,
+        "scenarios": [s.strip() for s in scenarios.split(",") if s.strip()],
+        "sampler": sampler,
+        "n_trials": n_trials,
+        "seed": seed,
+        "objective": {"kind": objective},
+    }
+    if duration is not None:
+        body["duration"] = duration
+    if space_file:
+        body["space"] = read_space_file(space_file)
+    s = Client(url).json("POST", "/studies", json=body)
+    _print(s, as_json, f"queued study {s['id']} {s['name']} ({s['n_trials']} trials)")
+
+
+@studies.command("cancel")
+@click.argument("study_id", type=int)
+@_url_option
+@_json_option
+def cancel_cmd(study_id: int, url: str | None, as_json: bool) -> None:
+    """Cancel a queued or running study."""
+    s = Client(url).json("POST", f"/studies/{study_id}/cancel")
+    _print(s, as_json, f"study {s['id']} {s['name']}: {s['state']}")
+
+
+@studies.command("best")
+@click.argument("study_id", type=int)
+@_url_option
+@_json_option
+def best_cmd(study_id: int, url: str | None, as_json: bool) -> None:
+    """The best gains of a study."""
+    b = Client(url).json("GET", f"/studies/{study_id}/best")
+    text = "\n".join(
+        [
+            f"study {b['study']} trial {b['trial']}: value {_fmt(b['value'])} "
+            f"(paper {_fmt((b['paper_values'] or [None])[0])})",
+            "  Q = diag(" + " ".join(f"{q:.3g}" for q in b["Q"]) + ")",
+            "  R = diag(" + " ".join(f"{r:.3g}" for r in b["R"]) + ")",
+        ]
+    )
+    _print(b, as_json, text)
+
+
+@studies.command("export")
+@click.argument("study_id", type=int)
+@click.option("-o", "--output", metavar="FILE.yaml", help="Write here (default: stdout).")
+@click.option("--trial", type=int, default=None, help="A trial other than the best.")
+@_url_option
+def export_cmd(study_id: int, output: str | None, trial: int | None, url: str | None) -> None:
+    """The tuned gains as YAML (the file ``sdre-tune simulate --gains`` reads)."""
+    params = {"trial": trial} if trial is not None else {}
+    text = Client(url).request("GET", f"/studies/{study_id}/export.yaml", params=params).text
+    if output:
+        Path(output).write_text(text)
+        click.echo(f"wrote {output}", err=True)
+    else:
+        click.echo(text, nl=False)

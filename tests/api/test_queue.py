@@ -1,0 +1,242 @@
+"""The queue: exact budgets with several worker processes, leases, cancel, recorded failures."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import optuna
+import pytest
+import sqlalchemy as sa
+from fastapi.testclient import TestClient
+from optuna.trial import TrialState
+
+from api import queue
+from api.db import CLAIM_LOST, ClaimRow, StudyRow, make_engine
+from api.worker import Worker
+from tests.api.conftest import post_study, run_worker
+from tests.cli.conftest import _command
+from tuner.space import ENTRY_NAMES
+
+V1 = "/api/v1"
+
+
+def _study(db_url: str, name: str) -> optuna.Study:
+    return optuna.load_study(study_name=name, storage=db_url)
+
+
+def _row(db_url: str, sid: int) -> StudyRow:
+    with sa.orm.Session(make_engine(db_url)) as s:
+        row = s.get(StudyRow, sid)
+        assert row is not None
+        return row
+
+
+def _start_workers(db_url: str, n: int, tmp_path: Path, **env: str) -> list[subprocess.Popen[str]]:
+    full = {**os.environ, "SDRE_TUNE_LEASE_SECONDS": "2", **env}
+    return [
+        subprocess.Popen(
+            [*_command(), "worker", "--db", db_url, "--exit-when-idle"],
+            stdout=subprocess.DEVNULL,
+            stderr=(tmp_path / f"worker{i}.log").open("w"),
+            text=True,
+            env=full,
+        )
+        for i in range(n)
+    ]
+
+
+def _wait(procs: list[subprocess.Popen[str]], timeout: float = 240) -> None:
+    deadline = time.monotonic() + timeout
+    for p in procs:
+        p.wait(max(1.0, deadline - time.monotonic()))
+
+
+def test_three_worker_processes_keep_the_budget_exact(
+    client: TestClient, db_url: str, tmp_path: Path
+) -> None:
+    s = post_study(client, "par", n_trials=40, sampler="random", seed=None)
+    procs = _start_workers(db_url, 3, tmp_path)
+    _wait(procs)
+    logs = "".join((tmp_path / f"worker{i}.log").read_text() for i in range(3))
+    assert all(p.returncode == 0 for p in procs), logs
+    assert "database is locked" not in logs and "Traceback" not in logs
+
+    row = client.get(f"{V1}/studies/{s['id']}").json()
+    assert row["state"] == "completed" and row["n_done"] == 40 and row["n_lost"] == 0
+    trials = _study(db_url, "par").get_trials()
+    assert len(trials) == 40, [t.number for t in trials]
+    assert sorted(t.number for t in trials) == list(range(40))
+    assert all(t.state.is_finished() for t in trials)
+    assert sum(bool(t.user_attrs.get("paper")) for t in trials) == 1  # popped once
+    params = {tuple(sorted(t.params.items())) for t in trials}
+    assert len(params) == 40  # no candidate drawn twice by two workers
+    by_state = {st: sum(t.state == st for t in trials) for st in TrialState}
+    assert row["n_complete"] == by_state[TrialState.COMPLETE]
+    assert row["n_failed"] == by_state[TrialState.FAIL]
+
+
+def test_a_killed_workers_trial_is_taken_up_again(
+    client: TestClient, db_url: str, tmp_path: Path
+) -> None:
+    # Spiral trials take ~0.2 s, so a kill lands inside a trial.
+    s = post_study(client, "k9", scenarios=["spiral"], n_trials=30, duration=20.0)
+    procs = _start_workers(db_url, 2, tmp_path)
+    deadline = time.monotonic() + 120
+    while client.get(f"{V1}/studies/{s['id']}").json()["n_done"] < 3:
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    procs[0].send_signal(signal.SIGKILL)
+    _wait(procs)
+    row = client.get(f"{V1}/studies/{s['id']}").json()
+    assert row["state"] == "completed", row
+    assert row["n_done"] == 30
+    trials = _study(db_url, "k9").get_trials()
+    lost = [t for t in trials if t.user_attrs.get("lost")]
+    assert len(lost) == row["n_lost"] >= 1
+    assert all(
+        t.state == TrialState.FAIL and "worker lost" in t.user_attrs["failure"] for t in lost
+    )
+    assert sum(t.state.is_finished() and not t.user_attrs.get("lost") for t in trials) == 30
+
+
+def test_reaper_returns_the_slot_and_reenqueues_the_paper(client: TestClient, db_url: str) -> None:
+    s = post_study(client, "reap", n_trials=3)
+    engine = make_engine(db_url)
+    storage = optuna.storages.RDBStorage(db_url)
+    c = queue.claim(engine, "ghost")
+    assert c is not None and c.study_id == s["id"]
+    study = _study(db_url, "reap")
+    trial = study.ask()  # pops the paper's enqueued trial, then the "worker" dies
+    assert trial.number == 0
+    queue.set_trial(engine, c.id, trial.number)
+    assert _row(db_url, s["id"]).n_claimed == 1
+    assert queue.reap(engine, storage, lease=60.0) == 0  # still fresh
+    time.sleep(1.1)
+    assert queue.reap(engine, storage, lease=1.0) == 1
+    assert queue.reap(engine, storage, lease=1.0) == 0  # once only
+
+    row = _row(db_url, s["id"])
+    assert (row.n_claimed, row.n_lost, row.n_done) == (0, 1, 0)
+    t0 = study.get_trials()[0]
+    assert t0.state == TrialState.FAIL and "worker lost" in t0.user_attrs["failure"]
+    with sa.orm.Session(engine) as ses:
+        assert ses.get(ClaimRow, c.id).state == CLAIM_LOST  # type: ignore[union-attr]
+    # A late tell of the reaped claim is not counted.
+    assert not queue.finish(engine, c, state=TrialState.COMPLETE, value=1.0, number=0, paper=True)
+
+    run_worker(db_url)
+    row = _row(db_url, s["id"])
+    assert row.state == "completed" and row.n_done == 3
+    trials = _study(db_url, "reap").get_trials()
+    papers = [t for t in trials if t.user_attrs.get("paper") and t.state == TrialState.COMPLETE]
+    assert len(papers) == 1 and row.paper_value == pytest.approx(papers[0].value)
+
+
+def test_an_orphaned_running_trial_is_failed(client: TestClient, db_url: str) -> None:
+    # A worker that died between ask() and recording the trial on its claim.
+    post_study(client, "orph", n_trials=2)
+    engine = make_engine(db_url)
+    storage = optuna.storages.RDBStorage(db_url)
+    c = queue.claim(engine, "ghost")
+    assert c is not None
+    _study(db_url, "orph").ask()
+    time.sleep(1.1)
+    assert queue.reap(engine, storage, lease=1.0) == 1
+    assert _study(db_url, "orph").get_trials()[0].state == TrialState.FAIL
+
+
+def test_cancel_stops_at_the_next_trial_boundary(client: TestClient, db_url: str) -> None:
+    s = post_study(client, "cx", n_trials=100)
+    w = Worker(db_url, poll=0.1)
+    orig = w._run_claim
+    calls = {"n": 0}
+
+    def run_and_cancel(c: queue.Claim) -> None:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            assert client.post(f"{V1}/studies/{s['id']}/cancel").status_code == 200
+        orig(c)  # the trial in flight finishes and is counted
+
+    w._run_claim = run_and_cancel  # type: ignore[method-assign]
+    assert w.run(exit_when_idle=True) == 3
+    row = client.get(f"{V1}/studies/{s['id']}").json()
+    assert row["state"] == "cancelled" and row["n_done"] == 3 and row["n_running"] == 0
+
+
+def test_diverging_and_riccati_failures_are_recorded(client: TestClient, db_url: str) -> None:
+    # Q ~ 1e14, R ~ 1e-6: the Riccati solution cannot be made accurate, every candidate fails.
+    fixed: dict[str, Any] = {
+        n: (1e14 if n.startswith("q_") else 1e-6) for n in ENTRY_NAMES if n != "q_x"
+    }
+    space = {"fixed": fixed, "bounds": {"q_x": [1e13, 1e15]}}
+    s = post_study(client, "div", n_trials=4, space=space)
+    run_worker(db_url)
+    row = client.get(f"{V1}/studies/{s['id']}").json()
+    assert row["state"] == "completed" and row["n_failed"] >= 3
+    for t in client.get(f"{V1}/studies/{s['id']}/trials").json()["items"]:
+        if t["state"] == "fail":
+            assert "Riccati" in t["failure"] or "diverged" in t["failure"], t["failure"]
+    # A mixed space: some candidates fail, the study goes on to its budget.
+    s = post_study(client, "mix", n_trials=8, scenarios=["spiral"], space={"scale": [1e-3, 1e9]})
+    run_worker(db_url)
+    assert client.get(f"{V1}/studies/{s['id']}").json()["n_done"] == 8
+
+
+def test_an_unexpected_error_in_a_trial_is_recorded(
+    client: TestClient, db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tuner.study import Tuning
+
+    orig = Tuning.objective_fn
+
+    def flaky(self: Tuning, trial: optuna.Trial) -> Any:
+        if trial.number % 2 == 1:
+            raise RuntimeError("disk on fire")
+        return orig(self, trial)
+
+    monkeypatch.setattr(Tuning, "objective_fn", flaky)
+    s = post_study(client, "flaky", n_trials=4)
+    assert run_worker(db_url) == 4
+    row = client.get(f"{V1}/studies/{s['id']}").json()
+    assert row["state"] == "completed" and row["n_failed"] == 2
+    items = client.get(f"{V1}/studies/{s['id']}/trials").json()["items"]
+    assert items[1]["failure"] == "internal error: RuntimeError: disk on fire"
+
+
+def test_a_study_that_cannot_run_fails_with_its_reason(
+    client: TestClient, db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from tuner import study as study_mod
+    from tuner.objective import CandidateFailed
+
+    def broken(*_a: Any, **_k: Any) -> Any:
+        raise CandidateFailed("the paper's gains diverge on station: test")
+
+    monkeypatch.setattr("api.worker.open_tuning", broken)
+    assert study_mod.open_tuning is not broken
+    s = post_study(client, "broken", n_trials=3)
+    assert run_worker(db_url) == 0
+    row = client.get(f"{V1}/studies/{s['id']}").json()
+    assert row["state"] == "failed" and "paper's gains diverge" in row["error"]
+    assert row["n_running"] == 0
+
+
+def test_worker_sigterm_finishes_its_trial(db_url: str, client: TestClient, tmp_path: Path) -> None:
+    s = post_study(client, "term", n_trials=200, scenarios=["spiral"], duration=20.0)
+    (p,) = _start_workers(db_url, 1, tmp_path)
+    deadline = time.monotonic() + 120
+    while client.get(f"{V1}/studies/{s['id']}").json()["n_done"] < 2:
+        assert time.monotonic() < deadline
+        time.sleep(0.1)
+    p.send_signal(signal.SIGTERM)
+    assert p.wait(60) == 0
+    row = client.get(f"{V1}/studies/{s['id']}").json()
+    assert row["n_running"] == 0 and row["n_lost"] == 0 and row["state"] == "running"
+    assert "Traceback" not in (tmp_path / "worker0.log").read_text()
+    assert sys.platform != "win32"
