@@ -42,6 +42,18 @@ _url_option = click.option(
 _json_option = click.option("--json", "as_json", is_flag=True, help="Print the raw JSON.")
 
 
+def _setup_logging(db_url: str) -> None:
+    """Check the URL first (a bad one is a one-line error), then log INFO to stderr."""
+    import logging
+
+    from api.db import check_url
+
+    check_url(db_url)
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    # Alembic narrates every plugin and migration step at INFO; only problems matter here.
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+
+
 def register(cli: click.Group) -> None:
     """Add the service's commands to the ``sdre-tune`` group."""
     cli.add_command(serve_cmd)
@@ -64,11 +76,9 @@ def register(cli: click.Group) -> None:
 @_lease_option
 def serve_cmd(host: str, port: int, workers: int | None, db_url: str, lease: float | None) -> None:
     """Run the REST API (docs at /docs) and the worker processes on one database."""
-    import logging
-
     from api.serve import serve
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    _setup_logging(db_url)
     serve(host, port, workers, db_url, lease)
 
 
@@ -83,13 +93,11 @@ def worker_cmd(
     db_url: str, lease: float | None, max_trials: int | None, exit_when_idle: bool
 ) -> None:
     """Run one worker alone, on any machine that reaches the database."""
-    import logging
-
     import optuna
 
     from api.worker import Worker, lease_from_env
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    _setup_logging(db_url)
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     w = Worker(db_url, lease=lease if lease is not None else lease_from_env())
     w.install_signal_handlers()

@@ -41,6 +41,10 @@ ATTITUDE_FLOOR = 1e-2
 #: closed loop outruns the 10 ms control period need one at nearly every step (8 s per run).
 MAX_FALLBACKS = 100
 
+#: Objective added per unit of normalized peak above ``ObjectiveSpec.peak_cap``: large
+#: enough that no error gain pays for exceeding the cap (errors are O(1) after normalizing).
+PEAK_PENALTY = 20.0
+
 #: Sample rate of the trajectories stored with the best trials, Hz.
 TRAJECTORY_HZ = 2.0
 
@@ -73,6 +77,17 @@ class ObjectiveSpec(BaseModel):
     kind: Literal["scalar", "multi"] = "scalar"
     weights: ObjectiveWeights = ObjectiveWeights()
     checkpoints: int = 3
+    #: Largest peak effort allowed, as a multiple of the paper's peak on the same scenario;
+    #: above it a candidate pays ``PEAK_PENALTY`` per unit of excess (a soft constraint that
+    #: every sampler understands, where Optuna's constraints reach only some of them).
+    peak_cap: float | None = None
+
+    @field_validator("peak_cap")
+    @classmethod
+    def _peak_cap(cls, v: float | None) -> float | None:
+        if v is not None and not (math.isfinite(v) and 0.1 <= v <= 1e6):
+            raise ValueError("must be between 0.1 and 1e6 (a multiple of the paper's peak)")
+        return v
 
     @field_validator("checkpoints")
     @classmethod
@@ -218,8 +233,13 @@ class SdreObjective:
             "saturation": terms.saturation,
         }
 
+    def excess(self, norm: dict[str, float]) -> float:
+        """How far the normalized peak is above the cap (0 without a cap or below it)."""
+        cap = self.spec.peak_cap
+        return 0.0 if cap is None else max(0.0, norm["peak"] - cap)
+
     def scalar(self, norm: dict[str, float]) -> float:
-        """Weighted sum of the normalized terms of one scenario."""
+        """Weighted sum of the normalized terms of one scenario, plus any cap penalty."""
         w = self.spec.weights
         return (
             w.error * norm["error"]
@@ -228,6 +248,7 @@ class SdreObjective:
             + w.energy * norm["energy"]
             + w.peak * norm["peak"]
             + w.saturation * norm["saturation"]
+            + PEAK_PENALTY * self.excess(norm)
         )
 
     def evaluate(
@@ -291,7 +312,14 @@ class SdreObjective:
         if self.spec.kind == "scalar":
             ev.values = (float(np.mean(done)),)
         else:
-            err = float(np.mean([max(n["error"], n["attitude"]) for n in ev.normalized.values()]))
+            err = float(
+                np.mean(
+                    [
+                        max(n["error"], n["attitude"]) + PEAK_PENALTY * self.excess(n)
+                        for n in ev.normalized.values()
+                    ]
+                )
+            )
             energy = float(np.mean([n["energy"] for n in ev.normalized.values()]))
             ev.values = (err, energy)
         return ev

@@ -287,7 +287,7 @@ def create_study(
     existing = {s.study_name: s for s in storage.get_all_studies()}
     if spec.name in existing:
         stored = existing[spec.name].user_attrs.get("sdre_tune_spec")
-        if stored is not None and json.loads(stored) != spec.identity():
+        if stored is not None and _identity(stored, spec.n_trials) != spec.identity():
             raise TunerError(
                 f"study {spec.name!r} exists with other settings; resume it with the same "
                 "scenarios, sampler, seed, objective and space, or choose another --study name"
@@ -311,6 +311,14 @@ def create_study(
     if not any(t.user_attrs.get("paper") for t in study.get_trials(deepcopy=False)):
         enqueue_paper(study, prepared)
     return study
+
+
+def _identity(stored: str, n_trials: int) -> dict[str, Any] | None:
+    """A stored spec's identity in today's terms (fields added since get their defaults)."""
+    try:
+        return StudySpec.model_validate({**json.loads(stored), "n_trials": n_trials}).identity()
+    except (ValueError, TypeError):
+        return None
 
 
 def enqueue_paper(study: optuna.Study, prepared: Prepared) -> None:

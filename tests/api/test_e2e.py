@@ -1,0 +1,204 @@
+"""End to end: the real ``sdre-tune serve`` (uvicorn and worker processes) on a free port."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+import yaml
+
+from tests.cli.conftest import _command, assert_one_line_error, run_cli
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Server:
+    """A running ``sdre-tune serve`` and its base URL."""
+
+    def __init__(self, proc: subprocess.Popen[str], url: str, log: Path) -> None:
+        self.proc = proc
+        self.url = url
+        self.log = log
+
+    def get(self, path: str, **kw: Any) -> httpx.Response:
+        return httpx.get(self.url + path, timeout=30, **kw)
+
+    def post(self, path: str, **kw: Any) -> httpx.Response:
+        return httpx.post(self.url + path, timeout=30, **kw)
+
+
+def start_server(
+    db_url: str, tmp_path: Path, *, workers: int = 1, env: dict[str, str] | None = None
+) -> Server:
+    """Start the service and wait until /healthz answers."""
+    port = _free_port()
+    log = tmp_path / f"serve-{port}.log"
+    proc = subprocess.Popen(
+        [*_command(), "serve", "--port", str(port), "--workers", str(workers), "--db", db_url],
+        stdout=log.open("w"),
+        stderr=subprocess.STDOUT,
+        text=True,
+        cwd=tmp_path,
+        env={**os.environ, "SDRE_TUNE_LEASE_SECONDS": "3", **(env or {})},
+    )
+    url = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 60
+    while True:
+        try:
+            if httpx.get(url + "/healthz", timeout=2).status_code == 200:
+                break
+        except httpx.HTTPError:
+            pass
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise AssertionError(f"server did not start:\n{log.read_text()}")
+        time.sleep(0.2)
+    return Server(proc, url, log)
+
+
+def stop_server(server: Server) -> None:
+    server.proc.send_signal(signal.SIGINT)
+    try:
+        server.proc.wait(30)
+    except subprocess.TimeoutExpired:
+        server.proc.kill()
+        server.proc.wait()
+
+
+@pytest.fixture
+def server(db_url: str, tmp_path: Path) -> Iterator[Server]:
+    s = start_server(db_url, tmp_path, workers=2)
+    yield s
+    stop_server(s)
+    assert "Traceback" not in s.log.read_text(), s.log.read_text()
+
+
+def wait_state(server: Server, sid: int, states: tuple[str, ...], timeout: float = 180) -> dict:  # type: ignore[type-arg]
+    deadline = time.monotonic() + timeout
+    while True:
+        s = server.get(f"/api/v1/studies/{sid}").json()
+        if s["state"] in states:
+            return s  # type: ignore[no-any-return]
+        assert time.monotonic() < deadline, s
+        time.sleep(0.3)
+
+
+def test_post_poll_export_resimulate(server: Server, tmp_path: Path) -> None:
+    assert server.get("/healthz").json()["database"] in ("sqlite", "postgresql")
+    body = {
+        "name": "e2e",
+        "scenarios": ["station-dist"],
+        "sampler": "hill",
+        "n_trials": 8,
+        "seed": 3,
+        "duration": 10.0,
+    }
+    r = server.post("/api/v1/studies", json=body)
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    s = wait_state(server, sid, ("completed", "failed"))
+    assert s["state"] == "completed" and s["n_done"] == 8
+
+    best = server.get(f"/api/v1/studies/{sid}/best").json()
+    y = server.get(f"/api/v1/studies/{sid}/export.yaml")
+    assert y.status_code == 200
+    gains = tmp_path / "tuned.yaml"
+    gains.write_text(y.text)
+    assert yaml.safe_load(y.text)["provenance"]["sampler"] == "hill"
+
+    proc = run_cli(
+        "simulate",
+        "--scenario",
+        "station-dist",
+        "--duration",
+        "10",
+        "--gains",
+        str(gains),
+        "--json",
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["Q"] == best["Q"] and out["R"] == best["R"]
+    # The same closed loop as the study's best trial: the same steady-state errors.
+    for axis in ("x", "y", "z"):
+        assert out["max_error"][axis] == pytest.approx(
+            best["metrics"]["station-dist"]["max_error"][axis], rel=1e-9, abs=1e-12
+        )
+
+
+def test_cli_talks_to_the_service(server: Server, tmp_path: Path) -> None:
+    url = ["--url", server.url]
+    proc = run_cli(
+        "studies",
+        "create",
+        "--name",
+        "via-cli",
+        "--scenario",
+        "station",
+        "--sampler",
+        "random",
+        "--trials",
+        "3",
+        "--seed",
+        "1",
+        "--duration",
+        "5",
+        *url,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "queued study 1 via-cli (3 trials)" in proc.stdout
+    wait_state(server, 1, ("completed",))
+    listing = run_cli("studies", "list", *url)
+    assert listing.returncode == 0 and "via-cli" in listing.stdout and "completed" in listing.stdout
+    show = run_cli("studies", "show", "1", "--json", *url)
+    assert json.loads(show.stdout)["n_done"] == 3
+    best = run_cli("studies", "best", "1", *url)
+    assert "Q = diag(" in best.stdout
+    out = tmp_path / "g.yaml"
+    exp = run_cli("studies", "export", "1", "-o", str(out), *url)
+    assert (
+        exp.returncode == 0 and yaml.safe_load(out.read_text())["provenance"]["study"] == "via-cli"
+    )
+    assert_one_line_error(run_cli("studies", "show", "42", *url), "404: no study with id 42")
+    assert_one_line_error(run_cli("studies", "cancel", "1", *url), "409")
+    assert_one_line_error(
+        run_cli("studies", "create", "--name", "bad", "--scenario", "moon", *url),
+        "unknown scenario 'moon'",
+    )
+    assert_one_line_error(
+        run_cli("studies", "list", "--url", f"http://127.0.0.1:{_free_port()}"),
+        "cannot reach the service",
+    )
+
+
+def test_token_over_http(db_url: str, tmp_path: Path) -> None:
+    s = start_server(db_url, tmp_path, workers=0, env={"SDRE_TUNE_API_TOKEN": "tok"})
+    try:
+        body = {"name": "t", "scenarios": ["station"], "n_trials": 1}
+        assert s.post("/api/v1/studies", json=body).status_code == 401
+        r = s.post("/api/v1/studies", json=body, headers={"Authorization": "Bearer tok"})
+        assert r.status_code == 201
+        assert s.get("/api/v1/studies").status_code == 200
+        env_less = run_cli("studies", "cancel", "1", "--url", s.url)
+        assert_one_line_error(env_less, "401")
+    finally:
+        stop_server(s)
+
+
+def test_serve_rejects_a_bad_database_url(tmp_path: Path) -> None:
+    assert_one_line_error(run_cli("serve", "--db", "sqlite://"), "in-memory SQLite")
+    assert_one_line_error(run_cli("serve", "--db", "mysql://x/y"), "unsupported database")
+    assert_one_line_error(run_cli("worker", "--db", "not a url"), "cannot parse database URL")
+    assert_one_line_error(run_cli("serve", "--port", "0"), "--port")
