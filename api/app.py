@@ -47,6 +47,7 @@ from api.db import (
 )
 from api.schemas import (
     MAX_PAGE,
+    MAX_SIMULATE_DURATION,
     BestOut,
     Health,
     Problem,
@@ -614,8 +615,8 @@ def _simulate_body(body: SimulateIn) -> dict[str, Any]:
     try:
         overrides = {"duration": body.duration} if body.duration is not None else {}
         sc = get_scenario(body.scenario, **overrides)
-        if sc.duration > 120.0:
-            sc = get_scenario(body.scenario, duration=120.0, **{})
+        if sc.duration > MAX_SIMULATE_DURATION:  # a scenario whose default horizon is longer
+            sc = get_scenario(body.scenario, duration=MAX_SIMULATE_DURATION)
         gains = sc.paper_gains if body.Q is None else Gains(tuple(body.Q), tuple(body.R or ()))
         res = simulate(sc, gains, engine=body.engine)
     except ModelInputError as exc:

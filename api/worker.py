@@ -35,6 +35,9 @@ log = logging.getLogger("sdre_tune.worker")
 #: Default lease: a claim not renewed for this many seconds is taken back.
 DEFAULT_LEASE = 60.0
 
+#: Samplers whose draws depend on (seed, trial number) only, not on a per-process stream.
+PER_TRIAL_SEEDED = frozenset({"ga", "hill"})
+
 T = TypeVar("T")
 
 
@@ -134,10 +137,11 @@ class Worker:
         if t is None:
             spec = StudySpec.parse(c.spec)
             t = open_tuning(spec, self.url, engine=self.sim_engine, storage=self.storage)
-            # Optuna's samplers are seeded per process: without a reseed, every worker of a
-            # seeded study would draw the same candidates. Ours (ga, hill) seed per trial
-            # number and ignore this.
-            t.study.sampler.reseed_rng()
+            # Optuna's samplers keep one random stream per process: without a reseed, every
+            # worker of a seeded study would draw the same candidates. Ours (ga, hill) draw
+            # from (seed, trial number), which trial numbers already keep apart.
+            if spec.sampler not in PER_TRIAL_SEEDED:
+                t.study.sampler.reseed_rng()
             self._tunings[c.study_id] = t
         return t
 

@@ -50,7 +50,14 @@ def _figures(metrics: dict[str, Any]) -> dict[str, float]:
     }
 
 
-def run_one(scenario: str, sampler: str, seed: int, trials: int, db_dir: str) -> dict[str, Any]:
+def run_one(
+    scenario: str,
+    sampler: str,
+    seed: int,
+    trials: int,
+    db_dir: str,
+    objective: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """One study; returns its best-so-far curve and the best and paper figures."""
     import optuna
 
@@ -65,6 +72,7 @@ def run_one(scenario: str, sampler: str, seed: int, trials: int, db_dir: str) ->
             "sampler": sampler,
             "n_trials": trials,
             "seed": seed,
+            **({"objective": objective} if objective else {}),
         }
     )
     start = time.perf_counter()
@@ -165,7 +173,14 @@ def main() -> None:
     ap.add_argument("--processes", type=int, default=2)
     ap.add_argument("--out", default="docs", help="folder for samplers.png and samplers.json")
     ap.add_argument("--json", action="store_true")
+    ap.add_argument(
+        "--objective",
+        default=None,
+        metavar="JSON",
+        help='objective spec, e.g. \'{"peak_cap": 5, "weights": {"energy": 0}}\'',
+    )
     args = ap.parse_args()
+    objective = json.loads(args.objective) if args.objective else None
     samplers = [s for s in args.samplers.split(",") if s]
     scenarios = [s for s in args.scenarios.split(",") if s]
     jobs = [(sc, sa, seed) for sc in scenarios for sa in samplers for seed in range(args.seeds)]
@@ -177,7 +192,9 @@ def main() -> None:
         tempfile.TemporaryDirectory() as tmp,
         ProcessPoolExecutor(max_workers=args.processes, mp_context=get_context("spawn")) as pool,
     ):
-        futures = [pool.submit(run_one, sc, sa, seed, args.trials, tmp) for sc, sa, seed in jobs]
+        futures = [
+            pool.submit(run_one, sc, sa, seed, args.trials, tmp, objective) for sc, sa, seed in jobs
+        ]
         for i, f in enumerate(futures, 1):
             r = f.result()
             runs.append(r)
@@ -194,6 +211,7 @@ def main() -> None:
         "seeds": args.seeds,
         "samplers": samplers,
         "scenarios": scenarios,
+        "objective": objective,
         "wall_s": time.perf_counter() - start,
         "machine": {
             "cpu": platform.machine(),

@@ -240,3 +240,16 @@ def test_worker_sigterm_finishes_its_trial(db_url: str, client: TestClient, tmp_
     assert row["n_running"] == 0 and row["n_lost"] == 0 and row["state"] == "running"
     assert "Traceback" not in (tmp_path / "worker0.log").read_text()
     assert sys.platform != "win32"
+
+
+def test_a_seeded_hill_study_is_reproducible_with_one_worker(tmp_path: Path) -> None:
+    runs = []
+    for i in range(2):
+        url = f"sqlite:///{tmp_path / f'r{i}.db'}"
+        from api.app import create_app
+
+        with TestClient(create_app(url)) as c:
+            post_study(c, "rep", sampler="hill", seed=7, n_trials=6)
+        run_worker(url)
+        runs.append([t.params for t in _study(url, "rep").get_trials()])
+    assert runs[0] == runs[1] and len(runs[0]) == 6
