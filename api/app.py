@@ -18,7 +18,7 @@ import os
 import secrets
 from collections.abc import AsyncIterator, Iterator
 from contextlib import asynccontextmanager
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Any
 
 import numpy as np
@@ -50,6 +50,7 @@ from api.schemas import (
     MAX_SIMULATE_DURATION,
     BestOut,
     Health,
+    Meta,
     Problem,
     SimulateIn,
     StudyOut,
@@ -57,11 +58,20 @@ from api.schemas import (
     TrialOut,
     TrialPage,
 )
-from sim_core import Gains, ModelInputError, SDREController, Vehicle, get_scenario, simulate
+from sim_core import (
+    Gains,
+    ModelInputError,
+    SDREController,
+    Vehicle,
+    get_scenario,
+    scenario_names,
+    simulate,
+)
 from sim_core.errors import RiccatiError
 from tuner.export import _VERSION, export_yaml
 from tuner.objective import downsample
-from tuner.study import StudySpec, TunerError, trial_gains
+from tuner.samplers import sampler_names
+from tuner.study import MAX_TRIALS, StudySpec, TunerError, trial_gains
 
 log = logging.getLogger("sdre_tune.api")
 
@@ -155,12 +165,25 @@ class Context:
     storage: optuna.storages.RDBStorage
     token: str | None
     lease: float
+    optuna_ids: dict[str, int] = field(default_factory=dict)
+
+    def optuna_id(self, name: str) -> int | None:
+        """The Optuna study id of a study name (ids never change, so they are cached)."""
+        if name not in self.optuna_ids:
+            try:
+                self.optuna_ids[name] = self.storage.get_study_id_from_name(name)
+            except KeyError:
+                return None
+        return self.optuna_ids[name]
 
 
-def create_app(db_url: str | None = None, *, token: str | None = None) -> FastAPI:
+def create_app(
+    db_url: str | None = None, *, token: str | None = None, dashboard: bool = True
+) -> FastAPI:
     """The FastAPI application on ``db_url`` (default: ``SDRE_TUNE_DB`` or ``DEFAULT_DB``).
 
-    ``token`` (default: ``SDRE_TUNE_API_TOKEN``) protects every mutating request.
+    ``token`` (default: ``SDRE_TUNE_API_TOKEN``) protects every mutating request;
+    ``dashboard`` serves the web pages and optuna-dashboard beside the API.
     """
     from api.worker import lease_from_env
 
@@ -199,9 +222,13 @@ def create_app(db_url: str | None = None, *, token: str | None = None) -> FastAP
         },
     )
     app.state.ctx = ctx
-    app.add_middleware(BodyLimit)
     _install_error_handlers(app)
     _install_routes(app, ctx)
+    if dashboard:
+        from api import web
+
+        web.install(app, ctx.storage, ctx.token)
+    app.add_middleware(BodyLimit)  # outermost: every path, optuna-dashboard's too
     return app
 
 
@@ -306,6 +333,20 @@ def _install_routes(app: FastAPI, ctx: Context) -> None:
             version=_VERSION,
             workers=int(workers or 0),
             studies={st: int(counts.get(st, 0)) for st in STATES},
+        )
+
+    @app.get(f"{PREFIX}/meta", response_model=Meta, tags=["service"])
+    def meta() -> Meta:
+        """What a study can name: scenarios (with descriptions), samplers, objectives."""
+        return Meta(
+            scenarios=[
+                {"name": n, "description": get_scenario(n).description} for n in scenario_names()
+            ],
+            samplers=list(sampler_names()),
+            objectives=["scalar", "multi"],
+            pruners=["median", "halving", "none"],
+            token_required=ctx.token is not None,
+            max_trials=MAX_TRIALS,
         )
 
     @app.post(
@@ -517,6 +558,7 @@ def _install_routes(app: FastAPI, ctx: Context) -> None:
             elapsed_s=elapsed,
             eta_s=eta,
             spec=spec,
+            optuna_study_id=ctx.optuna_id(row.name),
         )
 
 

@@ -56,6 +56,9 @@ class StudyOut(BaseModel):
     elapsed_s: float | None
     eta_s: float | None = Field(description="Estimated seconds to the end of the budget.")
     spec: dict[str, Any]
+    optuna_study_id: int | None = Field(
+        default=None, description="Its id in optuna-dashboard (/dashboard/studies/{id})."
+    )
 
 
 class StudyPage(BaseModel):
@@ -165,3 +168,14 @@ class Health(BaseModel):
     version: str
     workers: int = Field(description="Workers seen within two lease periods.")
     studies: dict[str, int]
+
+
+class Meta(BaseModel):
+    """``GET /meta``: the names a study may use."""
+
+    scenarios: list[dict[str, str]]
+    samplers: list[str]
+    objectives: list[str]
+    pruners: list[str]
+    token_required: bool
+    max_trials: int

@@ -3,78 +3,15 @@
 from __future__ import annotations
 
 import json
-import os
-import signal
-import socket
-import subprocess
 import time
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
 
-import httpx
 import pytest
 import yaml
 
-from tests.cli.conftest import _command, assert_one_line_error, run_cli
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class Server:
-    """A running ``sdre-tune serve`` and its base URL."""
-
-    def __init__(self, proc: subprocess.Popen[str], url: str, log: Path) -> None:
-        self.proc = proc
-        self.url = url
-        self.log = log
-
-    def get(self, path: str, **kw: Any) -> httpx.Response:
-        return httpx.get(self.url + path, timeout=30, **kw)
-
-    def post(self, path: str, **kw: Any) -> httpx.Response:
-        return httpx.post(self.url + path, timeout=30, **kw)
-
-
-def start_server(
-    db_url: str, tmp_path: Path, *, workers: int = 1, env: dict[str, str] | None = None
-) -> Server:
-    """Start the service and wait until /healthz answers."""
-    port = _free_port()
-    log = tmp_path / f"serve-{port}.log"
-    proc = subprocess.Popen(
-        [*_command(), "serve", "--port", str(port), "--workers", str(workers), "--db", db_url],
-        stdout=log.open("w"),
-        stderr=subprocess.STDOUT,
-        text=True,
-        cwd=tmp_path,
-        env={**os.environ, "SDRE_TUNE_LEASE_SECONDS": "3", **(env or {})},
-    )
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
-    while True:
-        try:
-            if httpx.get(url + "/healthz", timeout=2).status_code == 200:
-                break
-        except httpx.HTTPError:
-            pass
-        if proc.poll() is not None or time.monotonic() > deadline:
-            raise AssertionError(f"server did not start:\n{log.read_text()}")
-        time.sleep(0.2)
-    return Server(proc, url, log)
-
-
-def stop_server(server: Server) -> None:
-    server.proc.send_signal(signal.SIGINT)
-    try:
-        server.proc.wait(30)
-    except subprocess.TimeoutExpired:
-        server.proc.kill()
-        server.proc.wait()
+from tests.cli.conftest import assert_one_line_error, run_cli
+from tests.server import Server, free_port, start_server, stop_server
 
 
 @pytest.fixture
@@ -178,7 +115,7 @@ def test_cli_talks_to_the_service(server: Server, tmp_path: Path) -> None:
         "unknown scenario 'moon'",
     )
     assert_one_line_error(
-        run_cli("studies", "list", "--url", f"http://127.0.0.1:{_free_port()}"),
+        run_cli("studies", "list", "--url", f"http://127.0.0.1:{free_port()}"),
         "cannot reach the service",
     )
 

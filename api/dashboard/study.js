@@ -1,0 +1,239 @@
+// One study: history, weights, Pareto front, best gains and the best run against the paper's.
+"use strict";
+
+const STUDY_ID = Number(window.location.pathname.split("/").filter(Boolean)[1]);
+const ENTRIES = ["q_x", "q_xdot", "q_y", "q_ydot", "q_z", "q_zdot", "q_phi", "q_phidot", "q_theta",
+  "q_thetadot", "q_psi", "q_psidot", "r_X", "r_Y", "r_Z", "r_K", "r_M", "r_N"];
+const AXES = ["x", "y", "z", "phi", "theta", "psi"];
+const seen = { done: -1, best: undefined, scenario: undefined };
+let trials = [];
+let study = null;
+
+async function allTrials() {
+  const out = [];
+  for (let offset = 0; ; offset += 500) {
+    const page = await api(`/studies/${STUDY_ID}/trials?limit=500&offset=${offset}`);
+    out.push(...page.items);
+    if (out.length >= page.total || page.items.length === 0) return out;
+  }
+}
+
+function facts(s) {
+  const dl = document.getElementById("facts");
+  const items = [
+    ["state", stateBadge(s.state)],
+    ["progress", progressBar(s.n_done, s.n_trials)],
+    ["scenarios", s.scenarios.join(", ")],
+    ["sampler · objective · seed", `${s.sampler} · ${s.objective} · ${s.seed ?? "none"}`],
+    ["trials", `${s.n_complete} complete, ${s.n_pruned} pruned, ${s.n_failed} failed, ${s.n_running} running, ${s.n_lost} lost`],
+    ["best value", `${fmt(s.best_value)} (trial ${s.best_trial ?? "–"}); paper's gains ${fmt(s.paper_value)}` +
+      (s.improvement ? `; ×${fmt(s.improvement, 3)} better` : "")],
+    ["elapsed · ETA", `${duration(s.elapsed_s)} · ${duration(s.eta_s)}`],
+  ];
+  if (s.error) items.push(["error", s.error]);
+  dl.replaceChildren(...items.flatMap(([k, v]) => [el("dt", { text: k }), el("dd", {}, v)]));
+  document.getElementById("title").textContent = `Study ${s.id}: ${s.name}`;
+  document.title = `sdre-tune · ${s.name}`;
+  document.getElementById("yaml-link").href = `${API}/studies/${s.id}/export.yaml`;
+  if (s.optuna_study_id !== null) {
+    document.getElementById("optuna-link").href = `/dashboard/studies/${s.optuna_study_id}`;
+  }
+  const cancel = document.getElementById("cancel");
+  cancel.hidden = !["queued", "running"].includes(s.state);
+}
+
+function historyPlot() {
+  const done = trials.filter((t) => t.state === "complete" && t.values);
+  const x = done.map((t) => t.number);
+  const y = done.map((t) => t.values[0]);
+  const bestX = [], bestY = [];
+  let best = Infinity;
+  for (const t of done) {
+    if (t.values[0] < best) best = t.values[0];
+    bestX.push(t.number);
+    bestY.push(best);
+  }
+  const paper = done.filter((t) => t.paper);
+  const data = [
+    { x, y, mode: "markers", type: "scatter", name: "trial", marker: { size: 5, color: "#7a8ca3" } },
+    { x: bestX, y: bestY, mode: "lines", type: "scatter", name: "best so far", line: { color: "#1f6feb", width: 2 } },
+    { x: paper.map((t) => t.number), y: paper.map((t) => t.values[0]), mode: "markers", type: "scatter",
+      name: "paper's gains", marker: { size: 11, symbol: "star", color: "#cf222e" } },
+  ];
+  const pruned = trials.filter((t) => t.state === "pruned").length;
+  const failed = trials.filter((t) => t.state === "fail").length;
+  Plotly.react("history", data, layout({
+    xaxis: { title: { text: "trial" } },
+    yaxis: { title: { text: study.objective === "multi" ? "tracking error (÷ paper)" : "objective" }, type: "log" },
+    annotations: [{ xref: "paper", yref: "paper", x: 1, y: 1.08, showarrow: false,
+      text: `${pruned} pruned, ${failed} failed (not drawn)`, font: { size: 11, color: "#5d6b7a" } }],
+  }), PLOT_CONFIG);
+}
+
+function weightsPlot() {
+  const done = trials.filter((t) => t.state === "complete" && t.values && t.Q && t.R);
+  if (!done.length) return;
+  const vals = done.map((t) => t.values[0]);
+  const weights = done.map((t) => t.Q.concat(t.R));
+  const dims = ENTRIES.map((name, i) => ({
+    label: name,
+    values: weights.map((w) => Math.log10(w[i])),
+  }));
+  dims.push({ label: "objective", values: vals });
+  Plotly.react("weights", [{
+    type: "parcoords",
+    line: { color: vals, colorscale: "Viridis", reversescale: true, showscale: true,
+      colorbar: { title: { text: "value" } } },
+    dimensions: dims,
+    labelangle: -30,
+    labelfont: { size: 11 },
+    tickfont: { size: 9 },
+  }], layout({ margin: { l: 50, r: 70, t: 70, b: 20 } }), PLOT_CONFIG);
+}
+
+function paretoPlot(best) {
+  if (study.objective !== "multi") return;
+  document.getElementById("pareto-card").hidden = false;
+  const done = trials.filter((t) => t.state === "complete" && t.values && t.values.length === 2);
+  const front = new Set((best && best.pareto_front ? best.pareto_front : []).map((p) => p.trial));
+  const part = (f) => done.filter(f);
+  const trace = (ts, name, marker) => ({
+    x: ts.map((t) => t.values[0]), y: ts.map((t) => t.values[1]), text: ts.map((t) => "trial " + t.number),
+    mode: "markers", type: "scatter", name, marker,
+  });
+  Plotly.react("pareto", [
+    trace(part((t) => !front.has(t.number) && !t.paper), "trial", { size: 5, color: "#9fb0c3" }),
+    trace(part((t) => front.has(t.number) && !t.paper), "Pareto front", { size: 8, color: "#1f6feb" }),
+    trace(part((t) => t.paper), "paper's gains", { size: 13, symbol: "star", color: "#cf222e" }),
+  ], layout({
+    xaxis: { title: { text: "tracking error (÷ paper)" }, type: "log" },
+    yaxis: { title: { text: "control energy (÷ paper)" }, type: "log" },
+  }), PLOT_CONFIG);
+}
+
+function gainsTable(best) {
+  const box = document.getElementById("gains");
+  if (!best) {
+    box.replaceChildren(el("p", { class: "muted", text: "No completed trial yet." }));
+    return;
+  }
+  const paper = trials.find((t) => t.paper && t.Q);
+  const head = el("tr", {}, el("th", { text: "entry" }), el("th", { class: "num", text: "best (trial " + best.trial + ")" }),
+    el("th", { class: "num", text: "paper" }));
+  const rows = ENTRIES.map((name, i) => {
+    const v = i < 12 ? best.Q[i] : best.R[i - 12];
+    const p = paper ? (i < 12 ? paper.Q[i] : paper.R[i - 12]) : null;
+    return el("tr", {}, el("td", { text: name }), el("td", { class: "num", text: fmt(v, 4) }),
+      el("td", { class: "num", text: fmt(p, 4) }));
+  });
+  const table = el("table", { id: "gains-table" }, el("thead", {}, head), el("tbody", {}, ...rows));
+  box.replaceChildren(table);
+}
+
+async function trajectory(number, scenario) {
+  const r = await api(`/studies/${STUDY_ID}/trials/${number}/trajectory?scenario=${encodeURIComponent(scenario)}`);
+  return r.scenarios[scenario];
+}
+
+function col(rows, j) { return rows.map((r) => r[j]); }
+
+async function runPlots(best) {
+  const select = document.getElementById("scenario");
+  if (!select.options.length) {
+    for (const s of study.scenarios) select.append(el("option", { value: s, text: s }));
+    select.addEventListener("change", () => runPlots(currentBest));
+  }
+  const scenario = select.value;
+  const paper = trials.find((t) => t.paper && t.state === "complete");
+  if (!best || !paper) return;
+  const [b, p] = await Promise.all([trajectory(best.trial, scenario), trajectory(paper.number, scenario)]);
+  const runs = [["best", b, "#1f6feb"], ["paper", p, "#cf222e"]];
+  Plotly.react("path", [
+    { x: col(b.eta_ref, 0), y: col(b.eta_ref, 1), mode: "lines", name: "reference", line: { color: "#111", dash: "dash" } },
+    ...runs.map(([name, r, c]) => ({ x: col(r.eta, 0), y: col(r.eta, 1), mode: "lines", name, line: { color: c } })),
+  ], layout({ title: { text: "x-y path" }, xaxis: { title: { text: "x (m)" } },
+    yaxis: { title: { text: "y (m)" }, scaleanchor: "x" } }), PLOT_CONFIG);
+  const err = (r, j) => r.eta.map((e, i) => e[j] - r.eta_ref[i][j]);
+  const errTraces = (axes) => runs.flatMap(([name, r, c]) => axes.map(([j, label, dash]) => ({
+    x: r.t, y: err(r, j), mode: "lines", name: `${label} ${name}`, line: { color: c, dash },
+  })));
+  const dashes = ["solid", "dot", "dash"];
+  Plotly.react("pos-errors", errTraces([0, 1, 2].map((j) => [j, AXES[j], dashes[j]])),
+    layout({ title: { text: "position errors" }, xaxis: { title: { text: "t (s)" } }, yaxis: { title: { text: "m" } } }), PLOT_CONFIG);
+  Plotly.react("ang-errors", errTraces([3, 4, 5].map((j) => [j, AXES[j], dashes[j - 3]])),
+    layout({ title: { text: "angle errors" }, xaxis: { title: { text: "t (s)" } }, yaxis: { title: { text: "rad" } } }), PLOT_CONFIG);
+  const effort = (idx, labels, unit, id, title) => {
+    const traces = runs.flatMap(([name, r, c]) => idx.map((j, k) => ({
+      x: r.t, y: col(r.tau, j), mode: "lines", name: `${labels[k]} ${name}`, line: { color: c, dash: dashes[k] },
+    })));
+    const shapes = idx.flatMap((j, k) => [1, -1].map((sgn) => ({
+      type: "line", xref: "paper", x0: 0, x1: 1, y0: sgn * b.tau_max[j], y1: sgn * b.tau_max[j],
+      line: { color: "#9a6700", width: 1, dash: dashes[k] },
+    })));
+    Plotly.react(id, traces, layout({ title: { text: title + " (limits dotted in amber)" }, shapes,
+      xaxis: { title: { text: "t (s)" } }, yaxis: { title: { text: unit } } }), PLOT_CONFIG);
+  };
+  effort([0, 1, 2], ["X", "Y", "Z"], "N", "forces", "forces");
+  effort([3, 4, 5], ["K", "M", "N"], "N m", "moments", "moments");
+  errorTable(best, paper, scenario);
+}
+
+function errorTable(best, paper, scenario) {
+  const mb = best.metrics && best.metrics[scenario];
+  const mp = paper.metrics && paper.metrics[scenario];
+  const table = document.getElementById("error-table");
+  if (!mb || !mp) return;
+  const head = el("tr", {}, el("th", { text: `max steady-state error, window ${mb.window.map((w) => w + " s").join("–")}` }),
+    el("th", { class: "num", text: "best" }), el("th", { class: "num", text: "paper's gains" }), el("th", { class: "num", text: "ratio" }));
+  const rows = AXES.map((a) => {
+    const unit = ["x", "y", "z"].includes(a) ? " m" : " rad";
+    return el("tr", {}, el("td", { text: a + unit }), el("td", { class: "num", text: fmt(mb.max_error[a]) }),
+      el("td", { class: "num", text: fmt(mp.max_error[a]) }),
+      el("td", { class: "num", text: mp.max_error[a] ? fmt(mb.max_error[a] / mp.max_error[a], 3) : "–" }));
+  });
+  const extra = [["energy", mb.energy, mp.energy], ["peak |tau| X,Y,Z (N)", Math.max(...mb.peak_tau.slice(0, 3)), Math.max(...mp.peak_tau.slice(0, 3))],
+    ["saturated steps", mb.saturated_fraction, mp.saturated_fraction]].map(([k, x, y]) =>
+    el("tr", {}, el("td", { text: k }), el("td", { class: "num", text: fmt(x) }), el("td", { class: "num", text: fmt(y) }),
+      el("td", { class: "num", text: y ? fmt(x / y, 3) : "–" })));
+  table.replaceChildren(el("thead", {}, head), el("tbody", {}, ...rows, ...extra));
+}
+
+let currentBest = null;
+
+async function refresh() {
+  const msg = document.getElementById("msg");
+  try {
+    study = await api(`/studies/${STUDY_ID}`);
+    facts(study);
+    if (study.n_done === seen.done && seen.best !== undefined) return;
+    seen.done = study.n_done;
+    trials = await allTrials();
+    // Only ask for the best trial once there is one (a 409 would show in the console).
+    const best = study.n_complete > 0 ? await api(`/studies/${STUDY_ID}/best`) : null;
+    currentBest = best;
+    historyPlot();
+    weightsPlot();
+    paretoPlot(best);
+    gainsTable(best);
+    const key = best ? best.trial : null;
+    if (key !== seen.best) {
+      seen.best = key;
+      await runPlots(best);
+    }
+    msg.textContent = "";
+  } catch (e) {
+    msg.className = "msg error";
+    msg.textContent = e.message;
+  }
+}
+
+document.getElementById("cancel").addEventListener("click", async () => {
+  try { await api(`/studies/${STUDY_ID}/cancel`, { method: "POST" }); } catch (e) {
+    document.getElementById("msg").textContent = e.message;
+  }
+  refresh();
+});
+
+showHealth();
+refresh();
+setInterval(refresh, 2000);

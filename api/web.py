@@ -1,0 +1,116 @@
+"""The dashboard: our pages at ``/`` and ``/studies/{id}``, and optuna-dashboard beside them.
+
+Our pages are static HTML and JavaScript shipped in the package (``api/dashboard/``) that call
+the REST API; their charts use Plotly, whose ``plotly.min.js`` comes with the ``plotly`` package
+from PyPI and is served from ``/assets/``, so nothing is fetched from the internet.
+
+optuna-dashboard is a WSGI (bottle) application whose page loads its bundle and API from
+absolute paths (``/static/...``, ``/api/...``, ``/dashboard``), so mounting it under a prefix
+serves a blank page. ``OptunaDashboardRouter`` instead sends exactly its paths to it, before
+FastAPI routes anything: ``/dashboard...``, ``/static/...``, ``/api/...`` except our
+``/api/v1/...``, ``/csv/...``, ``/artifacts/...`` and ``/favicon.ico``. With a token set, its
+mutating requests need the token like ours.
+"""
+
+from __future__ import annotations
+
+import secrets
+from pathlib import Path
+from typing import Any
+
+from fastapi import FastAPI
+from fastapi.responses import FileResponse, RedirectResponse
+from starlette.responses import JSONResponse
+from starlette.types import ASGIApp, Receive, Scope, Send
+
+ASSETS = Path(__file__).resolve().parent / "dashboard"
+
+#: Path prefixes that belong to optuna-dashboard.
+OPTUNA_PREFIXES = ("/dashboard", "/static/", "/csv/", "/artifacts/", "/api/")
+OUR_API = "/api/v1"
+
+
+def _plotly_js() -> Path:
+    import plotly
+
+    return Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
+
+
+def is_optuna_path(path: str) -> bool:
+    """True for the paths optuna-dashboard serves (and not ours)."""
+    if path == OUR_API or path.startswith(OUR_API + "/"):
+        return False
+    return path == "/favicon.ico" or any(path.startswith(p) for p in OPTUNA_PREFIXES)
+
+
+class OptunaDashboardRouter:
+    """ASGI middleware: optuna-dashboard's paths to its WSGI app, the rest to FastAPI."""
+
+    def __init__(self, app: ASGIApp, storage: Any, token: str | None) -> None:
+        from a2wsgi import WSGIMiddleware
+        from optuna_dashboard import wsgi
+
+        self.app = app
+        self.token = token
+        # a2wsgi types its ASGI side with its own TypedDicts; Starlette's are the same dicts.
+        self.optuna: ASGIApp = WSGIMiddleware(wsgi(storage))  # type: ignore[assignment]
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http" or not is_optuna_path(scope["path"]):
+            await self.app(scope, receive, send)
+            return
+        if self.token is not None and scope["method"] not in ("GET", "HEAD", "OPTIONS"):
+            auth = dict(scope.get("headers", [])).get(b"authorization", b"").decode("latin-1")
+            scheme, _, given = auth.partition(" ")
+            if scheme.lower() != "bearer" or not secrets.compare_digest(
+                given.strip().encode(), self.token.encode()
+            ):
+                resp = JSONResponse(
+                    {"detail": "optuna-dashboard is read-only without the API token"},
+                    status_code=401,
+                    headers={"WWW-Authenticate": "Bearer"},
+                )
+                await resp(scope, receive, send)
+                return
+        await self.optuna(scope, receive, send)
+
+
+def install(app: FastAPI, storage: Any, token: str | None) -> None:
+    """Serve our pages and assets, and route optuna-dashboard's paths to it."""
+    plotly_js = _plotly_js()
+
+    @app.get("/", include_in_schema=False)
+    def index() -> FileResponse:
+        return FileResponse(ASSETS / "index.html", media_type="text/html")
+
+    @app.get("/studies/{study_id}", include_in_schema=False)
+    def study_page(study_id: int) -> FileResponse:
+        # The page asks the API for the study and shows its 404 itself.
+        return FileResponse(ASSETS / "study.html", media_type="text/html")
+
+    @app.get("/assets/plotly.min.js", include_in_schema=False)
+    def plotly() -> FileResponse:
+        return FileResponse(plotly_js, media_type="text/javascript")
+
+    @app.get("/assets/{name}", include_in_schema=False)
+    def asset(name: str) -> FileResponse:
+        path = ASSETS / name
+        # Only the shipped files, by plain name: no path can climb out of the folder.
+        if "/" in name or name.startswith(".") or path.suffix not in (".js", ".css"):
+            raise _not_found(name)
+        if not path.is_file():
+            raise _not_found(name)
+        media = "text/javascript" if path.suffix == ".js" else "text/css"
+        return FileResponse(path, media_type=media)
+
+    @app.get("/optuna", include_in_schema=False)
+    def optuna_home() -> RedirectResponse:
+        return RedirectResponse("/dashboard", status_code=307)
+
+    app.add_middleware(OptunaDashboardRouter, storage=storage, token=token)
+
+
+def _not_found(name: str) -> Exception:
+    from starlette.exceptions import HTTPException
+
+    return HTTPException(404, f"no asset {name!r}")

@@ -1,0 +1,116 @@
+"""Take the dashboard screenshots in docs/ from a live service with real studies.
+
+    python scripts/screenshots.py            # writes docs/dashboard-*.png
+
+Starts ``sdre-tune serve`` on a free port with a fresh SQLite file, runs three studies (a
+spiral-path hill climb, a multi-objective station-dist study, and one left running), waits
+for the first two, then shoots the studies list, a study page and the Pareto front in
+Debian's headless Chromium.
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import httpx
+from playwright.sync_api import sync_playwright
+
+ROOT = Path(__file__).resolve().parent.parent
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+STUDIES = [
+    {
+        "name": "spiral-path-hill",
+        "scenarios": ["spiral-path"],
+        "sampler": "hill",
+        "n_trials": 120,
+        "seed": 1,
+    },
+    {
+        "name": "station-dist-nsga2",
+        "scenarios": ["station-dist"],
+        "sampler": "nsga2",
+        "n_trials": 120,
+        "seed": 1,
+        "objective": {"kind": "multi"},
+    },
+    {"name": "spiral-tpe", "scenarios": ["spiral"], "sampler": "tpe", "n_trials": 2000, "seed": 0},
+]
+
+
+def main() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    url = f"http://127.0.0.1:{port}"
+    out = ROOT / "docs"
+    with tempfile.TemporaryDirectory() as tmp:
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "sdre_tune",
+                "serve",
+                "--port",
+                str(port),
+                "--workers",
+                "2",
+                "--db",
+                f"sqlite:///{tmp}/shots.db",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            env=os.environ.copy(),
+        )
+        try:
+            for _ in range(100):
+                try:
+                    httpx.get(url + "/healthz", timeout=1)
+                    break
+                except httpx.HTTPError:
+                    time.sleep(0.3)
+            for body in STUDIES:
+                httpx.post(url + "/api/v1/studies", json=body, timeout=30).raise_for_status()
+            while True:
+                items = httpx.get(url + "/api/v1/studies", timeout=30).json()["items"]
+                if all(s["state"] == "completed" for s in items if s["name"] != "spiral-tpe"):
+                    break
+                time.sleep(1)
+            time.sleep(8)  # let the running study show progress
+            with sync_playwright() as p:
+                b = p.chromium.launch(executable_path="/usr/bin/chromium", args=ARGS)
+                page = b.new_page(viewport={"width": 1400, "height": 900})
+                page.goto(url + "/")
+                page.wait_for_selector("#studies tbody tr")
+                page.screenshot(path=out / "dashboard-studies.png", full_page=True)
+                ids = {s["name"]: s["id"] for s in items}
+                page.goto(f"{url}/studies/{ids['spiral-path-hill']}")
+                page.wait_for_function("document.querySelectorAll('#error-table tr').length > 6")
+                page.wait_for_timeout(1500)
+                page.screenshot(path=out / "dashboard-study.png", full_page=True)
+                page.goto(f"{url}/studies/{ids['station-dist-nsga2']}")
+                page.wait_for_function("(document.getElementById('pareto').data || []).length")
+                page.wait_for_timeout(1500)
+                page.locator("#pareto-card").screenshot(path=out / "dashboard-pareto.png")
+                b.close()
+        finally:
+            proc.terminate()
+            proc.wait(30)
+    print("wrote", *(f"docs/dashboard-{n}.png" for n in ("studies", "study", "pareto")))
+
+
+if __name__ == "__main__":
+    main()

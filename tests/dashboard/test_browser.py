@@ -1,0 +1,243 @@
+"""The dashboard in a real browser: Debian's headless Chromium driven by Playwright, against a
+live ``sdre-tune serve`` with studies running.
+
+Chromium must be installed (``./test.sh`` installs Debian's ``chromium`` when it can); these
+tests fail, rather than skip, when it is missing, unless ``SDRE_TUNE_SKIP_BROWSER=1``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
+
+from tests.server import Server, start_server, stop_server
+
+CHROMIUM = os.environ.get("SDRE_TUNE_CHROMIUM", "/usr/bin/chromium")
+# Chromium's background services reach for Google's hosts; this machine has no network.
+ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+if os.environ.get("SDRE_TUNE_SKIP_BROWSER") == "1":
+    pytest.skip("SDRE_TUNE_SKIP_BROWSER=1", allow_module_level=True)
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    if not (Path(CHROMIUM).exists() or shutil.which(CHROMIUM)):
+        pytest.fail(f"no Chromium at {CHROMIUM}: install Debian's chromium (./test.sh does)")
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=ARGS, headless=True)
+        yield b
+        b.close()
+
+
+@pytest.fixture(scope="module")
+def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Server]:
+    """A server with one worker: a long study running, a short one and a multi-objective one."""
+    tmp = tmp_path_factory.mktemp("dash")
+    server = start_server(f"sqlite:///{tmp / 'dash.db'}", tmp, workers=1)
+    for body in (
+        # Done first (queue order), so their pages have everything to show.
+        {
+            "name": "path-hill",
+            "scenarios": ["spiral-path"],
+            "sampler": "hill",
+            "n_trials": 12,
+            "seed": 1,
+            "duration": 20.0,
+        },
+        {
+            "name": "station-mo",
+            "scenarios": ["station-dist"],
+            "sampler": "nsga2",
+            "n_trials": 12,
+            "seed": 1,
+            "duration": 10.0,
+            "objective": {"kind": "multi"},
+        },
+        # Still running while the tests look at it.
+        {
+            "name": "long-run",
+            "scenarios": ["spiral"],
+            "sampler": "random",
+            "n_trials": 3000,
+            "seed": 2,
+            "duration": 5.0,
+        },
+    ):
+        r = server.post("/api/v1/studies", json=body)
+        assert r.status_code == 201, r.text
+    yield server
+    stop_server(server)
+
+
+class Console:
+    """Collects console errors and uncaught page errors."""
+
+    def __init__(self, page: Page) -> None:
+        self.errors: list[str] = []
+        page.on("console", self._console)
+        page.on("pageerror", lambda exc: self.errors.append(f"pageerror: {exc}"))
+
+    def _console(self, msg: ConsoleMessage) -> None:
+        if msg.type == "error":
+            self.errors.append(f"{msg.text} at {msg.location}")
+
+
+@pytest.fixture
+def page(browser: Browser) -> Iterator[tuple[Page, Console]]:
+    context = browser.new_context(viewport={"width": 1400, "height": 900}, accept_downloads=True)
+    p = context.new_page()
+    console = Console(p)
+    yield p, console
+    context.close()
+    assert console.errors == [], console.errors
+
+
+def wait_study(
+    server: Server, name: str, state: str = "completed", timeout: float = 120
+) -> dict[str, Any]:
+    deadline = time.monotonic() + timeout
+    while True:
+        items = server.get("/api/v1/studies", params={"limit": 100}).json()["items"]
+        s = next(i for i in items if i["name"] == name)
+        if s["state"] == state:
+            return s  # type: ignore[no-any-return]
+        assert time.monotonic() < deadline, s
+        time.sleep(0.3)
+
+
+def plot_points(p: Page, plot_id: str) -> list[int]:
+    """Points per trace of a rendered Plotly chart (the chart's own data, not the markup)."""
+    return p.evaluate(  # type: ignore[no-any-return]
+        """(id) => { const d = document.getElementById(id).data || [];
+            return d.map(t => (t.x || (t.dimensions ? t.dimensions[0].values : [])).length); }""",
+        plot_id,
+    )
+
+
+def test_studies_list_advances_live(live: Server, page: tuple[Page, Console]) -> None:
+    p, _ = page
+    wait_study(live, "long-run", "running")
+    p.goto(live.url + "/")
+    bar = p.locator("tr", has=p.locator("a", has_text="long-run")).locator("[role=progressbar]")
+    bar.wait_for()
+    first = int(bar.get_attribute("aria-valuenow") or 0)
+    # No reload: the page polls the API and the bar moves by itself.
+    p.wait_for_function(
+        """([name, first]) => [...document.querySelectorAll('#studies tbody tr')]
+            .some(tr => tr.textContent.includes(name) && Number(
+                tr.querySelector('[role=progressbar]').getAttribute('aria-valuenow')) > first)""",
+        arg=["long-run", first],
+        timeout=30_000,
+    )
+    assert int(bar.get_attribute("aria-valuenow") or 0) > first
+    assert bar.get_attribute("aria-valuemax") == "3000"
+    row = p.locator("tr", has=p.locator("a", has_text="long-run"))
+    assert "running" in row.inner_text() and "random" in row.inner_text()
+    assert p.locator("#health").inner_text().startswith("sqlite")
+    # The name links to the study's page.
+    row.locator("a", has_text="long-run").click()
+    p.wait_for_url("**/studies/3")
+    p.locator("#title").filter(has_text="long-run").wait_for()
+
+
+def test_study_page_plots_and_yaml(
+    live: Server, page: tuple[Page, Console], tmp_path: Path
+) -> None:
+    p, _ = page
+    s = wait_study(live, "path-hill")
+    p.goto(f"{live.url}/studies/{s['id']}")
+    p.wait_for_function(
+        "document.querySelectorAll('#error-table tbody tr').length >= 6", timeout=30_000
+    )
+    history = plot_points(p, "history")
+    assert history[0] + 1 >= s["n_complete"] >= 2 and history[1] >= 2  # trials, best so far
+    assert history[2] == 1  # the paper's gains, marked
+    assert plot_points(p, "weights") == [s["n_complete"]]
+    for plot in ("path", "pos-errors", "ang-errors", "forces", "moments"):
+        points = plot_points(p, plot)
+        assert points and all(n >= 40 for n in points), (plot, points)  # 20 s at 2 Hz
+    # The thruster limits are drawn on the forces plot.
+    assert p.evaluate("document.getElementById('forces').layout.shapes.length") == 6
+    table = p.locator("#error-table").inner_text()
+    assert "x m" in table and "paper's gains" in table
+    best = live.get(f"/api/v1/studies/{s['id']}/best").json()
+    assert f"best (trial {best['trial']})" in p.locator("#gains").inner_text()
+
+    with p.expect_download() as info:
+        p.locator("#yaml-link").click()
+    path = tmp_path / "best.yaml"
+    info.value.save_as(path)
+    doc = yaml.safe_load(path.read_text())
+    assert doc["Q"] == best["Q"] and doc["R"] == best["R"]
+    assert doc["provenance"]["study"] == "path-hill"
+    assert info.value.suggested_filename == "path-hill.yaml"
+
+
+def test_pareto_front_for_multi_objective(live: Server, page: tuple[Page, Console]) -> None:
+    p, _ = page
+    s = wait_study(live, "station-mo")
+    p.goto(f"{live.url}/studies/{s['id']}")
+    p.locator("#pareto-card").wait_for(state="visible")
+    p.wait_for_function("(document.getElementById('pareto').data || []).length === 3")
+    others, front, paper = plot_points(p, "pareto")
+    assert front >= 1 and paper == 1 and others + front + paper == s["n_complete"]
+
+
+def test_optuna_dashboard_shows_the_study(live: Server, page: tuple[Page, Console]) -> None:
+    p, _ = page
+    p.goto(live.url + "/optuna")
+    p.wait_for_url("**/dashboard**")
+    p.get_by_text("path-hill").first.wait_for(timeout=30_000)
+    p.get_by_text("station-mo").first.wait_for()
+    # Each study page links to its study there.
+    s = wait_study(live, "path-hill")
+    p.goto(f"{live.url}/studies/{s['id']}")
+    link = p.locator("#optuna-link")
+    p.wait_for_function(
+        "document.getElementById('optuna-link').getAttribute('href').startsWith('/dashboard/studies/')"
+    )
+    link.click()
+    p.wait_for_url("**/dashboard/studies/**")
+    p.get_by_text("path-hill").first.wait_for(timeout=30_000)
+    p.get_by_text("path-hill (id=").first.wait_for(timeout=30_000)
+    # Its own plots (history, importance, ...) render from its API on the same storage.
+    p.wait_for_function("document.querySelectorAll('.js-plotly-plot').length >= 2", timeout=30_000)
+
+
+def test_launch_and_cancel_from_the_page(live: Server, page: tuple[Page, Console]) -> None:
+    p, console = page
+    p.goto(live.url + "/")
+    form = p.locator("#launch")
+    form.locator("[name=name]").fill("from-browser")
+    form.locator("[name=scenarios]").select_option(["station"])
+    form.locator("[name=sampler]").select_option("ga")
+    form.locator("[name=n_trials]").fill("500")
+    form.locator("button[type=submit]").click()
+    p.locator("#launch-msg a", has_text="from-browser").wait_for()
+    row = p.locator("tr", has=p.locator("a", has_text="from-browser"))
+    row.wait_for()
+    row.locator("button", has_text="cancel").click()
+    row.locator(".state.cancelled").wait_for(timeout=10_000)
+    # A bad launch shows the service's message, not a broken page.
+    form.locator("[name=name]").fill("from-browser")
+    form.locator("button[type=submit]").click()
+    p.locator("#launch-msg.error", has_text="exists").wait_for()
+    # Chromium logs the refused request itself; that one is expected, nothing else is.
+    console.errors = [e for e in console.errors if "409" not in e]
