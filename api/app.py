@@ -41,6 +41,7 @@ from api.db import (
     STATES,
     StudyRow,
     WorkerRow,
+    check_url,
     engine_kwargs,
     init_db,
     utcnow,
@@ -187,7 +188,7 @@ def create_app(
     """
     from api.worker import lease_from_env
 
-    url = db_url or os.environ.get("SDRE_TUNE_DB") or DEFAULT_DB
+    url = check_url(db_url or os.environ.get("SDRE_TUNE_DB") or DEFAULT_DB)
     if token is None:
         token = os.environ.get("SDRE_TUNE_API_TOKEN") or None
     engine = init_db(url)

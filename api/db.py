@@ -139,7 +139,11 @@ class WorkerRow(Base):
 
 
 def check_url(url: str) -> str:
-    """Refuse URLs the service cannot share between processes; returns the URL."""
+    """Refuse URLs the service cannot share between processes; returns the URL to use.
+
+    A plain ``postgresql://`` URL gets the psycopg (3) driver, the one this package installs
+    (SQLAlchemy's default for that scheme would be psycopg2).
+    """
     if not isinstance(url, str) or not url.strip():
         raise DatabaseError("database URL is empty")
     try:
@@ -147,7 +151,7 @@ def check_url(url: str) -> str:
     except ArgumentError:
         raise DatabaseError(
             f"cannot parse database URL {url!r} (expected e.g. sqlite:///sdre-tune.db or "
-            "postgresql+psycopg://user@host/db)"
+            "postgresql://user:password@host/db)"
         ) from None
     if u.get_backend_name() == "sqlite":
         if not u.database or u.database == ":memory:":
@@ -155,10 +159,13 @@ def check_url(url: str) -> str:
                 "an in-memory SQLite database cannot be shared with worker processes; "
                 "give a file, e.g. sqlite:///sdre-tune.db"
             )
-    elif u.get_backend_name() != "postgresql":
+        return url
+    if u.get_backend_name() != "postgresql":
         raise DatabaseError(
             f"unsupported database {u.get_backend_name()!r}: use sqlite:/// or postgresql://"
         )
+    if u.drivername == "postgresql":
+        return u.set(drivername="postgresql+psycopg").render_as_string(hide_password=False)
     return url
 
 
@@ -175,8 +182,8 @@ def engine_kwargs(url: str) -> dict[str, Any]:
 
 
 def make_engine(url: str) -> Engine:
-    """An engine on ``url`` (checked with ``check_url``)."""
-    check_url(url)
+    """An engine on ``url`` (checked and completed with ``check_url``)."""
+    url = check_url(url)
     try:
         engine = sa.create_engine(url, **engine_kwargs(url))
     except Exception as exc:  # a missing driver, a bad option: one line for the user
@@ -263,6 +270,7 @@ def init_db(url: str) -> Engine:
 
     from api.migrations import alembic_config
 
+    url = check_url(url)
     engine = make_engine(url)
     try:
         with setup_lock(url, engine):

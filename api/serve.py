@@ -71,7 +71,7 @@ def serve(host: str, port: int, workers: int | None, url: str, lease: float | No
 
     from api.app import create_app
 
-    check_url(url)
+    url = check_url(url)
     if lease is not None:
         os.environ["SDRE_TUNE_LEASE_SECONDS"] = str(lease)  # for the app and the workers
     init_db(url)

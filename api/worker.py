@@ -26,7 +26,7 @@ from optuna.trial import TrialState
 from sqlalchemy.exc import DBAPIError, OperationalError
 
 from api import queue
-from api.db import engine_kwargs, file_lock, init_db, sqlite_path
+from api.db import check_url, engine_kwargs, file_lock, init_db, sqlite_path
 from tuner.objective import CandidateFailed
 from tuner.study import StudySpec, TunerError, Tuning, open_tuning
 
@@ -74,7 +74,7 @@ class Worker:
         poll: float = 1.0,
         engine: str = "fast",
     ) -> None:
-        self.url = url
+        self.url = url = check_url(url)
         self.lease = lease
         self.poll = poll
         self.sim_engine = engine

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Install the system programs the test suite drives for real, when they are missing:
 #   chromium    Debian's headless browser, for the dashboard tests (Playwright drives it)
+#   postgresql  the server binaries; the tests start their own throw-away cluster on loopback
 # Sourced by test.sh. Installing needs root or password-less sudo; without either it says
 # what is missing (and the tests that need it fail with the same message).
 
@@ -23,6 +24,8 @@ sdre_apt_install() {
 
 sdre_missing=()
 [ -x "${SDRE_TUNE_CHROMIUM:-/usr/bin/chromium}" ] || sdre_missing+=(chromium)
+compgen -G "/usr/lib/postgresql/*/bin/initdb" >/dev/null || command -v initdb >/dev/null \
+  || sdre_missing+=(postgresql)
 if [ "${#sdre_missing[@]}" -gt 0 ]; then
   sdre_apt_install "${sdre_missing[@]}"
 fi

@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import os
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
 
 from sim_core import Vehicle
+from tests.pg import PgServer, pg_bindir
 
 
 @pytest.fixture(scope="session")
@@ -24,3 +28,17 @@ def random_state(rng: np.random.Generator) -> np.ndarray:
     x[10] = rng.uniform(-np.pi, np.pi)
     x[7:12:2] = rng.uniform(-1, 1, 3)
     return x
+
+
+@pytest.fixture(scope="session")
+def pg_server() -> Iterator[PgServer]:
+    """A PostgreSQL server of the test session (see tests/pg.py)."""
+    if os.environ.get("SDRE_TUNE_SKIP_PG") == "1":
+        pytest.skip("SDRE_TUNE_SKIP_PG=1")
+    bindir = pg_bindir()
+    if bindir is None:
+        pytest.fail("no PostgreSQL binaries (initdb): install Debian's postgresql (./test.sh does)")
+    server = PgServer(bindir)
+    server.start()
+    yield server
+    server.destroy()

@@ -79,11 +79,13 @@ function weightsPlot() {
     label: name,
     values: weights.map((w) => Math.log10(w[i])),
   }));
-  dims.push({ label: "objective", values: vals });
+  // log10 of the objective: one poor trial would otherwise wash every other colour out.
+  const logVals = vals.map((v) => Math.log10(Math.max(v, 1e-12)));
+  dims.push({ label: "log10 objective", values: logVals });
   Plotly.react("weights", [{
     type: "parcoords",
-    line: { color: vals, colorscale: "Viridis", reversescale: true, showscale: true,
-      colorbar: { title: { text: "value" } } },
+    line: { color: logVals, colorscale: "Viridis", reversescale: true, showscale: true,
+      colorbar: { title: { text: "log10 value" } } },
     dimensions: dims,
     labelangle: -30,
     labelfont: { size: 11 },
@@ -170,7 +172,7 @@ async function runPlots(best) {
       type: "line", xref: "paper", x0: 0, x1: 1, y0: sgn * b.tau_max[j], y1: sgn * b.tau_max[j],
       line: { color: "#9a6700", width: 1, dash: dashes[k] },
     })));
-    Plotly.react(id, traces, layout({ title: { text: title + " (limits dotted in amber)" }, shapes,
+    Plotly.react(id, traces, layout({ title: { text: title + " (thruster limits in amber)" }, shapes,
       xaxis: { title: { text: "t (s)" } }, yaxis: { title: { text: unit } } }), PLOT_CONFIG);
   };
   effort([0, 1, 2], ["X", "Y", "Z"], "N", "forces", "forces");

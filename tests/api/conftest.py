@@ -1,12 +1,11 @@
 """Fixtures of the service's tests: a real database per test, the app, in-process workers.
 
-Every test gets a fresh database: a SQLite file under ``tmp_path``; PostgreSQL too when
-``SDRE_TUNE_TEST_PG`` names a server URL (one suite, parametrized over both).
+Every test gets a fresh database, once on each backend (one suite, parametrized): a SQLite file
+under ``tmp_path``, and a new database on the session's PostgreSQL server (tests/pg.py).
 """
 
 from __future__ import annotations
 
-import os
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,7 +18,7 @@ from fastapi.testclient import TestClient
 from api.app import create_app
 from api.worker import Worker
 
-BACKENDS = ["sqlite"] + (["postgresql"] if os.environ.get("SDRE_TUNE_TEST_PG") else [])
+BACKENDS = ["sqlite", "postgresql"]
 
 #: A study small enough to finish in a second or two: station keeping cut to 5 s.
 SMALL: dict[str, Any] = {
@@ -57,7 +56,7 @@ def db_url(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
     if request.param == "sqlite":
         yield f"sqlite:///{tmp_path / 'sdre-tune.db'}"
     else:
-        yield from _pg_database(os.environ["SDRE_TUNE_TEST_PG"])
+        yield from _pg_database(request.getfixturevalue("pg_server").url)
 
 
 @pytest.fixture

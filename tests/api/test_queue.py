@@ -98,7 +98,9 @@ def test_a_killed_workers_trial_is_taken_up_again(
     assert row["n_done"] == 30
     trials = _study(db_url, "k9").get_trials()
     lost = [t for t in trials if t.user_attrs.get("lost")]
-    assert len(lost) == row["n_lost"] >= 1
+    # The kill lands inside a trial (marked lost) or, rarely, between a claim and its ask().
+    assert row["n_lost"] >= 1 and len(lost) <= row["n_lost"]
+    assert all(t.state.is_finished() for t in trials)
     assert all(
         t.state == TrialState.FAIL and "worker lost" in t.user_attrs["failure"] for t in lost
     )
