@@ -220,8 +220,9 @@ def finish(
     return True
 
 
-def release(engine: Engine, claim: Claim) -> None:
-    """Give an unused slot back (the worker could not start a trial on it)."""
+def release(engine: Engine, claim: Claim, *, lost: bool = False) -> None:
+    """Give a slot back: unused (the worker could not start a trial on it) or ``lost``
+    (its trial was recorded as failed for a reason that is not the candidate's)."""
     with engine.begin() as conn:
         ok = conn.execute(
             sa.update(ClaimRow)
@@ -229,11 +230,10 @@ def release(engine: Engine, claim: Claim) -> None:
             .values(state=CLAIM_LOST)
         ).rowcount
         if ok == 1:
-            conn.execute(
-                sa.update(StudyRow)
-                .where(StudyRow.id == claim.study_id)
-                .values(n_claimed=StudyRow.n_claimed - 1, updated_at=utcnow())
-            )
+            values: dict[str, Any] = {"n_claimed": StudyRow.n_claimed - 1, "updated_at": utcnow()}
+            if lost:
+                values["n_lost"] = StudyRow.n_lost + 1
+            conn.execute(sa.update(StudyRow).where(StudyRow.id == claim.study_id).values(**values))
 
 
 def fail_study(engine: Engine, study_id: int, message: str) -> None:

@@ -35,6 +35,11 @@ log = logging.getLogger("sdre_tune.worker")
 #: Default lease: a claim not renewed for this many seconds is taken back.
 DEFAULT_LEASE = 60.0
 
+#: What a database outage looks like: SQLAlchemy's errors, and Optuna's wrapping of them.
+DB_ERRORS = (OperationalError, DBAPIError, optuna.exceptions.StorageInternalError)
+
+OUTAGE_REASON = "database unavailable during the trial; its slot was given back and run again"
+
 #: Samplers whose draws depend on (seed, trial number) only, not on a per-process stream.
 PER_TRIAL_SEEDED = frozenset({"ga", "hill"})
 
@@ -115,8 +120,10 @@ class Worker:
                 try:
                     self._maybe_reap()
                     c = queue.claim(self.db, self.id)
-                except (OperationalError, DBAPIError) as exc:
-                    log.warning("worker %s: database unavailable (%s)", self.id, _line(exc))
+                except DB_ERRORS as exc:
+                    log.warning(
+                        "worker %s: database unavailable (%s); retrying", self.id, _line(exc)
+                    )
                     self._stop.wait(min(5.0, self.poll * 2))
                     continue
                 if c is None:
@@ -166,12 +173,24 @@ class Worker:
         t0 = time.perf_counter()
         value: float | tuple[float, ...] | None = None
         state = TrialState.COMPLETE
+        outage = False
         try:
             value = tuning.objective_fn(trial)
         except optuna.TrialPruned:
             state = TrialState.PRUNED
         except CandidateFailed:
             state = TrialState.FAIL  # the reason is on the trial already
+        except DB_ERRORS as exc:
+            # The database went away while the trial wrote to it: not the candidate's fault.
+            # The trial is recorded as failed once the database is back, and its slot is
+            # given back so that the budget is still run in full.
+            state, outage = TrialState.FAIL, True
+            log.warning(
+                "study %s trial %d: database unavailable (%s); the slot is given back",
+                c.study_id,
+                trial.number,
+                _line(exc),
+            )
         except Exception as exc:
             # Anything else is still a recorded outcome of this trial, never a dead worker.
             state = TrialState.FAIL
@@ -185,8 +204,14 @@ class Worker:
             )
             with contextlib.suppress(Exception):
                 trial.set_user_attr("failure", reason)
+        if outage:
+            self._retry(lambda: trial.set_user_attr("failure", OUTAGE_REASON))
+            self._retry(lambda: trial.set_user_attr("lost", True))
         told = self._tell(tuning, trial, state, value)
         if not told:
+            return
+        if outage:
+            self._retry(lambda: queue.release(self.db, c, lost=True))
             return
         scalar = value if isinstance(value, float) else None
         counted = self._retry(
@@ -226,8 +251,9 @@ class Worker:
 
         try:
             self._retry(tell)
-        except RuntimeError as exc:
-            # The trial was finished by someone else: our lease expired and it was reaped.
+        except (RuntimeError, ValueError) as exc:
+            # The trial was finished by someone else: our lease expired and it was reaped
+            # (Optuna: ValueError "Cannot tell a FAIL trial", or UpdateFinishedTrialError).
             log.warning("trial %d: not told (%s)", trial.number, _line(exc))
             return False
         return True
@@ -263,7 +289,7 @@ class Worker:
         for i in range(attempts):
             try:
                 return fn()
-            except (OperationalError, DBAPIError) as exc:
+            except DB_ERRORS as exc:
                 if i == attempts - 1:
                     raise
                 log.warning(

@@ -49,6 +49,7 @@ def start_server(
         text=True,
         cwd=tmp_path,
         env={**os.environ, "SDRE_TUNE_LEASE_SECONDS": "3", **(env or {})},
+        start_new_session=True,  # its own process group: a test can kill it with its workers
     )
     url = f"http://127.0.0.1:{port}"
     deadline = time.monotonic() + 60

@@ -57,28 +57,32 @@ def _wait(procs: list[subprocess.Popen[str]], timeout: float = 240) -> None:
         p.wait(max(1.0, deadline - time.monotonic()))
 
 
-def test_three_worker_processes_keep_the_budget_exact(
+def test_four_worker_processes_keep_the_budget_exact(
     client: TestClient, db_url: str, tmp_path: Path
 ) -> None:
-    s = post_study(client, "par", n_trials=40, sampler="random", seed=None)
-    procs = _start_workers(db_url, 3, tmp_path)
+    s = post_study(client, "par", n_trials=200, sampler="random", seed=None)
+    procs = _start_workers(db_url, 4, tmp_path)
     _wait(procs)
-    logs = "".join((tmp_path / f"worker{i}.log").read_text() for i in range(3))
+    logs = "".join((tmp_path / f"worker{i}.log").read_text() for i in range(4))
     assert all(p.returncode == 0 for p in procs), logs
     assert "database is locked" not in logs and "Traceback" not in logs
 
     row = client.get(f"{V1}/studies/{s['id']}").json()
-    assert row["state"] == "completed" and row["n_done"] == 40 and row["n_lost"] == 0
+    assert row["state"] == "completed" and row["n_done"] == 200 and row["n_lost"] == 0
     trials = _study(db_url, "par").get_trials()
-    assert len(trials) == 40, [t.number for t in trials]
-    assert sorted(t.number for t in trials) == list(range(40))
+    assert len(trials) == 200, [t.number for t in trials]
+    assert sorted(t.number for t in trials) == list(range(200))
     assert all(t.state.is_finished() for t in trials)
     assert sum(bool(t.user_attrs.get("paper")) for t in trials) == 1  # popped once
     params = {tuple(sorted(t.params.items())) for t in trials}
-    assert len(params) == 40  # no candidate drawn twice by two workers
+    assert len(params) == 200  # no candidate drawn twice by two workers
     by_state = {st: sum(t.state == st for t in trials) for st in TrialState}
     assert row["n_complete"] == by_state[TrialState.COMPLETE]
     assert row["n_failed"] == by_state[TrialState.FAIL]
+    # Every worker took part.
+    assert all(
+        f"study {s['id']} trial" in (tmp_path / f"worker{i}.log").read_text() for i in range(4)
+    )
 
 
 def test_a_killed_workers_trial_is_taken_up_again(
