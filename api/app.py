@@ -163,7 +163,7 @@ class Context:
 
     url: str
     engine: Engine
-    storage: optuna.storages.RDBStorage
+    storage: optuna.storages.BaseStorage
     token: str | None
     lease: float
     optuna_ids: dict[str, int] = field(default_factory=dict)
@@ -195,7 +195,11 @@ def create_app(
     ctx = Context(
         url=url,
         engine=engine,
-        storage=optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs(url)),
+        # One cached storage for the process: Optuna's cache keeps finished trials (which
+        # never change) between requests, so a page of a long study does not re-read it all.
+        storage=optuna.storages.get_storage(
+            optuna.storages.RDBStorage(url, engine_kwargs=engine_kwargs(url))
+        ),
         token=token,
         lease=lease_from_env(),
     )

@@ -1,0 +1,170 @@
+"""Load on the API: N concurrent clients polling while workers write trials.
+
+Starts ``sdre-tune serve`` (the API and its workers) on a free port and a fresh database,
+queues a study that keeps the workers busy, then runs N clients that each poll, as fast as
+the server answers, the studies list, the study and a page of its trials (the dashboard's
+requests). Prints the latency percentiles, the request rate, the errors and how many trials
+the workers finished meanwhile.
+
+    python benchmarks/load.py                                  # SQLite, 50 clients, 30 s
+    python benchmarks/load.py --db postgresql://user@host/db   # an (empty) PostgreSQL database
+    python benchmarks/load.py --clients 50 --seconds 30 --workers 2 --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import platform
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import numpy as np
+
+#: The requests one polling client cycles through (the dashboard's own).
+PATHS = ("/api/v1/studies?limit=50", "/api/v1/studies/{id}", "/api/v1/studies/{id}/trials?limit=50")
+
+
+async def _client(base: str, sid: int, until: float, lat: list[float], errors: list[str]) -> None:
+    async with httpx.AsyncClient(base_url=base, timeout=30) as http:
+        i = 0
+        while time.perf_counter() < until:
+            path = PATHS[i % len(PATHS)].format(id=sid)
+            i += 1
+            t0 = time.perf_counter()
+            try:
+                r = await http.get(path)
+                ok = r.status_code == 200
+                if ok:
+                    r.json()
+                else:
+                    errors.append(f"{path}: {r.status_code} {r.text[:200]}")
+            except (httpx.HTTPError, ValueError) as exc:
+                errors.append(f"{path}: {type(exc).__name__}: {exc}")
+                continue
+            lat.append(time.perf_counter() - t0)
+
+
+async def poll(base: str, sid: int, clients: int, seconds: float) -> dict[str, Any]:
+    """Run ``clients`` pollers for ``seconds``; latency figures in milliseconds."""
+    lat: list[float] = []
+    errors: list[str] = []
+    until = time.perf_counter() + seconds
+    await asyncio.gather(*(_client(base, sid, until, lat, errors) for _ in range(clients)))
+    ms = np.array(lat) * 1e3 if lat else np.array([np.nan])
+    return {
+        "clients": clients,
+        "seconds": seconds,
+        "requests": len(lat),
+        "requests_per_s": len(lat) / seconds,
+        "errors": len(errors),
+        "error_samples": errors[:5],
+        "p50_ms": float(np.percentile(ms, 50)),
+        "p99_ms": float(np.percentile(ms, 99)),
+        "max_ms": float(np.max(ms)),
+    }
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def run(db: str | None, clients: int, seconds: float, workers: int) -> dict[str, Any]:
+    """Start the service, load it, stop it; returns the figures."""
+    with tempfile.TemporaryDirectory() as tmp:
+        url = db or f"sqlite:///{Path(tmp) / 'load.db'}"
+        port = _free_port()
+        base = f"http://127.0.0.1:{port}"
+        log = Path(tmp) / "serve.log"
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "sdre_tune",
+                "serve",
+                "--port",
+                str(port),
+                "--workers",
+                str(workers),
+                "--db",
+                url,
+            ],
+            stdout=log.open("w"),
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+        try:
+            deadline = time.monotonic() + 60
+            while True:
+                try:
+                    if httpx.get(base + "/healthz", timeout=2).status_code == 200:
+                        break
+                except httpx.HTTPError:
+                    pass
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise SystemExit(f"server did not start:\n{log.read_text()}")
+                time.sleep(0.2)
+            body = {
+                "name": f"load-{os.getpid()}",
+                "scenarios": ["station"],
+                "sampler": "random",
+                "n_trials": 100_000,
+                "duration": 10.0,
+            }
+            sid = httpx.post(base + "/api/v1/studies", json=body, timeout=30).json()["id"]
+            time.sleep(3.0)  # workers started and writing
+            before = httpx.get(f"{base}/api/v1/studies/{sid}", timeout=30).json()["n_done"]
+            out = asyncio.run(poll(base, sid, clients, seconds))
+            after = httpx.get(f"{base}/api/v1/studies/{sid}", timeout=30).json()["n_done"]
+            out["trials_written"] = after - before
+            out["workers"] = workers
+            out["database"] = "postgresql" if url.startswith("postgresql") else "sqlite"
+            out["locked_errors_in_log"] = log.read_text().count("database is locked")
+        finally:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(60)
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--db", default=None, help="database URL (default: a fresh SQLite file)")
+    ap.add_argument("--clients", type=int, default=50)
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    out = run(args.db, args.clients, args.seconds, args.workers)
+    out["machine"] = {
+        "cpu": platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+    if args.json:
+        print(json.dumps(out))
+        return
+    print(
+        f"{out['database']}: {out['clients']} clients for {out['seconds']:g} s with "
+        f"{out['workers']} workers writing ({out['trials_written']} trials meanwhile)\n"
+        f"  {out['requests']} requests ({out['requests_per_s']:.0f}/s), errors {out['errors']}, "
+        f"'database is locked' in the server log: {out['locked_errors_in_log']}\n"
+        f"  latency p50 {out['p50_ms']:.1f} ms, p99 {out['p99_ms']:.1f} ms, "
+        f"max {out['max_ms']:.1f} ms"
+    )
+    for e in out["error_samples"]:
+        print("  error:", e)
+
+
+if __name__ == "__main__":
+    main()
