@@ -3,12 +3,13 @@
 Starts ``sdre-tune serve`` (the API and its workers) on a free port and a fresh database,
 queues a study that keeps the workers busy, then runs N clients that each poll, as fast as
 the server answers, the studies list, the study and a page of its trials (the dashboard's
-requests). Prints the latency percentiles, the request rate, the errors and how many trials
-the workers finished meanwhile.
+requests), each waiting ``--interval`` seconds between requests (0: as fast as the server
+answers, a saturation test where the latency is mostly queueing). Prints the latency
+percentiles, the request rate, the errors and how many trials the workers finished meanwhile.
 
     python benchmarks/load.py                                  # SQLite, 50 clients, 30 s
     python benchmarks/load.py --db postgresql://user@host/db   # an (empty) PostgreSQL database
-    python benchmarks/load.py --clients 50 --seconds 30 --workers 2 --json
+    python benchmarks/load.py --clients 50 --seconds 30 --workers 2 --interval 0 --json
 """
 
 from __future__ import annotations
@@ -34,7 +35,9 @@ import numpy as np
 PATHS = ("/api/v1/studies?limit=50", "/api/v1/studies/{id}", "/api/v1/studies/{id}/trials?limit=50")
 
 
-async def _client(base: str, sid: int, until: float, lat: list[float], errors: list[str]) -> None:
+async def _client(
+    base: str, sid: int, until: float, interval: float, lat: list[float], errors: list[str]
+) -> None:
     async with httpx.AsyncClient(base_url=base, timeout=30) as http:
         i = 0
         while time.perf_counter() < until:
@@ -52,18 +55,25 @@ async def _client(base: str, sid: int, until: float, lat: list[float], errors: l
                 errors.append(f"{path}: {type(exc).__name__}: {exc}")
                 continue
             lat.append(time.perf_counter() - t0)
+            if interval > 0:
+                await asyncio.sleep(interval)
 
 
-async def poll(base: str, sid: int, clients: int, seconds: float) -> dict[str, Any]:
+async def poll(
+    base: str, sid: int, clients: int, seconds: float, interval: float
+) -> dict[str, Any]:
     """Run ``clients`` pollers for ``seconds``; latency figures in milliseconds."""
     lat: list[float] = []
     errors: list[str] = []
     until = time.perf_counter() + seconds
-    await asyncio.gather(*(_client(base, sid, until, lat, errors) for _ in range(clients)))
+    await asyncio.gather(
+        *(_client(base, sid, until, interval, lat, errors) for _ in range(clients))
+    )
     ms = np.array(lat) * 1e3 if lat else np.array([np.nan])
     return {
         "clients": clients,
         "seconds": seconds,
+        "interval_s": interval,
         "requests": len(lat),
         "requests_per_s": len(lat) / seconds,
         "errors": len(errors),
@@ -80,7 +90,9 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def run(db: str | None, clients: int, seconds: float, workers: int) -> dict[str, Any]:
+def run(
+    db: str | None, clients: int, seconds: float, workers: int, interval: float = 0.5
+) -> dict[str, Any]:
     """Start the service, load it, stop it; returns the figures."""
     with tempfile.TemporaryDirectory() as tmp:
         url = db or f"sqlite:///{Path(tmp) / 'load.db'}"
@@ -125,7 +137,7 @@ def run(db: str | None, clients: int, seconds: float, workers: int) -> dict[str,
             sid = httpx.post(base + "/api/v1/studies", json=body, timeout=30).json()["id"]
             time.sleep(3.0)  # workers started and writing
             before = httpx.get(f"{base}/api/v1/studies/{sid}", timeout=30).json()["n_done"]
-            out = asyncio.run(poll(base, sid, clients, seconds))
+            out = asyncio.run(poll(base, sid, clients, seconds, interval))
             after = httpx.get(f"{base}/api/v1/studies/{sid}", timeout=30).json()["n_done"]
             out["trials_written"] = after - before
             out["workers"] = workers
@@ -143,9 +155,10 @@ def main() -> None:
     ap.add_argument("--clients", type=int, default=50)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--interval", type=float, default=0.5, help="s between a client's requests")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
-    out = run(args.db, args.clients, args.seconds, args.workers)
+    out = run(args.db, args.clients, args.seconds, args.workers, args.interval)
     out["machine"] = {
         "cpu": platform.machine(),
         "cores": os.cpu_count(),
@@ -155,7 +168,8 @@ def main() -> None:
         print(json.dumps(out))
         return
     print(
-        f"{out['database']}: {out['clients']} clients for {out['seconds']:g} s with "
+        f"{out['database']}: {out['clients']} clients (every {out['interval_s']:g} s) for "
+        f"{out['seconds']:g} s with "
         f"{out['workers']} workers writing ({out['trials_written']} trials meanwhile)\n"
         f"  {out['requests']} requests ({out['requests_per_s']:.0f}/s), errors {out['errors']}, "
         f"'database is locked' in the server log: {out['locked_errors_in_log']}\n"

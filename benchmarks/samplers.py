@@ -57,6 +57,7 @@ def run_one(
     trials: int,
     db_dir: str,
     objective: dict[str, Any] | None = None,
+    pruner: str = "median",
 ) -> dict[str, Any]:
     """One study; returns its best-so-far curve and the best and paper figures."""
     import optuna
@@ -72,6 +73,7 @@ def run_one(
             "sampler": sampler,
             "n_trials": trials,
             "seed": seed,
+            "pruner": pruner,
             **({"objective": objective} if objective else {}),
         }
     )
@@ -179,6 +181,7 @@ def main() -> None:
         metavar="JSON",
         help='objective spec, e.g. \'{"peak_cap": 5, "weights": {"energy": 0}}\'',
     )
+    ap.add_argument("--pruner", default="median", choices=["median", "halving", "none"])
     args = ap.parse_args()
     objective = json.loads(args.objective) if args.objective else None
     samplers = [s for s in args.samplers.split(",") if s]
@@ -193,7 +196,8 @@ def main() -> None:
         ProcessPoolExecutor(max_workers=args.processes, mp_context=get_context("spawn")) as pool,
     ):
         futures = [
-            pool.submit(run_one, sc, sa, seed, args.trials, tmp, objective) for sc, sa, seed in jobs
+            pool.submit(run_one, sc, sa, seed, args.trials, tmp, objective, args.pruner)
+            for sc, sa, seed in jobs
         ]
         for i, f in enumerate(futures, 1):
             r = f.result()
@@ -212,6 +216,7 @@ def main() -> None:
         "samplers": samplers,
         "scenarios": scenarios,
         "objective": objective,
+        "pruner": args.pruner,
         "wall_s": time.perf_counter() - start,
         "machine": {
             "cpu": platform.machine(),

@@ -194,6 +194,7 @@ def create_cmd(
 ) -> None:
     """Queue a study on the service."""
     from tuner.space import read_space_file
+    from tuner.study import StudySpec
 
     body: dict[str, Any] = {
         "name": name,
@@ -207,7 +208,10 @@ def create_cmd(
         body["duration"] = duration
     if space_file:
         body["space"] = read_space_file(space_file)
-    s = Client(url).json("POST", "/studies", json=body)
+    # Checked here first, as the service will: a bad value (NaN from a YAML file, say) is a
+    # one-line error before anything is sent; what is sent is the validated spec.
+    spec = StudySpec.parse(body)
+    s = Client(url).json("POST", "/studies", json=spec.model_dump(mode="json"))
     _print(s, as_json, f"queued study {s['id']} {s['name']} ({s['n_trials']} trials)")
 
 

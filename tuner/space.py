@@ -63,6 +63,31 @@ class SearchSpaceSpec(BaseModel):
             raise ValueError("must be a finite number greater than 1")
         return v
 
+    # Weights are positive finite numbers wherever they come from (YAML's .nan and .inf, or
+    # Python's JSON parser, which accepts NaN): refused here, so every path refuses them.
+    @field_validator("fixed")
+    @classmethod
+    def _fixed(cls, v: dict[str, float]) -> dict[str, float]:
+        for name, x in v.items():
+            if not (math.isfinite(x) and x > 0.0):
+                raise ValueError(f"fixed value of {name} must be positive and finite, got {x}")
+        return v
+
+    @field_validator("bounds")
+    @classmethod
+    def _bounds(cls, v: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
+        for name, pair in v.items():
+            if not all(math.isfinite(x) and x > 0.0 for x in pair):
+                raise ValueError(f"bounds of {name} must be positive and finite, got {list(pair)}")
+        return v
+
+    @field_validator("scale")
+    @classmethod
+    def _scale(cls, v: tuple[float, float] | None) -> tuple[float, float] | None:
+        if v is not None and not all(math.isfinite(x) and x > 0.0 for x in v):
+            raise ValueError(f"scale must be positive and finite, got {list(v)}")
+        return v
+
 
 def read_space_file(path: str | Path) -> dict[str, Any]:
     """The mapping in a search-space YAML file ({} for an empty file)."""

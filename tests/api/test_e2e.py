@@ -118,6 +118,22 @@ def test_cli_talks_to_the_service(server: Server, tmp_path: Path) -> None:
         run_cli("studies", "list", "--url", f"http://127.0.0.1:{free_port()}"),
         "cannot reach the service",
     )
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("bounds: {q_x: [1, 2\n  - ::")
+    assert_one_line_error(
+        run_cli(
+            "studies", "create", "--name", "y", "--scenario", "station", "--space", str(bad), *url
+        ),
+        "bad.yaml",
+    )
+    nan = tmp_path / "nan.yaml"
+    nan.write_text("fixed: {q_x: .nan}\n")
+    assert_one_line_error(
+        run_cli(
+            "studies", "create", "--name", "y", "--scenario", "station", "--space", str(nan), *url
+        ),
+        "q_x",
+    )
 
 
 def test_token_over_http(db_url: str, tmp_path: Path) -> None:

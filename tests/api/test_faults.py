@@ -70,6 +70,10 @@ def test_server_killed_and_restarted(db_url: str, tmp_path: Path) -> None:
         stop_server(restarted)
     _no_running_left(db_url, "a", 40)
     _no_running_left(db_url, "b", 10)
+    print(
+        f"\nserver kill -9 ({db_url.split(':')[0]}): a {sa_['n_done']}/40 (lost and re-run "
+        f"{sa_['n_lost']}), b {sb['n_done']}/10"
+    )
 
 
 @pytest.fixture
@@ -113,3 +117,7 @@ def test_postgresql_stopped_and_started_again(own_pg: PgServer, tmp_path: Path) 
     assert "retry" in log  # the workers saw the outage and retried
     assert "exited" not in log  # and none of them died of it
     _no_running_left(url, "outage", 60)
+    print(
+        f"\npostgresql outage: {s['n_done']}/60 trials, {s['n_lost']} given back and re-run, "
+        f"{log.count('retry')} retry lines in the log"
+    )

@@ -79,6 +79,10 @@ def test_four_worker_processes_keep_the_budget_exact(
     by_state = {st: sum(t.state == st for t in trials) for st in TrialState}
     assert row["n_complete"] == by_state[TrialState.COMPLETE]
     assert row["n_failed"] == by_state[TrialState.FAIL]
+    print(
+        f"\n4 workers ({db_url.split(':')[0]}): {len(trials)} trials, "
+        f"{len(params)} distinct, {row['n_done']}/200 counted"
+    )
     # Every worker took part.
     assert all(
         f"study {s['id']} trial" in (tmp_path / f"worker{i}.log").read_text() for i in range(4)
@@ -109,6 +113,10 @@ def test_a_killed_workers_trial_is_taken_up_again(
         t.state == TrialState.FAIL and "worker lost" in t.user_attrs["failure"] for t in lost
     )
     assert sum(t.state.is_finished() and not t.user_attrs.get("lost") for t in trials) == 30
+    print(
+        f"\nworker kill -9 ({db_url.split(':')[0]}): {row['n_done']}/30, lost and re-run "
+        f"{row['n_lost']}"
+    )
 
 
 def test_reaper_returns_the_slot_and_reenqueues_the_paper(client: TestClient, db_url: str) -> None:
