@@ -19,6 +19,7 @@ import asyncio
 import json
 import os
 import platform
+import random
 import signal
 import socket
 import subprocess
@@ -36,12 +37,21 @@ PATHS = ("/api/v1/studies?limit=50", "/api/v1/studies/{id}", "/api/v1/studies/{i
 
 
 async def _client(
-    base: str, sid: int, until: float, interval: float, lat: list[float], errors: list[str]
+    base: str,
+    sid: int,
+    until: float,
+    interval: float,
+    lat: list[tuple[int, float]],
+    errors: list[str],
 ) -> None:
     async with httpx.AsyncClient(base_url=base, timeout=30) as http:
+        # Independent dashboards do not start in the same millisecond: spread the first
+        # requests over one interval (a burst of 50 at t = 0 measures only that burst).
+        await asyncio.sleep(random.uniform(0.0, interval))
         i = 0
         while time.perf_counter() < until:
-            path = PATHS[i % len(PATHS)].format(id=sid)
+            kind = i % len(PATHS)
+            path = PATHS[kind].format(id=sid)
             i += 1
             t0 = time.perf_counter()
             try:
@@ -54,7 +64,7 @@ async def _client(
             except (httpx.HTTPError, ValueError) as exc:
                 errors.append(f"{path}: {type(exc).__name__}: {exc}")
                 continue
-            lat.append(time.perf_counter() - t0)
+            lat.append((kind, time.perf_counter() - t0))
             if interval > 0:
                 await asyncio.sleep(interval)
 
@@ -63,14 +73,23 @@ async def poll(
     base: str, sid: int, clients: int, seconds: float, interval: float
 ) -> dict[str, Any]:
     """Run ``clients`` pollers for ``seconds``; latency figures in milliseconds."""
-    lat: list[float] = []
+    lat: list[tuple[int, float]] = []
     errors: list[str] = []
     until = time.perf_counter() + seconds
     await asyncio.gather(
         *(_client(base, sid, until, interval, lat, errors) for _ in range(clients))
     )
-    ms = np.array(lat) * 1e3 if lat else np.array([np.nan])
+    ms = np.array([x for _, x in lat]) * 1e3 if lat else np.array([np.nan])
+    per_path = {}
+    for k, p in enumerate(PATHS):
+        mk = np.array([x for kk, x in lat if kk == k]) * 1e3
+        if mk.size:
+            per_path[p] = {
+                "p50_ms": float(np.percentile(mk, 50)),
+                "p99_ms": float(np.percentile(mk, 99)),
+            }
     return {
+        "per_path": per_path,
         "clients": clients,
         "seconds": seconds,
         "interval_s": interval,
@@ -176,6 +195,8 @@ def main() -> None:
         f"  latency p50 {out['p50_ms']:.1f} ms, p99 {out['p99_ms']:.1f} ms, "
         f"max {out['max_ms']:.1f} ms"
     )
+    for p, f in out["per_path"].items():
+        print(f"    {p}: p50 {f['p50_ms']:.1f} ms, p99 {f['p99_ms']:.1f} ms")
     for e in out["error_samples"]:
         print("  error:", e)
 
