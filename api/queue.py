@@ -15,6 +15,7 @@ budget stays exact however many workers share a study:
 from __future__ import annotations
 
 import datetime as dt
+import json
 import logging
 from dataclasses import dataclass
 from typing import Any
@@ -395,8 +396,6 @@ def _fail_lost_trial(
 
 
 def _spec_of(storage: optuna.storages.BaseStorage, study_id: int) -> dict[str, Any]:
-    import json
-
     attrs = storage.get_study_user_attrs(study_id)
     spec: dict[str, Any] = json.loads(attrs["sdre_tune_spec"])
     spec["n_trials"] = attrs.get("n_trials", 1)

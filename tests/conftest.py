@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim_core import Vehicle
-from tests.pg import PgServer, pg_bindir
+from tests.pg import PgServer, started_server
 
 
 @pytest.fixture(scope="session")
@@ -35,10 +35,6 @@ def pg_server() -> Iterator[PgServer]:
     """A PostgreSQL server of the test session (see tests/pg.py)."""
     if os.environ.get("SDRE_TUNE_SKIP_PG") == "1":
         pytest.skip("SDRE_TUNE_SKIP_PG=1")
-    bindir = pg_bindir()
-    if bindir is None:
-        pytest.fail("no PostgreSQL binaries (initdb): install Debian's postgresql (./test.sh does)")
-    server = PgServer(bindir)
-    server.start()
+    server = started_server()
     yield server
     server.destroy()

@@ -92,3 +92,15 @@ class PgServer:
             self.stop()
         time.sleep(0.1)
         shutil.rmtree(self.dir, ignore_errors=True)
+
+
+def started_server() -> PgServer:
+    """A new, started cluster; AssertionError naming the package when there are no binaries."""
+    bindir = pg_bindir()
+    if bindir is None:
+        raise AssertionError(
+            "no PostgreSQL binaries (initdb): install Debian's postgresql (./test.sh does)"
+        )
+    server = PgServer(bindir)
+    server.start()
+    return server

@@ -52,17 +52,22 @@ def start_server(
         start_new_session=True,  # its own process group: a test can kill it with its workers
     )
     url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 60
+    wait_healthy(url, proc, log)
+    return Server(proc, url, log)
+
+
+def wait_healthy(url: str, proc: subprocess.Popen[Any], log: Path, timeout: float = 60) -> None:
+    """Wait until ``url``/healthz answers 200; AssertionError with the log if it never does."""
+    deadline = time.monotonic() + timeout
     while True:
         try:
             if httpx.get(url + "/healthz", timeout=2).status_code == 200:
-                break
+                return
         except httpx.HTTPError:
             pass
         if proc.poll() is not None or time.monotonic() > deadline:
             raise AssertionError(f"server did not start:\n{log.read_text()}")
         time.sleep(0.2)
-    return Server(proc, url, log)
 
 
 def stop_server(server: Server) -> None:

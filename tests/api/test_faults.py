@@ -15,7 +15,7 @@ import httpx
 import optuna
 import pytest
 
-from tests.pg import PgServer, pg_bindir
+from tests.pg import PgServer, started_server
 from tests.server import Server, start_server, stop_server
 
 
@@ -78,11 +78,7 @@ def test_server_killed_and_restarted(db_url: str, tmp_path: Path) -> None:
 
 @pytest.fixture
 def own_pg() -> Any:
-    bindir = pg_bindir()
-    if bindir is None:
-        pytest.fail("no PostgreSQL binaries: install Debian's postgresql (./test.sh does)")
-    server = PgServer(bindir)
-    server.start()
+    server = started_server()  # its own: this test stops and starts it
     yield server
     server.destroy()
 

@@ -21,8 +21,8 @@ import sqlalchemy as sa
 import yaml
 
 from tests.cli.conftest import _command
-from tests.pg import PgServer
-from tests.server import free_port
+from tests.pg import PgServer, started_server
+from tests.server import free_port, wait_healthy
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -79,13 +79,7 @@ def test_dockerfile_installs_and_runs_the_service() -> None:
 
 @pytest.fixture
 def pg_for_compose() -> Any:
-    from tests.pg import pg_bindir
-
-    bindir = pg_bindir()
-    if bindir is None:
-        pytest.fail("no PostgreSQL binaries: install Debian's postgresql (./test.sh does)")
-    server = PgServer(bindir)
-    server.start()
+    server = started_server()
     engine = sa.create_engine(server.url, isolation_level="AUTOCOMMIT")
     with engine.connect() as conn:
         conn.execute(sa.text("ALTER ROLE sdre PASSWORD 'sdre'"))
@@ -124,15 +118,7 @@ def test_the_compose_topology_runs_without_docker(pg_for_compose: PgServer, tmp_
     try:
         start("api", replace_port=True)
         url = f"http://127.0.0.1:{port}"
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                if httpx.get(url + "/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            assert time.monotonic() < deadline, (tmp_path / "api-0.log").read_text()
-            time.sleep(0.3)
+        wait_healthy(url, procs[0], tmp_path / "api-0.log")
         for _ in range(3):  # docker compose up --scale worker=3
             start("worker")
         body = {
