@@ -338,8 +338,16 @@ def reap(engine: Engine, storage: optuna.storages.BaseStorage, lease: float) -> 
         log.warning("study %s: claim %s expired (trial %s); slot returned", sid, cid, number)
         if number is not None:
             _fail_lost_trial(storage, name, number, lease)
-        else:
-            _sweep_orphans(engine, storage, sid, name, cutoff, lease)
+    # Running trials that no active claim knows: a worker died between ask() and recording
+    # the trial, or ask() created the trial and then failed (a database outage). Studies
+    # touched recently only: an orphan appears while its study is being worked on.
+    recent = utcnow() - dt.timedelta(seconds=max(3600.0, 10 * lease))
+    with Session(engine) as s:
+        studies = s.execute(
+            sa.select(StudyRow.id, StudyRow.name).where(StudyRow.updated_at > recent)
+        ).all()
+    for sid, name in studies:
+        _sweep_orphans(engine, storage, sid, name, cutoff, lease)
     return n
 
 

@@ -209,6 +209,9 @@ class Worker:
             self._retry(lambda: trial.set_user_attr("lost", True))
         told = self._tell(tuning, trial, state, value)
         if not told:
+            # Someone else finished the trial (it was reaped as lost): give the slot back if
+            # the claim is still ours, so that the budget is still run in full.
+            self._retry(lambda: queue.release(self.db, c, lost=True))
             return
         if outage:
             self._retry(lambda: queue.release(self.db, c, lost=True))

@@ -42,6 +42,14 @@ def _wait(
         time.sleep(0.3)
 
 
+def _wait_no_running(db_url: str, name: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    study = optuna.load_study(study_name=name, storage=db_url)
+    while any(not t.state.is_finished() for t in study.get_trials()):
+        assert time.monotonic() < deadline, "a trial stays running"
+        time.sleep(1.0)
+
+
 def _no_running_left(db_url: str, name: str, budget: int) -> None:
     trials = optuna.load_study(study_name=name, storage=db_url).get_trials()
     assert all(t.state.is_finished() for t in trials)
@@ -107,6 +115,9 @@ def test_postgresql_stopped_and_started_again(own_pg: PgServer, tmp_path: Path) 
         assert s["n_done"] == 60
         health = server.get("/healthz").json()
         assert health["workers"] == 2
+        # A trial that ask() created just as the database went away is left running by its
+        # worker; the reaper fails it once it is older than the lease.
+        _wait_no_running(url, "outage", timeout=60)
     finally:
         stop_server(server)
     log = server.log.read_text()
