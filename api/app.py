@@ -11,6 +11,7 @@ Errors are JSON ``{"detail": "one line", ...}`` with a 4xx code; an unexpected e
 from __future__ import annotations
 
 import csv
+import datetime as dt
 import io
 import logging
 import math
@@ -323,8 +324,6 @@ def _install_routes(app: FastAPI, ctx: Context) -> None:
     @app.get("/healthz", response_model=Health, tags=["service"], include_in_schema=False)
     def healthz(s: Db) -> Health:
         """Liveness and a summary: database kind, live workers, studies per state."""
-        import datetime as dt
-
         cutoff = utcnow() - dt.timedelta(seconds=2 * ctx.lease)
         workers = s.scalar(
             sa.select(sa.func.count()).select_from(WorkerRow).where(WorkerRow.heartbeat_at > cutoff)
