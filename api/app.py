@@ -73,7 +73,7 @@ from sim_core.errors import RiccatiError
 from tuner.export import _VERSION, export_yaml
 from tuner.objective import downsample
 from tuner.samplers import sampler_names
-from tuner.study import MAX_TRIALS, StudySpec, TunerError, trial_gains
+from tuner.study import MAX_TRIALS, StudySpec, TunerError, best_of, trial_gains
 
 log = logging.getLogger("sdre_tune.api")
 
@@ -567,10 +567,7 @@ def _install_routes(app: FastAPI, ctx: Context) -> None:
 
 
 def _front(study: optuna.Study) -> list[FrozenTrial]:
-    try:
-        return list(study.best_trials)
-    except ValueError:
-        return []
+    return best_of(study)
 
 
 def _trial(study: optuna.Study, row: StudyRow, number: int) -> FrozenTrial:

@@ -217,11 +217,14 @@ class Worker:
             self._retry(lambda: queue.release(self.db, c, lost=True))
             return
         scalar = value if isinstance(value, float) else None
+        # A candidate scored with the objective's failure_value is complete for Optuna but a
+        # failure for the study's counters (and never its best).
+        counted_as = TrialState.FAIL if trial.user_attrs.get("failure") else state
         counted = self._retry(
             lambda: queue.finish(
                 self.db,
                 c,
-                state=state,
+                state=counted_as,
                 value=scalar,
                 number=trial.number,
                 paper=bool(trial.user_attrs.get("paper")),

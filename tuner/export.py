@@ -15,7 +15,7 @@ import optuna
 from optuna.trial import FrozenTrial
 
 from sim_core import dump_gains
-from tuner.study import trial_gains
+from tuner.study import best_of, trial_gains
 
 try:
     from importlib.metadata import version
@@ -62,8 +62,8 @@ def export_yaml(study: optuna.Study, trial: FrozenTrial | None = None) -> str:
     if trial is None:
         if len(study.directions) > 1:
             raise ValueError("a multi-objective study has a Pareto front: name the trial")
-        try:
-            trial = study.best_trial
-        except ValueError:
-            raise ValueError(f"study {study.study_name!r} has no completed trial yet") from None
+        best = best_of(study)
+        if not best:
+            raise ValueError(f"study {study.study_name!r} has no completed trial yet")
+        trial = best[0]
     return dump_gains(trial_gains(trial), {"provenance": provenance(study, trial)})

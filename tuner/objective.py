@@ -28,7 +28,7 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, field_validator
+from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
 from sim_core import Gains, Scenario, SimulationResult, Vehicle, simulate
 
@@ -81,6 +81,24 @@ class ObjectiveSpec(BaseModel):
     #: above it a candidate pays ``PEAK_PENALTY`` per unit of excess (a soft constraint that
     #: every sampler understands, where Optuna's constraints reach only some of them).
     peak_cap: float | None = None
+    #: Scalar objective only: the value a diverging (or Riccati-failing) candidate scores, so
+    #: that samplers which leave failed trials out of their model (TPE among them) learn to
+    #: steer away from where candidates fail. None: a failed trial, with no value. Either
+    #: way the failure and its reason are recorded on the trial.
+    failure_value: float | None = None
+
+    @field_validator("failure_value")
+    @classmethod
+    def _failure_value(cls, v: float | None) -> float | None:
+        if v is not None and not (math.isfinite(v) and 10.0 <= v <= 1e12):
+            raise ValueError("must be between 10 and 1e12 (worse than any candidate that runs)")
+        return v
+
+    @model_validator(mode="after")
+    def _failure_value_scalar(self) -> ObjectiveSpec:
+        if self.failure_value is not None and self.kind != "scalar":
+            raise ValueError("failure_value applies to the scalar objective only")
+        return self
 
     @field_validator("peak_cap")
     @classmethod

@@ -188,6 +188,8 @@ class Tuning:
         if ev.failure is not None or ev.values is None:
             reason = ev.failure or "no value"
             trial.set_user_attr("failure", reason)
+            if self.spec.objective.failure_value is not None:
+                return self.spec.objective.failure_value  # complete, but scored as failed
             raise CandidateFailed(reason)
         trial.set_user_attr("metrics", _compact(ev.metrics))
         trial.set_user_attr("normalized", ev.normalized)
@@ -431,12 +433,29 @@ def _worker(spec: dict[str, Any], storage_url: str, engine: str) -> None:
     _optimize(open_tuning(StudySpec.parse(spec), storage_url, engine=engine), [])
 
 
-def best_trials(tuning: Tuning) -> list[FrozenTrial]:
-    """The best trial (single objective) or the Pareto front (multi-objective)."""
+def best_of(study: optuna.Study) -> list[FrozenTrial]:
+    """The best trial (single objective) or the Pareto front, among candidates that ran.
+
+    A candidate scored with the objective's ``failure_value`` is complete for Optuna and
+    could be its "best" when nothing else ran; it is never ours.
+    """
     try:
-        return list(tuning.study.best_trials)
+        front = list(study.best_trials)
     except ValueError:
         return []
+    if all("failure" not in t.user_attrs for t in front):
+        return front
+    ran = [
+        t
+        for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+        if "failure" not in t.user_attrs
+    ]
+    return [min(ran, key=lambda t: t.values[0])] if ran else []
+
+
+def best_trials(tuning: Tuning) -> list[FrozenTrial]:
+    """``best_of`` the tuning's study."""
+    return best_of(tuning.study)
 
 
 def trial_gains(trial: FrozenTrial) -> Gains:

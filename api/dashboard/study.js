@@ -42,8 +42,11 @@ function facts(s) {
   cancel.hidden = !["queued", "running"].includes(s.state);
 }
 
+// Completed trials that ran (a failed candidate may be "complete" with the failure value).
+function ran(t) { return t.state === "complete" && t.values && !t.failure; }
+
 function historyPlot() {
-  const done = trials.filter((t) => t.state === "complete" && t.values);
+  const done = trials.filter(ran);
   const x = done.map((t) => t.number);
   const y = done.map((t) => t.values[0]);
   const bestX = [], bestY = [];
@@ -61,7 +64,7 @@ function historyPlot() {
       name: "paper's gains", marker: { size: 11, symbol: "star", color: "#cf222e" } },
   ];
   const pruned = trials.filter((t) => t.state === "pruned").length;
-  const failed = trials.filter((t) => t.state === "fail").length;
+  const failed = trials.filter((t) => t.state === "fail" || t.failure).length;
   Plotly.react("history", data, layout({
     xaxis: { title: { text: "trial" } },
     yaxis: { title: { text: study.objective === "multi" ? "tracking error (÷ paper)" : "objective" }, type: "log" },
@@ -71,7 +74,7 @@ function historyPlot() {
 }
 
 function weightsPlot() {
-  const done = trials.filter((t) => t.state === "complete" && t.values && t.Q && t.R);
+  const done = trials.filter((t) => ran(t) && t.Q && t.R);
   if (!done.length) return;
   const vals = done.map((t) => t.values[0]);
   const weights = done.map((t) => t.Q.concat(t.R));

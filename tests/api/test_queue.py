@@ -196,6 +196,12 @@ def test_diverging_and_riccati_failures_are_recorded(client: TestClient, db_url:
     for t in client.get(f"{V1}/studies/{s['id']}/trials").json()["items"]:
         if t["state"] == "fail":
             assert "Riccati" in t["failure"] or "diverged" in t["failure"], t["failure"]
+    # Scored with a failure value, they are complete trials for Optuna but failures here.
+    s = post_study(client, "div-fv", n_trials=4, space=space, objective={"failure_value": 1e3})
+    run_worker(db_url)
+    row = client.get(f"{V1}/studies/{s['id']}").json()
+    assert row["n_failed"] == 4 and row["n_complete"] == 0 and row["best_value"] is None
+    assert client.get(f"{V1}/studies/{s['id']}/best").status_code == 409
     # A mixed space: some candidates fail, the study goes on to its budget.
     s = post_study(client, "mix", n_trials=8, scenarios=["spiral"], space={"scale": [1e-3, 1e9]})
     run_worker(db_url)

@@ -154,6 +154,13 @@ def test_multi_objective_study(tmp_path: Path) -> None:
         ({"space": {"tied": [["q_x", "q_gone"]]}}, "unknown entry 'q_gone'"),
         ({"sampler": "ga", "objective": {"kind": "multi"}}, "single-objective"),
         ({"duration": -3.0}, "between 1 and 600"),
+        ({"objective": {"failure_value": 1.0}}, "between 10 and 1e12"),
+        ({"objective": {"failure_value": float("nan")}}, "between 10 and 1e12"),
+        (
+            {"sampler": "nsga2", "objective": {"kind": "multi", "failure_value": 100.0}},
+            "scalar objective only",
+        ),
+        ({"objective": {"peak_cap": 0.0}}, "between 0.1 and 1e6"),
     ],
 )
 def test_bad_specs_leave_no_study(tmp_path: Path, kw: dict[str, object], message: str) -> None:
@@ -189,3 +196,46 @@ def test_parallel_jobs_share_one_study(tmp_path: Path) -> None:
     assert 10 <= len(trials) <= 11 and all(t.state.is_finished() for t in trials)
     assert len({t.number for t in trials}) == len(trials)
     assert sum(bool(t.user_attrs.get("paper")) for t in trials) == 1
+
+
+def test_failure_value_scores_failed_candidates(tmp_path: Path) -> None:
+    # Every entry but q_x fixed where the Riccati solve cannot be made accurate: all but the
+    # paper's trial fail, and with failure_value they are complete trials scored 1000.
+    from tuner.space import ENTRY_NAMES
+
+    fixed = {n: (1e14 if n.startswith("q_") else 1e-6) for n in ENTRY_NAMES if n != "q_x"}
+    spec = _spec(
+        sampler="random",
+        n_trials=4,
+        objective={"failure_value": 1000.0},
+        space={"fixed": fixed, "bounds": {"q_x": [1e13, 1e15]}},
+    )
+    tuning = open_tuning(spec, f"sqlite:///{tmp_path / 'fv.db'}")
+    run_tuning(tuning)
+    trials = tuning.study.get_trials()
+    failed = [t for t in trials if "failure" in t.user_attrs]
+    assert all(t.state == TrialState.COMPLETE and t.value == 1000.0 for t in failed)
+    assert all(
+        "Riccati" in t.user_attrs["failure"] or "diverged" in t.user_attrs["failure"]
+        for t in failed
+    )
+    # Even the "paper" trial fails here (the fixed entries override it): nothing ran, so
+    # there is no best to show or export, although Optuna has a best trial.
+    assert len(failed) == 4 and tuning.study.best_trial.value == 1000.0
+    from tuner.study import best_of
+
+    assert best_of(tuning.study) == []
+    with pytest.raises(ValueError, match="no completed trial"):
+        export_yaml(tuning.study)
+
+
+def test_peak_cap_penalizes_only_above_the_cap() -> None:
+    sc = get_scenario("spiral", duration=SHORT)
+    free = SdreObjective([sc])
+    capped = SdreObjective([sc], ObjectiveSpec(peak_cap=0.5))
+    loose = SdreObjective([sc], ObjectiveSpec(peak_cap=10.0))
+    ev = free.evaluate(sc.paper_gains)
+    norm = ev.normalized[sc.name]
+    assert norm["peak"] == pytest.approx(1.0)
+    assert loose.scalar(norm) == pytest.approx(free.scalar(norm))
+    assert capped.scalar(norm) == pytest.approx(free.scalar(norm) + 20.0 * 0.5)
