@@ -20,6 +20,9 @@ from api.db import check_url, init_db
 
 log = logging.getLogger("sdre_tune.serve")
 
+#: Environment variable naming the serve process that started a worker.
+PARENT_ENV = "SDRE_TUNE_PARENT_PID"
+
 
 class WorkerPool:
     """Child worker processes, restarted when they die."""
@@ -33,8 +36,13 @@ class WorkerPool:
         self.restarts = 0
 
     def _spawn(self) -> subprocess.Popen[bytes]:
-        # The children inherit the environment (SDRE_TUNE_LEASE_SECONDS among it).
-        return subprocess.Popen([sys.executable, "-m", "sdre_tune", "worker", "--db", self.url])
+        # The children inherit the environment (SDRE_TUNE_LEASE_SECONDS among it) and know
+        # their parent: uvicorn re-raises SIGTERM after its shutdown, which ends this process
+        # before any cleanup could stop them, so they watch for it themselves.
+        env = {**os.environ, PARENT_ENV: str(os.getpid())}
+        return subprocess.Popen(
+            [sys.executable, "-m", "sdre_tune", "worker", "--db", self.url], env=env
+        )
 
     def start(self) -> None:
         """Start the workers and their supervisor."""

@@ -69,6 +69,9 @@ class Worker:
         Seconds to wait when there is no work.
     engine : {"fast", "reference"}
         Simulation engine.
+    parent_pid : int, optional
+        The ``sdre-tune serve`` that started this worker: when it is gone (killed, even with
+        SIGKILL), the worker finishes its trial and exits rather than live on as an orphan.
     """
 
     def __init__(
@@ -78,6 +81,7 @@ class Worker:
         lease: float = DEFAULT_LEASE,
         poll: float = 1.0,
         engine: str = "fast",
+        parent_pid: int | None = None,
     ) -> None:
         self.url = url = check_url(url)
         self.lease = lease
@@ -90,6 +94,7 @@ class Worker:
         self._stop = threading.Event()
         self._last_reap = 0.0
         self.trials_run = 0
+        self.parent_pid = parent_pid
 
     # -- control -------------------------------------------------------------------------
     def stop(self) -> None:
@@ -116,6 +121,9 @@ class Worker:
         try:
             while not self._stop.is_set():
                 if max_trials is not None and self.trials_run >= max_trials:
+                    break
+                self._check_parent()
+                if self._stop.is_set():
                     break
                 try:
                     self._maybe_reap()
@@ -277,10 +285,18 @@ class Worker:
     def _heartbeat_loop(self) -> None:
         interval = max(0.2, self.lease / 4.0)
         while not self._stop.wait(interval):
+            self._check_parent()
             try:
                 queue.heartbeat(self.db, self.id)
             except Exception as exc:  # the next beat retries; the lease covers a few misses
                 log.warning("worker %s: heartbeat failed: %s", self.id, _line(exc))
+
+    def _check_parent(self) -> None:
+        # A dead parent's children are adopted by another process: the parent pid changes.
+        if self.parent_pid is not None and os.getppid() != self.parent_pid:
+            if not self._stop.is_set():
+                log.info("worker %s: its server is gone; stopping after the current trial", self.id)
+            self.stop()
 
     def _maybe_reap(self) -> None:
         now = time.monotonic()

@@ -99,7 +99,12 @@ def worker_cmd(
 
     _setup_logging(db_url)
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    w = Worker(db_url, lease=lease if lease is not None else lease_from_env())
+    parent = os.environ.get("SDRE_TUNE_PARENT_PID", "")
+    w = Worker(
+        db_url,
+        lease=lease if lease is not None else lease_from_env(),
+        parent_pid=int(parent) if parent.isdigit() else None,
+    )
     w.install_signal_handlers()
     n = w.run(max_trials=max_trials, exit_when_idle=exit_when_idle)
     click.echo(f"worker {w.id}: {n} trials", err=True)

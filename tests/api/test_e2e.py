@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -155,3 +156,37 @@ def test_serve_rejects_a_bad_database_url(tmp_path: Path) -> None:
     assert_one_line_error(run_cli("serve", "--db", "mysql://x/y"), "unsupported database")
     assert_one_line_error(run_cli("worker", "--db", "not a url"), "cannot parse database URL")
     assert_one_line_error(run_cli("serve", "--port", "0"), "--port")
+
+
+def _children(pid: int) -> list[int]:
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_workers_do_not_outlive_their_server(db_url: str, tmp_path: Path, sig: int) -> None:
+    s = start_server(db_url, tmp_path, workers=2)
+    deadline = time.monotonic() + 30
+    while len(workers := _children(s.proc.pid)) < 2:
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    s.proc.send_signal(sig)  # the server alone, not its process group
+    s.proc.wait(30)
+    deadline = time.monotonic() + 30
+    while any(_alive(w) for w in workers):
+        assert time.monotonic() < deadline, "a worker outlived its server"
+        time.sleep(0.2)
