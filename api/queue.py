@@ -157,6 +157,15 @@ def claim(engine: Engine, worker: str) -> Claim | None:
     return None
 
 
+def has_active_studies(engine: Engine) -> bool:
+    """Whether some study is queued or running (its last trials may still be lost and redone)."""
+    with Session(engine) as s:
+        return (
+            s.scalar(sa.select(StudyRow.id).where(StudyRow.state.in_(ACTIVE_STATES)).limit(1))
+            is not None
+        )
+
+
 def set_trial(engine: Engine, claim_id: int, number: int) -> None:
     """Record which Optuna trial a claim is running (for the reaper)."""
     with engine.begin() as conn:

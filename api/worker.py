@@ -112,7 +112,8 @@ class Worker:
         signal.signal(signal.SIGINT, handler)
 
     def run(self, *, max_trials: int | None = None, exit_when_idle: bool = False) -> int:
-        """Work until stopped (or ``max_trials`` run, or idle with ``exit_when_idle``)."""
+        """Work until stopped (or ``max_trials`` run, or, with ``exit_when_idle``, until no
+        study is queued or running)."""
         host, pid = socket.gethostname(), os.getpid()
         self._retry(lambda: queue.register_worker(self.db, self.id, host, pid))
         beat = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
@@ -135,7 +136,11 @@ class Worker:
                     self._stop.wait(min(5.0, self.poll * 2))
                     continue
                 if c is None:
-                    if exit_when_idle:
+                    # Idle means no study is active at all: a running study whose slots are
+                    # all claimed may still lose one to a dead worker, to be run again here.
+                    if exit_when_idle and not self._retry(
+                        lambda: queue.has_active_studies(self.db)
+                    ):
                         break
                     self._stop.wait(self.poll)
                     continue

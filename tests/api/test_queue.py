@@ -95,19 +95,36 @@ def test_a_killed_workers_trial_is_taken_up_again(
     # Spiral trials take ~0.2 s, so a kill lands inside a trial.
     s = post_study(client, "k9", scenarios=["spiral"], n_trials=30, duration=20.0)
     procs = _start_workers(db_url, 2, tmp_path)
+    engine = make_engine(db_url)
+    by_pid = {p.pid: p for p in procs}
+
+    def active_claims(pid: int | None = None) -> list[str]:
+        with sa.orm.Session(engine) as ses:
+            workers = ses.scalars(sa.select(ClaimRow.worker).where(ClaimRow.state == "active"))
+            return [w for w in workers if pid is None or int(w.split(":")[1]) == pid]
+
+    # Kill a worker that holds a claim (one still starting up would hold none).
     deadline = time.monotonic() + 120
-    while client.get(f"{V1}/studies/{s['id']}").json()["n_done"] < 3:
+    while True:
         assert time.monotonic() < deadline
-        time.sleep(0.1)
-    procs[0].send_signal(signal.SIGKILL)
+        done = client.get(f"{V1}/studies/{s['id']}").json()["n_done"]
+        holders = [int(w.split(":")[1]) for w in active_claims()] if done >= 3 else []
+        if holders:
+            victim = by_pid[holders[0]]
+            victim.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.05)
+    victim.wait()
+    held = len(active_claims(victim.pid))  # read before the 2 s lease runs out
     _wait(procs)
     row = client.get(f"{V1}/studies/{s['id']}").json()
     assert row["state"] == "completed", row
     assert row["n_done"] == 30
     trials = _study(db_url, "k9").get_trials()
     lost = [t for t in trials if t.user_attrs.get("lost")]
-    # The kill lands inside a trial (marked lost) or, rarely, between a claim and its ask().
-    assert row["n_lost"] >= 1 and len(lost) <= row["n_lost"]
+    # The claims it held were reaped (almost always one: the kill lands inside a trial, or
+    # between a claim and its ask(), when no trial is marked lost).
+    assert row["n_lost"] == held and len(lost) <= held
     assert all(t.state.is_finished() for t in trials)
     assert all(
         t.state == TrialState.FAIL and "worker lost" in t.user_attrs["failure"] for t in lost
