@@ -37,11 +37,13 @@ def _row(db_url: str, sid: int) -> StudyRow:
         return row
 
 
-def _start_workers(db_url: str, n: int, tmp_path: Path, **env: str) -> list[subprocess.Popen[str]]:
-    full = {**os.environ, "SDRE_TUNE_LEASE_SECONDS": "2", **env}
+def _start_workers(
+    db_url: str, n: int, tmp_path: Path, *, idle_exit: bool = True
+) -> list[subprocess.Popen[str]]:
+    full = {**os.environ, "SDRE_TUNE_LEASE_SECONDS": "2"}
     return [
         subprocess.Popen(
-            [*_command(), "worker", "--db", db_url, "--exit-when-idle"],
+            [*_command(), "worker", "--db", db_url, *(["--exit-when-idle"] if idle_exit else [])],
             stdout=subprocess.DEVNULL,
             stderr=(tmp_path / f"worker{i}.log").open("w"),
             text=True,
@@ -60,8 +62,20 @@ def _wait(procs: list[subprocess.Popen[str]], timeout: float = 240) -> None:
 def test_four_worker_processes_keep_the_budget_exact(
     client: TestClient, db_url: str, tmp_path: Path
 ) -> None:
+    # All four running before the study exists, so that each takes part however slowly
+    # one of them starts; they stop on SIGTERM once the study is done.
+    procs = _start_workers(db_url, 4, tmp_path, idle_exit=False)
+    deadline = time.monotonic() + 120
+    while client.get("/healthz").json()["workers"] < 4:
+        assert time.monotonic() < deadline, "workers did not start"
+        time.sleep(0.2)
     s = post_study(client, "par", n_trials=200, sampler="random", seed=None)
-    procs = _start_workers(db_url, 4, tmp_path)
+    deadline = time.monotonic() + 240
+    while client.get(f"{V1}/studies/{s['id']}").json()["state"] != "completed":
+        assert time.monotonic() < deadline
+        time.sleep(0.2)
+    for p in procs:
+        p.send_signal(signal.SIGTERM)
     _wait(procs)
     logs = "".join((tmp_path / f"worker{i}.log").read_text() for i in range(4))
     assert all(p.returncode == 0 for p in procs), logs
