@@ -22,7 +22,7 @@ from typing import Any
 
 import optuna
 import sqlalchemy as sa
-from optuna.trial import TrialState
+from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -326,6 +326,22 @@ def reap(engine: Engine, storage: optuna.storages.BaseStorage, lease: float) -> 
         ).all()
     n = 0
     for cid, sid, number, name in stale:
+        told = _told_trial(storage, name, number)
+        if told is not None:
+            # The worker died after telling Optuna but before counting: the trial is done,
+            # so count it rather than run its slot again.
+            if finish(
+                engine,
+                Claim(cid, sid, name, {}),
+                state=TrialState.FAIL if "failure" in told.user_attrs else told.state,
+                value=told.value if len(told.values or ()) == 1 else None,
+                number=told.number,
+                paper=bool(told.user_attrs.get("paper")),
+            ):
+                log.warning(
+                    "study %s: claim %s expired after trial %s was told; counted", sid, cid, number
+                )
+            continue
         with engine.begin() as conn:
             ok = conn.execute(
                 sa.update(ClaimRow)
@@ -358,6 +374,22 @@ def reap(engine: Engine, storage: optuna.storages.BaseStorage, lease: float) -> 
     for sid, name in studies:
         _sweep_orphans(engine, storage, sid, name, cutoff, lease)
     return n
+
+
+def _told_trial(
+    storage: optuna.storages.BaseStorage, study_name: str, number: int | None
+) -> FrozenTrial | None:
+    """The claim's trial if it is finished (told) and was not already marked lost."""
+    if number is None:
+        return None
+    try:
+        sid = storage.get_study_id_from_name(study_name)
+        trial = storage.get_trial(storage.get_trial_id_from_study_id_trial_number(sid, number))
+    except KeyError:
+        return None
+    if trial.state.is_finished() and not trial.user_attrs.get("lost"):
+        return trial
+    return None
 
 
 def _sweep_orphans(

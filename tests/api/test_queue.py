@@ -137,8 +137,9 @@ def test_a_killed_workers_trial_is_taken_up_again(
     trials = _study(db_url, "k9").get_trials()
     lost = [t for t in trials if t.user_attrs.get("lost")]
     # The claims it held were reaped (almost always one: the kill lands inside a trial, or
-    # between a claim and its ask(), when no trial is marked lost).
-    assert row["n_lost"] == held and len(lost) <= held
+    # between a claim and its ask(), when no trial is marked lost, or after its tell, when
+    # the told trial is counted instead).
+    assert row["n_lost"] <= held and len(lost) <= row["n_lost"]
     assert all(t.state.is_finished() for t in trials)
     assert all(
         t.state == TrialState.FAIL and "worker lost" in t.user_attrs["failure"] for t in lost
@@ -304,3 +305,26 @@ def test_a_seeded_hill_study_is_reproducible_with_one_worker(tmp_path: Path) -> 
         run_worker(url)
         runs.append([t.params for t in _study(url, "rep").get_trials()])
     assert runs[0] == runs[1] and len(runs[0]) == 6
+
+
+def test_a_trial_told_but_not_counted_is_counted_by_the_reaper(
+    client: TestClient, db_url: str
+) -> None:
+    # The worker died between study.tell() and counting the trial in the queue.
+    s = post_study(client, "told", n_trials=2)
+    engine = make_engine(db_url)
+    storage = optuna.storages.RDBStorage(db_url)
+    c = queue.claim(engine, "ghost")
+    assert c is not None
+    study = _study(db_url, "told")
+    trial = study.ask()
+    queue.set_trial(engine, c.id, trial.number)
+    trial.set_user_attr("paper", True)
+    study.tell(trial, 1.5)
+    time.sleep(1.1)
+    assert queue.reap(engine, storage, lease=1.0) == 0  # nothing lost
+    row = _row(db_url, s["id"])
+    assert (row.n_done, row.n_claimed, row.n_lost, row.n_complete) == (1, 1, 0, 1)
+    assert row.best_value == 1.5 and row.paper_value == 1.5
+    run_worker(db_url)
+    assert len(_study(db_url, "told").get_trials()) == 2  # the budget, not one more
