@@ -99,6 +99,8 @@ class StudyRow(Base):
     best_value: Mapped[float | None] = mapped_column(sa.Float, nullable=True)
     best_trial: Mapped[int | None] = mapped_column(sa.Integer, nullable=True)
     paper_value: Mapped[float | None] = mapped_column(sa.Float, nullable=True)
+    #: The trial that ran the paper's (baseline) gains, once it has finished.
+    paper_trial: Mapped[int | None] = mapped_column(sa.Integer, nullable=True)
     error: Mapped[str | None] = mapped_column(sa.Text, nullable=True)
     created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     started_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
@@ -119,6 +121,48 @@ class ClaimRow(Base):
     state: Mapped[str] = mapped_column(sa.String(16), default=CLAIM_ACTIVE)
     claimed_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     heartbeat_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class TrialSummaryRow(Base):
+    """What the pages need of one finished trial, written with its count (``queue.finish``).
+
+    Why a table of our own: the best trial, the Pareto front, the best-so-far curve and a
+    bounded sample for the charts are then indexed reads, whatever the size of the study,
+    instead of building every trial from Optuna's tables on each request. ``level`` is the
+    number of trailing zero bits of the trial number (trial 0 has the top level): the trials
+    of level >= L are every 2**L-th trial, a sample that only thins as the study grows, so a
+    page can keep what it has and ask for what is new (by ``seq``).
+    """
+
+    __tablename__ = "sdre_trial_summaries"
+    __table_args__ = (
+        sa.Index("ix_sdre_trial_summaries_level", "study_id", "level", "seq"),
+        sa.Index("ix_sdre_trial_summaries_value", "study_id", "counted", "value"),
+        sa.Index("ix_sdre_trial_summaries_marks", "study_id", "improved", "seq"),
+    )
+
+    study_id: Mapped[int] = mapped_column(
+        sa.ForeignKey("sdre_studies.id", ondelete="CASCADE"), primary_key=True
+    )
+    number: Mapped[int] = mapped_column(sa.Integer, primary_key=True)
+    #: The order trials were counted in: the study's ``n_done`` once this one was counted
+    #: (rows with ``seq <= n_done`` are committed when a reader sees ``n_done``, so a page
+    #: that asks for ``seq`` after the last it has misses none, whatever order they finish in).
+    seq: Mapped[int] = mapped_column(sa.Integer)
+    #: ``complete``, ``pruned`` or ``fail`` (a failed candidate, even one Optuna holds as
+    #: complete with the objective's failure value).
+    counted: Mapped[str] = mapped_column(sa.String(8))
+    value: Mapped[float | None] = mapped_column(sa.Float, nullable=True)
+    value2: Mapped[float | None] = mapped_column(sa.Float, nullable=True)
+    paper: Mapped[bool] = mapped_column(sa.Boolean, default=False)
+    #: A new best when it finished (single objective), or it joined the front (two).
+    improved: Mapped[bool] = mapped_column(sa.Boolean, default=False)
+    #: On the Pareto front now (multi-objective studies).
+    front: Mapped[bool] = mapped_column(sa.Boolean, default=False)
+    level: Mapped[int] = mapped_column(sa.SmallInteger)
+    #: The 18 diagonal weights (Q then R), for the parallel coordinates.
+    weights: Mapped[list[float] | None] = mapped_column(sa.JSON, nullable=True)
+    finished_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 
 
 class WorkerRow(Base):
@@ -290,7 +334,11 @@ def init_db(url: str) -> Engine:
 
             # Creating Optuna's tables here, once, rather than in each starting worker: two
             # processes creating them together fail on Optuna's own alembic_version row.
-            optuna.storages.RDBStorage(url, engine_kwargs=engine_options(url))
+            storage = optuna.storages.RDBStorage(url, engine_kwargs=engine_options(url))
+            from api import summaries
+
+            # Studies counted before the summaries table existed get theirs, once.
+            summaries.backfill(engine, storage)
     except DatabaseError:
         raise
     except Exception as exc:

@@ -12,7 +12,7 @@ from __future__ import annotations
 import secrets
 from collections.abc import Iterator
 from dataclasses import dataclass, field
-from typing import Annotated
+from typing import Annotated, Any
 
 import optuna
 from fastapi import Depends, Path, Query, Request
@@ -55,6 +55,13 @@ class Context:
             return optuna.load_study(study_name=row.name, storage=self.storage)
         except KeyError:
             raise ConflictError(f"study {row.id} has no Optuna study (deleted?)") from None
+
+    def study_attrs(self, row: StudyRow) -> dict[str, Any]:
+        """The Optuna study's user attributes (its spec, conditions, certifications)."""
+        oid = self.optuna_id(row.name)
+        if oid is None:
+            raise ConflictError(f"study {row.id} has no Optuna study (deleted?)")
+        return self.storage.get_study_user_attrs(oid)
 
     def trial(self, row: StudyRow, number: int) -> FrozenTrial:
         """One trial of a study by number, without reading the whole study; 404 if none."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import datetime as dt
 import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -26,6 +27,7 @@ from sqlalchemy.engine import Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
+from api import summaries
 from api.db import (
     ACTIVE_STATES,
     CANCELLED,
@@ -178,15 +180,21 @@ def finish(
     claim: Claim,
     *,
     state: TrialState,
-    value: float | None,
+    values: Sequence[float] | None,
     number: int,
     paper: bool,
+    weights: Sequence[float] | None = None,
 ) -> bool:
-    """Count a told trial against the budget; completes the study at its last trial.
+    """Count a told trial against the budget and write its summary (``api.summaries``) in
+    the same transaction; completes the study at its last trial.
+
+    ``state`` is the trial's state as counted (a failed candidate is ``FAIL`` even when
+    Optuna holds it as complete); ``values`` its objective value(s).
 
     Returns False when the claim was no longer active (it was reaped as lost: its slot has
     been given back, so this trial must not be counted twice).
     """
+    value = float(values[0]) if values is not None and len(values) == 1 else None
     now = utcnow()
     with engine.begin() as conn:
         ok = conn.execute(
@@ -196,21 +204,34 @@ def finish(
         ).rowcount
         if ok != 1:
             return False
-        values: dict[str, Any] = {"n_done": StudyRow.n_done + 1, "updated_at": now}
+        update: dict[str, Any] = {"n_done": StudyRow.n_done + 1, "updated_at": now}
         if state == TrialState.COMPLETE:
-            values["n_complete"] = StudyRow.n_complete + 1
+            update["n_complete"] = StudyRow.n_complete + 1
         elif state == TrialState.PRUNED:
-            values["n_pruned"] = StudyRow.n_pruned + 1
+            update["n_pruned"] = StudyRow.n_pruned + 1
         else:
-            values["n_failed"] = StudyRow.n_failed + 1
+            update["n_failed"] = StudyRow.n_failed + 1
         if state == TrialState.COMPLETE and value is not None:
             # Every SET expression sees the row's old values, so both CASEs agree.
             better = sa.or_(StudyRow.best_value.is_(None), StudyRow.best_value > value)
-            values["best_value"] = sa.case((better, value), else_=StudyRow.best_value)
-            values["best_trial"] = sa.case((better, number), else_=StudyRow.best_trial)
+            update["best_value"] = sa.case((better, value), else_=StudyRow.best_value)
+            update["best_trial"] = sa.case((better, number), else_=StudyRow.best_trial)
             if paper:
-                values["paper_value"] = value
-        conn.execute(sa.update(StudyRow).where(StudyRow.id == claim.study_id).values(**values))
+                update["paper_value"] = value
+        if paper:
+            update["paper_trial"] = number
+        # The row's update comes first: on PostgreSQL it locks the study's row, which orders
+        # concurrent finishes of one study for the summary's best and front.
+        conn.execute(sa.update(StudyRow).where(StudyRow.id == claim.study_id).values(**update))
+        summaries.record(
+            conn,
+            claim.study_id,
+            number,
+            counted=summaries.counted_state(state, False),
+            values=values if state == TrialState.COMPLETE else None,
+            paper=paper,
+            weights=weights,
+        )
         conn.execute(
             sa.update(StudyRow)
             .where(
@@ -335,9 +356,10 @@ def reap(engine: Engine, storage: optuna.storages.BaseStorage, lease: float) -> 
                 engine,
                 Claim(cid, sid, name, {}),
                 state=TrialState.FAIL if st.is_failure(told) else told.state,
-                value=told.value if len(told.values or ()) == 1 else None,
+                values=told.values,
                 number=told.number,
                 paper=st.is_paper(told),
+                weights=summaries.weights_of(told.user_attrs),
             ):
                 log.warning(
                     "study %s: claim %s expired after trial %s was told; counted", sid, cid, number

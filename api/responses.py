@@ -10,7 +10,6 @@ import io
 from typing import Any
 
 import numpy as np
-import optuna
 from optuna.trial import FrozenTrial
 
 from api.db import StudyRow, utcnow
@@ -114,10 +113,16 @@ def trial_out(t: FrozenTrial) -> TrialOut:
 
 
 def best_out(
-    row: StudyRow, study: optuna.Study, ft: FrozenTrial, front: list[FrozenTrial] | None
+    row: StudyRow,
+    ft: FrozenTrial,
+    *,
+    front: list[tuple[int, list[float]]] | None,
+    paper: FrozenTrial | None,
+    certification: dict[str, Any] | None,
 ) -> BestOut:
     """A trial's gains, metrics and the feedback gain K at the reference at t = 0 (the set
-    point for station keeping); ``front``: a multi-objective study's Pareto front."""
+    point for station keeping); ``front``: a multi-objective study's Pareto front (trial
+    numbers and values); ``paper``: the study's paper trial, once it has finished."""
     gains = st.trial_gains(ft)
     sc = StudySpec.parse(row.spec).build_scenario(row.spec["scenarios"][0])
     x_ref = sc.reference_trajectory(np.zeros(1))[0]
@@ -128,7 +133,6 @@ def best_out(
         K = ctrl.gains_at(x_ref).K.tolist()
     except (RiccatiError, ModelInputError) as exc:
         K_error = str(exc)
-    paper = st.paper_trial(study.get_trials(deepcopy=False))
     return BestOut(
         study=row.name,
         trial=ft.number,
@@ -143,8 +147,8 @@ def best_out(
         K_error=K_error,
         pareto_front=None
         if front is None
-        else [{"trial": t.number, "values": list(t.values)} for t in front],
-        certification=finite(study.user_attrs.get(st.certification_key(ft.number))),
+        else [{"trial": n, "values": values} for n, values in front],
+        certification=finite(certification),
         **labels(row.spec),
     )
 

@@ -228,6 +228,53 @@ class BestOut(BaseModel):
     missions: list[Label] = []
 
 
+class SummaryPoint(BaseModel):
+    """A finished trial as the charts draw it."""
+
+    number: int
+    state: Literal["complete", "pruned", "fail"] = Field(
+        description="As counted: a failed candidate is 'fail' even if Optuna holds it complete."
+    )
+    values: list[float] | None
+    paper: bool = False
+    improved: bool = Field(
+        default=False, description="A new best when it finished (or it joined the front)."
+    )
+    front: bool = Field(default=False, description="On the Pareto front now (two objectives).")
+    weights: list[float] | None = Field(default=None, description="Q then R (lines only).")
+
+
+class SampleInfo(BaseModel):
+    """How the points were chosen."""
+
+    level: int = Field(description="Trials whose number is a multiple of 2**level are sampled.")
+    stride: int = Field(description="2**level.")
+    population: int = Field(description="Finished trials the sample is drawn from.")
+    sampled: bool = Field(description="True when not every finished trial is sent.")
+
+
+class SummaryOut(BaseModel):
+    """What a study's page draws, bounded whatever the size of the study, and incremental:
+    a client keeps the points it has whose number is a multiple of ``history_sample.stride``
+    (and every improvement and the paper's trial) and adds the new ones."""
+
+    study: StudyOut
+    since: int = Field(description="The `seq` asked from.")
+    seq: int = Field(description="Trials counted so far: ask from here next time.")
+    best_trial: int | None = Field(description="The trial the study hands out (/best).")
+    paper_trial: int | None
+    history: list[SummaryPoint] = Field(
+        description="Trials counted after `since`: the sample, every improvement, the paper's."
+    )
+    history_sample: SampleInfo
+    lines: list[SummaryPoint] = Field(
+        description="Completed trials counted after `since` in the (smaller) lines sample."
+    )
+    lines_sample: SampleInfo
+    top: list[SummaryPoint] = Field(description="The best completed trials, with weights.")
+    front: list[SummaryPoint] | None = Field(description="Two objectives: the Pareto front.")
+
+
 class SimulateIn(BaseModel):
     """Evaluate given gains (default: the paper's) on a scenario, for a bounded horizon."""
 

@@ -25,7 +25,7 @@ import optuna
 from optuna.trial import TrialState
 from sqlalchemy.exc import DBAPIError, OperationalError
 
-from api import queue
+from api import queue, summaries
 from api.db import check_url, file_lock, init_db, sqlite_path
 from api.settings import DEFAULT_LEASE
 from tuner import storage as st
@@ -223,7 +223,7 @@ class Worker:
         if outage:
             self._retry(lambda: queue.release(self.db, c, lost=True))
             return
-        scalar = value if isinstance(value, float) else None
+        values = None if value is None else (value,) if isinstance(value, float) else value
         # A candidate scored with the objective's failure_value is complete for Optuna but a
         # failure for the study's counters (and never its best).
         counted_as = TrialState.FAIL if st.FAILURE in attrs else state
@@ -232,9 +232,10 @@ class Worker:
                 self.db,
                 c,
                 state=counted_as,
-                value=scalar,
+                values=values,
                 number=trial.number,
                 paper=bool(attrs.get(st.PAPER)),
+                weights=summaries.weights_of(attrs),
             )
         )
         self.trials_run += 1

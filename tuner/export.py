@@ -27,10 +27,15 @@ except Exception:  # a source tree that was never installed
     VERSION = "0+unknown"
 
 
-def provenance(study: optuna.Study, trial: FrozenTrial) -> dict[str, Any]:
-    """Where a trial's gains came from, as plain data."""
-    spec = json.loads(study.user_attrs.get(st.STUDY_SPEC, "{}"))
-    paper = st.paper_trial(study.get_trials(deepcopy=False))
+def provenance(
+    study: optuna.Study, trial: FrozenTrial, paper: FrozenTrial | None = None
+) -> dict[str, Any]:
+    """Where a trial's gains came from, as plain data. ``paper``: the study's paper trial, if
+    the caller has it (else it is looked up among all the study's trials)."""
+    attrs = study.user_attrs
+    spec = json.loads(attrs.get(st.STUDY_SPEC, "{}"))
+    if paper is None:
+        paper = st.paper_trial(study.get_trials(deepcopy=False))
     return {
         "study": study.study_name,
         "trial": trial.number,
@@ -43,14 +48,17 @@ def provenance(study: optuna.Study, trial: FrozenTrial) -> dict[str, Any]:
         "values": list(trial.values or []),
         "paper_values": list(paper.values) if paper is not None and paper.values else None,
         "metrics": trial.user_attrs.get(st.METRICS),
-        "certification": study.user_attrs.get(st.certification_key(trial.number)),
+        "certification": attrs.get(st.certification_key(trial.number)),
         "sdre_tune_version": VERSION,
         "exported_at": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
     }
 
 
-def export_yaml(study: optuna.Study, trial: FrozenTrial | None = None) -> str:
-    """The gains file of ``trial`` (default: the best trial, single-objective studies).
+def export_yaml(
+    study: optuna.Study, trial: FrozenTrial | None = None, *, paper: FrozenTrial | None = None
+) -> str:
+    """The gains file of ``trial`` (default: the best trial, single-objective studies);
+    ``paper`` as in ``provenance``.
 
     Raises
     ------
@@ -64,4 +72,4 @@ def export_yaml(study: optuna.Study, trial: FrozenTrial | None = None) -> str:
         if not best:
             raise ValueError(f"study {study.study_name!r} has no completed trial yet")
         trial = best[0]
-    return dump_gains(st.trial_gains(trial), {"provenance": provenance(study, trial)})
+    return dump_gains(st.trial_gains(trial), {"provenance": provenance(study, trial, paper)})

@@ -4,47 +4,117 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-import optuna
 from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from optuna.trial import FrozenTrial
 
+from api import summaries
 from api.db import StudyRow
 from api.deps import AUTH, Context, Ctx, Limit, Offset, Study, TrialQuery
 from api.errors import ConflictError, InputError, NotFoundError
-from api.responses import best_out, finite, labels, trajectory_csv, trial_out
-from api.schemas import BestOut, CertifyIn, TrialOut, TrialPage
+from api.responses import best_out, finite, labels, study_out, trajectory_csv, trial_out
+from api.schemas import (
+    BestOut,
+    CertifyIn,
+    SampleInfo,
+    SummaryOut,
+    SummaryPoint,
+    TrialOut,
+    TrialPage,
+)
 from sim_core import simulate
 from tuner import storage as st
 from tuner.certify import CertifyError, certify, check_spec
 from tuner.conditions import ConditionsSpec
 from tuner.export import export_yaml
 from tuner.objective import downsample
-from tuner.study import StudySpec, best_of, chosen_trial
+from tuner.study import StudySpec
 
 router = APIRouter(prefix="/studies/{study_id}", tags=["results"])
 
 
-def choose_trial(
-    ctx: Context, row: StudyRow, study: optuna.Study, number: int | None
-) -> FrozenTrial:
+def choose_trial(ctx: Context, row: StudyRow, number: int | None) -> FrozenTrial:
     """The trial ``best`` and ``export`` answer with: the one named (it must have completed),
-    else the study's choice (``tuner.study.chosen_trial``); 409 while there is none."""
-    if number is not None:
-        return ctx.completed_trial(row, number)
-    ft = chosen_trial(study)
-    if ft is None:
-        raise ConflictError(f"study {row.id} has no completed trial yet")
-    return ft
+    else the study's choice (``tuner.study.chosen_trial``, read from the summaries: the
+    study's best, or the front member with the smallest tracking error); 409 while there is
+    none."""
+    if number is None:
+        with ctx.engine.connect() as conn:
+            number = summaries.chosen(conn, row)
+        if number is None:
+            raise ConflictError(f"study {row.id} has no completed trial yet")
+    return ctx.completed_trial(row, number)
+
+
+def paper_trial(ctx: Context, row: StudyRow) -> FrozenTrial | None:
+    """The study's paper (baseline) trial once it has finished."""
+    if row.paper_trial is None:
+        return None
+    try:
+        return ctx.trial(row, row.paper_trial)
+    except NotFoundError:
+        return None
 
 
 @router.get("/best", response_model=BestOut)
 def best(row: Study, ctx: Ctx, trial: TrialQuery = None) -> BestOut:
-    """The best gains (or, multi-objective, a Pareto trial), their metrics and K."""
-    study = ctx.load_study(row)
-    ft = choose_trial(ctx, row, study, trial)
-    front = best_of(study) if len(study.directions) > 1 else None
-    return best_out(row, study, ft, front)
+    """The best gains (or, multi-objective, a Pareto trial), their metrics and K.
+
+    Reads the chosen trial, the paper's trial and the front from the service's summaries:
+    as fast at 100,000 trials as at 100."""
+    ft = choose_trial(ctx, row, trial)
+    front = None
+    if row.spec.get("objective", {}).get("kind") == "multi":
+        with ctx.engine.connect() as conn:
+            front = [(p.number, p.values or []) for p in summaries.front(conn, row.id)]
+    cert = ctx.study_attrs(row).get(st.certification_key(ft.number))
+    return best_out(row, ft, front=front, paper=paper_trial(ctx, row), certification=cert)
+
+
+@router.get("/summary", response_model=SummaryOut)
+def summary(
+    row: Study,
+    ctx: Ctx,
+    since: Annotated[
+        int, Query(ge=0, le=2**31 - 1, description="The `seq` of the client's last summary.")
+    ] = 0,
+    points: Annotated[
+        int, Query(ge=10, le=20_000, description="Bound on the history's sample.")
+    ] = 2000,
+    lines: Annotated[
+        int, Query(ge=10, le=5000, description="Bound on the parallel coordinates' sample.")
+    ] = 300,
+    top: Annotated[int, Query(ge=0, le=500, description="Best trials sent with weights.")] = 50,
+) -> SummaryOut:
+    """What the study page draws: a bounded, incremental sample of the finished trials
+    (every improvement and the paper's trial always in it), the best trials with their
+    weights, the Pareto front, and the counts. Never reads the trials themselves."""
+    with ctx.engine.connect() as conn:
+        n = row.n_done
+        lh = summaries.sample_level(n, points)
+        ll = summaries.sample_level(n, lines)
+        hist = summaries.history(conn, row, since=since, lvl=lh)
+        sample, best_lines = summaries.lines(conn, row, since=since, lvl=ll, top=top)
+        multi = row.spec.get("objective", {}).get("kind") == "multi"
+        front = summaries.front(conn, row.id) if multi else None
+        chosen = summaries.chosen(conn, row)
+
+    def info(lvl: int) -> SampleInfo:
+        return SampleInfo(level=lvl, stride=2**lvl, population=n, sampled=lvl > 0)
+
+    return SummaryOut(
+        study=study_out(row, ctx.optuna_id(row.name)),
+        since=since,
+        seq=row.n_done,
+        best_trial=chosen,
+        paper_trial=row.paper_trial,
+        history=[SummaryPoint(**p.to_json()) for p in hist],
+        history_sample=info(lh),
+        lines=[SummaryPoint(**p.to_json(with_weights=True)) for p in sample],
+        lines_sample=info(ll),
+        top=[SummaryPoint(**p.to_json(with_weights=True)) for p in best_lines],
+        front=None if front is None else [SummaryPoint(**p.to_json()) for p in front],
+    )
 
 
 @router.get("/trials", response_model=TrialPage)
@@ -110,7 +180,7 @@ def trajectory(
 def export(row: Study, ctx: Ctx, trial: TrialQuery = None) -> Response:
     """The tuned gains as the YAML gains file (``sdre-tune simulate --gains FILE``)."""
     study = ctx.load_study(row)
-    text = export_yaml(study, choose_trial(ctx, row, study, trial))
+    text = export_yaml(study, choose_trial(ctx, row, trial), paper=paper_trial(ctx, row))
     return Response(
         text,
         media_type="application/yaml",

@@ -14,7 +14,7 @@ from alembic.runtime.migration import MigrationContext
 from api.db import Base, init_db, is_sqlite
 from api.migrations import VERSION_TABLE, alembic_config
 
-OURS = {"sdre_studies", "sdre_claims", "sdre_workers"}
+OURS = {"sdre_studies", "sdre_claims", "sdre_workers", "sdre_trial_summaries"}
 
 
 def _tables(url: str) -> set[str]:
@@ -26,7 +26,7 @@ def test_init_creates_ours_and_optunas_tables(db_url: str) -> None:
     tables = _tables(db_url)
     assert tables >= OURS | {VERSION_TABLE, "alembic_version", "studies", "trials"}
     with engine.connect() as c:
-        assert c.scalar(sa.text(f"SELECT version_num FROM {VERSION_TABLE}")) == "0002"
+        assert c.scalar(sa.text(f"SELECT version_num FROM {VERSION_TABLE}")) == "0003"
         if is_sqlite(db_url):
             assert c.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
     init_db(db_url)  # a second start changes nothing

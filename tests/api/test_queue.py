@@ -172,7 +172,7 @@ def test_reaper_returns_the_slot_and_reenqueues_the_paper(client: TestClient, db
     with sa.orm.Session(engine) as ses:
         assert ses.get(ClaimRow, c.id).state == CLAIM_LOST  # type: ignore[union-attr]
     # A late tell of the reaped claim is not counted.
-    assert not queue.finish(engine, c, state=TrialState.COMPLETE, value=1.0, number=0, paper=True)
+    assert not queue.finish(engine, c, state=TrialState.COMPLETE, values=[1.0], number=0, paper=True)
 
     run_worker(db_url)
     row = _row(db_url, s["id"])

@@ -1,0 +1,185 @@
+"""The trial summaries: the pages' best, front, history sample and lines, kept as trials finish.
+
+Checked against Optuna's own view of the same study (its trials, ``best_trials``), so the
+summaries can never quietly disagree with the storage they summarize.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import optuna
+import pytest
+import sqlalchemy as sa
+from fastapi.testclient import TestClient
+
+from api import summaries
+from api.db import StudyRow, TrialSummaryRow, init_db, make_engine, utcnow
+from tests.api.conftest import post_study, run_worker
+from tuner import storage as st
+from tuner.study import chosen_trial
+
+
+def test_levels_and_sample_levels() -> None:
+    assert [summaries.level(n) for n in (0, 1, 2, 3, 4, 6, 8, 12, 1024)] == [
+        summaries.TOP_LEVEL,
+        0,
+        1,
+        0,
+        2,
+        1,
+        3,
+        2,
+        10,
+    ]
+    assert summaries.sample_level(100, 2000) == 0
+    assert summaries.sample_level(2001, 2000) == 1
+    assert summaries.sample_level(100_000, 2000) == 6  # 100,000 / 64 = 1,563 points
+    # The level's sample is within the budget (plus trial 0) for any study size.
+    for n in (1, 999, 5000, 65_537, 100_000):
+        lvl = summaries.sample_level(n, 1000)
+        assert sum(1 for k in range(n) if summaries.level(k) >= lvl) <= 1000 + 1
+
+
+def _optuna_trials(db_url: str, name: str) -> list[optuna.trial.FrozenTrial]:
+    storage = optuna.storages.RDBStorage(db_url)
+    return optuna.load_study(study_name=name, storage=storage).get_trials(deepcopy=False)
+
+
+def _summary(client: TestClient, sid: int, **query: Any) -> dict[str, Any]:
+    r = client.get(f"/api/v1/studies/{sid}/summary", params=query)
+    assert r.status_code == 200, r.text
+    body: dict[str, Any] = r.json()
+    return body
+
+
+def test_summary_agrees_with_optunas_trials(client: TestClient, db_url: str) -> None:
+    s = post_study(client, n_trials=24)
+    assert run_worker(db_url) == 24
+    trials = _optuna_trials(db_url, s["name"])
+    full = _summary(client, s["id"])
+    assert full["seq"] == 24 and full["study"]["n_done"] == 24
+    assert not full["history_sample"]["sampled"]
+    by_number = {p["number"]: p for p in full["history"]}
+    assert set(by_number) == {t.number for t in trials}
+    # One worker: the counting order is the number order, so "improved" is the running best.
+    best = float("inf")
+    for t in sorted(trials, key=lambda t: t.number):
+        p = by_number[t.number]
+        assert p["state"] == ("fail" if st.is_failure(t) else t.state.name.lower())
+        if p["state"] == "complete":
+            assert p["values"] == pytest.approx(list(t.values))
+            assert p.get("improved", False) == (t.values[0] < best)
+            best = min(best, t.values[0])
+        assert p.get("paper", False) == st.is_paper(t)
+    chosen = chosen_trial(optuna.load_study(study_name=s["name"], storage=db_url))
+    assert chosen is not None and full["best_trial"] == chosen.number
+    assert full["paper_trial"] == next(t.number for t in trials if st.is_paper(t))
+    # The lines carry the weights the trials stored; the top ones are the best by value.
+    weights = {
+        t.number: t.user_attrs[st.Q] + t.user_attrs[st.R] for t in trials if st.Q in t.user_attrs
+    }
+    for line in full["lines"] + full["top"]:
+        assert line["weights"] == pytest.approx(weights[line["number"]])
+    ran = sorted(
+        (t for t in trials if t.state.name == "COMPLETE" and not st.is_failure(t)),
+        key=lambda t: (t.values[0], t.number),
+    )
+    assert [p["number"] for p in full["top"]] == [t.number for t in ran[:50]]
+    assert client.get(f"/api/v1/studies/{s['id']}/best").json()["trial"] == chosen.number
+
+
+def test_a_sampled_summary_keeps_every_improvement_and_the_paper(
+    client: TestClient, db_url: str
+) -> None:
+    s = post_study(client, n_trials=24)
+    run_worker(db_url)
+    full = _summary(client, s["id"])
+    small = _summary(client, s["id"], points=10, lines=10)
+    info = small["history_sample"]
+    assert info["sampled"] and info["level"] == 2 and info["stride"] == 4
+    kept = {p["number"] for p in small["history"]}
+    marked = {p["number"] for p in full["history"] if p.get("improved") or p.get("paper")}
+    assert marked <= kept
+    assert kept - marked <= {n for n in range(24) if n % 4 == 0}
+    assert {p["number"] for p in small["lines"]} <= {n for n in range(24) if n % 4 == 0}
+
+
+def test_summary_is_incremental_by_seq(client: TestClient, db_url: str) -> None:
+    s = post_study(client, n_trials=6)
+    run_worker(db_url)
+    first = _summary(client, s["id"])
+    assert first["seq"] == 6
+    again = _summary(client, s["id"], since=first["seq"])
+    assert again["history"] == [] and again["lines"] == []
+    assert again["top"] == first["top"]  # the best are always sent
+    # More budget: only the new trials come back.
+    engine = make_engine(db_url)
+    with engine.begin() as c:
+        c.execute(sa.update(StudyRow).values(n_trials=10, state="running"))
+    run_worker(db_url)
+    later = _summary(client, s["id"], since=first["seq"])
+    assert later["seq"] == 10
+    assert {p["number"] for p in later["history"]} == {6, 7, 8, 9} | {
+        p["number"] for p in later["history"] if p.get("improved")
+    }
+    assert all(p["number"] >= 6 for p in later["history"])
+
+
+def test_the_multi_objective_front_is_optunas(client: TestClient, db_url: str) -> None:
+    s = post_study(client, n_trials=12, objective={"kind": "multi"})
+    run_worker(db_url)
+    study = optuna.load_study(study_name=s["name"], storage=db_url)
+    expected = {t.number for t in study.best_trials if not st.is_failure(t)}
+    got = _summary(client, s["id"])
+    assert {p["number"] for p in got["front"]} == expected
+    assert all(p["front"] for p in got["front"])
+    best = client.get(f"/api/v1/studies/{s['id']}/best").json()
+    assert {p["trial"] for p in best["pareto_front"]} == expected
+    assert best["trial"] == min(got["front"], key=lambda p: p["values"][0])["number"]
+
+
+def test_front_updates_on_known_values(db_url: str) -> None:
+    engine = init_db(db_url)
+    with engine.begin() as c:
+        sid = c.execute(
+            sa.insert(StudyRow).values(
+                name="f",
+                spec={"objective": {"kind": "multi"}},
+                state="running",
+                n_trials=9,
+                n_claimed=0,
+                n_done=0,
+                n_complete=0,
+                n_pruned=0,
+                n_failed=0,
+                n_lost=0,
+                created_at=utcnow(),
+                updated_at=utcnow(),
+            )
+        ).inserted_primary_key[0]
+    points = [(3.0, 1.0), (1.0, 3.0), (2.0, 2.0), (2.5, 2.5), (1.0, 3.0), (0.5, 0.5)]
+    fronts = []
+    for i, v in enumerate(points):
+        with engine.begin() as c:
+            c.execute(sa.update(StudyRow).values(n_done=i + 1))
+            summaries.record(c, sid, i, counted="complete", values=v, paper=False, weights=None)
+            fronts.append(sorted(p.number for p in summaries.front(c, sid)))
+    # (2.5, 2.5) is dominated by (2, 2); the repeat of (1, 3) does not join; (0.5, 0.5) beats all.
+    assert fronts == [[0], [0, 1], [0, 1, 2], [0, 1, 2], [0, 1, 2], [5]]
+
+
+def test_studies_counted_before_the_table_are_backfilled(client: TestClient, db_url: str) -> None:
+    s = post_study(client, n_trials=8)
+    run_worker(db_url)
+    before = _summary(client, s["id"])
+    engine = make_engine(db_url)
+    with engine.begin() as c:
+        c.execute(sa.delete(TrialSummaryRow))
+        c.execute(sa.update(StudyRow).values(paper_trial=None))
+    assert _summary(client, s["id"])["history"] == []
+    init_db(db_url)  # a start after the upgrade
+    after = _summary(client, s["id"])
+    assert after["history"] == before["history"]
+    assert after["best_trial"] == before["best_trial"]
+    assert after["paper_trial"] == before["paper_trial"]
