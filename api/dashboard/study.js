@@ -6,22 +6,50 @@ const ENTRIES = ["q_x", "q_xdot", "q_y", "q_ydot", "q_z", "q_zdot", "q_phi", "q_
   "q_thetadot", "q_psi", "q_psidot", "r_X", "r_Y", "r_Z", "r_K", "r_M", "r_N"];
 const AXES = ["x", "y", "z", "phi", "theta", "psi"];
 const seen = { done: -1, best: undefined, scenario: undefined };
-let trials = [];
 let study = null;
 
-// The trials in hand, by number. Each poll asks only from the first one that had not
-// finished when last fetched (finished trials never change), so a long study costs a page
-// or two per poll instead of every trial.
-async function allTrials() {
-  let from = trials.findIndex((t) => t.state === "running" || t.state === "waiting");
-  if (from < 0) from = trials.length;
-  const fresh = [];
-  for (let offset = from; ; offset += 500) {
-    const page = await api(`/studies/${STUDY_ID}/trials?limit=500&offset=${offset}`);
-    fresh.push(...page.items);
-    if (from + fresh.length >= page.total || page.items.length === 0) break;
+// What the page holds of the study's finished trials: the server's bounded sample
+// (/summary), kept across polls. Each poll asks only for what was counted since the last one
+// (`seq`) and thins what it holds when the sample thins (a trial stays while its number is a
+// multiple of the stride, and every improvement and the paper's trial stay for good), so a
+// 100,000-trial study costs the page what a 2,000-trial one does.
+const S = { seq: 0, points: new Map(), lines: new Map(), top: [], front: null,
+  history: null, linesInfo: null, paperTrial: null, paper: null, bestTrial: null };
+
+// The number of trailing zero bits of a trial number (the server's sampling level).
+function level(n) {
+  if (n <= 0) return 31;
+  let k = 0;
+  while (n % 2 === 0) { n /= 2; k++; }
+  return k;
+}
+
+async function pollSummary() {
+  const s = await api(`/studies/${STUDY_ID}/summary?since=${S.seq}`);
+  const hl = s.history_sample.level, ll = s.lines_sample.level;
+  for (const [n, p] of S.points) if (level(n) < hl && !p.improved && !p.paper) S.points.delete(n);
+  for (const p of s.history) S.points.set(p.number, p);
+  for (const n of S.lines.keys()) if (level(n) < ll) S.lines.delete(n);
+  for (const p of s.lines) S.lines.set(p.number, p);
+  S.top = s.top;
+  S.front = s.front;
+  S.history = s.history_sample;
+  S.linesInfo = s.lines_sample;
+  S.bestTrial = s.best_trial;
+  S.paperTrial = s.paper_trial;
+  S.seq = s.seq;
+  if (S.paperTrial !== null && (!S.paper || S.paper.number !== S.paperTrial)) {
+    S.paper = await api(`/studies/${STUDY_ID}/trials/${S.paperTrial}`);
   }
-  return trials.slice(0, from).concat(fresh);
+  return s;
+}
+
+function sortedPoints() { return [...S.points.values()].sort((a, b) => a.number - b.number); }
+
+// "every improvement and 1 in 8 of the other 100,000 trials": what a sampled chart shows.
+function sampleNote(info, what) {
+  if (!info || !info.sampled) return "";
+  return `sampled: ${what} and 1 in ${info.stride} of the ${info.population.toLocaleString("en")} finished trials`;
 }
 
 // The study's baseline gains: the paper's for its scenarios, a mission's own otherwise.
@@ -53,11 +81,11 @@ function facts(s) {
   cancel.hidden = !["queued", "running"].includes(s.state);
 }
 
-// Completed trials that ran (a failed candidate may be "complete" with the failure value).
-function ran(t) { return t.state === "complete" && t.values && !t.failure; }
+// Completed trials that ran (a failed candidate is counted "fail" even if Optuna has it complete).
+function ran(t) { return t.state === "complete" && t.values; }
 
 function historyPlot() {
-  const done = trials.filter(ran);
+  const done = sortedPoints().filter(ran);
   const x = done.map((t) => t.number);
   const y = done.map((t) => t.values[0]);
   const bestX = [], bestY = [];
@@ -70,32 +98,35 @@ function historyPlot() {
   const paper = done.filter((t) => t.paper);
   const data = [
     { x, y, mode: "markers", type: "scatter", name: "trial", marker: { size: 5, color: "#7a8ca3" } },
-    { x: bestX, y: bestY, mode: "lines", type: "scatter", name: "best so far", line: { color: "#1f6feb", width: 2 } },
+    { x: bestX, y: bestY, mode: "lines", type: "scatter", name: "best so far", line: { color: "#1f6feb", width: 2, shape: "hv" } },
     { x: paper.map((t) => t.number), y: paper.map((t) => t.values[0]), mode: "markers", type: "scatter",
       name: `${baseName()}'s gains`, marker: { size: 11, symbol: "star", color: "#cf222e" } },
   ];
-  const pruned = trials.filter((t) => t.state === "pruned").length;
-  const failed = trials.filter((t) => t.state === "fail" || t.failure).length;
+  const note = sampleNote(S.history, "every improvement");
+  document.getElementById("history-note").textContent = note;
   Plotly.react("history", data, layout({
     xaxis: { title: { text: "trial" } },
     yaxis: { title: { text: study.objective === "multi" ? "tracking error (÷ paper)" : "objective" }, type: "log" },
     annotations: [{ xref: "paper", yref: "paper", x: 1, y: 1.08, showarrow: false,
-      text: `${pruned} pruned, ${failed} failed (not drawn)`, font: { size: 11, color: "#5d6b7a" } }],
+      text: `${study.n_pruned} pruned, ${study.n_failed} failed (not drawn)`, font: { size: 11, color: "#5d6b7a" } }],
   }), PLOT_CONFIG);
 }
 
 function weightsPlot() {
-  const done = trials.filter((t) => ran(t) && t.Q && t.R);
+  const byNumber = new Map([...S.lines.values()].map((t) => [t.number, t]));
+  for (const t of S.top) byNumber.set(t.number, t);
+  const done = [...byNumber.values()].filter((t) => ran(t) && t.weights);
   if (!done.length) return;
   const vals = done.map((t) => t.values[0]);
-  const weights = done.map((t) => t.Q.concat(t.R));
   const dims = ENTRIES.map((name, i) => ({
     label: name,
-    values: weights.map((w) => Math.log10(w[i])),
+    values: done.map((t) => Math.log10(t.weights[i])),
   }));
   // log10 of the objective: one poor trial would otherwise wash every other colour out.
   const logVals = vals.map((v) => Math.log10(Math.max(v, 1e-12)));
   dims.push({ label: "log10 objective", values: logVals });
+  const note = sampleNote(S.linesInfo, `the ${S.top.length} best`);
+  document.getElementById("weights-note").textContent = note;
   Plotly.react("weights", [{
     type: "parcoords",
     line: { color: logVals, colorscale: "Viridis", reversescale: true, showscale: true,
@@ -107,23 +138,25 @@ function weightsPlot() {
   }], layout({ margin: { l: 50, r: 70, t: 70, b: 20 } }), PLOT_CONFIG);
 }
 
-function paretoPlot(best) {
+function paretoPlot() {
   if (study.objective !== "multi") return;
   document.getElementById("pareto-card").hidden = false;
-  const done = trials.filter((t) => t.state === "complete" && t.values && t.values.length === 2);
-  const front = new Set((best && best.pareto_front ? best.pareto_front : []).map((p) => p.trial));
-  const part = (f) => done.filter(f);
+  const front = new Set((S.front || []).map((p) => p.number));
+  const done = sortedPoints().filter((t) => ran(t) && t.values.length === 2 && !front.has(t.number));
   const trace = (ts, name, marker) => ({
     x: ts.map((t) => t.values[0]), y: ts.map((t) => t.values[1]), text: ts.map((t) => "trial " + t.number),
     mode: "markers", type: "scatter", name, marker,
   });
+  const members = S.front || [];
   Plotly.react("pareto", [
-    trace(part((t) => !front.has(t.number) && !t.paper), "trial", { size: 5, color: "#9fb0c3" }),
-    trace(part((t) => front.has(t.number) && !t.paper), "Pareto front", { size: 8, color: "#1f6feb" }),
-    trace(part((t) => t.paper), `${baseName()}'s gains`, { size: 13, symbol: "star", color: "#cf222e" }),
+    trace(done.filter((t) => !t.paper), "trial", { size: 5, color: "#9fb0c3" }),
+    trace(members.filter((t) => !t.paper), "Pareto front", { size: 8, color: "#1f6feb" }),
+    trace([...done, ...members].filter((t) => t.paper), `${baseName()}'s gains`, { size: 13, symbol: "star", color: "#cf222e" }),
   ], layout({
     xaxis: { title: { text: "tracking error (÷ paper)" }, type: "log" },
     yaxis: { title: { text: "control energy (÷ paper)" }, type: "log" },
+    annotations: [{ xref: "paper", yref: "paper", x: 1, y: 1.08, showarrow: false,
+      text: sampleNote(S.history, "the whole front"), font: { size: 11, color: "#5d6b7a" } }],
   }), PLOT_CONFIG);
 }
 
@@ -133,7 +166,7 @@ function gainsTable(best) {
     box.replaceChildren(el("p", { class: "muted", text: "No completed trial yet." }));
     return;
   }
-  const paper = trials.find((t) => t.paper && t.Q);
+  const paper = S.paper && S.paper.Q ? S.paper : null;
   const head = el("tr", {}, el("th", { text: "entry" }), el("th", { class: "num", text: "best (trial " + best.trial + ")" }),
     el("th", { class: "num", text: baseName() }));
   const rows = ENTRIES.map((name, i) => {
@@ -160,7 +193,7 @@ async function runPlots(best) {
     select.addEventListener("change", () => runPlots(currentBest));
   }
   const scenario = select.value;
-  const paper = trials.find((t) => t.paper && t.state === "complete");
+  const paper = S.paper && S.paper.state === "complete" ? S.paper : null;
   if (!best || !paper) return;
   const [b, p] = await Promise.all([trajectory(best.trial, scenario), trajectory(paper.number, scenario)]);
   const runs = [["best", b, "#1f6feb"], [baseName(), p, "#cf222e"]];
@@ -226,7 +259,7 @@ function robustPlots(best) {
   const card = document.getElementById("robust-card");
   const scenario = study.scenarios[0];
   const mb = best && best.metrics && best.metrics[scenario];
-  const paper = trials.find((t) => t.paper && t.metrics);
+  const paper = S.paper && S.paper.metrics ? S.paper : null;
   const mp = paper && paper.metrics[scenario];
   if (!mb || !mb.conditions || !mp || !mp.conditions) { card.hidden = true; return; }
   card.hidden = false;
@@ -279,17 +312,17 @@ async function refresh() {
   polling = true;
   const msg = document.getElementById("msg");
   try {
-    study = await api(`/studies/${STUDY_ID}`);
+    const s = await pollSummary();
+    study = s.study;
     facts(study);
     if (study.n_done === seen.done && seen.best !== undefined) return;
     seen.done = study.n_done;
-    trials = await allTrials();
-    // Only ask for the best trial once there is one (a 409 would show in the console).
-    const best = study.n_complete > 0 ? await api(`/studies/${STUDY_ID}/best`) : null;
-    currentBest = best;
     historyPlot();
     weightsPlot();
-    paretoPlot(best);
+    paretoPlot();
+    // Only ask for the best trial once there is one (a 409 would show in the console).
+    const best = S.bestTrial !== null ? await api(`/studies/${STUDY_ID}/best`) : null;
+    currentBest = best;
     gainsTable(best);
     robustPlots(best);
     const key = best ? best.trial : null;

@@ -347,17 +347,23 @@ def test_mission_study_page_draws_the_path_and_depth(
 def test_study_page_polls_only_what_changed(live: LocalService, page: tuple[Page, Console]) -> None:
     p, _ = page
     s = wait_study(live, "long-run", "running")
-    offsets: list[int] = []
+    since: list[int] = []
+    whole: list[str] = []
     inflight = {"now": 0, "most": 0}
+
+    def ours(req: Any) -> bool:
+        return f"/studies/{s['id']}/summary?" in req.url  # type: ignore[no-any-return]
 
     def started(req: Any) -> None:
         if f"/studies/{s['id']}/trials?" in req.url:
-            offsets.append(int(req.url.split("offset=")[1].split("&")[0]))
+            whole.append(req.url)
+        if ours(req):
+            since.append(int(req.url.split("since=")[1].split("&")[0]))
             inflight["now"] += 1
             inflight["most"] = max(inflight["most"], inflight["now"])
 
     def ended(req: Any) -> None:
-        if f"/studies/{s['id']}/trials?" in req.url:
+        if ours(req):
             inflight["now"] -= 1
 
     p.on("request", started)
@@ -365,9 +371,11 @@ def test_study_page_polls_only_what_changed(live: LocalService, page: tuple[Page
     p.on("requestfailed", ended)
     p.goto(f"{live.url}/studies/{s['id']}")
     deadline = time.monotonic() + 30
-    while len(offsets) < 4 and time.monotonic() < deadline:
+    while len(since) < 4 and time.monotonic() < deadline:
         p.wait_for_timeout(500)
-    assert len(offsets) >= 4, offsets
-    # The first poll reads from the start; later ones only from the first unfinished trial.
-    assert offsets[0] == 0 and all(o > 0 for o in offsets[1:]), offsets
+    assert len(since) >= 4, since
+    # The first poll reads from the start; later ones only what was counted since.
+    assert since[0] == 0 and all(b >= a > 0 for a, b in zip(since[1:], since[2:])), since
+    assert since[-1] > 0
     assert inflight["most"] == 1  # never two polls at once
+    assert whole == []  # the page never pages through the trials
