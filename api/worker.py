@@ -276,8 +276,11 @@ class Worker:
     @contextlib.contextmanager
     def _ask_lock(self) -> Iterator[None]:
         path = sqlite_path(self.url)
-        if path is None:
-            yield  # PostgreSQL locks the waiting trial's row itself
+        if path is None or isinstance(self.storage, BatchedRDBStorage):
+            # PostgreSQL locks the waiting trial's row itself; the batched storage pops a
+            # waiting trial with one guarded UPDATE. Only Optuna's own storage on SQLite
+            # (the overhead benchmark's baseline) needs the lock.
+            yield
         else:
             with file_lock(path):
                 yield

@@ -41,6 +41,7 @@ async def _client(
     interval: float,
     lat: list[tuple[int, float]],
     errors: list[str],
+    paths: tuple[str, ...] = PATHS,
 ) -> None:
     async with httpx.AsyncClient(base_url=base, timeout=30) as http:
         # Independent dashboards do not start in the same millisecond: spread the first
@@ -48,14 +49,14 @@ async def _client(
         await asyncio.sleep(random.uniform(0.0, interval))
         i = 0
         while time.perf_counter() < until:
-            kind = i % len(PATHS)
-            path = PATHS[kind].format(id=sid)
+            kind = i % len(paths)
+            path = paths[kind].format(id=sid)
             i += 1
             t0 = time.perf_counter()
             try:
                 r = await http.get(path)
                 ok = r.status_code == 200
-                if ok:
+                if ok and r.headers.get("content-type", "").startswith("application/json"):
                     r.json()
                 else:
                     errors.append(f"{path}: {r.status_code} {r.text[:200]}")
@@ -68,18 +69,24 @@ async def _client(
 
 
 async def poll(
-    base: str, sid: int, clients: int, seconds: float, interval: float
+    base: str,
+    sid: int,
+    clients: int,
+    seconds: float,
+    interval: float,
+    paths: tuple[str, ...] = PATHS,
 ) -> dict[str, Any]:
-    """Run ``clients`` pollers for ``seconds``; latency figures in milliseconds."""
+    """Run ``clients`` pollers for ``seconds``, each cycling through ``paths`` (``{id}``: the
+    study); latency figures in milliseconds."""
     lat: list[tuple[int, float]] = []
     errors: list[str] = []
     until = time.perf_counter() + seconds
     await asyncio.gather(
-        *(_client(base, sid, until, interval, lat, errors) for _ in range(clients))
+        *(_client(base, sid, until, interval, lat, errors, paths) for _ in range(clients))
     )
     ms = np.array([x for _, x in lat]) * 1e3 if lat else np.array([np.nan])
     per_path = {}
-    for k, p in enumerate(PATHS):
+    for k, p in enumerate(paths):
         mk = np.array([x for kk, x in lat if kk == k]) * 1e3
         if mk.size:
             per_path[p] = {

@@ -25,6 +25,7 @@ from datetime import datetime
 from typing import Any
 
 import optuna
+import sqlalchemy as sa
 from optuna import distributions
 from optuna.storages._rdb import models
 from optuna.storages._rdb.storage import _create_scoped_session
@@ -122,6 +123,8 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
     def set_trial_state_values(
         self, trial_id: int, state: TrialState, values: Sequence[float] | None = None
     ) -> bool:
+        if state == TrialState.RUNNING and values is None:
+            return self._pop(trial_id)
         held = self._get_held(trial_id)
         if held is None or not state.is_finished():
             return super().set_trial_state_values(trial_id, state, values)
@@ -194,6 +197,27 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             raise
         self._drop(trial_id)
         return True
+
+    def _pop(self, trial_id: int) -> bool:
+        """WAITING -> RUNNING (how ``study.ask`` pops an enqueued trial) as one guarded
+        ``UPDATE``: True for the one process that made the change.
+
+        Why: Optuna reads the state and then writes it; PostgreSQL locks the row it read, but
+        SQLite cannot, so two processes could pop the same trial (the service serialized
+        ``ask`` with a file lock for it, which also serialized every worker's sampling). An
+        ``UPDATE ... WHERE state = 'WAITING'`` is atomic on both."""
+        table = models.TrialModel.__table__
+        with _create_scoped_session(self.scoped_session) as session:
+            changed = session.execute(
+                sa.update(table)
+                .where(table.c.trial_id == trial_id, table.c.state == TrialState.WAITING)
+                .values(state=TrialState.RUNNING, datetime_start=datetime.now())
+            ).rowcount
+        if changed == 1:
+            return True
+        # Not waiting any more: finished (Optuna raises, as its own pop expects) or running.
+        self.check_trial_is_updatable(trial_id, self.get_trial(trial_id).state)
+        return False
 
     def _drop(self, trial_id: int) -> None:
         with self._held_lock:

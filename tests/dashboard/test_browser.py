@@ -7,6 +7,7 @@ tests fail, rather than skip, when it is missing, unless ``SDRE_TUNE_SKIP_BROWSE
 
 from __future__ import annotations
 
+import itertools
 import os
 import shutil
 import time
@@ -375,7 +376,70 @@ def test_study_page_polls_only_what_changed(live: LocalService, page: tuple[Page
         p.wait_for_timeout(500)
     assert len(since) >= 4, since
     # The first poll reads from the start; later ones only what was counted since.
-    assert since[0] == 0 and all(b >= a > 0 for a, b in zip(since[1:], since[2:])), since
+    assert since[0] == 0 and all(b >= a > 0 for a, b in itertools.pairwise(since[1:])), since
     assert since[-1] > 0
     assert inflight["most"] == 1  # never two polls at once
     assert whole == []  # the page never pages through the trials
+
+
+@pytest.fixture(scope="module")
+def big(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[LocalService, int, str]]:
+    """A server whose one study holds 20,012 trials: 12 run for real through its worker (the
+    paper's trial and the best among them), then 20,000 added in bulk (``tests/bulk.py``)."""
+    from tests.bulk import grow_study
+
+    tmp = tmp_path_factory.mktemp("big")
+    url = f"sqlite:///{tmp / 'big.db'}"
+    server = start_service(url, tmp, workers=1)
+    body = {
+        "name": "big",
+        "scenarios": ["station"],
+        "sampler": "random",
+        "n_trials": 12,
+        "seed": 5,
+        "duration": 5.0,
+    }
+    r = server.post("/api/v1/studies", json=body)
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    wait_study(server, "big")
+    grow_study(url, sid, 20_000)
+    yield server, sid, url
+    server.stop()
+
+
+def test_a_20000_trial_study_page_draws_sampled_charts_and_true_figures(
+    big: tuple[LocalService, int, str], page: tuple[Page, Console]
+) -> None:
+    import optuna
+
+    server, sid, url = big
+    study = optuna.load_study(study_name="big", storage=url)
+    trials = study.get_trials(deepcopy=False)
+    assert len(trials) == 20_012
+    ran = [t for t in trials if t.state.name == "COMPLETE" and "failure" not in t.user_attrs]
+    best = min(ran, key=lambda t: t.value)  # type: ignore[arg-type,return-value]
+    states = {k: sum(1 for t in trials if t.state.name == k) for k in ("COMPLETE", "PRUNED")}
+    failed = len(trials) - states["PRUNED"] - len(ran)
+    p, _ = page
+    t0 = time.monotonic()
+    p.goto(f"{server.url}/studies/{sid}")
+    p.wait_for_function("(document.getElementById('weights').data || []).length === 1")
+    p.wait_for_function(
+        "document.querySelectorAll('#error-table tbody tr').length >= 6", timeout=30_000
+    )
+    print(f"20,012-trial study page: charts and best run drawn in {time.monotonic() - t0:.2f} s")
+    # The charts say they are sampled, and are bounded.
+    note = p.locator("#history-note").inner_text()
+    assert note.startswith("sampled: every improvement and 1 in 16 of the 20,012"), note
+    assert "sampled" in p.locator("#weights-note").inner_text()
+    points, _curve, paper = plot_points(p, "history")
+    assert 1000 <= points <= 2000 + 50 and paper == 1
+    assert plot_points(p, "weights")[0] <= 300 + 50
+    # The best-so-far curve ends at the study's true best, and the facts say it and the counts.
+    last = p.evaluate("document.getElementById('history').data[1].y.slice(-1)[0]")
+    assert last == pytest.approx(best.value)
+    facts = p.locator("#facts").inner_text()
+    assert f"(trial {best.number})" in facts
+    assert f"{len(ran)} complete, {states['PRUNED']} pruned, {failed} failed" in facts
+    assert f"best (trial {best.number})" in p.locator("#gains").inner_text()

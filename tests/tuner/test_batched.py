@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import multiprocessing
+import time
 from pathlib import Path
 
 import optuna
@@ -99,3 +101,49 @@ def test_unheld_trials_write_as_before(tmp_path: Path) -> None:
     trial.suggest_float("x", 0.0, 1.0)
     assert "x" in other.get_trial(trial._trial_id).params  # at once, as Optuna does
     study.tell(trial, 0.0)
+
+
+def _pop_all(url: str, batched: bool, start: float, out: multiprocessing.Queue[list[int]]) -> None:
+    storage = (BatchedRDBStorage if batched else optuna.storages.RDBStorage)(url)
+    study = optuna.load_study(study_name="pop", storage=storage)
+    time.sleep(max(0.0, start - time.time()))  # all processes pop at once
+    popped = []
+    while (tid := study._pop_waiting_trial_id()) is not None:
+        popped.append(tid)
+    out.put(popped)
+
+
+def _race(url: str, batched: bool, n: int = 60, procs: int = 4) -> list[int]:
+    study = optuna.create_study(study_name="pop", storage=url)
+    for i in range(n):
+        study.enqueue_trial({"x": i / n})
+    ctx = multiprocessing.get_context("spawn")
+    out: multiprocessing.Queue[list[int]] = ctx.Queue()
+    start = time.time() + 4.0
+    ps = [ctx.Process(target=_pop_all, args=(url, batched, start, out)) for _ in range(procs)]
+    for p in ps:
+        p.start()
+    popped = [tid for _ in ps for tid in out.get(timeout=120)]
+    for p in ps:
+        p.join(30)
+    return popped
+
+
+def test_processes_popping_one_queue_pop_each_trial_once(tmp_path: Path) -> None:
+    # Optuna pops a waiting trial by reading its state and then writing it, and SQLite cannot
+    # lock the row it read: with Optuna's storage two processes can both pop one trial. The
+    # batched storage pops with one guarded UPDATE.
+    popped = _race(f"sqlite:///{tmp_path / 'pop.db'}", batched=True)
+    assert len(popped) == 60 and len(set(popped)) == 60, sorted(popped)
+
+
+def test_a_finished_trial_is_not_popped(tmp_path: Path) -> None:
+    mine, _ = _storages(tmp_path)
+    study = optuna.create_study(study_name="f", storage=mine)
+    study.enqueue_trial({"x": 0.5})
+    tid = study.trials[0]._trial_id
+    assert mine.set_trial_state_values(tid, optuna.trial.TrialState.RUNNING)
+    assert not mine.set_trial_state_values(tid, optuna.trial.TrialState.RUNNING)  # running
+    mine.set_trial_state_values(tid, optuna.trial.TrialState.FAIL)
+    with pytest.raises(optuna.exceptions.UpdateFinishedTrialError):
+        mine.set_trial_state_values(tid, optuna.trial.TrialState.RUNNING)

@@ -1,0 +1,281 @@
+"""A study of N trials through the real queue, measured as it grows.
+
+Starts ``sdre-tune serve`` (the API and ``--workers`` worker processes) on a fresh database,
+queues one ``random``-sampler study of N trials on ``station`` cut to ``--duration`` seconds
+(a closed loop of a few ms, so the service's own cost shows), and at each checkpoint (a
+number of finished trials) reports:
+
+- trials/s through the queue since the last checkpoint, and the service's overhead per trial
+  per worker: workers / rate minus the closed-loop run's own time (measured here, median of
+  30 runs before the study starts);
+- every REST call the dashboard and a user make, p50/p99 under ``--clients`` concurrent
+  clients (``benchmarks/load.py``'s pollers) while the workers keep writing;
+- the study page in Chromium: seconds from navigation until its charts and the best run are
+  drawn (skipped without Chromium);
+- optuna-dashboard's own study request (``/api/studies/{id}``): seconds and bytes;
+- the database's size and the peak resident memory of ``serve`` and of each worker.
+
+    python benchmarks/study_scale.py --trials 10000                     # SQLite, a table
+    python benchmarks/study_scale.py --trials 100000 --checkpoints 1000,10000,100000 --json
+    python benchmarks/study_scale.py --db postgresql://user@host/db --trials 10000
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import platform
+import statistics
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+import sqlalchemy as sa
+
+from benchmarks.load import poll
+from sdre_tune.local import CHROMIUM, CHROMIUM_ARGS, LocalService, start_service
+from sim_core import get_scenario, simulate
+
+#: What a dashboard and a user ask of a large study ({id}: the study; {seq} and {offset}
+#: are filled at each checkpoint: an incremental poll and the last page of trials).
+REQUESTS = (
+    "/api/v1/studies?limit=50",
+    "/api/v1/studies/{id}",
+    "/api/v1/studies/{id}/summary?since={seq}",
+    "/api/v1/studies/{id}/summary",
+    "/api/v1/studies/{id}/best",
+    "/api/v1/studies/{id}/export.yaml",
+    "/api/v1/studies/{id}/trials?limit=100&offset={offset}",
+    "/api/v1/studies/{id}/trials/{last}",
+)
+
+
+def closed_loop_seconds(duration: float, runs: int = 30) -> float:
+    """The median time of the study's closed-loop run (the paper's gains) in this process."""
+    sc = get_scenario("station", duration=duration)
+    simulate(sc, sc.paper_gains)  # compile / load the kernel
+    times = []
+    for _ in range(runs):
+        t0 = time.perf_counter()
+        simulate(sc, sc.paper_gains)
+        times.append(time.perf_counter() - t0)
+    return statistics.median(times)
+
+
+def _status(path: str) -> dict[str, int]:
+    out = {}
+    for line in Path(path).read_text().splitlines():
+        key, _, rest = line.partition(":")
+        if key in ("VmRSS", "VmHWM"):
+            out[key] = int(rest.split()[0]) * 1024
+    return out
+
+
+def memory(server: LocalService) -> dict[str, Any]:
+    """Resident memory now and at peak (bytes) of ``serve`` and each of its workers."""
+    pid = server.proc.pid
+    children = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                children.append(int(d.name))
+    serve = _status(f"/proc/{pid}/status")
+    workers = []
+    for c in children:
+        try:
+            workers.append(_status(f"/proc/{c}/status"))
+        except OSError:
+            continue
+    return {
+        "serve_rss": serve.get("VmRSS"),
+        "serve_peak": serve.get("VmHWM"),
+        "worker_rss": [w.get("VmRSS") for w in workers],
+        "worker_peak": [w.get("VmHWM") for w in workers],
+    }
+
+
+def db_size(url: str, tmp: Path) -> int:
+    """Bytes on disk: the SQLite file and its WAL, or PostgreSQL's database size."""
+    if url.startswith("sqlite"):
+        path = Path(url.removeprefix("sqlite:///"))
+        return sum(p.stat().st_size for p in path.parent.glob(path.name + "*") if p.is_file())
+    engine = sa.create_engine(url.replace("postgresql://", "postgresql+psycopg://", 1))
+    with engine.connect() as c:
+        size = int(c.scalar(sa.text("SELECT pg_database_size(current_database())")) or 0)
+    engine.dispose()
+    return size
+
+
+def page_seconds(base: str, sid: int) -> float | None:
+    """Seconds from opening the study page until its charts and the best run are drawn."""
+    if not (Path(CHROMIUM).exists()):
+        return None
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS), headless=True)
+        page = b.new_page(viewport={"width": 1400, "height": 900})
+        t0 = time.perf_counter()
+        page.goto(f"{base}/studies/{sid}")
+        page.wait_for_function(
+            "(document.getElementById('weights').data || []).length === 1 && "
+            "document.querySelectorAll('#error-table tbody tr').length >= 6",
+            timeout=120_000,
+        )
+        seconds = time.perf_counter() - t0
+        b.close()
+    return seconds
+
+
+def optuna_dashboard(base: str, optuna_id: int) -> dict[str, float]:
+    """optuna-dashboard's study request (what its study page loads first)."""
+    t0 = time.perf_counter()
+    r = httpx.get(f"{base}/api/studies/{optuna_id}?after=0", timeout=600)
+    return {"seconds": time.perf_counter() - t0, "bytes": len(r.content), "status": r.status_code}
+
+
+def checkpoint(
+    server: LocalService, url: str, tmp: Path, sid: int, args: argparse.Namespace
+) -> dict[str, Any]:
+    """Everything measured at one checkpoint (the workers keep writing meanwhile)."""
+    s = server.get(f"/api/v1/studies/{sid}").json()
+    n = s["n_done"]
+    paths = tuple(
+        p.replace("{seq}", str(max(0, n - 20)))
+        .replace("{offset}", str(max(0, n - 100)))
+        .replace("{last}", str(max(0, n - 1 - 2 * args.workers)))
+        for p in REQUESTS
+    )
+    load = asyncio.run(poll(server.url, sid, args.clients, args.load_seconds, 0.5, paths))
+    out: dict[str, Any] = {
+        "finished": n,
+        "requests": {p: f for p, f in load["per_path"].items()},
+        "requests_p99_ms": load["p99_ms"],
+        "requests_per_s": load["requests_per_s"],
+        "request_errors": load["errors"],
+        "error_samples": load["error_samples"],
+    }
+    out["page_s"] = None if args.no_browser else page_seconds(server.url, sid)
+    out["optuna_dashboard"] = optuna_dashboard(server.url, s["optuna_study_id"])
+    out["db_bytes"] = db_size(url, tmp)
+    out["memory"] = memory(server)
+    return out
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    """Build the study, measuring at each checkpoint; returns the figures."""
+    checkpoints = sorted({int(c) for c in args.checkpoints.split(",") if c} | {args.trials})
+    checkpoints = [c for c in checkpoints if c <= args.trials]
+    sim = closed_loop_seconds(args.duration)
+    with tempfile.TemporaryDirectory() as tmp_name:
+        tmp = Path(tmp_name)
+        url = args.db or f"sqlite:///{tmp / 'scale.db'}"
+        server = start_service(url, tmp, workers=args.workers)
+        results: list[dict[str, Any]] = []
+        try:
+            body = {
+                "name": f"scale-{os.getpid()}",
+                "scenarios": ["station"],
+                "sampler": "random",
+                "n_trials": args.trials,
+                "seed": 0,
+                "duration": args.duration,
+                "pruner": "none",
+            }
+            r = server.post("/api/v1/studies", json=body)
+            r.raise_for_status()
+            sid = r.json()["id"]
+            t_last, n_last = time.perf_counter(), 0
+            for target in checkpoints:
+                while True:
+                    s = server.get(f"/api/v1/studies/{sid}").json()
+                    if s["n_done"] >= target or s["state"] not in ("queued", "running"):
+                        break
+                    time.sleep(1.0)
+                now = time.perf_counter()
+                rate = (s["n_done"] - n_last) / (now - t_last)
+                per_worker = args.workers / rate if rate > 0 else float("nan")
+                print(
+                    f"  {s['n_done']} trials: {rate:.1f}/s, {1e3 * (per_worker - sim):.1f} ms "
+                    "overhead per trial per worker; measuring ...",
+                    flush=True,
+                )
+                row = checkpoint(server, url, tmp, sid, args)
+                row.update(
+                    trials_per_s=rate,
+                    trial_s_per_worker=per_worker,
+                    overhead_ms=1e3 * (per_worker - sim),
+                )
+                results.append(row)
+                # The next window starts after the measurement (its load slows the workers).
+                t_last, n_last = (
+                    time.perf_counter(),
+                    server.get(f"/api/v1/studies/{sid}").json()["n_done"],
+                )
+            log = server.log.read_text()
+        finally:
+            server.stop(60)
+    return {
+        "database": "postgresql" if url.startswith("postgresql") else "sqlite",
+        "workers": args.workers,
+        "clients": args.clients,
+        "load_seconds": args.load_seconds,
+        "duration": args.duration,
+        "closed_loop_ms": 1e3 * sim,
+        "checkpoints": results,
+        "locked_errors_in_log": log.count("database is locked"),
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+            "python": platform.python_version(),
+        },
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--db", default=None, help="database URL (default: a fresh SQLite file)")
+    ap.add_argument("--trials", type=int, default=10_000)
+    ap.add_argument("--checkpoints", default="1000,10000,100000")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--clients", type=int, default=50)
+    ap.add_argument("--load-seconds", type=float, default=15.0)
+    ap.add_argument("--duration", type=float, default=1.0, help="closed-loop seconds")
+    ap.add_argument("--no-browser", action="store_true")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    if args.trials < 1 or args.workers < 1 or args.clients < 1:
+        ap.error("--trials, --workers and --clients must be at least 1")
+    out = run(args)
+    if args.json:
+        print(json.dumps(out))
+        return
+    print(
+        f"{out['database']}, {out['workers']} workers, closed loop {out['closed_loop_ms']:.1f} ms"
+        f", {out['clients']} clients polling during each measurement"
+    )
+    for c in out["checkpoints"]:
+        mem = c["memory"]
+        od = c["optuna_dashboard"]
+        print(
+            f"{c['finished']:>7} trials: {c['trials_per_s']:.1f} trials/s, overhead "
+            f"{c['overhead_ms']:.1f} ms/trial/worker; requests p99 {c['requests_p99_ms']:.0f} ms "
+            f"({c['request_errors']} errors); page {c['page_s'] or float('nan'):.2f} s; "
+            f"optuna-dashboard {od['seconds']:.2f} s {od['bytes'] / 1e6:.1f} MB; db "
+            f"{c['db_bytes'] / 1e6:.0f} MB; serve peak {(mem['serve_peak'] or 0) / 1e6:.0f} MB, "
+            f"workers peak {[round((w or 0) / 1e6) for w in mem['worker_peak']]} MB"
+        )
+        for p, f in c["requests"].items():
+            print(f"      {p}: p50 {f['p50_ms']:.1f} ms, p99 {f['p99_ms']:.1f} ms")
+
+
+if __name__ == "__main__":
+    main()
