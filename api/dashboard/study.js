@@ -5,6 +5,10 @@ const STUDY_ID = Number(window.location.pathname.split("/").filter(Boolean)[1]);
 const ENTRIES = ["q_x", "q_xdot", "q_y", "q_ydot", "q_z", "q_zdot", "q_phi", "q_phidot", "q_theta",
   "q_thetadot", "q_psi", "q_psidot", "r_X", "r_Y", "r_Z", "r_K", "r_M", "r_N"];
 const AXES = ["x", "y", "z", "phi", "theta", "psi"];
+// Above this many trials the page warns about optuna-dashboard's size (its study request
+// measured 6.2 kB per trial at 10,000 trials: README, Studies of 100,000 trials).
+const OPTUNA_DASHBOARD_WARN = 5000;
+const OPTUNA_KB_PER_TRIAL = 6.2;
 const seen = { done: -1, best: undefined, scenario: undefined };
 let study = null;
 
@@ -77,6 +81,14 @@ function facts(s) {
   if (s.optuna_study_id !== null) {
     document.getElementById("optuna-link").href = `/dashboard/studies/${s.optuna_study_id}`;
   }
+  // optuna-dashboard reads every trial of a study in one request (README: Studies of
+  // 100,000 trials): say so before a user opens a large study there.
+  const note = document.getElementById("optuna-note");
+  note.hidden = s.n_done < OPTUNA_DASHBOARD_WARN;
+  note.textContent = `optuna-dashboard loads all ${s.n_done.toLocaleString("en")} trials of this study in one ` +
+    `request (about ${Math.round(s.n_done * OPTUNA_KB_PER_TRIAL / 1000)} MB, measured at ${OPTUNA_KB_PER_TRIAL} kB a trial) and slows ` +
+    "down with them; the charts on this page are sampled and stay fast, and every trial is " +
+    "in the paged trials API (GET /api/v1/studies/{id}/trials?offset=...&limit=500).";
   const cancel = document.getElementById("cancel");
   cancel.hidden = !["queued", "running"].includes(s.state);
 }

@@ -40,6 +40,7 @@ LABELS = (
     "GET /api/v1/studies/{study_id}",
     "GET /api/v1/studies/{study_id}/best",
     "GET /api/v1/studies/{study_id}/export.yaml",
+    "GET /api/v1/studies/{study_id}/summary",
     "GET /api/v1/studies/{study_id}/trials",
     "GET /api/v1/studies/{study_id}/trials/{number}",
     "GET /api/v1/studies/{study_id}/trials/{number}/trajectory",

@@ -443,3 +443,5 @@ def test_a_20000_trial_study_page_draws_sampled_charts_and_true_figures(
     assert f"(trial {best.number})" in facts
     assert f"{len(ran)} complete, {states['PRUNED']} pruned, {failed} failed" in facts
     assert f"best (trial {best.number})" in p.locator("#gains").inner_text()
+    # Before a user opens it in optuna-dashboard, the page says what that costs.
+    assert "loads all 20,012 trials" in p.locator("#optuna-note").inner_text()
