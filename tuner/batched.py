@@ -22,7 +22,7 @@ import threading
 from collections.abc import Container, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
-from typing import Any
+from typing import Any, cast
 
 import optuna
 import sqlalchemy as sa
@@ -51,26 +51,38 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         super().__init__(*args, **kwargs)
         self._held: dict[int, _Held] = {}
         self._held_lock = threading.Lock()
+        #: The state each unfinished trial had when it was last read here (see ``_changed``).
+        self._states: dict[int, TrialState] = {}
+        #: Trials this process just created (running) or finished, as it wrote them: Optuna
+        #: reads each back at once (``Trial.__init__``, the end of ``tell``); only this
+        #: process writes a trial it runs, and a finished trial never changes.
+        self._recent: dict[int, FrozenTrial] = {}
 
     def __getstate__(self) -> dict[Any, Any]:
         state = super().__getstate__()
         state.pop("_held", None)
         state.pop("_held_lock", None)
+        state.pop("_states", None)
+        state.pop("_recent", None)
         return state
 
     def __setstate__(self, state: dict[Any, Any]) -> None:
         super().__setstate__(state)
         self._held = {}
         self._held_lock = threading.Lock()
+        self._states = {}
+        self._recent = {}
 
     # -- holding -------------------------------------------------------------------------
-    def hold(self, trial_id: int) -> None:
+    def hold(self, trial_id: int, base: FrozenTrial | None = None) -> None:
         """Keep the trial's writes in memory until its final state is set.
 
-        Reads of a held trial are answered from memory (the trial as read here, with its
-        writes on top): nothing else changes a running trial, except the service's reaper
-        finishing it, which the final write notices (it re-reads the state, locked)."""
-        base = super().get_trial(trial_id)
+        Reads of a held trial are answered from memory (``base``, the trial as just read by
+        the caller, or as read here, with its writes on top): nothing else changes a running
+        trial, except the service's reaper finishing it, which the final write notices (it
+        re-reads the state, locked)."""
+        if base is None or base._trial_id != trial_id or base.state != TrialState.RUNNING:
+            base = super().get_trial(trial_id)
         with self._held_lock:
             self._held.setdefault(trial_id, _Held(base=base))
 
@@ -89,6 +101,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
     ) -> None:
         held = self._get_held(trial_id)
         if held is None:
+            self._stale(trial_id)
             super()._set_trial_param(
                 trial_id, param_name, param_value_internal, distribution, previous_distribution
             )
@@ -100,6 +113,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
     def set_trial_user_attr(self, trial_id: int, key: str, value: Any) -> None:
         held = self._get_held(trial_id)
         if held is None:
+            self._stale(trial_id)
             super().set_trial_user_attr(trial_id, key, value)
         else:
             held.user_attrs[key] = copy.deepcopy(value)
@@ -107,6 +121,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
     def set_trial_system_attr(self, trial_id: int, key: str, value: Any) -> None:
         held = self._get_held(trial_id)
         if held is None:
+            self._stale(trial_id)
             super().set_trial_system_attr(trial_id, key, value)
         else:
             held.system_attrs[key] = copy.deepcopy(value)
@@ -116,6 +131,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
     ) -> None:
         held = self._get_held(trial_id)
         if held is None:
+            self._stale(trial_id)
             super().set_trial_intermediate_value(trial_id, step, intermediate_value)
         else:
             held.intermediate[step] = float(intermediate_value)
@@ -123,6 +139,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
     def set_trial_state_values(
         self, trial_id: int, state: TrialState, values: Sequence[float] | None = None
     ) -> bool:
+        self._stale(trial_id)
         if state == TrialState.RUNNING and values is None:
             return self._pop(trial_id)
         held = self._get_held(trial_id)
@@ -135,15 +152,20 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                 self.check_trial_is_updatable(trial_id, trial.state)
                 # Rows added directly: Optuna's per-write helpers look the trial up again
                 # for every parameter and attribute (a query each).
-                session.add_all(
-                    models.TrialParamModel(
-                        trial_id=trial_id,
-                        param_name=name,
-                        param_value=value,
-                        distribution_json=distributions.distribution_to_json(dist),
+                # One executemany per table (Core): the ORM's unit of work costs ~0.1 ms a row.
+                if held.params:
+                    session.execute(
+                        sa.insert(models.TrialParamModel.__table__),
+                        [
+                            {
+                                "trial_id": trial_id,
+                                "param_name": name,
+                                "param_value": value,
+                                "distribution_json": distributions.distribution_to_json(dist),
+                            }
+                            for name, (value, dist) in held.params.items()
+                        ],
                     )
-                    for name, (value, dist) in held.params.items()
-                )
                 attr_models: tuple[tuple[Any, dict[str, Any]], ...] = (
                     (models.TrialUserAttributeModel, held.user_attrs),
                     (models.TrialSystemAttributeModel, held.system_attrs),
@@ -157,12 +179,15 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                         row.key: row
                         for row in session.query(model_cls).filter(model_cls.trial_id == trial_id)
                     }
+                    fresh = []
                     for key, v in attrs.items():
                         text = json.dumps(v)
                         if key in existing:
                             existing[key].value_json = text
                         else:
-                            session.add(model_cls(trial_id=trial_id, key=key, value_json=text))
+                            fresh.append({"trial_id": trial_id, "key": key, "value_json": text})
+                    if fresh:
+                        session.execute(sa.insert(model_cls.__table__), fresh)
                 if held.intermediate:
                     steps = {
                         row.step: row
@@ -191,12 +216,37 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                         self._set_trial_value_without_commit(session, trial, objective, v)
                 trial.state = state
                 trial.datetime_complete = datetime.now()
+                finished = self._merged(held.base) if held.base is not None else None
+                if finished is not None:
+                    finished.state = state
+                    finished.values = None if values is None else [float(v) for v in values]
+                    finished.datetime_complete = trial.datetime_complete
         except optuna.exceptions.UpdateFinishedTrialError:
             # Someone else finished it (a reaped lease): nothing of ours is written.
             self._drop(trial_id)
             raise
         self._drop(trial_id)
+        if finished is not None:
+            self._remember(finished)
         return True
+
+    def _create_new_trial(
+        self, study_id: int, template_trial: FrozenTrial | None = None
+    ) -> FrozenTrial:
+        trial = super()._create_new_trial(study_id, template_trial)
+        self._remember(trial)
+        return trial
+
+    def _remember(self, trial: FrozenTrial) -> None:
+        with self._held_lock:
+            self._recent[trial._trial_id] = copy.deepcopy(trial)
+            while len(self._recent) > 16:  # a few trials: the ones being asked and told
+                self._recent.pop(next(iter(self._recent)))
+
+    def _stale(self, trial_id: int) -> None:
+        """A trial is written other than by holding it: what ``_recent`` has of it is stale."""
+        with self._held_lock:
+            self._recent.pop(trial_id, None)
 
     def _pop(self, trial_id: int) -> bool:
         """WAITING -> RUNNING (how ``study.ask`` pops an enqueued trial) as one guarded
@@ -208,10 +258,13 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         ``UPDATE ... WHERE state = 'WAITING'`` is atomic on both."""
         table = models.TrialModel.__table__
         with _create_scoped_session(self.scoped_session) as session:
-            changed = session.execute(
-                sa.update(table)
-                .where(table.c.trial_id == trial_id, table.c.state == TrialState.WAITING)
-                .values(state=TrialState.RUNNING, datetime_start=datetime.now())
+            changed = cast(
+                "sa.CursorResult[Any]",
+                session.execute(
+                    sa.update(table)
+                    .where(table.c.trial_id == trial_id, table.c.state == TrialState.WAITING)
+                    .values(state=TrialState.RUNNING, datetime_start=datetime.now())
+                ),
             ).rowcount
         if changed == 1:
             return True
@@ -243,6 +296,10 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         held = self._get_held(trial_id)
         if held is not None and held.base is not None:
             return self._merged(held.base)
+        with self._held_lock:
+            recent = self._recent.get(trial_id)
+        if recent is not None:
+            return copy.deepcopy(recent)  # callers change the trials they are given
         return self._merged(super().get_trial(trial_id))
 
     def _get_trials(
@@ -252,8 +309,48 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         included_trial_ids: set[int],
         trial_id_greater_than: int,
     ) -> list[FrozenTrial]:
+        if trial_id_greater_than > -1 and states is None:
+            # An incremental read (Optuna's cache asks for the trials after the last finished
+            # one, and again for every trial it holds as unfinished): one light query says
+            # which of them are new or changed state, and only those are read in full.
+            # Why: ``ask`` and the pruner each make such a read, and a full one is six ORM
+            # queries even when nothing changed (the usual case for the second).
+            changed = self._changed(study_id, included_trial_ids, trial_id_greater_than)
+            if changed is None:
+                return []
+            included_trial_ids = changed
         trials = super()._get_trials(study_id, states, included_trial_ids, trial_id_greater_than)
+        with self._held_lock:
+            for t in trials:
+                if t.state.is_finished():
+                    self._states.pop(t._trial_id, None)
+                else:
+                    self._states[t._trial_id] = t.state
         return [self._merged(t) for t in trials]
+
+    def _changed(self, study_id: int, included: set[int], greater: int) -> set[int] | None:
+        """Of the unfinished trials ``included``, those whose state changed since they were
+        last read here; None when that set is empty and no trial is newer than ``greater``."""
+        table = models.TrialModel.__table__
+        included = {i for i in included if i <= greater}
+        cond = table.c.trial_id > greater
+        if included:
+            cond = sa.or_(cond, table.c.trial_id.in_(included))
+        with _create_scoped_session(self.scoped_session) as session:
+            rows = session.execute(
+                sa.select(table.c.trial_id, table.c.state).where(table.c.study_id == study_id, cond)
+            ).all()
+        with self._held_lock:
+            # A trial never read here (or an unknown state) is read: only a known, unchanged
+            # unfinished trial is skipped.
+            changed = {
+                tid
+                for tid, state in rows
+                if tid <= greater and self._states.get(tid) != TrialState[_name(state)]
+            }
+        if not changed and not any(tid > greater for tid, _ in rows):
+            return None
+        return changed
 
     def get_trial_user_attrs(self, trial_id: int) -> dict[str, Any]:
         return self.get_trial(trial_id).user_attrs
@@ -268,6 +365,11 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         return super().get_trial_param(trial_id, param_name)
 
 
+def _name(state: Any) -> str:
+    """A state column's value as a ``TrialState`` name (the enum, or its name as text)."""
+    return state.name if isinstance(state, TrialState) else str(state)
+
+
 def forget(study: optuna.Study, trial: optuna.Trial) -> None:
     """Drop what a held trial kept (it was finished elsewhere: a reaped lease)."""
     backend = getattr(study._storage, "_backend", study._storage)
@@ -280,4 +382,5 @@ def hold(study: optuna.Study, trial: optuna.Trial) -> None:
     ``open_storage`` and the service's workers make one that can)."""
     backend = getattr(study._storage, "_backend", study._storage)
     if isinstance(backend, BatchedRDBStorage):
-        backend.hold(trial._trial_id)
+        # The trial as ``ask`` read it (Optuna's Trial keeps it): no second read.
+        backend.hold(trial._trial_id, getattr(trial, "_cached_frozen_trial", None))

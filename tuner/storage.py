@@ -8,6 +8,8 @@ service's queue and workers, the REST API and the exporter all read it through t
 
 from __future__ import annotations
 
+import sqlite3
+
 import json
 from collections.abc import Iterable
 from typing import Any
@@ -52,14 +54,31 @@ STUDY_CONDITIONS = "sdre_tune_conditions"
 SQLITE_BUSY_TIMEOUT = 30.0
 
 
+class SQLiteConnection(sqlite3.Connection):
+    """A SQLite connection in ``synchronous = NORMAL``, the setting SQLite recommends with WAL.
+
+    Why: the default (FULL) syncs the disk at every commit, and a trial through the service
+    commits five times (claim, ask, tell, count...). In WAL mode NORMAL never corrupts the
+    database and loses nothing when a process dies (``kill -9``); only an operating-system
+    crash or power loss may roll back the last transactions before a checkpoint
+    (https://www.sqlite.org/pragma.html#pragma_synchronous). Set per connection, and so
+    through ``connect_args`` (every engine on a URL gets it, Optuna's included).
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.execute("PRAGMA synchronous = NORMAL")
+
+
 def engine_options(url: str) -> dict[str, Any]:
     """SQLAlchemy engine options for a storage URL, shared by every engine on that URL.
 
-    SQLite: wait up to ``SQLITE_BUSY_TIMEOUT`` for a lock (several processes write one file);
-    a server database: check pooled connections before use (a restarted server reconnects).
+    SQLite: wait up to ``SQLITE_BUSY_TIMEOUT`` for a lock (several processes write one file),
+    ``synchronous = NORMAL`` (``SQLiteConnection``); a server database: check pooled
+    connections before use (a restarted server reconnects).
     """
     if make_url(url).get_backend_name() == "sqlite":
-        return {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT}}
+        return {"connect_args": {"timeout": SQLITE_BUSY_TIMEOUT, "factory": SQLiteConnection}}
     return {"pool_pre_ping": True}
 
 

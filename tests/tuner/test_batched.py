@@ -147,3 +147,29 @@ def test_a_finished_trial_is_not_popped(tmp_path: Path) -> None:
     mine.set_trial_state_values(tid, optuna.trial.TrialState.FAIL)
     with pytest.raises(optuna.exceptions.UpdateFinishedTrialError):
         mine.set_trial_state_values(tid, optuna.trial.TrialState.RUNNING)
+
+
+def test_what_tell_hands_back_is_what_the_database_holds(tmp_path: Path) -> None:
+    mine, other = _storages(tmp_path)
+    study = optuna.create_study(study_name="t", storage=mine)
+    reads: list[str] = []
+
+    def statement(_conn, _cursor, sql: str, *_args: object) -> None:  # type: ignore[no-untyped-def]
+        if sql.lstrip().upper().startswith("SELECT"):
+            reads.append(sql)
+
+    for i in range(3):
+        trial = study.ask()
+        hold(study, trial)
+        trial.suggest_float("x", 0.0, 1.0)
+        trial.set_user_attr("k", i)
+        event.listen(mine.engine, "before_cursor_execute", statement)
+        reads.clear()
+        told = study.tell(trial, float(i))
+        event.remove(mine.engine, "before_cursor_execute", statement)
+        stored = other.get_trial(trial._trial_id)
+        for attr in ("number", "state", "values", "params", "user_attrs", "distributions"):
+            assert getattr(told, attr) == getattr(stored, attr), attr
+        # Read back from memory: the only read is the final write's own (the trial's row,
+        # locked, and its attributes).
+        assert len(reads) <= 3, reads
