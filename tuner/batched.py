@@ -18,15 +18,18 @@ from __future__ import annotations
 
 import copy
 import json
+import math
 import threading
 from collections.abc import Container, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from typing import Any, cast
 
+import numpy as np
 import optuna
 import sqlalchemy as sa
 from optuna import distributions
+from optuna.pruners import _percentile
 from optuna.storages._rdb import models
 from optuna.storages._rdb.storage import _create_scoped_session
 from optuna.trial import FrozenTrial, TrialState
@@ -44,6 +47,52 @@ class _Held:
     base: FrozenTrial | None = None
 
 
+@dataclass
+class _StepIndex:
+    """The completed trials' intermediate values by step, kept up to date incrementally.
+
+    ``watermark``: every trial with an id at or below it had finished when last read, so a
+    read needs only the trials above it (the running ones and those finished since)."""
+
+    watermark: int = -1
+    n_complete: int = 0
+    by_step: dict[int, list[float]] = field(default_factory=dict)
+    seen: set[int] = field(default_factory=set)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+    def update(self, rows: Sequence[Any]) -> None:
+        """Fold in a read of the trials above the watermark (one row per trial and step)."""
+        with self.lock:
+            unfinished: list[int] = []
+            fresh: set[int] = set()
+            last = self.watermark
+            for tid, state, step, value, kind in rows:
+                last = max(last, tid)
+                name = _name(state)
+                if name in ("RUNNING", "WAITING"):
+                    unfinished.append(tid)
+                    continue
+                if name != "COMPLETE" or (tid in self.seen and tid not in fresh):
+                    continue  # pruned or failed, or counted by an earlier read
+                if tid not in self.seen:
+                    self.seen.add(tid)
+                    fresh.add(tid)
+                    self.n_complete += 1
+                if step is not None:
+                    v = models.TrialIntermediateValueModel.stored_repr_to_intermediate_value(
+                        value, kind
+                    )
+                    self.by_step.setdefault(int(step), []).append(float(v))
+            # A trial's rows all come in the read that first sees it finished: ``seen`` marks
+            # it so that a later read above an older unfinished trial does not add it twice.
+            self.watermark = min(unfinished) - 1 if unfinished else last
+            self.seen = {t for t in self.seen if t > self.watermark}
+
+    def values(self, step: int) -> np.ndarray:
+        with self.lock:
+            return np.array(self.by_step.get(step, ()), dtype=float)
+
+
 class BatchedRDBStorage(optuna.storages.RDBStorage):
     """``RDBStorage`` whose held trials are written in one transaction when they finish."""
 
@@ -57,6 +106,8 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         #: reads each back at once (``Trial.__init__``, the end of ``tell``); only this
         #: process writes a trial it runs, and a finished trial never changes.
         self._recent: dict[int, FrozenTrial] = {}
+        #: Per study, the completed trials' intermediate values (``completed_steps``).
+        self._steps: dict[int, _StepIndex] = {}
 
     def __getstate__(self) -> dict[Any, Any]:
         state = super().__getstate__()
@@ -64,6 +115,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         state.pop("_held_lock", None)
         state.pop("_states", None)
         state.pop("_recent", None)
+        state.pop("_steps", None)
         return state
 
     def __setstate__(self, state: dict[Any, Any]) -> None:
@@ -72,6 +124,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         self._held_lock = threading.Lock()
         self._states = {}
         self._recent = {}
+        self._steps = {}
 
     # -- holding -------------------------------------------------------------------------
     def hold(self, trial_id: int, base: FrozenTrial | None = None) -> None:
@@ -243,6 +296,42 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             while len(self._recent) > 16:  # a few trials: the ones being asked and told
                 self._recent.pop(next(iter(self._recent)))
 
+    # -- reads that never touch the whole study ------------------------------------------
+    def waiting_trial_ids(self, study_id: int) -> list[int]:
+        """The study's enqueued (WAITING) trials, oldest first: one indexed query."""
+        table = models.TrialModel.__table__
+        with _create_scoped_session(self.scoped_session) as session:
+            return list(
+                session.scalars(
+                    sa.select(table.c.trial_id)
+                    .where(table.c.study_id == study_id, table.c.state == TrialState.WAITING)
+                    .order_by(table.c.trial_id)
+                )
+            )
+
+    def completed_steps(self, study_id: int) -> _StepIndex:
+        """The intermediate values of the study's completed trials, by step, brought up to
+        date by reading only the trials above the last id below which all had finished."""
+        with self._held_lock:
+            index = self._steps.setdefault(study_id, _StepIndex())
+        trials = models.TrialModel.__table__
+        values = models.TrialIntermediateValueModel.__table__
+        with _create_scoped_session(self.scoped_session) as session:
+            rows = session.execute(
+                sa.select(
+                    trials.c.trial_id,
+                    trials.c.state,
+                    values.c.step,
+                    values.c.intermediate_value,
+                    values.c.intermediate_value_type,
+                )
+                .select_from(trials.outerjoin(values, values.c.trial_id == trials.c.trial_id))
+                .where(trials.c.study_id == study_id, trials.c.trial_id > index.watermark)
+                .order_by(trials.c.trial_id)
+            ).all()
+        index.update(rows)
+        return index
+
     def _stale(self, trial_id: int) -> None:
         """A trial is written other than by holding it: what ``_recent`` has of it is stale."""
         with self._held_lock:
@@ -384,3 +473,63 @@ def hold(study: optuna.Study, trial: optuna.Trial) -> None:
     if isinstance(backend, BatchedRDBStorage):
         # The trial as ``ask`` read it (Optuna's Trial keeps it): no second read.
         backend.hold(trial._trial_id, getattr(trial, "_cached_frozen_trial", None))
+
+
+def pop_waiting(study: optuna.Study) -> int | None:
+    """``Study._pop_waiting_trial_id`` without reading the study: Optuna's own lists every
+    trial (through its cache, which then holds the whole study in memory) to find the
+    waiting ones; this asks for the waiting ids (one indexed query) and pops them with the
+    guarded ``UPDATE`` of ``BatchedRDBStorage._pop``."""
+    backend = getattr(study._storage, "_backend", study._storage)
+    assert isinstance(backend, BatchedRDBStorage)
+    for trial_id in backend.waiting_trial_ids(study._study_id):
+        try:
+            if study._storage.set_trial_state_values(trial_id, state=TrialState.RUNNING):
+                return trial_id
+        except optuna.exceptions.UpdateFinishedTrialError:
+            continue
+    return None
+
+
+def use_light_reads(study: optuna.Study) -> None:
+    """Make ``study.ask`` pop enqueued trials by ``pop_waiting`` when its storage is batched
+    (the workers' and ``tune``'s). Why an instance attribute: Optuna builds the study; its
+    pop is a private method that this replaces for this object only."""
+    backend = getattr(study._storage, "_backend", study._storage)
+    if isinstance(backend, BatchedRDBStorage):
+        study._pop_waiting_trial_id = lambda: pop_waiting(study)  # type: ignore[method-assign]
+
+
+class MedianPruner(optuna.pruners.MedianPruner):
+    """Optuna's ``MedianPruner``, deciding from the storage's incremental step index when
+    the study's storage is batched (``BatchedRDBStorage.completed_steps``), so that a
+    pruning decision reads only the trials finished since the last one, not every completed
+    trial of the study (Optuna's reads and sorts them all at each report). The same
+    decisions (tested against Optuna's on the same trials)."""
+
+    def prune(self, study: optuna.Study, trial: FrozenTrial) -> bool:
+        backend = getattr(study._storage, "_backend", study._storage)
+        if not isinstance(backend, BatchedRDBStorage) or len(study.directions) != 1:
+            return super().prune(study, trial)
+        index = backend.completed_steps(study._study_id)
+        if index.n_complete == 0 or index.n_complete < self._n_startup_trials:
+            return False
+        step = trial.last_step
+        if step is None or step < self._n_warmup_steps:
+            return False
+        if not _percentile._is_first_in_interval_step(
+            step, trial.intermediate_values.keys(), self._n_warmup_steps, self._interval_steps
+        ):
+            return False
+        direction = study.direction
+        best = _percentile._get_best_intermediate_result_over_steps(trial, direction)
+        if math.isnan(best):
+            return True
+        values = index.values(step)
+        if len(values) < self._n_min_trials or np.isnan(values).all():
+            return False
+        maximize = direction == optuna.study.StudyDirection.MAXIMIZE
+        p = float(
+            np.nanpercentile(values, 100 - self._percentile if maximize else self._percentile)
+        )
+        return best < p if maximize else best > p

@@ -8,9 +8,8 @@ service's queue and workers, the REST API and the exporter all read it through t
 
 from __future__ import annotations
 
-import sqlite3
-
 import json
+import sqlite3
 from collections.abc import Iterable
 from typing import Any
 

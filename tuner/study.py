@@ -34,7 +34,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, mo
 
 from sim_core import ModelInputError, Scenario
 from tuner import storage as st
-from tuner.batched import BatchedRDBStorage
+from tuner.batched import BatchedRDBStorage, MedianPruner, use_light_reads
 from tuner.batched import hold as hold_trial
 from tuner.conditions import Condition, ConditionsSpec
 from tuner.conditions import draw as draw_conditions
@@ -260,7 +260,8 @@ def _compact(metrics: dict[str, dict[str, Any]]) -> dict[str, Any]:
 
 def _pruner(name: str) -> optuna.pruners.BasePruner:
     if name == "median":
-        return optuna.pruners.MedianPruner(n_startup_trials=10, n_warmup_steps=0)
+        # Optuna's, reading only new trials when the storage is batched.
+        return MedianPruner(n_startup_trials=10, n_warmup_steps=0)
     if name == "halving":
         return optuna.pruners.SuccessiveHalvingPruner()
     if name == "wilcoxon":
@@ -372,7 +373,8 @@ def create_study(
         study.set_user_attr(st.STUDY_CONDITIONS, [c.to_json() for c in prepared.conditions])
     if spec.n_trials != study.user_attrs.get(st.STUDY_N_TRIALS):
         study.set_user_attr(st.STUDY_N_TRIALS, spec.n_trials)  # a resume may extend the budget
-    if not any(st.is_paper(t) for t in study.get_trials(deepcopy=False)):
+    # Read from the storage itself, not the study's cache (which would keep every trial).
+    if not any(st.is_paper(t) for t in storage.get_all_trials(study._study_id, deepcopy=False)):
         enqueue_paper(study, prepared)
     return study
 
@@ -429,6 +431,7 @@ def open_tuning(
         aggregation=aggregation,
     )
     study = create_study(spec, storage, prepared)
+    use_light_reads(study)
     if parallel:
         seed_parallel_worker(study.sampler, spec.sampler)
     return Tuning(spec, study, prepared.space, objective, storage_url)

@@ -172,7 +172,9 @@ def test_reaper_returns_the_slot_and_reenqueues_the_paper(client: TestClient, db
     with sa.orm.Session(engine) as ses:
         assert ses.get(ClaimRow, c.id).state == CLAIM_LOST  # type: ignore[union-attr]
     # A late tell of the reaped claim is not counted.
-    assert not queue.finish(engine, c, state=TrialState.COMPLETE, values=[1.0], number=0, paper=True)
+    assert not queue.finish(
+        engine, c, state=TrialState.COMPLETE, values=[1.0], number=0, paper=True
+    )
 
     run_worker(db_url)
     row = _row(db_url, s["id"])
@@ -327,3 +329,67 @@ def test_a_trial_told_but_not_counted_is_counted_by_the_reaper(
     assert row.best_value == 1.5 and row.paper_value == 1.5
     run_worker(db_url)
     assert len(_study(db_url, "told").get_trials()) == 2  # the budget, not one more
+
+
+def test_a_worker_killed_in_a_20000_trial_study_loses_only_its_trial(
+    client: TestClient, db_url: str, tmp_path: Path
+) -> None:
+    from api.db import TrialSummaryRow
+    from tests.bulk import grow_study
+    from tuner.study import chosen_trial
+
+    # 12 spiral trials run for real (~0.2 s each, so the kill lands inside one), then 20,000
+    # added in bulk, then 30 more through two worker processes, one of them killed.
+    s = post_study(client, "k20", scenarios=["spiral"], n_trials=12, duration=20.0)
+    run_worker(db_url)
+    grow_study(db_url, s["id"], 20_000)
+    engine = make_engine(db_url)
+    with engine.begin() as c:
+        c.execute(
+            sa.update(StudyRow)
+            .where(StudyRow.id == s["id"])
+            .values(n_trials=StudyRow.n_trials + 30, state="running")
+        )
+    procs = _start_workers(db_url, 2, tmp_path)
+    by_pid = {p.pid: p for p in procs}
+
+    def active_claims(pid: int | None = None) -> list[str]:
+        with sa.orm.Session(engine) as ses:
+            workers = ses.scalars(sa.select(ClaimRow.worker).where(ClaimRow.state == "active"))
+            return [w for w in workers if pid is None or int(w.split(":")[1]) == pid]
+
+    deadline = time.monotonic() + 180
+    while True:
+        assert time.monotonic() < deadline
+        done = client.get(f"{V1}/studies/{s['id']}").json()["n_done"]
+        holders = [int(w.split(":")[1]) for w in active_claims()] if done >= 20_015 else []
+        if holders:
+            victim = by_pid[holders[0]]
+            victim.send_signal(signal.SIGKILL)
+            break
+        time.sleep(0.05)
+    victim.wait()
+    held = len(active_claims(victim.pid))
+    _wait(procs)
+    row = client.get(f"{V1}/studies/{s['id']}").json()
+    assert row["state"] == "completed" and row["n_done"] == 20_042, row
+    assert row["n_lost"] <= held <= 1  # its own trial at most
+    trials = _study(db_url, "k20").get_trials(deepcopy=False)
+    lost = [t for t in trials if t.user_attrs.get("lost")]
+    assert len(lost) <= row["n_lost"]
+    assert all(t.state.is_finished() for t in trials)
+    assert sum(not t.user_attrs.get("lost") for t in trials) == 20_042
+    # The service's summaries hold every counted trial, and its best is Optuna's.
+    with engine.connect() as c:
+        n = c.scalar(
+            sa.select(sa.func.count())
+            .select_from(TrialSummaryRow)
+            .where(TrialSummaryRow.study_id == s["id"])
+        )
+    assert n == 20_042
+    best = chosen_trial(_study(db_url, "k20"))
+    assert best is not None
+    assert client.get(f"{V1}/studies/{s['id']}/best").json()["trial"] == best.number
+    print(
+        f"\nworker kill -9 in a 20,042-trial study ({db_url.split(':')[0]}): lost {row['n_lost']}"
+    )

@@ -173,3 +173,64 @@ def test_what_tell_hands_back_is_what_the_database_holds(tmp_path: Path) -> None
         # Read back from memory: the only read is the final write's own (the trial's row,
         # locked, and its attributes).
         assert len(reads) <= 3, reads
+
+
+def test_the_light_median_pruner_decides_as_optunas(tmp_path: Path) -> None:
+    from tuner.batched import MedianPruner, use_light_reads
+
+    mine, _ = _storages(tmp_path)
+    ours = MedianPruner(n_startup_trials=5, n_warmup_steps=1)
+    theirs = optuna.pruners.MedianPruner(n_startup_trials=5, n_warmup_steps=1)
+    study = optuna.create_study(study_name="p", storage=mine, pruner=ours)
+    use_light_reads(study)
+    rng = __import__("numpy").random.default_rng(0)
+    decisions = []
+    # Trials finish out of order (two at a time, the later one first), some pruned or failed,
+    # some with NaN checkpoints: the index must see each completed trial exactly once.
+    for _ in range(40):
+        a, b = study.ask(), study.ask()
+        for t in (b, a):
+            for step in range(4):
+                v = float(rng.lognormal()) if rng.random() > 0.05 else float("nan")
+                t.report(v, step)
+                frozen = study._storage.get_trial(t._trial_id)
+                got, want = ours.prune(study, frozen), theirs.prune(study, frozen)
+                decisions.append(got)
+                assert got == want, (t.number, step)
+            r = rng.random()
+            if r < 0.1:
+                study.tell(t, state=optuna.trial.TrialState.PRUNED)
+            elif r < 0.15:
+                study.tell(t, state=optuna.trial.TrialState.FAIL)
+            else:
+                study.tell(t, float(rng.lognormal()))
+    assert any(decisions) and not all(decisions)
+    index = mine.completed_steps(study._study_id)
+    assert index.n_complete == len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
+
+
+def test_ask_pops_enqueued_trials_without_reading_the_study(tmp_path: Path) -> None:
+    from tuner.batched import use_light_reads
+
+    mine, _ = _storages(tmp_path)
+    study = optuna.create_study(study_name="q", storage=mine)
+    use_light_reads(study)
+    study.enqueue_trial({"x": 0.25})
+    for _ in range(3):
+        study.tell(study.ask(), 1.0)
+    reads: list[str] = []
+
+    def statement(_conn, _cursor, sql: str, *_args: object) -> None:  # type: ignore[no-untyped-def]
+        reads.append(sql)
+
+    study.enqueue_trial({"x": 0.75})
+    event.listen(mine.engine, "before_cursor_execute", statement)
+    t = study.ask()
+    t2 = study.ask()
+    event.remove(mine.engine, "before_cursor_execute", statement)
+    # Neither ask listed the study's trials (Optuna's list: every column of ``trials``,
+    # ordered by id) to find the waiting one; the enqueued trial was still the one popped.
+    listing = [q for q in reads if "trials.number" in q and "ORDER BY trials.trial_id" in q]
+    assert listing == [], listing
+    assert t.suggest_float("x", 0.0, 1.0) == 0.75
+    assert t2.number == t.number + 1
