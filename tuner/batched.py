@@ -30,6 +30,7 @@ import optuna
 import sqlalchemy as sa
 from optuna import distributions
 from optuna.pruners import _percentile
+from optuna.storages._cached_storage import _CachedStorage, _StudyInfo
 from optuna.storages._rdb import models
 from optuna.storages._rdb.storage import _create_scoped_session
 from optuna.trial import FrozenTrial, TrialState
@@ -485,10 +486,23 @@ def pop_waiting(study: optuna.Study) -> int | None:
     for trial_id in backend.waiting_trial_ids(study._study_id):
         try:
             if study._storage.set_trial_state_values(trial_id, state=TrialState.RUNNING):
+                _register(study, backend.get_trial(trial_id))
                 return trial_id
         except optuna.exceptions.UpdateFinishedTrialError:
             continue
     return None
+
+
+def _register(study: optuna.Study, trial: FrozenTrial) -> None:
+    """Tell Optuna's cache of ``study`` about a trial it did not read (it looks a running
+    trial's study up by id on every write); what its own pop's read would have done."""
+    cache = study._storage
+    if not isinstance(cache, _CachedStorage):
+        return
+    with cache._lock:
+        if study._study_id not in cache._studies:
+            cache._studies[study._study_id] = _StudyInfo()
+        cache._add_trials_to_cache(study._study_id, [trial])
 
 
 def use_light_reads(study: optuna.Study) -> None:

@@ -212,7 +212,7 @@ def test_the_light_median_pruner_decides_as_optunas(tmp_path: Path) -> None:
 def test_ask_pops_enqueued_trials_without_reading_the_study(tmp_path: Path) -> None:
     from tuner.batched import use_light_reads
 
-    mine, _ = _storages(tmp_path)
+    mine, other = _storages(tmp_path)
     study = optuna.create_study(study_name="q", storage=mine)
     use_light_reads(study)
     study.enqueue_trial({"x": 0.25})
@@ -223,7 +223,8 @@ def test_ask_pops_enqueued_trials_without_reading_the_study(tmp_path: Path) -> N
     def statement(_conn, _cursor, sql: str, *_args: object) -> None:  # type: ignore[no-untyped-def]
         reads.append(sql)
 
-    study.enqueue_trial({"x": 0.75})
+    # Enqueued by another process (the service's API), so this one's cache never saw it.
+    optuna.load_study(study_name="q", storage=other).enqueue_trial({"x": 0.75})
     event.listen(mine.engine, "before_cursor_execute", statement)
     t = study.ask()
     t2 = study.ask()
@@ -232,5 +233,8 @@ def test_ask_pops_enqueued_trials_without_reading_the_study(tmp_path: Path) -> N
     # ordered by id) to find the waiting one; the enqueued trial was still the one popped.
     listing = [q for q in reads if "trials.number" in q and "ORDER BY trials.trial_id" in q]
     assert listing == [], listing
-    assert t.suggest_float("x", 0.0, 1.0) == 0.75
+    assert t.suggest_float("x", 0.0, 1.0) == 0.75  # written through the cache: it knows t
+    t.set_user_attr("k", 1)
+    study.tell(t, 0.5)
+    assert other.get_trial(t._trial_id).params == {"x": 0.75}
     assert t2.number == t.number + 1
