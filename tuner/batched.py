@@ -57,6 +57,8 @@ class _StepIndex:
 
     watermark: int = -1
     n_complete: int = 0
+    #: The waiting trials among those read last (all of them: they are above the watermark).
+    waiting: list[int] = field(default_factory=list)
     by_step: dict[int, list[float]] = field(default_factory=dict)
     seen: set[int] = field(default_factory=set)
     lock: threading.Lock = field(default_factory=threading.Lock)
@@ -65,6 +67,7 @@ class _StepIndex:
         """Fold in a read of the trials above the watermark (one row per trial and step)."""
         with self.lock:
             unfinished: list[int] = []
+            waiting: list[int] = []
             fresh: set[int] = set()
             last = self.watermark
             for tid, state, step, value, kind in rows:
@@ -72,6 +75,8 @@ class _StepIndex:
                 name = _name(state)
                 if name in ("RUNNING", "WAITING"):
                     unfinished.append(tid)
+                    if name == "WAITING" and tid not in waiting:
+                        waiting.append(tid)
                     continue
                 if name != "COMPLETE" or (tid in self.seen and tid not in fresh):
                     continue  # pruned or failed, or counted by an earlier read
@@ -86,6 +91,7 @@ class _StepIndex:
                     self.by_step.setdefault(int(step), []).append(float(v))
             # A trial's rows all come in the read that first sees it finished: ``seen`` marks
             # it so that a later read above an older unfinished trial does not add it twice.
+            self.waiting = waiting
             self.watermark = min(unfinished) - 1 if unfinished else last
             self.seen = {t for t in self.seen if t > self.watermark}
 
@@ -299,16 +305,11 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
 
     # -- reads that never touch the whole study ------------------------------------------
     def waiting_trial_ids(self, study_id: int) -> list[int]:
-        """The study's enqueued (WAITING) trials, oldest first: one indexed query."""
-        table = models.TrialModel.__table__
-        with _create_scoped_session(self.scoped_session) as session:
-            return list(
-                session.scalars(
-                    sa.select(table.c.trial_id)
-                    .where(table.c.study_id == study_id, table.c.state == TrialState.WAITING)
-                    .order_by(table.c.trial_id)
-                )
-            )
+        """The study's enqueued (WAITING) trials, oldest first. Read with ``completed_steps``:
+        a waiting trial is unfinished, so it is above that index's watermark (Optuna's
+        ``trials`` table has no index on the state: asking by state scans the study, 29 ms
+        at 66,000 trials)."""
+        return list(self.completed_steps(study_id).waiting)
 
     def completed_steps(self, study_id: int) -> _StepIndex:
         """The intermediate values of the study's completed trials, by step, brought up to
@@ -423,13 +424,20 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         last read here; None when that set is empty and no trial is newer than ``greater``."""
         table = models.TrialModel.__table__
         included = {i for i in included if i <= greater}
-        cond = table.c.trial_id > greater
-        if included:
-            cond = sa.or_(cond, table.c.trial_id.in_(included))
+        # Two primary-key reads, not one OR (which SQLite answers by scanning the study's
+        # rows: 90 ms at 66,000 trials, against 0.3 ms).
         with _create_scoped_session(self.scoped_session) as session:
-            rows = session.execute(
-                sa.select(table.c.trial_id, table.c.state).where(table.c.study_id == study_id, cond)
-            ).all()
+            rows = list(
+                session.execute(
+                    sa.select(table.c.trial_id, table.c.state).where(
+                        table.c.study_id == study_id, table.c.trial_id > greater
+                    )
+                )
+            )
+            if included:
+                rows += session.execute(
+                    sa.select(table.c.trial_id, table.c.state).where(table.c.trial_id.in_(included))
+                ).all()
         with self._held_lock:
             # A trial never read here (or an unknown state) is read: only a known, unchanged
             # unfinished trial is skipped.
