@@ -57,6 +57,8 @@ class _StepIndex:
 
     watermark: int = -1
     n_complete: int = 0
+    #: The smallest first objective value among the completed trials.
+    best: float = math.inf
     #: The waiting trials among those read last (all of them: they are above the watermark).
     waiting: list[int] = field(default_factory=list)
     by_step: dict[int, list[float]] = field(default_factory=dict)
@@ -70,7 +72,7 @@ class _StepIndex:
             waiting: list[int] = []
             fresh: set[int] = set()
             last = self.watermark
-            for tid, state, step, value, kind in rows:
+            for tid, state, step, value, kind, first, first_kind in rows:
                 last = max(last, tid)
                 name = _name(state)
                 if name in ("RUNNING", "WAITING"):
@@ -84,6 +86,9 @@ class _StepIndex:
                     self.seen.add(tid)
                     fresh.add(tid)
                     self.n_complete += 1
+                    if first is not None:
+                        v0 = models.TrialValueModel.stored_repr_to_value(first, first_kind)
+                        self.best = min(self.best, float(v0))
                 if step is not None:
                     v = models.TrialIntermediateValueModel.stored_repr_to_intermediate_value(
                         value, kind
@@ -318,6 +323,11 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             index = self._steps.setdefault(study_id, _StepIndex())
         trials = models.TrialModel.__table__
         values = models.TrialIntermediateValueModel.__table__
+        objective = models.TrialValueModel.__table__
+        joined = trials.outerjoin(values, values.c.trial_id == trials.c.trial_id).outerjoin(
+            objective,
+            sa.and_(objective.c.trial_id == trials.c.trial_id, objective.c.objective == 0),
+        )
         with _create_scoped_session(self.scoped_session) as session:
             rows = session.execute(
                 sa.select(
@@ -326,8 +336,10 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                     values.c.step,
                     values.c.intermediate_value,
                     values.c.intermediate_value_type,
+                    objective.c.value,
+                    objective.c.value_type,
                 )
-                .select_from(trials.outerjoin(values, values.c.trial_id == trials.c.trial_id))
+                .select_from(joined)
                 .where(trials.c.study_id == study_id, trials.c.trial_id > index.watermark)
                 .order_by(trials.c.trial_id)
             ).all()

@@ -194,10 +194,16 @@ class Tuning:
     def _store_if_best(self, trial: optuna.Trial, values: tuple[float, ...], ev: Any) -> None:
         if self.n_objectives != 1:
             return
-        try:
-            best = self.study.best_value
-        except ValueError:
-            best = math.inf
+        backend = getattr(self.study._storage, "_backend", self.study._storage)
+        if isinstance(backend, BatchedRDBStorage):
+            # Optuna's best_value sorts every value of the study (49 % of a worker's time at
+            # 30,000 trials); the storage's incremental index knows the best of those read.
+            best = backend.completed_steps(self.study._study_id).best
+        else:
+            try:
+                best = self.study.best_value
+            except ValueError:
+                best = math.inf
         # Two processes may both store a trajectory for what each saw as a new best: harmless,
         # each stays with its own trial.
         if values[0] < best or trial.user_attrs.get(st.PAPER):

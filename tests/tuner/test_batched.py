@@ -238,3 +238,21 @@ def test_ask_pops_enqueued_trials_without_reading_the_study(tmp_path: Path) -> N
     study.tell(t, 0.5)
     assert other.get_trial(t._trial_id).params == {"x": 0.75}
     assert t2.number == t.number + 1
+
+
+def test_the_step_index_knows_the_best_value(tmp_path: Path) -> None:
+    mine, other = _storages(tmp_path)
+    study = optuna.create_study(study_name="v", storage=mine)
+    theirs = optuna.load_study(study_name="v", storage=other)
+    assert mine.completed_steps(study._study_id).best == float("inf")
+    for v in (3.0, 1.5, 2.0):
+        study.tell(study.ask(), v)
+    running = theirs.ask()  # pins the watermark below the next ones
+    for v in (0.7, 4.0):
+        theirs.tell(theirs.ask(), v)
+    assert mine.completed_steps(study._study_id).best == 0.7
+    theirs.tell(running, 0.2)  # finishes below the newer trials
+    theirs.tell(theirs.ask(), state=optuna.trial.TrialState.PRUNED)
+    index = mine.completed_steps(study._study_id)
+    assert index.best == study.best_value == 0.2
+    assert index.n_complete == 6
