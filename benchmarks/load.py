@@ -56,8 +56,9 @@ async def _client(
             try:
                 r = await http.get(path)
                 ok = r.status_code == 200
-                if ok and r.headers.get("content-type", "").startswith("application/json"):
-                    r.json()
+                if ok:
+                    if r.headers.get("content-type", "").startswith("application/json"):
+                        r.json()
                 else:
                     errors.append(f"{path}: {r.status_code} {r.text[:200]}")
             except (httpx.HTTPError, ValueError) as exc:

@@ -7,10 +7,11 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from optuna.trial import FrozenTrial
+from sqlalchemy.orm import Session
 
 from api import summaries
 from api.db import StudyRow
-from api.deps import AUTH, Context, Ctx, Limit, Offset, Study, TrialQuery
+from api.deps import AUTH, Context, Ctx, Db, Limit, Offset, Study, TrialQuery
 from api.errors import ConflictError, InputError, NotFoundError
 from api.responses import best_out, finite, labels, study_out, trajectory_csv, trial_out
 from api.schemas import (
@@ -33,14 +34,15 @@ from tuner.study import StudySpec
 router = APIRouter(prefix="/studies/{study_id}", tags=["results"])
 
 
-def choose_trial(ctx: Context, row: StudyRow, number: int | None) -> FrozenTrial:
+def choose_trial(ctx: Context, row: StudyRow, number: int | None, session: Session) -> FrozenTrial:
     """The trial ``best`` and ``export`` answer with: the one named (it must have completed),
     else the study's choice (``tuner.study.chosen_trial``, read from the summaries: the
     study's best, or the front member with the smallest tracking error); 409 while there is
     none."""
     if number is None:
-        with ctx.engine.connect() as conn:
-            number = summaries.chosen(conn, row)
+        # The request's own connection: a second one per request would exhaust the pool
+        # under load (15 connections; 50 clients waited out its 30 s timeout).
+        number = summaries.chosen(session.connection(), row)
         if number is None:
             raise ConflictError(f"study {row.id} has no completed trial yet")
     return ctx.completed_trial(row, number)
@@ -57,16 +59,15 @@ def paper_trial(ctx: Context, row: StudyRow) -> FrozenTrial | None:
 
 
 @router.get("/best", response_model=BestOut)
-def best(row: Study, ctx: Ctx, trial: TrialQuery = None) -> BestOut:
+def best(row: Study, ctx: Ctx, s: Db, trial: TrialQuery = None) -> BestOut:
     """The best gains (or, multi-objective, a Pareto trial), their metrics and K.
 
     Reads the chosen trial, the paper's trial and the front from the service's summaries:
     as fast at 100,000 trials as at 100."""
-    ft = choose_trial(ctx, row, trial)
+    ft = choose_trial(ctx, row, trial, s)
     front = None
     if row.spec.get("objective", {}).get("kind") == "multi":
-        with ctx.engine.connect() as conn:
-            front = [(p.number, p.values or []) for p in summaries.front(conn, row.id)]
+        front = [(p.number, p.values or []) for p in summaries.front(s.connection(), row.id)]
     cert = ctx.study_attrs(row).get(st.certification_key(ft.number))
     return best_out(row, ft, front=front, paper=paper_trial(ctx, row), certification=cert)
 
@@ -75,6 +76,7 @@ def best(row: Study, ctx: Ctx, trial: TrialQuery = None) -> BestOut:
 def summary(
     row: Study,
     ctx: Ctx,
+    s: Db,
     since: Annotated[
         int, Query(ge=0, le=2**31 - 1, description="The `seq` of the client's last summary.")
     ] = 0,
@@ -89,15 +91,15 @@ def summary(
     """What the study page draws: a bounded, incremental sample of the finished trials
     (every improvement and the paper's trial always in it), the best trials with their
     weights, the Pareto front, and the counts. Never reads the trials themselves."""
-    with ctx.engine.connect() as conn:
-        n = row.n_done
-        lh = summaries.sample_level(n, points)
-        ll = summaries.sample_level(n, lines)
-        hist = summaries.history(conn, row, since=since, lvl=lh)
-        sample, best_lines = summaries.lines(conn, row, since=since, lvl=ll, top=top)
-        multi = row.spec.get("objective", {}).get("kind") == "multi"
-        front = summaries.front(conn, row.id) if multi else None
-        chosen = summaries.chosen(conn, row)
+    conn = s.connection()  # the request's own (see choose_trial)
+    n = row.n_done
+    lh = summaries.sample_level(n, points)
+    ll = summaries.sample_level(n, lines)
+    hist = summaries.history(conn, row, since=since, lvl=lh)
+    sample, best_lines = summaries.lines(conn, row, since=since, lvl=ll, top=top)
+    multi = row.spec.get("objective", {}).get("kind") == "multi"
+    front = summaries.front(conn, row.id) if multi else None
+    chosen = summaries.chosen(conn, row)
 
     def info(lvl: int) -> SampleInfo:
         return SampleInfo(level=lvl, stride=2**lvl, population=n, sampled=lvl > 0)
@@ -177,10 +179,10 @@ def trajectory(
 
 
 @router.get("/export.yaml", responses={200: {"content": {"application/yaml": {}}}})
-def export(row: Study, ctx: Ctx, trial: TrialQuery = None) -> Response:
+def export(row: Study, ctx: Ctx, s: Db, trial: TrialQuery = None) -> Response:
     """The tuned gains as the YAML gains file (``sdre-tune simulate --gains FILE``)."""
     study = ctx.load_study(row)
-    text = export_yaml(study, choose_trial(ctx, row, trial), paper=paper_trial(ctx, row))
+    text = export_yaml(study, choose_trial(ctx, row, trial, s), paper=paper_trial(ctx, row))
     return Response(
         text,
         media_type="application/yaml",
