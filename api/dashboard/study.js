@@ -6,9 +6,9 @@ const ENTRIES = ["q_x", "q_xdot", "q_y", "q_ydot", "q_z", "q_zdot", "q_phi", "q_
   "q_thetadot", "q_psi", "q_psidot", "r_X", "r_Y", "r_Z", "r_K", "r_M", "r_N"];
 const AXES = ["x", "y", "z", "phi", "theta", "psi"];
 // Above this many trials the page warns about optuna-dashboard's size (its study request
-// measured 6.2 kB per trial at 10,000 trials: README, Studies of 100,000 trials).
+// measured 649 MB at 100,000 trials, 6.5 kB a trial: README, Studies of 100,000 trials).
 const OPTUNA_DASHBOARD_WARN = 5000;
-const OPTUNA_KB_PER_TRIAL = 6.2;
+const OPTUNA_KB_PER_TRIAL = 6.5;
 const seen = { done: -1, best: undefined, scenario: undefined };
 let study = null;
 
