@@ -183,3 +183,15 @@ def test_studies_counted_before_the_table_are_backfilled(client: TestClient, db_
     assert after["history"] == before["history"]
     assert after["best_trial"] == before["best_trial"]
     assert after["paper_trial"] == before["paper_trial"]
+
+
+@pytest.mark.parametrize(
+    "query",
+    ["since=-1", "since=abc", "points=5", "points=100000", "lines=0", "top=-1", "top=9999"],
+)
+def test_bad_summary_queries_are_422(client: TestClient, query: str) -> None:
+    s = post_study(client)
+    r = client.get(f"/api/v1/studies/{s['id']}/summary?{query}")
+    assert r.status_code == 422, r.text
+    assert query.split("=")[0] in r.text
+    assert client.get("/api/v1/studies/999/summary").status_code == 404
