@@ -159,8 +159,27 @@ def _realism(repeats: int) -> dict[str, Any]:
     t_on, stats_on = timed(off.with_overrides(**ALL_EFFECTS))
     short = off.with_overrides(duration=20.0, **ALL_EFFECTS)
     agree = float(np.max(np.abs(simulate(short).x - simulate(short, engine="reference").x)))
+    # Why the ratio stays above 1.3 with noise on: each extra iteration is one Lyapunov
+    # solve and one residual, and the 1.3 budget per step is smaller than one of them.
+    costs = _kernel_costs()
+    steps = off.n_steps
+    it_off = (stats_off or {}).get("iterations", 0) / steps
+    it_on = (stats_on or {}).get("iterations", 0) / steps
+    per_iter = costs["lyapunov_solve_us"] + costs["residual_us"]
+    floor = {
+        **costs,
+        "ideal_us_per_step": 1e6 * t_off / steps,
+        "all_effects_us_per_step": 1e6 * t_on / steps,
+        "extra_iterations_per_step": it_on - it_off,
+        "extra_us_per_extra_iteration": 1e6 * (t_on - t_off) / steps / max(it_on - it_off, 1e-9),
+        "budget_us_per_step_at_1_3": 0.3e6 * t_off / steps,
+        "one_correction_us": per_iter,
+        "ratio_if_only_extra_iterations_cost": 1.0
+        + (it_on - it_off) * per_iter / (1e6 * t_off / steps),
+    }
     return {
         "realism_cost_ratio": t_on / t_off,
+        "cost_floor": floor,
         "ideal_s_per_run": t_off,
         "all_effects_s_per_run": t_on,
         "iterations_per_step": {
@@ -170,6 +189,71 @@ def _realism(repeats: int) -> dict[str, Any]:
         "each_effect": per,
         "max_state_diff_all_effects_20s": agree,
     }
+
+
+def _kernel_costs(reps: int = 20000) -> dict[str, float]:
+    """Microseconds of one Schur factorization, Lyapunov solve and CARE residual at n = 12.
+
+    Timed in compiled loops (no Python call per solve) on the paper's closed loop at a
+    moving state of spiral-path: the cost floor of one Riccati correction, which tells how
+    far the realistic loop's extra iterations per step can be made cheap.
+    """
+    from numba import njit
+
+    from sim_core.engines import _kernels as kern
+    from sim_core.riccati import solve_care
+
+    sc = get_scenario("spiral-path")
+    x = sc.initial_state()
+    x[1], x[3], x[11] = 0.2, 0.1, 0.05  # surge, sway and yaw rates: a closed loop in motion
+    A, B = Vehicle.load(sc.vehicle).sdc(x)
+    g = sc.paper_gains
+    P = solve_care(A, B, g.Q, g.R)
+    E = B @ np.linalg.inv(g.R) @ B.T
+    acl = np.ascontiguousarray(A - E @ P)
+    ws = kern.Workspace()
+    _, cols, vecs, _, _, work, ints, chars, _ = ws.arrays()
+    aeta = np.ascontiguousarray(A[1::2, 1::2])
+    gg = np.ascontiguousarray(E[1::2, 1::2])
+    qd = np.array(g.q)
+    w = np.ascontiguousarray(1e-3 * P)
+    scratch = np.zeros((3, 12, 12))
+
+    # Arrays go in as arguments: a closure's arrays would be frozen read-only constants.
+    @njit
+    def schur_loop(n: int, a: Any, c: Any, v: Any, wk: Any, it: Any, ch: Any) -> float:
+        s = 0.0
+        for _ in range(n):
+            s += kern.schur(a, c[0], c[1], v[0], v[1], wk, it, ch)
+        return s
+
+    @njit
+    def lyap_loop(n: int, c: Any, rhs: Any, x: Any) -> None:
+        for _ in range(n):
+            kern.lyap_solve(c[0], c[1], rhs, x[0], c[2], c[3])
+
+    @njit
+    def residual_loop(n: int, p: Any, ae: Any, ge: Any, q: Any, x: Any) -> float:
+        s = 0.0
+        for _ in range(n):
+            s += kern.residual(p, ae, ge, q, x[0], x[1], x[2])
+        return s
+
+    calls: list[tuple[str, Any, tuple[Any, ...]]] = [
+        ("schur_us", schur_loop, (acl, cols, vecs, work, ints, chars)),
+        ("lyapunov_solve_us", lyap_loop, (cols, w, scratch)),
+        ("residual_us", residual_loop, (P, aeta, gg, qd, scratch)),
+    ]
+    out: dict[str, float] = {}
+    for label, fn, args in calls:
+        fn(10, *args)  # compile; after the Schur loop, cols hold the closed loop's form
+        best = np.inf
+        for _ in range(3):
+            t0 = time.perf_counter()
+            fn(reps, *args)
+            best = min(best, (time.perf_counter() - t0) / reps)
+        out[label] = 1e6 * best
+    return out
 
 
 def _conditions_cost(repeats: int) -> dict[str, Any]:
@@ -330,6 +414,15 @@ def main() -> None:
     )
     for label, e in realism["each_effect"].items():
         print(f"  {label:30} x{e['ratio']:.2f}  ({e['iterations_per_step']:.2f} iterations/step)")
+    fl = realism["cost_floor"]
+    print(
+        f"  per step: ideal {fl['ideal_us_per_step']:.1f} us, every effect "
+        f"{fl['all_effects_us_per_step']:.1f} us ({fl['extra_iterations_per_step']:.2f} more "
+        f"iterations, {fl['extra_us_per_extra_iteration']:.1f} us each); x1.3 leaves "
+        f"{fl['budget_us_per_step_at_1_3']:.1f} us per step, one correction costs "
+        f"{fl['one_correction_us']:.1f} us (Lyapunov {fl['lyapunov_solve_us']:.1f}, residual "
+        f"{fl['residual_us']:.1f}), a Schur form {fl['schur_us']:.1f} us"
+    )
     print(
         f"robust trial, K = 16 on spiral-path-real: {robust['trial_s']:.2f} s against "
         f"{robust['nominal_run_s']:.3f} s per nominal run: conditions_cost_ratio "
