@@ -287,6 +287,43 @@ def evaluate_chunk(
     ]
 
 
+def simulate_conditions(
+    variants: Sequence[Scenario],
+    gains: Gains,
+    *,
+    vehicle: Vehicle | None = None,
+    engine: str = "fast",
+    max_fallbacks: int | None = None,
+) -> list[SimulationResult]:
+    """One candidate under several conditions of one scenario; results in their order.
+
+    ``variants`` are the scenario with each condition's overrides (plant, noise draw,
+    current: ``tuner.conditions``). The fast engine runs them in lockstep groups
+    (``sim_core.engines._lanes``: one Schur form and vectorized Lyapunov solves shared by
+    the group), the reference engine one after another. Each result is the run
+    :func:`simulate` gives that variant, to the Riccati tolerance.
+    """
+    _check_engine(engine)
+    if not variants:
+        return []
+    first = variants[0]
+    vehicle = vehicle if vehicle is not None else Vehicle.load(first.vehicle)
+    if engine == "reference":
+        return [
+            simulate(v, gains, vehicle=vehicle, engine=engine, max_fallbacks=max_fallbacks)
+            for v in variants
+        ]
+    from sim_core.engines.fast import run_fast_lanes
+
+    t = np.arange(first.n_steps + 1, dtype=np.float64) * first.dt
+    z = first.reference_trajectory(t)
+    runs = run_fast_lanes(variants, gains, vehicle, z, max_fallbacks=max_fallbacks)
+    return [
+        _assemble(v, gains, vehicle, t, z, run, engine)
+        for v, run in zip(variants, runs, strict=True)
+    ]
+
+
 def simulate_batch(
     scenario: Scenario,
     candidates: Sequence[Gains],

@@ -35,6 +35,7 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
 from sim_core import Gains, Scenario, SimulationResult, Vehicle, simulate
+from sim_core.simulate import simulate_conditions
 from tuner.conditions import Condition, aggregate
 
 #: Floors of the paper's errors used for normalization, m and rad.
@@ -264,6 +265,13 @@ class SdreObjective:
         self.conditions = list(conditions or [])
         self.aggregation = aggregation
         self._vehicles = {s.vehicle: Vehicle.load(s.vehicle) for s in self.scenarios}
+        #: Conditions run together: the fast engine's lockstep group (one at a time on the
+        #: reference engine, which has no lanes).
+        self.group = 1
+        if engine == "fast":
+            from sim_core.engines._lanes import LANES
+
+            self.group = LANES
         if self.conditions:
             # The paper's gains on every condition: each condition's terms are normalized by
             # the paper's on the same condition, so a hard condition does not dominate.
@@ -411,28 +419,31 @@ class SdreObjective:
             norms: dict[int, dict[str, float]] = {}
             figs: dict[int, dict[str, float]] = {}
             results: dict[int, SimulationResult] = {}
-            for ci in seq:
-                variant = self.variants[si][ci]
-                res = simulate(
-                    variant,
+            # Conditions run in lockstep groups (the fast engine's lanes); a pruner hears
+            # each condition of a group in the trial's order once the group is done.
+            for g0 in range(0, k, self.group):
+                part = seq[g0 : g0 + self.group]
+                runs = simulate_conditions(
+                    [self.variants[si][ci] for ci in part],
                     gains,
                     max_fallbacks=MAX_FALLBACKS,
                     vehicle=self._vehicles[sc.vehicle],
                     engine=self.engine,
                 )
-                if res.diverged:
-                    ev.failure = (
-                        f"{sc.name}, condition {ci}: diverged at t = {res.t_diverged} s: "
-                        f"{res.reason}"
-                    )
-                    return ev
-                terms = Terms.of(res, self._vehicles[sc.vehicle].tau_max)
-                norm = self.normalize(terms, self.condition_baselines[si][ci].terms)
-                norms[ci], results[ci] = norm, res
-                figs[ci] = _condition_figures(res, self.scalar(norm))
-                if report is not None and report(figs[ci]["value"], si * k + ci):
-                    ev.pruned = True
-                    return ev
+                for ci, res in zip(part, runs, strict=True):
+                    if res.diverged:
+                        ev.failure = (
+                            f"{sc.name}, condition {ci}: diverged at t = {res.t_diverged} s: "
+                            f"{res.reason}"
+                        )
+                        return ev
+                    terms = Terms.of(res, self._vehicles[sc.vehicle].tau_max)
+                    norm = self.normalize(terms, self.condition_baselines[si][ci].terms)
+                    norms[ci], results[ci] = norm, res
+                    figs[ci] = _condition_figures(res, self.scalar(norm))
+                    if report is not None and report(figs[ci]["value"], si * k + ci):
+                        ev.pruned = True
+                        return ev
             agg = {t: aggregate([norms[c][t] for c in range(k)], kind, alpha) for t in norms[0]}
             agg_norms.append(agg)
             worst = max(range(k), key=lambda c: figs[c]["value"])

@@ -291,3 +291,228 @@ def run_fast(
         stopped=stopped,
         stats=fs.to_dict(),
     )
+
+
+#: Settings the lanes of one lockstep group must share (a condition varies the plant, the
+#: noise draw and the current, never these).
+_SHARED = (
+    "n_steps",
+    "dt",
+    "delay_steps",
+    "thruster_lag",
+    "thruster_rate_limit",
+    "saturation",
+    "disturbance",
+    "disturbance_known",
+    "divergence_bound",
+    "vehicle",
+    "start",
+)
+
+
+_LAST_SHARED = np.zeros(4, dtype=np.int64)
+
+
+def run_fast_lanes(
+    scenarios: Sequence[Scenario],
+    gains: Gains,
+    vehicle: Vehicle,
+    z: Array,
+    *,
+    df: Array | None = None,
+    tol: float = DEFAULT_TOL,
+    max_iter: int = DEFAULT_MAX_ITER,
+    max_fallbacks: int | None = None,
+) -> list[EngineRun]:
+    """Run the closed loop of one candidate under several conditions at once (lockstep).
+
+    ``scenarios`` are variants of one scenario that differ only in the plant, the sensor
+    noise draw and the current (a robust study's conditions); each gets the run that
+    ``run_fast`` would give it, up to the Riccati tolerance (the lanes share one Schur form,
+    so their iterations differ from a lone run's: measured, the trajectories agree with the
+    reference engine as closely as a lone run's do). Each run's ``elapsed_s`` is the group's
+    time divided by the number of lanes.
+    """
+    from sim_core.engines import _lanes as KL  # noqa: N812
+
+    if not scenarios:
+        return []
+    if len(scenarios) > KL.LANES:  # groups of LANES, one after the other
+        return [
+            run
+            for i in range(0, len(scenarios), KL.LANES)
+            for run in run_fast_lanes(
+                scenarios[i : i + KL.LANES],
+                gains,
+                vehicle,
+                z,
+                df=df,
+                tol=tol,
+                max_iter=max_iter,
+                max_fallbacks=max_fallbacks,
+            )
+        ]
+    used = len(scenarios)
+    # Padding: lanes beyond the conditions given are ended before they start.
+    scenarios = list(scenarios) + [scenarios[0]] * (KL.LANES - used)
+    first = scenarios[0]
+    for sc in scenarios[1:]:
+        for attr in _SHARED:
+            if getattr(sc, attr) != getattr(first, attr):
+                raise ValueError(f"lockstep lanes must share {attr}")
+    L = len(scenarios)
+    n = first.n_steps
+    dt = first.dt
+    prm = vehicle_vector(vehicle)
+    qd = np.array(gains.q)
+    rd = np.array(gains.r)
+    Q, R = gains.Q, gains.R
+    if df is None:
+        df = disturbance_half_steps(first)
+    meas_list = [sc.measurement_errors() for sc in scenarios]
+    noisy = meas_list[0] is not None
+    if any((m is not None) != noisy for m in meas_list):
+        raise ValueError("lockstep lanes must all have sensor noise or none")
+    meas = (
+        np.ascontiguousarray(np.stack([m for m in meas_list if m is not None]))
+        if noisy
+        else np.zeros((L, 1, 12))
+    )
+    prm_plant = np.stack([vehicle_vector(sc.plant_vehicle(vehicle)) for sc in scenarios])
+    cur = np.array([sc.current for sc in scenarios], dtype=np.float64).reshape(L, 3)
+    has_cur = np.array([sc.has_current for sc in scenarios], dtype=np.uint8)
+    lag_a = realism.lag_coefficients(dt, first.thruster_lag)
+    rate_on = first.thruster_rate_limit is not None
+    rate = np.array(first.thruster_rate_limit) if rate_on else np.zeros(6)
+    x = np.empty((L, n + 1, 12))
+    tau = np.empty((L, n + 1, 6))
+    tau_cmd = np.empty((L, n + 1, 6))
+    for lane, sc in enumerate(scenarios):
+        x[lane, 0] = sc.initial_state()
+    P = np.zeros((12, 12, L))
+    P_prev = np.zeros((12, 12, L))
+    P_prev2 = np.zeros((12, 12, L))
+    done = np.full(L, KL.RUNNING, dtype=np.int64)
+    done[used:] = K.DONE
+    end = np.zeros(L, dtype=np.int64)
+    skip = np.zeros(L, dtype=np.uint8)
+    need = np.ones(L, dtype=np.uint8)  # every lane starts with a full solve
+    cstate = np.zeros(2)
+    stats = np.zeros((L, K.N_STATS), dtype=np.int64)
+    shared = np.zeros(4, dtype=np.int64)  # Schur forms, group iterations, own lanes
+    full = np.zeros(L, dtype=np.int64)
+    reasons: list[str | None] = [None] * L
+    ws = KL.LaneWorkspace()
+    bound = first.divergence_bound
+    start = time.perf_counter()
+    k = 0
+    while True:
+        # The lanes the kernel handed back (all of them at the start): a full solve at x[k].
+        for lane in (int(i) for i in np.flatnonzero(need)):
+            if done[lane] != KL.RUNNING:
+                continue
+            if max_fallbacks is not None and full[lane] > max_fallbacks:
+                reasons[lane] = (
+                    f"too stiff: {full[lane]} of {k} steps needed a full Riccati solve (the "
+                    "closed loop changes faster than the control period can follow)"
+                )
+                done[lane], end[lane] = K.NEED_SOLVE, k
+                continue
+            code = _divergence_code(x[lane, k], z[k], bound)
+            if code is not None:
+                done[lane], end[lane] = code, k
+                continue
+            try:
+                y = x[lane, k] + meas[lane, k] if noisy else x[lane, k]
+                A, B = vehicle.sdc(y)
+                P[:, :, lane] = solve_care(A, B, Q, R)
+            except (RiccatiError, EulerSingularityError) as exc:
+                reasons[lane] = f"{type(exc).__name__}: {exc}"
+                done[lane], end[lane] = K.NEED_SOLVE, k
+                continue
+            full[lane] += 1
+            skip[lane] = 1
+        need[:] = 0
+        code, k = KL.run_lanes(
+            k,
+            n,
+            dt,
+            x,
+            z,
+            df,
+            tau,
+            tau_cmd,
+            prm,
+            qd,
+            rd,
+            P,
+            P_prev,
+            P_prev2,
+            first.saturation,
+            first.disturbance_known,
+            bound,
+            tol,
+            max_iter,
+            True,
+            meas,
+            noisy,
+            first.delay_steps,
+            lag_a,
+            rate,
+            first.has_actuator_dynamics,
+            rate_on,
+            prm_plant,
+            cur,
+            has_cur,
+            done,
+            end,
+            skip,
+            need,
+            cstate,
+            stats,
+            shared,
+            ws.m,
+            ws.g6,
+            ws.v,
+            ws.s,
+            ws.flags,
+            *ws.scalar.arrays(),
+        )
+        if code == K.DONE:
+            break
+    elapsed = time.perf_counter() - start
+    _LAST_SHARED[:] = shared
+    runs: list[EngineRun] = []
+    for lane in range(used):
+        s = stats[lane]
+        fs = FastStats(
+            steps=int(s[K.S_STEPS]),
+            full_solves=int(full[lane]),
+            fallbacks=max(int(full[lane]) - 1, 0),
+            accepted_guess=int(s[K.S_ACCEPT_GUESS]),
+            iterations=int(s[K.S_ITERS]),
+            max_iterations=int(s[K.S_MAX_ITERS]),
+            extrapolated=int(s[K.S_EXTRAPOLATED]),
+            schur_factorizations=int(s[K.S_SCHUR]),
+            chord_iterations=int(s[K.S_CHORD]),
+        )
+        c, e = int(done[lane]), int(end[lane])
+        if c == K.DONE:
+            reason, last = None, n
+        elif reasons[lane] is not None:
+            reason, last = reasons[lane], e - 1
+        else:
+            reason, last = _reason(c, x[lane, min(e, n)], z[min(e, n)], bound), e - 1
+        runs.append(
+            EngineRun(
+                x=x[lane],
+                tau=tau[lane],
+                tau_cmd=tau_cmd[lane],
+                last=last,
+                reason=reason,
+                elapsed_s=elapsed / used,
+                stopped=False,
+                stats=fs.to_dict(),
+            )
+        )
+    return runs

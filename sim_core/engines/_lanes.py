@@ -1,0 +1,804 @@
+"""Lockstep kernel of the fast engine: L conditions of one candidate in one loop.
+
+A robust trial flies the same gains along the same reference under K conditions (plants,
+noise draws, currents). At a given step their Riccati equations differ only through each
+condition's measured state, so one Schur form, of the conditions' mean closed loop, serves
+the chord iterations of all of them, and each iteration's Lyapunov solves run for every
+condition at once with the condition (lane) index innermost, where the compiler vectorizes
+across lanes. Measured before writing this (``benchmarks/engine_speed.py``'s conditions
+section has the figures): a shared form of the mean closed loop needs about 8 % more chord
+iterations than each condition's own stale form, one lane's form 35 % more.
+
+Everything else of a step (the model, the control law, delay, saturation, lag and rate
+limit, RK4 on each condition's own plant) is the scalar kernel's (``_kernels``), lane by
+lane. A lane that cannot be solved by the shared chord within ``max_iter`` iterations is
+handed back to Python for a full solve, the others keep their step's solution.
+
+Arrays of the lanes: ``P``, ``P_prev``, ``P_prev2`` (12, 12, L); ``x`` (L, n + 1, 12); ``tau``
+and ``tau_cmd`` (L, n + 1, 6); ``meas`` (L, n + 1, 12) or (L, 1, 12) without noise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from sim_core.engines import _kernels as K  # noqa: N812  (as in sim_core.engines.fast)
+from sim_core.engines._kernels import I32, I64, U8, F
+
+#: Lane state codes (``done``): running, or one of the scalar kernel's exit codes.
+RUNNING = -1
+
+#: Per-lane statistics (``stats`` rows, columns as the scalar kernel's ``S_*``).
+N_STATS = K.N_STATS
+
+#: Lanes of one group, a compile-time constant so that every loop over the lanes has a
+#: known trip count (unrolled and vectorized); fewer conditions are padded with ended lanes.
+LANES = 8
+
+
+class LaneWorkspace:
+    """Scratch arrays of the lockstep kernel for L lanes (allocated once per group)."""
+
+    def __init__(self, lanes: int = LANES) -> None:
+        f = np.zeros
+        n = K.N
+        self.lanes = lanes
+        self.m = f((10, n, n, lanes))  # lane matrices, see the LM_* indices
+        self.g6 = f((3, 6, 6, lanes))  # A_eta, B_v and G of every lane
+        self.v = f((8, lanes))  # lane vectors, see the LV_* indices
+        self.s = f(4 * lanes + 20)  # Sylvester block scratch
+        self.scalar = K.Workspace()  # the scalar kernel's scratch for the lane-by-lane parts
+        self.flags = np.zeros((5, lanes), dtype=np.uint8)  # see the LF_* indices
+
+
+# Indices into LaneWorkspace.m
+LM_RES, LM_X, LM_C, LM_Z, LM_PE, LM_PA, LM_T1, LM_R2, LM_PEP, LM_SEL = range(10)
+# Indices into LaneWorkspace.v
+LV_R0, LV_R1, LV_RES, LV_NEW, LV_A1, LV_A2, LV_A3, LV_PEP = range(8)
+# Indices into LaneWorkspace.flags
+LF_ACT, LF_CONV, LF_UNDO, LF_BEST, LF_OWN = range(5)
+
+
+@njit(cache=True)
+def residual_lanes(P: F, Aeta: F, G: F, qd: F, RES: F, PA: F, PE: F, acc: F, out: F) -> None:
+    """``_kernels.residual`` for every lane at once: RES and the relative residual ``out``.
+
+    The same measure from the same structure (A and E act among the rates only), written
+    for the lanes: P A and P E are kept at their rate columns only (``PA[r, j]`` is
+    (P A)[r, 2 j + 1]), and P E P, RES and their norms are computed on one triangle (all
+    three are symmetric). ``acc`` (4, L) is scratch.
+    """
+    n = 12
+    L = LANES
+    for r in range(n):
+        for j in range(6):
+            for lane in range(L):
+                PA[r, j, lane] = P[r, 2 * j, lane]
+                PE[r, j, lane] = 0.0
+        for m in range(6):
+            for j in range(6):
+                for lane in range(L):
+                    prv = P[r, 2 * m + 1, lane]
+                    PA[r, j, lane] += prv * Aeta[m, j, lane]
+                    PE[r, j, lane] += prv * G[m, j, lane]
+    res, npa, npep, pep = acc[0], acc[1], acc[2], acc[3]
+    for lane in range(L):
+        res[lane] = 0.0
+        npa[lane] = 0.0
+        npep[lane] = 0.0
+    nq = 0.0
+    for r in range(n):
+        for j in range(6):
+            for lane in range(L):
+                npa[lane] += PA[r, j, lane] * PA[r, j, lane]
+    for r in range(n):
+        for c in range(r, n):
+            for lane in range(L):
+                pep[lane] = 0.0
+            for m in range(6):
+                for lane in range(L):
+                    pep[lane] += PE[r, m, lane] * P[2 * m + 1, c, lane]
+            q = qd[r] if r == c else 0.0
+            w = 1.0 if r == c else 2.0  # an off-diagonal entry stands for two
+            nq += q * q
+            for lane in range(L):
+                a_rc = PA[r, c // 2, lane] if c % 2 == 1 else 0.0
+                a_cr = PA[c, r // 2, lane] if r % 2 == 1 else 0.0
+                v = a_rc + a_cr - pep[lane] + q
+                RES[r, c, lane] = v
+                RES[c, r, lane] = v
+                res[lane] += w * v * v
+                npep[lane] += w * pep[lane] * pep[lane]
+    for lane in range(L):
+        scale = 2.0 * math.sqrt(npa[lane]) + math.sqrt(npep[lane]) + math.sqrt(nq)
+        out[lane] = math.sqrt(res[lane]) / max(scale, 1e-300)
+
+
+@njit(cache=True)
+def sylvester_lanes(Tf: F, C: F, S: F) -> bool:
+    """``_kernels.sylvester_tt`` with one T and L right-hand sides: T^T Y + Y T = C, in place.
+
+    C is (12, 12, L), symmetric in its first two indices. Each diagonal-block system of the
+    recursion is the same for every lane: it is factored once and applied to L right-hand
+    sides. ``S`` holds the block's matrix (16), its pivots (4) and the lanes' right-hand
+    sides (4 L). False if a block system is singular.
+    """
+    n = 12
+    L = LANES
+    piv = S[16:20]
+    rhs = S[20:]
+    r0 = 0
+    while r0 < n:
+        p = 2 if r0 + 1 < n and Tf[r0 + 1 + r0 * n] != 0.0 else 1
+        c0 = r0
+        while c0 < n:
+            q = 2 if c0 + 1 < n and Tf[c0 + 1 + c0 * n] != 0.0 else 1
+            m = p * q
+            for a in range(p):
+                ra = r0 + a
+                for b in range(q):
+                    cb = c0 + b
+                    o = (a + p * b) * L
+                    for lane in range(L):
+                        rhs[o + lane] = C[ra, cb, lane]
+                    for k in range(r0):
+                        t = Tf[k + ra * n]
+                        if t != 0.0:
+                            for lane in range(L):
+                                rhs[o + lane] -= t * C[k, cb, lane]
+                    for k in range(c0):
+                        t = Tf[k + cb * n]
+                        if t != 0.0:
+                            for lane in range(L):
+                                rhs[o + lane] -= C[ra, k, lane] * t
+            # The m x m block matrix, row-major in S[0:16], as in sylvester_tt.
+            for a in range(p):
+                for b in range(q):
+                    u = a + p * b
+                    for v in range(m):
+                        S[4 * u + v] = 0.0
+                    for a2 in range(p):
+                        S[4 * u + a2 + p * b] += Tf[r0 + a2 + (r0 + a) * n]
+                    for b2 in range(q):
+                        S[4 * u + a + p * b2] += Tf[c0 + b2 + (c0 + b) * n]
+            for k in range(m):  # Gaussian elimination with partial pivoting, all lanes
+                big = abs(S[4 * k + k])
+                pv = k
+                for r in range(k + 1, m):
+                    if abs(S[4 * r + k]) > big:
+                        big = abs(S[4 * r + k])
+                        pv = r
+                if big == 0.0:
+                    return False
+                piv[k] = pv
+                if pv != k:
+                    for v in range(m):
+                        S[4 * k + v], S[4 * pv + v] = S[4 * pv + v], S[4 * k + v]
+                    for lane in range(L):
+                        tmp = rhs[k * L + lane]
+                        rhs[k * L + lane] = rhs[pv * L + lane]
+                        rhs[pv * L + lane] = tmp
+                for r in range(k + 1, m):
+                    f = S[4 * r + k] / S[4 * k + k]
+                    if f != 0.0:
+                        for v in range(k + 1, m):
+                            S[4 * r + v] -= f * S[4 * k + v]
+                        for lane in range(L):
+                            rhs[r * L + lane] -= f * rhs[k * L + lane]
+            for k in range(m - 1, -1, -1):
+                d = S[4 * k + k]
+                for v in range(k + 1, m):
+                    s = S[4 * k + v]
+                    for lane in range(L):
+                        rhs[k * L + lane] -= s * rhs[v * L + lane]
+                for lane in range(L):
+                    rhs[k * L + lane] /= d
+            for a in range(p):
+                for b in range(q):
+                    o = (a + p * b) * L
+                    for lane in range(L):
+                        y = rhs[o + lane]
+                        C[r0 + a, c0 + b, lane] = y
+                        C[c0 + b, r0 + a, lane] = y
+            c0 += q
+        r0 += p
+    return True
+
+
+@njit(cache=True)
+def lyap_lanes(Tf: F, Uf: F, W: F, X: F, C: F, Z: F, S: F) -> bool:
+    """Acl^T X + X Acl = -W for every lane, given the shared Acl's Schur form (Tf, Uf).
+
+    The shared U makes each transformation one matrix product over all lanes at once: seen
+    as 12 x 12 L, a lane-innermost array is multiplied on the left by U or U^T with BLAS
+    (measured: 9.8 us for 8 lanes against 18 us for the loops), and a per-lane transpose
+    between two left products gives the right product (W, Y and X are symmetric).
+    """
+    n = 12
+    L = LANES
+    Ut = Uf.reshape(n, n)  # the column-major U read row by row: U^T
+    U = Ut.T
+    Wf = W.reshape(n, n * L)
+    Zf = Z.reshape(n, n * L)
+    Cf = C.reshape(n, n * L)
+    Xf = X.reshape(n, n * L)
+    np.dot(Ut, Wf, Zf)  # Z = U^T W
+    for i in range(n):  # X as scratch: X[i, a] = -Z[a, i], lane by lane
+        for a in range(n):
+            for lane in range(L):
+                X[i, a, lane] = -Z[a, i, lane]
+    np.dot(Ut, Xf, Cf)  # C = -U^T (U^T W)^T = -U^T W U
+    if not sylvester_lanes(Tf, C, S):
+        return False
+    np.dot(U, Cf, Zf)  # Z = U Y
+    for i in range(n):
+        for a in range(n):
+            for lane in range(L):
+                C[i, a, lane] = Z[a, i, lane]
+    np.dot(U, Cf, Xf)  # X = U (U Y)^T = U Y U^T
+    return True
+
+
+@njit(cache=True)
+def _mean_closed_loop(P: F, Aeta: F, G: F, use: U8, Acl: F) -> None:
+    """The mean over the lanes in ``use`` of A - E P (the SDC structure: A and E act among
+    the rates only, the kinematic rows are the identity from each rate to its position)."""
+    n = 12
+    L = LANES
+    cnt = 0
+    for lane in range(L):
+        if use[lane]:
+            cnt += 1
+    for i in range(n):
+        for j in range(n):
+            Acl[i, j] = 0.0
+    for i in range(6):
+        Acl[2 * i, 2 * i + 1] = 1.0
+    for lane in range(L):
+        if not use[lane]:
+            continue
+        for i in range(6):
+            for c in range(n):
+                s = 0.0
+                for m in range(6):
+                    s += G[i, m, lane] * P[2 * m + 1, c, lane]
+                a = Aeta[i, c // 2, lane] if c % 2 == 1 else 0.0
+                Acl[2 * i + 1, c] += (a - s) / cnt
+
+
+@njit(cache=True)
+def riccati_lanes(
+    P: F,
+    P_prev: F,
+    P_prev2: F,
+    hist: int,
+    Aeta: F,
+    G: F,
+    qd: F,
+    tol: float,
+    max_iter: int,
+    extrapolate: bool,
+    act: U8,
+    need: U8,
+    cstate: F,
+    stats: I64,
+    shared: I64,
+    lm: F,
+    lv: F,
+    ls: F,
+    flags: U8,
+    mats: F,
+    cols: F,
+    vecs: F,
+    work: F,
+    ints: I32,
+    chars: U8,
+) -> bool:
+    """One step's Riccati solve for the lanes in ``act``; True when every one converged.
+
+    Warm start per lane as ``_kernels.riccati_step`` (the previous solution or its linear or
+    quadratic extrapolation, whichever has the smallest residual); then chord iterations of
+    all unconverged lanes on the shared Schur form, which is refactored, at the mean closed
+    loop of the unconverged lanes, whenever a lane contracts by less than ``CHORD_RHO`` or
+    the chord is paused. Lanes left unconverged get ``need`` set and their P restored to the
+    previous step's. ``cstate``: [a Schur form is in hand, steps the chord stays paused].
+    """
+    n = 12
+    L = LANES
+    RES, X, C, Z = lm[LM_RES], lm[LM_X], lm[LM_C], lm[LM_Z]
+    PE, PA, Pe, R2 = lm[LM_PE], lm[LM_PA], lm[LM_T1], lm[LM_R2]
+    r0, r1, res, rnew = lv[LV_R0], lv[LV_R1], lv[LV_RES], lv[LV_NEW]
+    acc = lv[LV_A1 : LV_PEP + 1]
+    conv, undo, best, own = flags[LF_CONV], flags[LF_UNDO], flags[LF_BEST], flags[LF_OWN]
+    Acl = mats[K.M_ACL]
+    Tf, Uf = cols[K.C_T], cols[K.C_U]
+    wr, wi = vecs[K.V_WR], vecs[K.V_WI]
+    residual_lanes(P, Aeta, G, qd, RES, PA, PE, acc, r0)
+    for lane in range(L):
+        best[lane] = 0
+    if extrapolate:
+        for order in range(1, hist + 1):
+            for i in range(n):
+                for j in range(n):
+                    for lane in range(L):
+                        if order == 1:
+                            Pe[i, j, lane] = 2.0 * P[i, j, lane] - P_prev[i, j, lane]
+                        else:
+                            Pe[i, j, lane] = (
+                                3.0 * (P[i, j, lane] - P_prev[i, j, lane]) + P_prev2[i, j, lane]
+                            )
+            residual_lanes(Pe, Aeta, G, qd, R2, PA, PE, acc, r1)
+            for lane in range(L):
+                if act[lane] and r1[lane] < r0[lane]:
+                    best[lane] = order
+                    r0[lane] = r1[lane]
+                    for i in range(n):
+                        for j in range(n):
+                            RES[i, j, lane] = R2[i, j, lane]
+                            X[i, j, lane] = Pe[i, j, lane]  # X is free until the iterations
+    for lane in range(L):
+        if not act[lane]:
+            continue
+        for i in range(n):
+            for j in range(n):
+                P_prev2[i, j, lane] = P_prev[i, j, lane]
+                P_prev[i, j, lane] = P[i, j, lane]
+                if best[lane] > 0:
+                    P[i, j, lane] = X[i, j, lane]
+        stats[lane, K.S_STEPS] += 1
+        if best[lane] > 0:
+            stats[lane, K.S_EXTRAPOLATED] += 1
+    if cstate[1] > 0:
+        cstate[1] -= 1
+    left = 0
+    for lane in range(L):
+        need[lane] = 0
+        own[lane] = 0
+        res[lane] = r0[lane]
+        conv[lane] = 1 if (not act[lane]) or r0[lane] <= tol else 0
+        if act[lane] and conv[lane]:
+            stats[lane, K.S_ACCEPT_GUESS] += 1
+        if conv[lane]:
+            for i in range(n):
+                for j in range(n):
+                    RES[i, j, lane] = 0.0  # a converged lane's correction is exactly zero
+        else:
+            left += 1
+    if left == 0:
+        return True
+    refresh = cstate[0] < 0.5 or cstate[1] > 0
+    fresh = False  # the form in hand was factored in this step
+    it = 0
+    while it < max_iter and left > 0:
+        it += 1
+        if refresh:
+            for lane in range(L):
+                undo[lane] = 1 - conv[lane]  # (undo as scratch: the lanes of the mean)
+            _mean_closed_loop(P, Aeta, G, undo, Acl)
+            max_re = K.schur(Acl, Tf, Uf, wr, wi, work, ints, chars)
+            shared[0] += 1
+            for lane in range(L):
+                if not conv[lane]:
+                    stats[lane, K.S_SCHUR] += 1
+            if not max_re < 0.0:
+                cstate[0] = 0.0
+                break
+            cstate[0] = 1.0
+            refresh = False
+            fresh = True
+        shared[1] += 1
+        if not lyap_lanes(Tf, Uf, RES, X, C, Z, ls):
+            cstate[0] = 0.0
+            break
+        for i in range(n):
+            for j in range(n):
+                for lane in range(L):
+                    P[i, j, lane] += X[i, j, lane]
+        residual_lanes(P, Aeta, G, qd, RES, PA, PE, acc, rnew)
+        any_undo = False
+        for lane in range(L):
+            undo[lane] = 0
+            if conv[lane]:
+                continue
+            stats[lane, K.S_ITERS] += 1
+            stats[lane, K.S_CHORD] += 1
+            if rnew[lane] > K.CHORD_RHO * res[lane]:
+                refresh = True  # factor the current iterates next
+                if not fresh:
+                    cstate[1] = K.CHORD_PAUSE
+            elif rnew[lane] > 0.0 and rnew[lane] < res[lane]:
+                # At this rate, would the chord reach the tolerance in the iterations left?
+                rate = rnew[lane] / res[lane]
+                if rnew[lane] * rate ** (max_iter - it) > tol:
+                    refresh = True
+            if rnew[lane] > res[lane]:  # the form made it worse: undo this lane's step
+                undo[lane] = 1
+                any_undo = True
+                for i in range(n):
+                    for j in range(n):
+                        P[i, j, lane] -= X[i, j, lane]
+            else:
+                res[lane] = rnew[lane]
+        if any_undo:
+            residual_lanes(P, Aeta, G, qd, RES, PA, PE, acc, rnew)
+        for lane in range(L):
+            if conv[lane]:
+                for i in range(n):
+                    for j in range(n):
+                        RES[i, j, lane] = 0.0
+                continue
+            if undo[lane]:
+                res[lane] = rnew[lane]
+            if res[lane] <= tol:
+                conv[lane] = 1
+                left -= 1
+                for i in range(n):
+                    for j in range(n):
+                        RES[i, j, lane] = 0.0
+    for lane in range(L):
+        if act[lane] and stats[lane, K.S_MAX_ITERS] < it:
+            stats[lane, K.S_MAX_ITERS] = it
+        if act[lane] and not conv[lane]:
+            # The shared iterations ran out or failed: this lane is far from the others (a
+            # stiff candidate under this condition) and finishes with Newton steps of its
+            # own. (Leaving the shared iterations earlier, at a poor contraction, was
+            # measured slower: lanes contract poorly now and then and recover.)
+            own[lane] = 1
+            shared[2] += 1
+    all_ok = True
+    for lane in range(L):
+        if not own[lane]:
+            continue
+        if _newton_lane(
+            lane, P, Aeta, G, qd, tol, max_iter, stats, mats, cols, vecs, work, ints, chars
+        ):
+            continue
+        all_ok = False
+        need[lane] = 1
+        for i in range(n):
+            for j in range(n):
+                P[i, j, lane] = P_prev[i, j, lane]
+    return all_ok
+
+
+@njit(cache=True)
+def _newton_lane(
+    lane: int,
+    P: F,
+    Aeta: F,
+    G: F,
+    qd: F,
+    tol: float,
+    max_iter: int,
+    stats: I64,
+    mats: F,
+    cols: F,
+    vecs: F,
+    work: F,
+    ints: I32,
+    chars: U8,
+) -> bool:
+    """Newton-Kleinman iterations of one lane on its own closed loop, from its current P.
+
+    The scalar kernel's routines on contiguous copies; the lane's Schur forms go to spare
+    buffers (``cols[4]``, ``cols[5]``) so that the shared form stays in hand.
+    """
+    n = 12
+    A, E, Acl, X = mats[K.M_A], mats[K.M_E], mats[K.M_ACL], mats[K.M_X]
+    Pl, RES, PA, PE = mats[K.M_T1], mats[K.M_RES], mats[K.M_PE], mats[K.M_R1]
+    Tf, Uf, Cf, Sf = cols[4], cols[5], cols[K.C_C], cols[K.C_TMP]
+    Ae, Gl = mats[K.M_LU][:6, :6], mats[K.M_LU][6:, 6:]
+    for i in range(n):
+        for j in range(n):
+            A[i, j] = 0.0
+            E[i, j] = 0.0
+            Pl[i, j] = P[i, j, lane]
+    for i in range(6):
+        A[2 * i, 2 * i + 1] = 1.0
+        for j in range(6):
+            Ae[i, j] = Aeta[i, j, lane]
+            Gl[i, j] = G[i, j, lane]
+            A[2 * i + 1, 2 * j + 1] = Ae[i, j]
+            E[2 * i + 1, 2 * j + 1] = Gl[i, j]
+    res = K.residual(Pl, Ae, Gl, qd, RES, PA, PE)
+    ok = res <= tol
+    it = 0
+    while not ok and it < max_iter:
+        it += 1
+        K._matmul(E, Pl, Acl)
+        for i in range(n):
+            for j in range(n):
+                Acl[i, j] = A[i, j] - Acl[i, j]
+        max_re = K.schur(Acl, Tf, Uf, vecs[K.V_WR], vecs[K.V_WI], work, ints, chars)
+        stats[lane, K.S_SCHUR] += 1
+        if not max_re < 0.0:
+            break
+        if not K.lyap_solve(Tf, Uf, RES, X, Cf, Sf):
+            break
+        for i in range(n):
+            for j in range(n):
+                Pl[i, j] += X[i, j]
+        res_new = K.residual(Pl, Ae, Gl, qd, RES, PA, PE)
+        if res_new > 0.5 * res and res_new > tol:
+            break  # even a true Newton step stalls
+        res = res_new
+        ok = res <= tol
+    stats[lane, K.S_ITERS] += it
+    if ok:
+        for i in range(n):
+            for j in range(n):
+                P[i, j, lane] = Pl[i, j]
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def run_lanes(
+    k0: int,
+    n_steps: int,
+    dt: float,
+    x: F,
+    z: F,
+    df: F,
+    tau: F,
+    tau_cmd: F,
+    prm: F,
+    qd: F,
+    rd: F,
+    P: F,
+    P_prev: F,
+    P_prev2: F,
+    saturation: bool,
+    dist_known: bool,
+    bound: float,
+    tol: float,
+    max_iter: int,
+    extrapolate: bool,
+    meas: F,
+    noisy: bool,
+    delay: int,
+    lag_a: F,
+    rate: F,
+    actuators: bool,
+    rate_on: bool,
+    prm_plant: F,
+    cur: F,
+    has_cur: U8,
+    done: I64,
+    end: I64,
+    skip: U8,
+    need: U8,
+    cstate: F,
+    stats: I64,
+    shared: I64,
+    lm: F,
+    g6l: F,
+    lv: F,
+    ls: F,
+    flags: U8,
+    mats: F,
+    cols: F,
+    vecs: F,
+    m6: F,
+    m3: F,
+    work: F,
+    ints: I32,
+    chars: U8,
+    piv: I64,
+) -> tuple[int, int]:
+    """Advance every running lane from step k0; returns (code, k).
+
+    ``DONE`` when every lane has ended (``done[l]``: the scalar kernel's exit code, ``end[l]``
+    the step it names, as the scalar kernel returns it). ``NEED_SOLVE`` when some lanes
+    (``need``) need a full solve at step k: the caller solves them, sets ``skip`` for them
+    (the kernel has set it for the lanes already solved at k) and calls again with k0 = k.
+    Lanes in ``skip`` do not solve the Riccati equation at k0 (their P is that step's).
+    """
+    n = 12
+    L = LANES
+    coslim = prm[K.P_COSLIM]
+    Aeta_l, Bv_l, G_l = g6l[0], g6l[1], g6l[2]
+    A, F_, LU = mats[K.M_A], mats[K.M_ACL], mats[K.M_LU]
+    Pl, PE = mats[K.M_X], mats[K.M_R1]
+    g6, rhs, svec, v12 = vecs[K.V_G6], vecs[K.V_RHS], vecs[K.V_S], vecs[K.V_V12]
+    k1, k2, k3, k4, xs, nu, tmp = (
+        vecs[K.V_K1],
+        vecs[K.V_K2],
+        vecs[K.V_K3],
+        vecs[K.V_K4],
+        vecs[K.V_XS],
+        vecs[K.V_NU],
+        vecs[K.V_TMP],
+    )
+    Aeta, Bv = m6[K.W_AETA], m6[K.W_BV]
+    ym, nc = vecs[K.V_YM], vecs[K.V_NC]
+    act = flags[LF_ACT]
+    for k in range(k0, n_steps + 1):
+        running = 0
+        for lane in range(L):
+            if done[lane] != RUNNING:
+                act[lane] = 0
+                continue
+            xk = x[lane, k]
+            code = -1
+            for i in range(n):
+                if not math.isfinite(xk[i]):
+                    code = K.NONFINITE
+            if code < 0:
+                err = 0.0
+                for i in range(3):
+                    err = max(err, abs(z[k, 2 * i] - xk[2 * i]))
+                if err > bound:
+                    code = K.BOUND
+                elif not K._ok_pitch(xk[8], coslim):
+                    code = K.EULER
+            yk = xk
+            if code < 0 and noisy:
+                for i in range(n):
+                    ym[i] = xk[i] + meas[lane, k, i]
+                yk = ym
+                if not K._ok_pitch(yk[8], coslim):
+                    code = K.EULER
+            if code >= 0:
+                done[lane] = code
+                end[lane] = k
+                act[lane] = 0
+                continue
+            K.model(yk, prm, Aeta, Bv, nu, m6, m3)
+            for i in range(6):
+                for j in range(6):
+                    Aeta_l[i, j, lane] = Aeta[i, j]
+                    Bv_l[i, j, lane] = Bv[i, j]
+            for i in range(6):
+                for j in range(6):
+                    s = 0.0
+                    for m in range(6):
+                        s += Bv[i, m] * Bv[j, m] / rd[m]
+                    G_l[i, j, lane] = s
+            act[lane] = 0 if (k == k0 and skip[lane]) else 1
+            running += 1
+        if running == 0:
+            return K.DONE, k
+        ok = riccati_lanes(
+            P,
+            P_prev,
+            P_prev2,
+            min(max(k - 1, 0), 2),  # solutions behind this one (as the scalar kernel)
+            Aeta_l,
+            G_l,
+            qd,
+            tol,
+            max_iter,
+            extrapolate,
+            act,
+            need,
+            cstate,
+            stats,
+            shared,
+            lm,
+            lv,
+            ls,
+            flags,
+            mats,
+            cols,
+            vecs,
+            work,
+            ints,
+            chars,
+        )
+        if not ok:
+            for lane in range(L):
+                skip[lane] = 1 if (done[lane] == RUNNING and not need[lane]) else 0
+            return K.NEED_SOLVE, k
+        for lane in range(L):
+            skip[lane] = 0
+        for i in range(n):
+            for j in range(n):
+                A[i, j] = 0.0
+        for i in range(6):
+            A[2 * i, 2 * i + 1] = 1.0
+        for lane in range(L):
+            if done[lane] != RUNNING:
+                continue
+            xk = x[lane, k]
+            yk = xk
+            if noisy:
+                for i in range(n):
+                    ym[i] = xk[i] + meas[lane, k, i]
+                yk = ym
+            # This lane's A, B_v and P in the scalar kernel's scratch.
+            for i in range(6):
+                for j in range(6):
+                    Bv[i, j] = Bv_l[i, j, lane]
+                    A[2 * i + 1, 2 * j + 1] = Aeta_l[i, j, lane]
+            for i in range(n):
+                for j in range(n):
+                    Pl[i, j] = P[i, j, lane]
+            # Control, eqs. (20)-(22), as the scalar kernel.
+            K.restoring(yk[6::2], prm, g6)
+            for i in range(6):
+                tmp[i] = -g6[i] + (df[2 * k, i] if dist_known else 0.0)
+            for i in range(n):
+                v12[i] = 0.0
+            for i in range(6):
+                s = 0.0
+                for j in range(6):
+                    s += Bv[i, j] * tmp[j]
+                v12[2 * i + 1] = s
+            # P E: E is G among the rates only (its other entries are zero).
+            for i in range(n):
+                for j in range(6):
+                    s = 0.0
+                    for m in range(6):
+                        s += Pl[i, 2 * m + 1] * G_l[m, j, lane]
+                    PE[i, 2 * j] = 0.0
+                    PE[i, 2 * j + 1] = s
+            for i in range(n):
+                s = 0.0
+                for j in range(n):
+                    s += Pl[i, j] * v12[j]
+                    F_[i, j] = PE[i, j] - A[j, i]
+                rhs[i] = qd[i] * z[k, i] - s
+            if not K.lu_solve(F_, rhs, LU, piv, svec):
+                # A singular tracking system: this lane's step needs a full solve.
+                for other in range(L):
+                    skip[other] = 1 if (done[other] == RUNNING and other != lane) else 0
+                    need[other] = 1 if other == lane else 0
+                return K.NEED_SOLVE, k
+            for i in range(n):
+                s = 0.0
+                for j in range(n):
+                    s += Pl[i, j] * yk[j]
+                v12[i] = s - svec[i]
+            for m in range(6):
+                s = 0.0
+                for i in range(6):
+                    s += Bv[i, m] * v12[2 * i + 1]
+                tau_cmd[lane, k, m] = -s / rd[m]
+            for m in range(6):
+                u = tau_cmd[lane, k - delay, m] if k >= delay else 0.0
+                lim = prm[K.P_TAUMAX + m]
+                if saturation:
+                    u = min(max(u, -lim), lim)
+                if actuators:
+                    prev = tau[lane, k - 1, m] if k > 0 else 0.0
+                    u = lag_a[m] * prev + (1.0 - lag_a[m]) * u
+                    if rate_on:
+                        step = rate[m] * dt
+                        u = prev + min(max(u - prev, -step), step)
+                tau[lane, k, m] = u
+            if k == n_steps:
+                done[lane] = K.DONE
+                end[lane] = n_steps
+                continue
+            tk = tau[lane, k]
+            pp = prm_plant[lane]
+            cl = cur[lane]
+            hc = has_cur[lane] != 0
+            K._plant(xk, tk, df[2 * k], pp, cl, hc, k1, g6, nu, nc, m6, m3)
+            for i in range(n):
+                xs[i] = xk[i] + 0.5 * dt * k1[i]
+            if not K._ok_pitch(xs[8], coslim):
+                done[lane] = K.EULER
+                end[lane] = k + 1
+                continue
+            K._plant(xs, tk, df[2 * k + 1], pp, cl, hc, k2, g6, nu, nc, m6, m3)
+            for i in range(n):
+                xs[i] = xk[i] + 0.5 * dt * k2[i]
+            if not K._ok_pitch(xs[8], coslim):
+                done[lane] = K.EULER
+                end[lane] = k + 1
+                continue
+            K._plant(xs, tk, df[2 * k + 1], pp, cl, hc, k3, g6, nu, nc, m6, m3)
+            for i in range(n):
+                xs[i] = xk[i] + dt * k3[i]
+            if not K._ok_pitch(xs[8], coslim):
+                done[lane] = K.EULER
+                end[lane] = k + 1
+                continue
+            K._plant(xs, tk, df[2 * k + 2], pp, cl, hc, k4, g6, nu, nc, m6, m3)
+            for i in range(n):
+                x[lane, k + 1, i] = xk[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return K.DONE, n_steps
