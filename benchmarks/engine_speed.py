@@ -257,25 +257,36 @@ def _kernel_costs(reps: int = 20000) -> dict[str, float]:
 
 
 def _conditions_cost(repeats: int) -> dict[str, Any]:
-    """One K = 16 robust trial against one nominal run, on spiral-path-real."""
+    """One K = 16 robust trial against one nominal run, on spiral-path-real.
+
+    Measured in pairs, a nominal run and a trial back to back, and reported as the median of
+    the pairs' ratios: this machine's speed drifts by 10-20 % from minute to minute, which
+    medians of separate series turned into ratios from 7.5 to 9.3 of the same code.
+    """
     from tuner.conditions import ConditionsSpec, draw
     from tuner.objective import ObjectiveSpec, SdreObjective
 
     sc = get_scenario("spiral-path-real")
     conds = draw(ConditionsSpec(k=16), seed=0)
     obj = SdreObjective([sc], ObjectiveSpec(), conditions=conds)
-    nominal = statistics.median(simulate(sc).elapsed_s for _ in range(repeats))
-    times = []
-    for _ in range(max(1, repeats // 3)):
+    obj.evaluate(sc.paper_gains)  # compile or load the lanes' kernel
+    nominal: list[float] = []
+    trials: list[float] = []
+    for _ in range(max(3, repeats)):
+        nominal.append(simulate(sc).elapsed_s)
         t0 = time.perf_counter()
-        obj.evaluate(sc.paper_gains)
-        times.append(time.perf_counter() - t0)
-    trial = statistics.median(times)
+        ev = obj.evaluate(sc.paper_gains)
+        trials.append(time.perf_counter() - t0)
+    ratios = sorted(t / n for t, n in zip(trials, nominal, strict=True))
+    res = ev.results[sc.name]
     return {
-        "conditions_cost_ratio": trial / nominal,
+        "conditions_cost_ratio": statistics.median(ratios),
+        "ratio_min_max": [ratios[0], ratios[-1]],
+        "pairs": len(ratios),
         "k": 16,
-        "trial_s": trial,
-        "nominal_run_s": nominal,
+        "lanes": (res.engine_stats or {}).get("group_lanes"),
+        "trial_s": statistics.median(trials),
+        "nominal_run_s": statistics.median(nominal),
     }
 
 
@@ -424,9 +435,11 @@ def main() -> None:
         f"{fl['residual_us']:.1f}), a Schur form {fl['schur_us']:.1f} us"
     )
     print(
-        f"robust trial, K = 16 on spiral-path-real: {robust['trial_s']:.2f} s against "
-        f"{robust['nominal_run_s']:.3f} s per nominal run: conditions_cost_ratio "
-        f"{robust['conditions_cost_ratio']:.1f}"
+        f"robust trial, K = 16 on spiral-path-real ({robust['lanes']} lanes): "
+        f"{robust['trial_s']:.2f} s against {robust['nominal_run_s']:.3f} s per nominal run: "
+        f"conditions_cost_ratio {robust['conditions_cost_ratio']:.1f} (median of "
+        f"{robust['pairs']} pairs, {robust['ratio_min_max'][0]:.1f} to "
+        f"{robust['ratio_min_max'][1]:.1f})"
     )
     print()
     print(

@@ -28,8 +28,10 @@ from numba import njit
 from sim_core.engines import _kernels as K  # noqa: N812  (as in sim_core.engines.fast)
 from sim_core.engines._kernels import I32, I64, U8, F
 
-#: Lane state codes (``done``): running, or one of the scalar kernel's exit codes.
+#: Lane state codes (``done``): running, or one of the scalar kernel's exit codes, or
+#: too stiff (more hard steps, full solves or Newton steps of the lane's own, than allowed).
 RUNNING = -1
+TOO_STIFF = 6
 
 #: Per-lane statistics (``stats`` rows, columns as the scalar kernel's ``S_*``).
 N_STATS = K.N_STATS
@@ -49,7 +51,7 @@ class LaneWorkspace:
         self.m = f((10, n, n, lanes))  # lane matrices, see the LM_* indices
         self.g6 = f((3, 6, 6, lanes))  # A_eta, B_v and G of every lane
         self.v = f((8, lanes))  # lane vectors, see the LV_* indices
-        self.s = f(4 * lanes + 20)  # Sylvester block scratch
+        self.s = f(4 * lanes + FAC * MAX_BLOCKS)  # Sylvester: right-hand sides, factors
         self.scalar = K.Workspace()  # the scalar kernel's scratch for the lane-by-lane parts
         self.flags = np.zeros((5, lanes), dtype=np.uint8)  # see the LF_* indices
 
@@ -63,73 +65,91 @@ LF_ACT, LF_CONV, LF_UNDO, LF_BEST, LF_OWN = range(5)
 
 
 @njit(cache=True)
-def residual_lanes(P: F, Aeta: F, G: F, qd: F, RES: F, PA: F, PE: F, acc: F, out: F) -> None:
+def residual_lanes(P3: F, Aeta3: F, G3: F, qd: F, RES3: F, PA3: F, PE3: F, acc: F, out: F) -> None:
     """``_kernels.residual`` for every lane at once: RES and the relative residual ``out``.
 
     The same measure from the same structure (A and E act among the rates only), written
     for the lanes: P A and P E are kept at their rate columns only (``PA[r, j]`` is
     (P A)[r, 2 j + 1]), and P E P, RES and their norms are computed on one triangle (all
-    three are symmetric). ``acc`` (4, L) is scratch.
+    three are symmetric). Flat indices with the lane innermost, and each sum over m inside
+    the loop over the lanes (unrolled, so the lanes' sums stay in registers): measured 3.7
+    us for 8 lanes against 4.9 us with 3-D indexing and the sums in memory. ``acc`` (4, L)
+    is scratch.
     """
     n = 12
     L = LANES
+    NL = n * L
+    P = P3.ravel()
+    Aeta = Aeta3.ravel()
+    G = G3.ravel()
+    RES = RES3.ravel()
+    PA = PA3.ravel()
+    PE = PE3.ravel()
     for r in range(n):
         for j in range(6):
             for lane in range(L):
-                PA[r, j, lane] = P[r, 2 * j, lane]
-                PE[r, j, lane] = 0.0
-        for m in range(6):
-            for j in range(6):
-                for lane in range(L):
-                    prv = P[r, 2 * m + 1, lane]
-                    PA[r, j, lane] += prv * Aeta[m, j, lane]
-                    PE[r, j, lane] += prv * G[m, j, lane]
-    res, npa, npep, pep = acc[0], acc[1], acc[2], acc[3]
+                sa = P[r * NL + 2 * j * L + lane]
+                se = 0.0
+                for m in range(6):
+                    prv = P[r * NL + (2 * m + 1) * L + lane]
+                    sa += prv * Aeta[(m * 6 + j) * L + lane]
+                    se += prv * G[(m * 6 + j) * L + lane]
+                PA[r * NL + j * L + lane] = sa
+                PE[r * NL + j * L + lane] = se
+    res, npa, npep = acc[0], acc[1], acc[2]
     for lane in range(L):
         res[lane] = 0.0
         npa[lane] = 0.0
         npep[lane] = 0.0
     nq = 0.0
     for r in range(n):
-        for j in range(6):
-            for lane in range(L):
-                npa[lane] += PA[r, j, lane] * PA[r, j, lane]
+        for lane in range(L):
+            s = 0.0
+            for j in range(6):
+                v = PA[r * NL + j * L + lane]
+                s += v * v
+            npa[lane] += s
     for r in range(n):
         for c in range(r, n):
-            for lane in range(L):
-                pep[lane] = 0.0
-            for m in range(6):
-                for lane in range(L):
-                    pep[lane] += PE[r, m, lane] * P[2 * m + 1, c, lane]
             q = qd[r] if r == c else 0.0
             w = 1.0 if r == c else 2.0  # an off-diagonal entry stands for two
             nq += q * q
+            odd_c = c % 2 == 1
+            odd_r = r % 2 == 1
             for lane in range(L):
-                a_rc = PA[r, c // 2, lane] if c % 2 == 1 else 0.0
-                a_cr = PA[c, r // 2, lane] if r % 2 == 1 else 0.0
-                v = a_rc + a_cr - pep[lane] + q
-                RES[r, c, lane] = v
-                RES[c, r, lane] = v
+                pep = 0.0
+                for m in range(6):
+                    pep += PE[r * NL + m * L + lane] * P[(2 * m + 1) * NL + c * L + lane]
+                a_rc = PA[r * NL + (c // 2) * L + lane] if odd_c else 0.0
+                a_cr = PA[c * NL + (r // 2) * L + lane] if odd_r else 0.0
+                v = a_rc + a_cr - pep + q
+                RES[r * NL + c * L + lane] = v
+                RES[c * NL + r * L + lane] = v
                 res[lane] += w * v * v
-                npep[lane] += w * pep[lane] * pep[lane]
+                npep[lane] += w * pep * pep
     for lane in range(L):
         scale = 2.0 * math.sqrt(npa[lane]) + math.sqrt(npep[lane]) + math.sqrt(nq)
         out[lane] = math.sqrt(res[lane]) / max(scale, 1e-300)
 
 
-@njit(cache=True)
-def sylvester_lanes(Tf: F, C: F, S: F) -> bool:
-    """``_kernels.sylvester_tt`` with one T and L right-hand sides: T^T Y + Y T = C, in place.
+#: Entries per block in a factored Sylvester recursion (``sylvester_factor``): r0, c0, p,
+#: q, the block matrix's LU factors (16) and pivots (4).
+FAC = 24
+#: Blocks of the recursion at most (every eigenvalue real: 12 * 13 / 2).
+MAX_BLOCKS = 78
 
-    C is (12, 12, L), symmetric in its first two indices. Each diagonal-block system of the
-    recursion is the same for every lane: it is factored once and applied to L right-hand
-    sides. ``S`` holds the block's matrix (16), its pivots (4) and the lanes' right-hand
-    sides (4 L). False if a block system is singular.
+
+@njit(cache=True)
+def sylvester_factor(Tf: F, fac: F) -> int:
+    """Factor the block systems of ``sylvester_lanes`` for T once; returns the block count,
+    or -1 if one is singular.
+
+    The recursion's diagonal-block systems T_kk^T Y + Y T_ll depend on T only, so a Schur
+    form's factors serve every iteration until the form is refreshed (about 15 on a noisy
+    run): at this size the per-block set-up, not the arithmetic, was the solve's cost.
     """
     n = 12
-    L = LANES
-    piv = S[16:20]
-    rhs = S[20:]
+    nb = 0
     r0 = 0
     while r0 < n:
         p = 2 if r0 + 1 < n and Tf[r0 + 1 + r0 * n] != 0.0 else 1
@@ -137,34 +157,20 @@ def sylvester_lanes(Tf: F, C: F, S: F) -> bool:
         while c0 < n:
             q = 2 if c0 + 1 < n and Tf[c0 + 1 + c0 * n] != 0.0 else 1
             m = p * q
-            for a in range(p):
-                ra = r0 + a
-                for b in range(q):
-                    cb = c0 + b
-                    o = (a + p * b) * L
-                    for lane in range(L):
-                        rhs[o + lane] = C[ra, cb, lane]
-                    for k in range(r0):
-                        t = Tf[k + ra * n]
-                        if t != 0.0:
-                            for lane in range(L):
-                                rhs[o + lane] -= t * C[k, cb, lane]
-                    for k in range(c0):
-                        t = Tf[k + cb * n]
-                        if t != 0.0:
-                            for lane in range(L):
-                                rhs[o + lane] -= C[ra, k, lane] * t
-            # The m x m block matrix, row-major in S[0:16], as in sylvester_tt.
+            f = fac[nb * FAC : (nb + 1) * FAC]
+            f[0], f[1], f[2], f[3] = r0, c0, p, q
+            S = f[4:20]
+            piv = f[20:24]
             for a in range(p):
                 for b in range(q):
                     u = a + p * b
-                    for v in range(m):
+                    for v in range(4):
                         S[4 * u + v] = 0.0
                     for a2 in range(p):
                         S[4 * u + a2 + p * b] += Tf[r0 + a2 + (r0 + a) * n]
                     for b2 in range(q):
                         S[4 * u + a + p * b2] += Tf[c0 + b2 + (c0 + b) * n]
-            for k in range(m):  # Gaussian elimination with partial pivoting, all lanes
+            for k in range(m):  # LU with partial pivoting; the multipliers stay below
                 big = abs(S[4 * k + k])
                 pv = k
                 for r in range(k + 1, m):
@@ -172,45 +178,86 @@ def sylvester_lanes(Tf: F, C: F, S: F) -> bool:
                         big = abs(S[4 * r + k])
                         pv = r
                 if big == 0.0:
-                    return False
+                    return -1
                 piv[k] = pv
                 if pv != k:
-                    for v in range(m):
+                    # Columns from k on only: the multipliers left of k stay where step k
+                    # used them, as the lanes replay the swaps and eliminations in turn.
+                    for v in range(k, m):
                         S[4 * k + v], S[4 * pv + v] = S[4 * pv + v], S[4 * k + v]
-                    for lane in range(L):
-                        tmp = rhs[k * L + lane]
-                        rhs[k * L + lane] = rhs[pv * L + lane]
-                        rhs[pv * L + lane] = tmp
                 for r in range(k + 1, m):
-                    f = S[4 * r + k] / S[4 * k + k]
-                    if f != 0.0:
-                        for v in range(k + 1, m):
-                            S[4 * r + v] -= f * S[4 * k + v]
-                        for lane in range(L):
-                            rhs[r * L + lane] -= f * rhs[k * L + lane]
-            for k in range(m - 1, -1, -1):
-                d = S[4 * k + k]
-                for v in range(k + 1, m):
-                    s = S[4 * k + v]
-                    for lane in range(L):
-                        rhs[k * L + lane] -= s * rhs[v * L + lane]
-                for lane in range(L):
-                    rhs[k * L + lane] /= d
-            for a in range(p):
-                for b in range(q):
-                    o = (a + p * b) * L
-                    for lane in range(L):
-                        y = rhs[o + lane]
-                        C[r0 + a, c0 + b, lane] = y
-                        C[c0 + b, r0 + a, lane] = y
+                    S[4 * r + k] /= S[4 * k + k]
+                    for v in range(k + 1, m):
+                        S[4 * r + v] -= S[4 * r + k] * S[4 * k + v]
+            nb += 1
             c0 += q
         r0 += p
-    return True
+    return nb
 
 
 @njit(cache=True)
-def lyap_lanes(Tf: F, Uf: F, W: F, X: F, C: F, Z: F, S: F) -> bool:
-    """Acl^T X + X Acl = -W for every lane, given the shared Acl's Schur form (Tf, Uf).
+def sylvester_lanes(Tf: F, fac: F, nb: int, C: F, rhs: F) -> None:
+    """``_kernels.sylvester_tt`` with one T and L right-hand sides: T^T Y + Y T = C, in place.
+
+    C is (12, 12, L), symmetric in its first two indices; ``fac`` holds T's ``nb`` factored
+    blocks (``sylvester_factor``), in the recursion's order; ``rhs`` (4 L) is scratch.
+    """
+    n = 12
+    L = LANES
+    for bi in range(nb):
+        f = fac[bi * FAC : (bi + 1) * FAC]
+        r0, c0, p, q = int(f[0]), int(f[1]), int(f[2]), int(f[3])
+        m = p * q
+        for a in range(p):
+            ra = r0 + a
+            for b in range(q):
+                cb = c0 + b
+                o = (a + p * b) * L
+                for lane in range(L):
+                    rhs[o + lane] = C[ra, cb, lane]
+                for k in range(r0):
+                    t = Tf[k + ra * n]
+                    if t != 0.0:
+                        for lane in range(L):
+                            rhs[o + lane] -= t * C[k, cb, lane]
+                for k in range(c0):
+                    t = Tf[k + cb * n]
+                    if t != 0.0:
+                        for lane in range(L):
+                            rhs[o + lane] -= C[ra, k, lane] * t
+        for k in range(m):  # the factored elimination on every lane's right-hand side
+            pv = int(f[20 + k])
+            if pv != k:
+                for lane in range(L):
+                    tmp = rhs[k * L + lane]
+                    rhs[k * L + lane] = rhs[pv * L + lane]
+                    rhs[pv * L + lane] = tmp
+            for r in range(k + 1, m):
+                g = f[4 + 4 * r + k]
+                if g != 0.0:
+                    for lane in range(L):
+                        rhs[r * L + lane] -= g * rhs[k * L + lane]
+        for k in range(m - 1, -1, -1):
+            for v in range(k + 1, m):
+                sv = f[4 + 4 * k + v]
+                for lane in range(L):
+                    rhs[k * L + lane] -= sv * rhs[v * L + lane]
+            d = f[4 + 4 * k + k]
+            for lane in range(L):
+                rhs[k * L + lane] /= d
+        for a in range(p):
+            for b in range(q):
+                o = (a + p * b) * L
+                for lane in range(L):
+                    y = rhs[o + lane]
+                    C[r0 + a, c0 + b, lane] = y
+                    C[c0 + b, r0 + a, lane] = y
+
+
+@njit(cache=True)
+def lyap_lanes(Tf: F, Uf: F, fac: F, nb: int, W: F, X: F, C: F, Z: F, S: F) -> None:
+    """Acl^T X + X Acl = -W for every lane, given the shared Acl's Schur form (Tf, Uf) and
+    its factored Sylvester blocks (``fac``, ``nb``).
 
     The shared U makes each transformation one matrix product over all lanes at once: seen
     as 12 x 12 L, a lane-innermost array is multiplied on the left by U or U^T with BLAS
@@ -231,15 +278,13 @@ def lyap_lanes(Tf: F, Uf: F, W: F, X: F, C: F, Z: F, S: F) -> bool:
             for lane in range(L):
                 X[i, a, lane] = -Z[a, i, lane]
     np.dot(Ut, Xf, Cf)  # C = -U^T (U^T W)^T = -U^T W U
-    if not sylvester_lanes(Tf, C, S):
-        return False
+    sylvester_lanes(Tf, fac, nb, C, S)
     np.dot(U, Cf, Zf)  # Z = U Y
     for i in range(n):
         for a in range(n):
             for lane in range(L):
                 C[i, a, lane] = Z[a, i, lane]
     np.dot(U, Cf, Xf)  # X = U (U Y)^T = U Y U^T
-    return True
 
 
 @njit(cache=True)
@@ -286,6 +331,8 @@ def riccati_lanes(
     cstate: F,
     stats: I64,
     shared: I64,
+    hard: I64,
+    limit: int,
     lm: F,
     lv: F,
     ls: F,
@@ -304,7 +351,10 @@ def riccati_lanes(
     all unconverged lanes on the shared Schur form, which is refactored, at the mean closed
     loop of the unconverged lanes, whenever a lane contracts by less than ``CHORD_RHO`` or
     the chord is paused. Lanes left unconverged get ``need`` set and their P restored to the
-    previous step's. ``cstate``: [a Schur form is in hand, steps the chord stays paused].
+    previous step's. ``cstate``: [a Schur form is in hand, steps the chord stays paused,
+    the count of its factored Sylvester blocks].
+    A lane that finishes with Newton steps of its own counts one ``hard`` step; past
+    ``limit`` (unless negative) it gets ``need`` 2 instead: too stiff.
     """
     n = 12
     L = LANES
@@ -315,6 +365,7 @@ def riccati_lanes(
     conv, undo, best, own = flags[LF_CONV], flags[LF_UNDO], flags[LF_BEST], flags[LF_OWN]
     Acl = mats[K.M_ACL]
     Tf, Uf = cols[K.C_T], cols[K.C_U]
+    fac = ls[4 * L :]
     wr, wi = vecs[K.V_WR], vecs[K.V_WI]
     residual_lanes(P, Aeta, G, qd, RES, PA, PE, acc, r0)
     for lane in range(L):
@@ -386,13 +437,16 @@ def riccati_lanes(
             if not max_re < 0.0:
                 cstate[0] = 0.0
                 break
+            nb = sylvester_factor(Tf, fac)
+            if nb < 0:
+                cstate[0] = 0.0
+                break
             cstate[0] = 1.0
+            cstate[2] = nb
             refresh = False
             fresh = True
         shared[1] += 1
-        if not lyap_lanes(Tf, Uf, RES, X, C, Z, ls):
-            cstate[0] = 0.0
-            break
+        lyap_lanes(Tf, Uf, fac, int(cstate[2]), RES, X, C, Z, ls)
         for i in range(n):
             for j in range(n):
                 for lane in range(L):
@@ -452,6 +506,13 @@ def riccati_lanes(
     for lane in range(L):
         if not own[lane]:
             continue
+        if limit >= 0 and hard[lane] > limit:
+            # As the scalar engine's ``max_fallbacks``: a lane that needs more than the
+            # warm start at too many steps is a loop too stiff for its control period.
+            all_ok = False
+            need[lane] = 2
+            continue
+        hard[lane] += 1
         if _newton_lane(
             lane, P, Aeta, G, qd, tol, max_iter, stats, mats, cols, vecs, work, ints, chars
         ):
@@ -573,6 +634,8 @@ def run_lanes(
     cstate: F,
     stats: I64,
     shared: I64,
+    hard: I64,
+    limit: int,
     lm: F,
     g6l: F,
     lv: F,
@@ -595,6 +658,8 @@ def run_lanes(
     (``need``) need a full solve at step k: the caller solves them, sets ``skip`` for them
     (the kernel has set it for the lanes already solved at k) and calls again with k0 = k.
     Lanes in ``skip`` do not solve the Riccati equation at k0 (their P is that step's).
+    ``hard`` counts each lane's hard steps (the caller adds its full solves); a lane past
+    ``limit`` ends as ``TOO_STIFF``.
     """
     n = 12
     L = LANES
@@ -677,6 +742,8 @@ def run_lanes(
             cstate,
             stats,
             shared,
+            hard,
+            limit,
             lm,
             lv,
             ls,
@@ -689,9 +756,18 @@ def run_lanes(
             chars,
         )
         if not ok:
+            handed = False
             for lane in range(L):
-                skip[lane] = 1 if (done[lane] == RUNNING and not need[lane]) else 0
-            return K.NEED_SOLVE, k
+                if need[lane] == 2:
+                    done[lane] = TOO_STIFF
+                    end[lane] = k
+                    need[lane] = 0
+                elif need[lane]:
+                    handed = True
+            if handed:
+                for lane in range(L):
+                    skip[lane] = 1 if (done[lane] == RUNNING and not need[lane]) else 0
+                return K.NEED_SOLVE, k
         for lane in range(L):
             skip[lane] = 0
         for i in range(n):

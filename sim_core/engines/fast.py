@@ -310,9 +310,6 @@ _SHARED = (
 )
 
 
-_LAST_SHARED = np.zeros(4, dtype=np.int64)
-
-
 def run_fast_lanes(
     scenarios: Sequence[Scenario],
     gains: Gains,
@@ -331,7 +328,10 @@ def run_fast_lanes(
     ``run_fast`` would give it, up to the Riccati tolerance (the lanes share one Schur form,
     so their iterations differ from a lone run's: measured, the trajectories agree with the
     reference engine as closely as a lone run's do). Each run's ``elapsed_s`` is the group's
-    time divided by the number of lanes.
+    time divided by the number of lanes; its ``stats`` are the lane's own counts plus the
+    group's (``group_*``: lanes, shared Schur forms, shared iterations, lanes that finished a
+    step with Newton steps of their own). Groups hold ``_lanes.LANES`` conditions; more run
+    as several groups, fewer are padded.
     """
     from sim_core.engines import _lanes as KL  # noqa: N812
 
@@ -397,10 +397,12 @@ def run_fast_lanes(
     end = np.zeros(L, dtype=np.int64)
     skip = np.zeros(L, dtype=np.uint8)
     need = np.ones(L, dtype=np.uint8)  # every lane starts with a full solve
-    cstate = np.zeros(2)
+    cstate = np.zeros(3)
     stats = np.zeros((L, K.N_STATS), dtype=np.int64)
-    shared = np.zeros(4, dtype=np.int64)  # Schur forms, group iterations, own lanes
+    shared = np.zeros(3, dtype=np.int64)  # Schur forms, group iterations, own Newton
     full = np.zeros(L, dtype=np.int64)
+    hard = np.zeros(L, dtype=np.int64)  # full solves and steps a lane Newton-solved alone
+    limit = -1 if max_fallbacks is None else max_fallbacks
     reasons: list[str | None] = [None] * L
     ws = KL.LaneWorkspace()
     bound = first.divergence_bound
@@ -411,12 +413,8 @@ def run_fast_lanes(
         for lane in (int(i) for i in np.flatnonzero(need)):
             if done[lane] != KL.RUNNING:
                 continue
-            if max_fallbacks is not None and full[lane] > max_fallbacks:
-                reasons[lane] = (
-                    f"too stiff: {full[lane]} of {k} steps needed a full Riccati solve (the "
-                    "closed loop changes faster than the control period can follow)"
-                )
-                done[lane], end[lane] = K.NEED_SOLVE, k
+            if limit >= 0 and hard[lane] > limit:
+                done[lane], end[lane] = KL.TOO_STIFF, k
                 continue
             code = _divergence_code(x[lane, k], z[k], bound)
             if code is not None:
@@ -431,6 +429,7 @@ def run_fast_lanes(
                 done[lane], end[lane] = K.NEED_SOLVE, k
                 continue
             full[lane] += 1
+            hard[lane] += 1
             skip[lane] = 1
         need[:] = 0
         code, k = KL.run_lanes(
@@ -471,6 +470,8 @@ def run_fast_lanes(
             cstate,
             stats,
             shared,
+            hard,
+            limit,
             ws.m,
             ws.g6,
             ws.v,
@@ -481,7 +482,6 @@ def run_fast_lanes(
         if code == K.DONE:
             break
     elapsed = time.perf_counter() - start
-    _LAST_SHARED[:] = shared
     runs: list[EngineRun] = []
     for lane in range(used):
         s = stats[lane]
@@ -499,6 +499,15 @@ def run_fast_lanes(
         c, e = int(done[lane]), int(end[lane])
         if c == K.DONE:
             reason, last = None, n
+        elif c == KL.TOO_STIFF:
+            reason, last = (
+                (
+                    f"too stiff: {hard[lane]} of {e} steps needed a full Riccati solve or Newton "
+                    "steps of their own (the closed loop changes faster than the control period "
+                    "can follow)"
+                ),
+                e - 1,
+            )
         elif reasons[lane] is not None:
             reason, last = reasons[lane], e - 1
         else:
@@ -512,7 +521,13 @@ def run_fast_lanes(
                 reason=reason,
                 elapsed_s=elapsed / used,
                 stopped=False,
-                stats=fs.to_dict(),
+                stats=fs.to_dict()
+                | {
+                    "group_lanes": used,
+                    "group_schur_factorizations": int(shared[0]),
+                    "group_iterations": int(shared[1]),
+                    "group_own_newton": int(shared[2]),
+                },
             )
         )
     return runs

@@ -90,7 +90,9 @@ def test_a_robust_value_aggregates_per_condition_terms(tmp_path: Path) -> None:
         _spec(conditions={"k": 4, "aggregate": "worst"}), f"sqlite:///{tmp_path / 'w.db'}"
     )
     run_tuning(tuning)
-    t = tuning.study.trials[1]
+    done = tuning.study.get_trials(states=(TrialState.COMPLETE,))
+    assert done  # the paper's trial at least
+    t = done[-1]
     per = [c["value"] for c in t.user_attrs[st.METRICS]["station-real"]["conditions"]]
     # The worst-case scalar of aggregated terms is at least every condition's own value.
     assert t.value is not None and t.value >= max(per) - 1e-12

@@ -1,0 +1,144 @@
+"""Lockstep lanes: a candidate's conditions run together give each condition its own run.
+
+The lanes share one Schur form and vectorized Lyapunov solves, so their iterations differ
+from a lone run's; every condition's trajectory must still be the reference engine's to the
+engines' bound, and what ends one lane (divergence, a stiff closed loop) must not touch
+the others.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim_core import Gains, Vehicle, get_scenario, simulate
+from sim_core.engines import _lanes
+from sim_core.engines.fast import run_fast_lanes
+from sim_core.scenarios import Scenario
+from sim_core.simulate import simulate_conditions
+from tuner.conditions import ConditionsSpec, draw
+
+STATE_TOL = 1e-6  # m and rad: the engines' bound
+
+#: A candidate that is stiff under some conditions of ``station-real`` (found by a robust
+#: test study: one condition needed a full solve at a third of its steps when the lanes
+#: had no Newton steps of their own).
+STIFF = Gains(
+    (
+        2147627.8468768927,
+        167646247.57559207,
+        1739061.4656223306,
+        324836967.59414893,
+        85205402.58345193,
+        421410824.5057171,
+        3939554735.603361,
+        1289757.0997998521,
+        6036747.479545873,
+        13376.034245027591,
+        305000000.0,
+        9000000.0,
+    ),
+    (
+        4.444831863463388,
+        0.08909620507404122,
+        1903.8037906594022,
+        4.410814280218454,
+        30.578073095583324,
+        5.976949637095122,
+    ),
+)
+
+
+def _variants(name: str, k: int, duration: float, seed: int = 0) -> list[Scenario]:
+    sc = get_scenario(name, duration=duration)
+    return [sc.with_overrides(**c.overrides()) for c in draw(ConditionsSpec(k=k), seed=seed)]
+
+
+def _max_diff(a: np.ndarray, b: np.ndarray) -> float:
+    m = min(len(a), len(b))
+    return float(np.max(np.abs(a[:m] - b[:m])))
+
+
+@pytest.mark.parametrize("name", ["spiral-path-real", "station-real"])
+def test_each_lane_is_its_condition_s_run(name: str) -> None:
+    variants = _variants(name, 5, duration=8.0)  # fewer than a group: padded lanes
+    gains = variants[0].paper_gains
+    lanes = simulate_conditions(variants, gains)
+    assert len(lanes) == 5
+    for v, res in zip(variants, lanes, strict=True):
+        ref = simulate(v, gains, engine="reference")
+        alone = simulate(v, gains)
+        assert not res.diverged and not ref.diverged
+        assert _max_diff(res.x, ref.x) <= STATE_TOL
+        assert _max_diff(res.x, alone.x) <= STATE_TOL
+        assert res.metrics.max_error == pytest.approx(alone.metrics.max_error, abs=1e-6)
+        assert res.engine_stats is not None and res.engine_stats["group_lanes"] == 5
+        assert res.engine_stats["steps"] == v.n_steps  # every step solved in the kernel
+
+
+def test_more_conditions_than_lanes_run_as_groups_in_order() -> None:
+    n = _lanes.LANES + 3
+    variants = _variants("spiral-path-real", n, duration=3.0)
+    gains = variants[0].paper_gains
+    lanes = simulate_conditions(variants, gains)
+    assert [r.scenario for r in lanes] == variants
+    sizes = [r.engine_stats["group_lanes"] for r in lanes if r.engine_stats]
+    assert sizes == [_lanes.LANES] * _lanes.LANES + [3] * 3
+    for v, res in zip(variants, lanes, strict=True):
+        assert _max_diff(res.x, simulate(v, gains).x) <= STATE_TOL
+
+
+def test_a_lane_that_diverges_ends_alone() -> None:
+    variants = _variants("spiral-path-real", 4, duration=10.0)
+    # A current of 3 m/s sweeps the vehicle off its path: past the divergence bound.
+    variants[2] = variants[2].with_overrides(current=(3.0, 0.0, 0.0), divergence_bound=1.0)
+    # ... so the others need the same bound to share a group.
+    variants = [v.with_overrides(divergence_bound=1.0) for v in variants]
+    gains = variants[0].paper_gains
+    lanes = simulate_conditions(variants, gains)
+    lone = [simulate(v, gains) for v in variants]
+    assert lanes[2].diverged and lone[2].diverged
+    assert lanes[2].t_diverged == lone[2].t_diverged
+    assert lanes[2].reason == lone[2].reason and "exceeds the bound" in str(lanes[2].reason)
+    for i in (0, 1, 3):
+        assert not lanes[i].diverged
+        assert _max_diff(lanes[i].x, lone[i].x) <= STATE_TOL
+
+
+def test_a_stiff_lane_finishes_with_its_own_newton_steps() -> None:
+    variants = _variants("station-real", 4, duration=3.0)
+    # With no limit, every lane is solved (the shared chord, then Newton steps of its own)
+    # and is the reference engine's run.
+    lanes = simulate_conditions(variants, STIFF)
+    stats = lanes[0].engine_stats
+    assert stats is not None and stats["group_own_newton"] > 0  # the path was taken
+    for a, v in zip(lanes, variants, strict=True):
+        assert not a.diverged
+        assert _max_diff(a.x, simulate(v, STIFF, engine="reference").x) <= STATE_TOL
+    # With the tuner's limit, such a lane ends as too stiff, as a lone run does (a step it
+    # had to finish alone counts as one the scalar engine hands back), and alone.
+    limited = simulate_conditions(variants, STIFF, max_fallbacks=20)
+    lone = [simulate(v, STIFF, max_fallbacks=20) for v in variants]
+    assert any(r.diverged for r in lone)
+    for a, b in zip(limited, lone, strict=True):
+        if a.diverged:
+            assert "too stiff" in str(a.reason) and a.t_diverged is not None
+        assert a.diverged or b.diverged or _max_diff(a.x, b.x) <= STATE_TOL
+
+
+def test_lanes_must_share_what_a_condition_does_not_vary() -> None:
+    variants = _variants("station-real", 2, duration=1.0)
+    other = variants[1].with_overrides(delay=0.05)
+    veh = Vehicle.load(variants[0].vehicle)
+    z = variants[0].reference_trajectory(np.arange(variants[0].n_steps + 1) * 0.01)
+    with pytest.raises(ValueError, match="delay_steps"):
+        run_fast_lanes([variants[0], other], variants[0].paper_gains, veh, z)
+    assert run_fast_lanes([], variants[0].paper_gains, veh, z) == []
+
+
+def test_the_reference_engine_runs_the_conditions_one_by_one() -> None:
+    variants = _variants("station-real", 2, duration=1.0)
+    gains = variants[0].paper_gains
+    got = simulate_conditions(variants, gains, engine="reference")
+    for v, res in zip(variants, got, strict=True):
+        assert np.array_equal(res.x, simulate(v, gains, engine="reference").x)
