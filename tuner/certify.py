@@ -29,7 +29,8 @@ from typing import Any
 import numpy as np
 from scipy import stats
 
-from sim_core import Gains, Scenario, simulate
+from sim_core import Gains, Scenario
+from sim_core.simulate import simulate_conditions
 from tuner.conditions import Condition, ConditionsSpec, draw
 
 #: What a spec may name: metric -> how it is read off a run's summary.
@@ -115,10 +116,17 @@ def figures(summary: dict[str, Any]) -> dict[str, float]:
 
 
 def _run(scenario: Scenario, gains: Gains, conds: Sequence[Condition]) -> list[dict[str, Any]]:
-    out = []
-    for c in conds:
-        r = simulate(scenario.with_overrides(**c.overrides()), gains)
-        out.append({"diverged": r.diverged, **figures(r.summary())})
+    # The fast engine's lockstep lanes: the conditions share the gains and the reference.
+    # One group at a time, so that only a group's trajectories are held (about 1 MB each).
+    from sim_core.engines._lanes import LANES
+
+    out: list[dict[str, Any]] = []
+    for i in range(0, len(conds), LANES):
+        part = [scenario.with_overrides(**c.overrides()) for c in conds[i : i + LANES]]
+        out += [
+            {"diverged": r.diverged, **figures(r.summary())}
+            for r in simulate_conditions(part, gains)
+        ]
     return out
 
 
@@ -158,8 +166,13 @@ def certify(
     t0 = time.perf_counter()
     results: dict[str, list[dict[str, Any]]] = {}
     if processes > 1 and n > 1:
-        # One pool for every gain set: each set's conditions split into contiguous chunks.
-        bounds = np.linspace(0, n, processes + 1).round().astype(int)
+        # One pool for every gain set: each set's conditions split into contiguous chunks of
+        # whole lane groups, so that every group holds the same conditions as on one
+        # process and the report does not depend on ``processes``.
+        from sim_core.engines._lanes import LANES
+
+        groups = -(-n // LANES)
+        bounds = np.minimum(np.linspace(0, groups, processes + 1).round().astype(int) * LANES, n)
         chunks = [conds[a:b] for a, b in itertools.pairwise(bounds)]
         jobs = [(label, g, c) for label, g in gains.items() for c in chunks]
         with ProcessPoolExecutor(processes, mp_context=get_context("spawn")) as pool:
