@@ -21,9 +21,6 @@ from api.settings import Settings
 
 log = logging.getLogger("sdre_tune.serve")
 
-#: How much nicer than ``serve`` itself (the API) its workers run.
-WORKER_NICE = 5
-
 
 class WorkerPool:
     """Child worker processes on ``url`` with ``lease``, restarted when they die."""
@@ -41,7 +38,7 @@ class WorkerPool:
         # The children get their settings on the command line and know their parent:
         # uvicorn re-raises SIGTERM after its shutdown, which ends this process before any
         # cleanup could stop them, so they watch for it themselves.
-        proc = subprocess.Popen(
+        return subprocess.Popen(
             [
                 sys.executable,
                 "-m",
@@ -55,16 +52,6 @@ class WorkerPool:
                 str(os.getpid()),
             ]
         )
-        # Workers yield the CPU to the API: with as many busy workers as cores, requests
-        # otherwise wait for a time slice behind them (measured at 100,000 trials: 28 of 100
-        # requests/s served, p99 up to 7 s). A lower priority costs the workers nothing
-        # while the API is idle. (Raising one's own child's nice value needs no privilege.)
-        try:
-            mine = os.getpriority(os.PRIO_PROCESS, 0)
-            os.setpriority(os.PRIO_PROCESS, proc.pid, min(mine + WORKER_NICE, 19))
-        except OSError as exc:  # gone already, or a platform without priorities
-            log.warning("could not lower worker %d's priority: %s", proc.pid, exc)
-        return proc
 
     def start(self) -> None:
         """Start the workers and their supervisor."""

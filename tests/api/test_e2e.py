@@ -192,32 +192,3 @@ def test_workers_do_not_outlive_their_server(db_url: str, tmp_path: Path, sig: i
     while any(_alive(w) for w in workers):
         assert time.monotonic() < deadline, "a worker outlived its server"
         time.sleep(0.2)
-
-
-def _children(pid: int) -> list[int]:
-    """Processes whose parent is ``pid`` (Linux /proc)."""
-    out = []
-    for d in Path("/proc").iterdir():
-        if d.name.isdigit():
-            try:
-                stat = (d / "stat").read_text()
-            except OSError:
-                continue
-            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
-                out.append(int(d.name))
-    return out
-
-
-def test_serve_runs_its_workers_below_the_api_s_priority(server: LocalService) -> None:
-    import os
-
-    from api.serve import WORKER_NICE
-
-    deadline = time.monotonic() + 30
-    while len(kids := _children(server.proc.pid)) < 2:
-        assert time.monotonic() < deadline, kids
-        time.sleep(0.2)
-    api_nice = os.getpriority(os.PRIO_PROCESS, server.proc.pid)
-    assert api_nice == os.getpriority(os.PRIO_PROCESS, 0)  # the API keeps its priority
-    for pid in kids:
-        assert os.getpriority(os.PRIO_PROCESS, pid) == min(api_nice + WORKER_NICE, 19)
