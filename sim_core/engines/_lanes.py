@@ -48,18 +48,19 @@ class LaneWorkspace:
         f = np.zeros
         n = K.N
         self.lanes = lanes
-        self.m = f((10, n, n, lanes))  # lane matrices, see the LM_* indices
+        self.m = f((8, n, n, lanes))  # lane matrices, see the LM_* indices
         self.g6 = f((3, 6, 6, lanes))  # A_eta, B_v and G of every lane
-        self.v = f((8, lanes))  # lane vectors, see the LV_* indices
+        self.v = f((7, lanes))  # lane vectors, see the LV_* indices
         self.s = f(4 * lanes + FAC * MAX_BLOCKS)  # Sylvester: right-hand sides, factors
         self.scalar = K.Workspace()  # the scalar kernel's scratch for the lane-by-lane parts
         self.flags = np.zeros((5, lanes), dtype=np.uint8)  # see the LF_* indices
 
 
 # Indices into LaneWorkspace.m
-LM_RES, LM_X, LM_C, LM_Z, LM_PE, LM_PA, LM_T1, LM_R2, LM_PEP, LM_SEL = range(10)
+LM_RES, LM_X, LM_C, LM_Z, LM_PE, LM_PA, LM_T1, LM_R2 = range(8)
 # Indices into LaneWorkspace.v
-LV_R0, LV_R1, LV_RES, LV_NEW, LV_A1, LV_A2, LV_A3, LV_PEP = range(8)
+# (LV_ACC: the first of the residual's 3 rows of per-lane sums)
+LV_R0, LV_R1, LV_RES, LV_NEW, LV_ACC = range(5)
 # Indices into LaneWorkspace.flags
 LF_ACT, LF_CONV, LF_UNDO, LF_BEST, LF_OWN = range(5)
 
@@ -73,7 +74,7 @@ def residual_lanes(P3: F, Aeta3: F, G3: F, qd: F, RES3: F, PA3: F, PE3: F, acc: 
     (P A)[r, 2 j + 1]), and P E P, RES and their norms are computed on one triangle (all
     three are symmetric). Flat indices with the lane innermost, and each sum over m inside
     the loop over the lanes (unrolled, so the lanes' sums stay in registers): measured 3.7
-    us for 8 lanes against 4.9 us with 3-D indexing and the sums in memory. ``acc`` (4, L)
+    us for 8 lanes against 4.9 us with 3-D indexing and the sums in memory. ``acc`` (3, L)
     is scratch.
     """
     n = 12
@@ -361,7 +362,7 @@ def riccati_lanes(
     RES, X, C, Z = lm[LM_RES], lm[LM_X], lm[LM_C], lm[LM_Z]
     PE, PA, Pe, R2 = lm[LM_PE], lm[LM_PA], lm[LM_T1], lm[LM_R2]
     r0, r1, res, rnew = lv[LV_R0], lv[LV_R1], lv[LV_RES], lv[LV_NEW]
-    acc = lv[LV_A1 : LV_PEP + 1]
+    acc = lv[LV_ACC : LV_ACC + 3]
     conv, undo, best, own = flags[LF_CONV], flags[LF_UNDO], flags[LF_BEST], flags[LF_OWN]
     Acl = mats[K.M_ACL]
     Tf, Uf = cols[K.C_T], cols[K.C_U]
