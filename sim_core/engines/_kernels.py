@@ -801,6 +801,78 @@ def _plant(
         derivative(x, tau, df, prm, xdot, g6, nu, m6, m3)
 
 
+@njit(cache=True, inline="always")
+def actuate(
+    tau_cmd: F,
+    tau: F,
+    k: int,
+    delay: int,
+    prm: F,
+    saturation: bool,
+    actuators: bool,
+    lag_a: F,
+    rate_on: bool,
+    rate: F,
+    dt: float,
+) -> None:
+    """tau[k]: the command of step k - ``delay`` (none before), saturated, through the lag
+    and the rate limit (``sim_core.realism``); shared by the scalar and the lanes' loops."""
+    for m in range(6):
+        u = tau_cmd[k - delay, m] if k >= delay else 0.0
+        lim = prm[P_TAUMAX + m]
+        if saturation:
+            u = min(max(u, -lim), lim)
+        if actuators:
+            prev = tau[k - 1, m] if k > 0 else 0.0
+            u = lag_a[m] * prev + (1.0 - lag_a[m]) * u
+            if rate_on:
+                step = rate[m] * dt
+                u = prev + min(max(u - prev, -step), step)
+        tau[k, m] = u
+
+
+@njit(cache=True, inline="always")
+def rk4_step(
+    xk: F,
+    tk: F,
+    df: F,
+    k: int,
+    dt: float,
+    prm_plant: F,
+    cur: F,
+    has_cur: bool,
+    coslim: float,
+    x_next: F,
+    vecs: F,
+    m6: F,
+    m3: F,
+) -> bool:
+    """One RK4 step of the plant with tau held, Delta_f at the stage times (the half-step
+    grid), into ``x_next``; False (x_next untouched) if a stage reaches the Euler singularity."""
+    n = 12
+    g6, nu, nc, xs = vecs[V_G6], vecs[V_NU], vecs[V_NC], vecs[V_XS]
+    k1, k2, k3, k4 = vecs[V_K1], vecs[V_K2], vecs[V_K3], vecs[V_K4]
+    _plant(xk, tk, df[2 * k], prm_plant, cur, has_cur, k1, g6, nu, nc, m6, m3)
+    for i in range(n):
+        xs[i] = xk[i] + 0.5 * dt * k1[i]
+    if not _ok_pitch(xs[8], coslim):
+        return False
+    _plant(xs, tk, df[2 * k + 1], prm_plant, cur, has_cur, k2, g6, nu, nc, m6, m3)
+    for i in range(n):
+        xs[i] = xk[i] + 0.5 * dt * k2[i]
+    if not _ok_pitch(xs[8], coslim):
+        return False
+    _plant(xs, tk, df[2 * k + 1], prm_plant, cur, has_cur, k3, g6, nu, nc, m6, m3)
+    for i in range(n):
+        xs[i] = xk[i] + dt * k3[i]
+    if not _ok_pitch(xs[8], coslim):
+        return False
+    _plant(xs, tk, df[2 * k + 2], prm_plant, cur, has_cur, k4, g6, nu, nc, m6, m3)
+    for i in range(n):
+        x_next[i] = xk[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return True
+
+
 # nogil: the GIL is released so a caller may run several loops on threads; the tuner and the
 # service run trials in processes. Each call has its own workspace.
 @njit(cache=True, nogil=True)
@@ -870,18 +942,10 @@ def run(
     A, E, F, LU = mats[M_A], mats[M_E], mats[M_ACL], mats[M_LU]
     PE = mats[M_R1]
     g6, rhs, svec, v12 = vecs[V_G6], vecs[V_RHS], vecs[V_S], vecs[V_V12]
-    k1, k2, k3, k4, xs, nu, tmp = (
-        vecs[V_K1],
-        vecs[V_K2],
-        vecs[V_K3],
-        vecs[V_K4],
-        vecs[V_XS],
-        vecs[V_NU],
-        vecs[V_TMP],
-    )
+    nu, tmp = vecs[V_NU], vecs[V_TMP]
     Aeta, Bv, G = m6[W_AETA], m6[W_BV], m6[W_G]
     P_prev2 = mats[M_PP2]
-    ym, nc = vecs[V_YM], vecs[V_NC]
+    ym = vecs[V_YM]
     for i in range(n):
         for j in range(n):
             A[i, j] = 0.0
@@ -991,39 +1055,11 @@ def run(
             for i in range(6):
                 s += Bv[i, m] * v12[2 * i + 1]
             tau_cmd[k, m] = -s / rd[m]
-        for m in range(6):
-            # The command sent now is the one computed ``delay`` steps ago (none before).
-            u = tau_cmd[k - delay, m] if k >= delay else 0.0
-            lim = prm[P_TAUMAX + m]
-            if saturation:
-                u = min(max(u, -lim), lim)
-            if actuators:
-                prev = tau[k - 1, m] if k > 0 else 0.0
-                u = lag_a[m] * prev + (1.0 - lag_a[m]) * u
-                if rate_on:
-                    step = rate[m] * dt
-                    u = prev + min(max(u - prev, -step), step)
-            tau[k, m] = u
+        actuate(tau_cmd, tau, k, delay, prm, saturation, actuators, lag_a, rate_on, rate, dt)
         if k == n_steps:
             break
-        # RK4 with tau held; Delta_f at the stage times (half-step grid).
-        tk = tau[k]
-        _plant(xk, tk, df[2 * k], prm_plant, cur, has_cur, k1, g6, nu, nc, m6, m3)
-        for i in range(n):
-            xs[i] = xk[i] + 0.5 * dt * k1[i]
-        if not _ok_pitch(xs[8], coslim):
+        if not rk4_step(
+            xk, tau[k], df, k, dt, prm_plant, cur, has_cur, coslim, x[k + 1], vecs, m6, m3
+        ):
             return EULER, k + 1
-        _plant(xs, tk, df[2 * k + 1], prm_plant, cur, has_cur, k2, g6, nu, nc, m6, m3)
-        for i in range(n):
-            xs[i] = xk[i] + 0.5 * dt * k2[i]
-        if not _ok_pitch(xs[8], coslim):
-            return EULER, k + 1
-        _plant(xs, tk, df[2 * k + 1], prm_plant, cur, has_cur, k3, g6, nu, nc, m6, m3)
-        for i in range(n):
-            xs[i] = xk[i] + dt * k3[i]
-        if not _ok_pitch(xs[8], coslim):
-            return EULER, k + 1
-        _plant(xs, tk, df[2 * k + 2], prm_plant, cur, has_cur, k4, g6, nu, nc, m6, m3)
-        for i in range(n):
-            x[k + 1, i] = xk[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     return DONE, n_steps

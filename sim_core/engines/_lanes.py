@@ -669,17 +669,9 @@ def run_lanes(
     A, F_, LU = mats[K.M_A], mats[K.M_ACL], mats[K.M_LU]
     Pl, PE = mats[K.M_X], mats[K.M_R1]
     g6, rhs, svec, v12 = vecs[K.V_G6], vecs[K.V_RHS], vecs[K.V_S], vecs[K.V_V12]
-    k1, k2, k3, k4, xs, nu, tmp = (
-        vecs[K.V_K1],
-        vecs[K.V_K2],
-        vecs[K.V_K3],
-        vecs[K.V_K4],
-        vecs[K.V_XS],
-        vecs[K.V_NU],
-        vecs[K.V_TMP],
-    )
+    nu, tmp = vecs[K.V_NU], vecs[K.V_TMP]
     Aeta, Bv = m6[K.W_AETA], m6[K.W_BV]
-    ym, nc = vecs[K.V_YM], vecs[K.V_NC]
+    ym = vecs[K.V_YM]
     act = flags[LF_ACT]
     for k in range(k0, n_steps + 1):
         running = 0
@@ -834,48 +826,39 @@ def run_lanes(
                 for i in range(6):
                     s += Bv[i, m] * v12[2 * i + 1]
                 tau_cmd[lane, k, m] = -s / rd[m]
-            for m in range(6):
-                u = tau_cmd[lane, k - delay, m] if k >= delay else 0.0
-                lim = prm[K.P_TAUMAX + m]
-                if saturation:
-                    u = min(max(u, -lim), lim)
-                if actuators:
-                    prev = tau[lane, k - 1, m] if k > 0 else 0.0
-                    u = lag_a[m] * prev + (1.0 - lag_a[m]) * u
-                    if rate_on:
-                        step = rate[m] * dt
-                        u = prev + min(max(u - prev, -step), step)
-                tau[lane, k, m] = u
+            K.actuate(
+                tau_cmd[lane],
+                tau[lane],
+                k,
+                delay,
+                prm,
+                saturation,
+                actuators,
+                lag_a,
+                rate_on,
+                rate,
+                dt,
+            )
             if k == n_steps:
                 done[lane] = K.DONE
                 end[lane] = n_steps
                 continue
-            tk = tau[lane, k]
-            pp = prm_plant[lane]
-            cl = cur[lane]
             hc = has_cur[lane] != 0
-            K._plant(xk, tk, df[2 * k], pp, cl, hc, k1, g6, nu, nc, m6, m3)
-            for i in range(n):
-                xs[i] = xk[i] + 0.5 * dt * k1[i]
-            if not K._ok_pitch(xs[8], coslim):
+            if not K.rk4_step(
+                xk,
+                tau[lane, k],
+                df,
+                k,
+                dt,
+                prm_plant[lane],
+                cur[lane],
+                hc,
+                coslim,
+                x[lane, k + 1],
+                vecs,
+                m6,
+                m3,
+            ):
                 done[lane] = K.EULER
                 end[lane] = k + 1
-                continue
-            K._plant(xs, tk, df[2 * k + 1], pp, cl, hc, k2, g6, nu, nc, m6, m3)
-            for i in range(n):
-                xs[i] = xk[i] + 0.5 * dt * k2[i]
-            if not K._ok_pitch(xs[8], coslim):
-                done[lane] = K.EULER
-                end[lane] = k + 1
-                continue
-            K._plant(xs, tk, df[2 * k + 1], pp, cl, hc, k3, g6, nu, nc, m6, m3)
-            for i in range(n):
-                xs[i] = xk[i] + dt * k3[i]
-            if not K._ok_pitch(xs[8], coslim):
-                done[lane] = K.EULER
-                end[lane] = k + 1
-                continue
-            K._plant(xs, tk, df[2 * k + 2], pp, cl, hc, k4, g6, nu, nc, m6, m3)
-            for i in range(n):
-                x[lane, k + 1, i] = xk[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
     return K.DONE, n_steps
