@@ -6,7 +6,7 @@ hours the queue would take), queues a second study that keeps both workers busy,
 ``benchmarks/load.py``'s 50 pollers over the requests of ``benchmarks/study_scale.py`` for
 15 s and opens the study page in Chromium. Prints one JSON object.
 
-    python benchmarks/requests_at_scale.py --trials 100000
+    python -m benchmarks.requests_at_scale --trials 100000
 """
 
 from __future__ import annotations

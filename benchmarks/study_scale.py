@@ -15,9 +15,9 @@ number of finished trials) reports:
 - optuna-dashboard's own study request (``/api/studies/{id}``): seconds and bytes;
 - the database's size and the peak resident memory of ``serve`` and of each worker.
 
-    python benchmarks/study_scale.py --trials 10000                     # SQLite, a table
-    python benchmarks/study_scale.py --trials 100000 --checkpoints 1000,10000,100000 --json
-    python benchmarks/study_scale.py --db postgresql://user@host/db --trials 10000
+    python -m benchmarks.study_scale --trials 10000                     # SQLite, a table
+    python -m benchmarks.study_scale --trials 100000 --checkpoints 1000,10000,100000 --json
+    python -m benchmarks.study_scale --db postgresql://user@host/db --trials 10000
 """
 
 from __future__ import annotations
