@@ -104,6 +104,7 @@ def trial_out(t: FrozenTrial) -> TrialOut:
         metrics=finite(ua.get(st.METRICS)),
         normalized=finite(ua.get(st.NORMALIZED)),
         failure=ua.get(st.FAILURE),
+        condition_runs=ua.get(st.CONDITION_RUNS),
         paper=st.is_paper(t),
         has_trajectory=st.TRAJECTORY in ua,
         started_at=t.datetime_start.astimezone() if t.datetime_start else None,

@@ -163,6 +163,8 @@ class TrialOut(BaseModel):
     metrics: dict[str, Any] | None
     normalized: dict[str, Any] | None
     failure: str | None
+    #: A robust trial's condition runs flown, in whole horizons (None without conditions).
+    condition_runs: float | None = None
     paper: bool
     has_trajectory: bool
     started_at: dt.datetime | None

@@ -11,6 +11,7 @@ robust-tuning issue (``--json``: one object).
     python benchmarks/robust_study.py                               # 300 trials, K = 16
     python benchmarks/robust_study.py --trials 40 --k 4 --certify 50 # a quick look
     python benchmarks/robust_study.py --url http://127.0.0.1:8765 --reuse  # studies exist
+    python benchmarks/robust_study.py --compare-pruning  # and the robust study unpruned
 """
 
 from __future__ import annotations
@@ -51,6 +52,19 @@ def _study(base: str, body: dict[str, Any], reuse: bool) -> dict[str, Any]:
     return _wait(base, r.json()["id"])
 
 
+def _condition_runs(base: str, sid: int) -> float:
+    """Condition runs the study flew (whole horizons; pruned and failed trials too)."""
+    total, offset = 0.0, 0
+    while True:
+        page = httpx.get(
+            f"{base}/api/v1/studies/{sid}/trials?offset={offset}&limit=500", timeout=60
+        ).json()
+        total += sum(t.get("condition_runs") or 0.0 for t in page["items"])
+        offset += len(page["items"])
+        if not page["items"] or offset >= page["total"]:
+            return total
+
+
 def _best(base: str, sid: int) -> Gains:
     b = httpx.get(f"{base}/api/v1/studies/{sid}/best", timeout=60).json()
     return Gains(tuple(b["Q"]), tuple(b["R"]))
@@ -75,15 +89,25 @@ def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
         "pruner": args.pruner,
         "conditions": {"k": args.k, "aggregate": "cvar", "alpha": 0.2},
     }
+    studies = [("nominal", nominal), ("robust", robust)]
+    if args.compare_pruning:
+        # What the pruner saves and costs: the same robust study without it.
+        studies.append(
+            ("robust-unpruned", robust | {"name": robust["name"] + "-unpruned", "pruner": "none"})
+        )
     out: dict[str, Any] = {"studies": {}}
     gains: dict[str, Gains] = {"paper": get_scenario(args.scenario).paper_gains}
-    for label, body in (("nominal", nominal), ("robust", robust)):
+    for label, body in studies:
         print(f"{label} study ...", file=sys.stderr)
         s = _study(base, body, args.reuse)
         out["studies"][label] = {
             k: s[k]
             for k in ("name", "state", "n_done", "n_complete", "n_pruned", "n_failed", "elapsed_s")
-        } | {"best_value": s["best_value"], "paper_value": s["paper_value"]}
+        } | {
+            "best_value": s["best_value"],
+            "paper_value": s["paper_value"],
+            "condition_runs": _condition_runs(base, s["id"]) if "conditions" in body else None,
+        }
         gains[f"{label}-tuned"] = _best(base, s["id"])
     print(f"certifying on {args.certify} held-out conditions ...", file=sys.stderr)
     cert = certify(
@@ -111,6 +135,15 @@ def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
         "robust_beats_nominal_median_variation": m("robust-tuned", "variation", "median")
         < m("nominal-tuned", "variation", "median"),
     }
+    if "robust-unpruned" in out["studies"]:
+        pr, un = out["studies"]["robust"], out["studies"]["robust-unpruned"]
+        out["checks"] |= {
+            "pruning_saves_condition_runs": 1.0 - pr["condition_runs"] / un["condition_runs"],
+            "pruning_saves_wall_time": 1.0 - pr["elapsed_s"] / un["elapsed_s"],
+            "pruned_best_value_over_unpruned": pr["best_value"] / un["best_value"],
+            "pruned_p99_position_over_unpruned": m("robust-tuned", "position", "p99")
+            / m("robust-unpruned-tuned", "position", "p99"),
+        }
     return out
 
 
@@ -132,6 +165,11 @@ def main() -> None:
     ap.add_argument("--position-limit", type=float, default=0.05)
     ap.add_argument("--yaw-limit", type=float, default=0.05)
     ap.add_argument("--jobs", type=int, default=2, help="processes of the certification")
+    ap.add_argument(
+        "--compare-pruning",
+        action="store_true",
+        help="also run the robust study without pruning (what the pruner saves and costs)",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.url:
@@ -156,6 +194,11 @@ def main() -> None:
             f"{label}: {s['name']} {s['state']} in {s['elapsed_s']:.0f} s: {s['n_done']} trials "
             f"({s['n_complete']} complete, {s['n_pruned']} pruned, {s['n_failed']} failed); "
             f"best {s['best_value']:.4g}, paper {s['paper_value']:.4g}"
+            + (
+                f"; {s['condition_runs']:.0f} condition runs flown"
+                if s["condition_runs"] is not None
+                else ""
+            )
         )
     from sdre_tune.cli import certification_text
 

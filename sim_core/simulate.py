@@ -294,6 +294,9 @@ def simulate_conditions(
     vehicle: Vehicle | None = None,
     engine: str = "fast",
     max_fallbacks: int | None = None,
+    checkpoints: Sequence[float] = (),
+    on_checkpoint: Callable[[float, list[SimulationResult]], bool] | None = None,
+    halt_on_failure: bool = False,
 ) -> list[SimulationResult]:
     """One candidate under several conditions of one scenario; results in their order.
 
@@ -302,26 +305,121 @@ def simulate_conditions(
     (``sim_core.engines._lanes``: one Schur form and vectorized Lyapunov solves shared by
     the group), the reference engine one after another. Each result is the run
     :func:`simulate` gives that variant, to the Riccati tolerance.
+
+    At each time in ``checkpoints`` (s) a group pauses and calls ``on_checkpoint(t,
+    results)`` with its conditions' results so far (a running condition's trajectory up to
+    the step before t; a diverged one's as it ended); a False answer stops the group there
+    (its running conditions' results get ``stopped=True``) and the groups after it are not
+    run (their results are absent: the list is shorter). The reference engine runs each
+    condition to its end and then replays the same pauses, so both engines give the
+    callback the same views.
+
+    ``halt_on_failure`` (fast engine): a group stops as soon as one of its conditions
+    diverges (the others get ``stopped=True``) and the groups after it are not run, for a
+    caller to whom one failure decides (a robust trial). The reference engine runs them all.
     """
     _check_engine(engine)
     if not variants:
         return []
     first = variants[0]
     vehicle = vehicle if vehicle is not None else Vehicle.load(first.vehicle)
-    if engine == "reference":
-        return [
-            simulate(v, gains, vehicle=vehicle, engine=engine, max_fallbacks=max_fallbacks)
-            for v in variants
-        ]
-    from sim_core.engines.fast import run_fast_lanes
-
     t = np.arange(first.n_steps + 1, dtype=np.float64) * first.dt
     z = first.reference_trajectory(t)
-    runs = run_fast_lanes(variants, gains, vehicle, z, max_fallbacks=max_fallbacks)
-    return [
-        _assemble(v, gains, vehicle, t, z, run, engine)
-        for v, run in zip(variants, runs, strict=True)
-    ]
+    stops = sorted({round(c / first.dt) for c in checkpoints if 0 < c <= first.duration})
+    go_on = True
+
+    def assemble(group: Sequence[Scenario], runs: Sequence[EngineRun]) -> list[SimulationResult]:
+        return [
+            _assemble(v, gains, vehicle, t, z, r, engine) for v, r in zip(group, runs, strict=True)
+        ]
+
+    def hook(group: Sequence[Scenario]) -> Callable[[int, list[EngineRun]], bool]:
+        def call(k: int, runs: list[EngineRun]) -> bool:
+            nonlocal go_on
+            assert on_checkpoint is not None
+            go_on = on_checkpoint(float(t[k]), assemble(group, runs))
+            return go_on
+
+        return call
+
+    if engine == "reference":
+        out: list[SimulationResult] = []
+        for v in variants:
+            run = _run_reference(v, gains, vehicle, z)
+            out.append(_assemble(v, gains, vehicle, t, z, run, engine))
+        if on_checkpoint is None or not stops:
+            return out
+        return _replay_pauses(variants, out, stops, on_checkpoint, t, z, vehicle, engine)
+    from sim_core.engines._lanes import LANES
+    from sim_core.engines.fast import run_fast_lanes
+
+    results: list[SimulationResult] = []
+    for g0 in range(0, len(variants), LANES):
+        group = variants[g0 : g0 + LANES]
+        runs = run_fast_lanes(
+            group,
+            gains,
+            vehicle,
+            z,
+            max_fallbacks=max_fallbacks,
+            checkpoints=stops,
+            on_checkpoint=hook(group) if on_checkpoint is not None else None,
+            halt_on_failure=halt_on_failure,
+        )
+        results += assemble(group, runs)
+        if not go_on or (halt_on_failure and any(r.diverged for r in results[g0:])):
+            break
+    return results
+
+
+def truncated(
+    result: SimulationResult, k: int, vehicle: Vehicle, *, stopped: bool = False
+) -> SimulationResult:
+    """``result``'s first ``k`` steps (0 .. k - 1) with their metrics: the run as a pause at
+    step k shows it (a tuner's pruning reference: the paper's gains at a checkpoint)."""
+    sc = result.scenario
+    t = np.arange(sc.n_steps + 1, dtype=np.float64) * sc.dt
+    z = np.asarray(result.z)
+    run = EngineRun(
+        x=np.asarray(result.x),
+        tau=np.asarray(result.tau),
+        tau_cmd=np.asarray(result.tau_cmd),
+        last=min(k - 1, result.t.shape[0] - 1),
+        reason=None,
+        elapsed_s=0.0,
+        stopped=stopped,
+    )
+    return _assemble(sc, result.gains, vehicle, t, z, run, result.engine)
+
+
+def _replay_pauses(
+    variants: Sequence[Scenario],
+    results: list[SimulationResult],
+    stops: Sequence[int],
+    on_checkpoint: Callable[[float, list[SimulationResult]], bool],
+    t: Array,
+    z: Array,
+    vehicle: Vehicle,
+    engine: str,
+) -> list[SimulationResult]:
+    """``simulate_conditions``' pauses after the reference engine's full runs: the same
+    groups, the same partial views at each pause, the same stop."""
+    from sim_core.engines._lanes import LANES
+
+    def at(i: int, k: int, stopped: bool) -> SimulationResult:
+        r = results[i]
+        if r.diverged and r.t.shape[0] < k:
+            return r  # it had ended before this pause
+        return truncated(r, k, vehicle, stopped=stopped)
+
+    out: list[SimulationResult] = []
+    for g0 in range(0, len(variants), LANES):
+        idx = range(g0, min(g0 + LANES, len(variants)))
+        for k in stops:
+            if not on_checkpoint(float(t[k]), [at(i, k, False) for i in idx]):
+                return out + [at(i, k, True) for i in idx]
+        out += [results[i] for i in idx]
+    return out
 
 
 def simulate_batch(

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -35,7 +35,8 @@ from numpy.typing import NDArray
 from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 
 from sim_core import Gains, Scenario, SimulationResult, Vehicle, simulate
-from sim_core.simulate import simulate_conditions
+from sim_core.metrics import compute_metrics
+from sim_core.simulate import simulate_conditions, truncated
 from tuner.conditions import Condition, aggregate
 
 #: Floors of the paper's errors used for normalization, m and rad.
@@ -52,6 +53,13 @@ MAX_FALLBACKS = 100
 #: Objective added per unit of normalized peak above ``ObjectiveSpec.peak_cap``: large
 #: enough that no error gain pays for exceeding the cap (errors are O(1) after normalizing).
 PEAK_PENALTY = 20.0
+
+#: Where in its horizon a robust trial's condition group pauses for the pruner (a fraction).
+#: Measured on the 300-trial robust hill study of the README (``spiral-path-real``, K = 16,
+#: 2 workers): pausing half way took it from 234 s to 195 s, a quarter of the way to 143 s,
+#: and its best value was 1.89 and 1.81 against 1.89 with no pause; the run so far already
+#: ranks candidates as the whole run does (``partial_terms``).
+CONDITION_CHECKPOINT = 0.25
 
 #: Sample rate of the trajectories stored with the best trials, Hz.
 TRAJECTORY_HZ = 2.0
@@ -163,6 +171,34 @@ class Terms:
         )
 
 
+def partial_terms(res: SimulationResult, vehicle: Vehicle) -> Terms:
+    """``Terms`` of a run paused before its end, for pruning: the errors over the second
+    half of what it has flown (or from the steady window's start, when the pause is inside
+    the window), everything else over all of it.
+
+    The steady window is the horizon's second half, which an early pause has not reached.
+    Measured on 35 candidates of a robust hill study on ``spiral-path-real`` (8 conditions
+    each): the mean of these values at 15 s ranks the candidates as their final values do
+    with a Spearman correlation of 0.94 (0.96 at 30 s, 0.99 at 45 s).
+    """
+    sc = res.scenario
+    t_end = float(res.t[-1])
+    window = (min(sc.steady_window[0], 0.5 * t_end), t_end)
+    m = compute_metrics(
+        res.t,
+        res.x,
+        res.z,
+        res.tau,
+        res.tau_cmd,
+        dt=sc.dt,
+        window=window,
+        tau_max=vehicle.tau_max,
+        size=vehicle.params.size,
+        saturation=sc.saturation,
+    )
+    return Terms.of(replace(res, metrics=m), vehicle.tau_max)
+
+
 def _partial_iae(x: NDArray[np.float64], z: NDArray[np.float64], dt: float) -> float:
     n = x.shape[0] - 1
     return float(np.sum(np.abs(z[:n, 0:6:2] - x[:n, 0:6:2])) * dt)
@@ -209,6 +245,9 @@ class Evaluation:
     failure: str | None = None
     pruned: bool = False
     results: dict[str, SimulationResult] = field(default_factory=dict)
+    #: Condition runs flown (a robust trial's work, in whole horizons: a condition stopped
+    #: half way counts one half).
+    condition_runs: float = 0.0
 
 
 def _condition_figures(res: SimulationResult, value: float) -> dict[str, float]:
@@ -282,6 +321,7 @@ class SdreObjective:
                 [Baseline.of(v, 0, engine) for v in row] for row in self.variants
             ]
         self.baselines = [Baseline.of(s, self.spec.checkpoints, engine) for s in self.scenarios]
+        self._partial_base: dict[tuple[int, int, int], Terms] = {}
 
     @property
     def n_checkpoints(self) -> int:
@@ -402,42 +442,98 @@ class SdreObjective:
         )
         return (err, float(np.mean([n["energy"] for n in norms])))
 
+    def _paper_so_far(self, si: int, ci: int, res: SimulationResult) -> Terms:
+        """The paper's gains' ``partial_terms`` on condition ``ci`` of scenario ``si``, over
+        the steps ``res`` has (cached: every trial pauses at the same step)."""
+        key = (si, ci, res.t.shape[0])
+        if key not in self._partial_base:
+            base = self.condition_baselines[si][ci].result
+            sc = self.scenarios[si]
+            self._partial_base[key] = partial_terms(
+                truncated(base, res.t.shape[0], self._vehicles[sc.vehicle]),
+                self._vehicles[sc.vehicle],
+            )
+        return self._partial_base[key]
+
     def _evaluate_conditions(
         self,
         gains: Gains,
         report: Callable[[float, int], bool] | None,
         order: Sequence[int] | None,
     ) -> Evaluation:
-        """Robust evaluation: every scenario under every condition, terms aggregated."""
+        """Robust evaluation: every scenario under every condition, terms aggregated.
+
+        Conditions run in lockstep groups (the fast engine's lanes). A group stops as soon as
+        one of its conditions diverges (the trial fails on it). With a pruner, a group pauses
+        at ``CONDITION_CHECKPOINT`` of the horizon and reports each condition's value so far
+        (``partial_terms``, over the paper's on the same condition at the same time) as a step
+        of its own, so a clearly worse candidate stops after a quarter of its first group's
+        flight; at the group's end each condition's final value is reported.
+        """
         ev = Evaluation(values=None)
         k = len(self.conditions)
+        n_sc = len(self.scenarios)
         seq = list(order) if order is not None else list(range(k))
         kind, alpha = self.aggregation
         per_scenario: list[float] = []
         agg_norms: list[dict[str, float]] = []
         for si, sc in enumerate(self.scenarios):
+            vehicle = self._vehicles[sc.vehicle]
             norms: dict[int, dict[str, float]] = {}
             figs: dict[int, dict[str, float]] = {}
             results: dict[int, SimulationResult] = {}
-            # Conditions run in lockstep groups (the fast engine's lanes); a pruner hears
-            # each condition of a group in the trial's order once the group is done.
+            t_check = round(CONDITION_CHECKPOINT * sc.duration / sc.dt) * sc.dt
             for g0 in range(0, k, self.group):
                 part = seq[g0 : g0 + self.group]
+                state = {"pruned": False}
+
+                def checkpoint(
+                    t: float,
+                    runs: list[SimulationResult],
+                    part: list[int] = part,
+                    si: int = si,
+                    vehicle: Vehicle = vehicle,
+                    state: dict[str, bool] = state,
+                ) -> bool:
+                    if report is None or any(r.diverged for r in runs):
+                        return False  # (never paused without a pruner)
+                    for ci, res in zip(part, runs, strict=True):
+                        value = self.scalar(
+                            self.normalize(
+                                partial_terms(res, vehicle), self._paper_so_far(si, ci, res)
+                            )
+                        )
+                        if report(value, (n_sc + si) * k + ci):
+                            state["pruned"] = True
+                            return False
+                    return True
+
                 runs = simulate_conditions(
                     [self.variants[si][ci] for ci in part],
                     gains,
                     max_fallbacks=MAX_FALLBACKS,
-                    vehicle=self._vehicles[sc.vehicle],
+                    vehicle=vehicle,
                     engine=self.engine,
+                    checkpoints=(t_check,) if report is not None else (),
+                    on_checkpoint=checkpoint if report is not None else None,
+                    halt_on_failure=True,
                 )
+                ev.condition_runs += sum((r.t.shape[0] - 1) / max(sc.n_steps, 1) for r in runs)
+                failed = next(
+                    ((ci, r) for ci, r in zip(part, runs, strict=False) if r.diverged), None
+                )
+                if failed is not None:
+                    ci, res = failed
+                    ev.failure = (
+                        f"{sc.name}, condition {ci}: diverged at t = {res.t_diverged} s: "
+                        f"{res.reason}"
+                    )
+                    return ev
+                if state["pruned"]:
+                    ev.pruned = True
+                    return ev
                 for ci, res in zip(part, runs, strict=True):
-                    if res.diverged:
-                        ev.failure = (
-                            f"{sc.name}, condition {ci}: diverged at t = {res.t_diverged} s: "
-                            f"{res.reason}"
-                        )
-                        return ev
-                    terms = Terms.of(res, self._vehicles[sc.vehicle].tau_max)
+                    terms = Terms.of(res, vehicle.tau_max)
                     norm = self.normalize(terms, self.condition_baselines[si][ci].terms)
                     norms[ci], results[ci] = norm, res
                     figs[ci] = _condition_figures(res, self.scalar(norm))

@@ -34,6 +34,8 @@ LOST = "lost"
 Q, R = "Q", "R"
 #: Compact per-scenario metrics and the objective's normalized terms.
 METRICS = "metrics"
+#: A robust trial's condition runs flown, in whole horizons (pruned and failed ones too).
+CONDITION_RUNS = "condition_runs"
 NORMALIZED = "normalized"
 #: The run sampled at 2 Hz, stored for the paper trial and each new best.
 TRAJECTORY = "trajectory"

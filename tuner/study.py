@@ -234,6 +234,8 @@ class Tuning:
                 )
             )
         ev = self.objective.evaluate(gains, report if prune else None, order)
+        if self.objective.conditions:
+            trial.set_user_attr(st.CONDITION_RUNS, round(ev.condition_runs, 3))
         if ev.pruned:
             raise optuna.TrialPruned()
         if ev.failure is not None or ev.values is None:

@@ -32,6 +32,8 @@ from sim_core.engines._kernels import I32, I64, U8, F
 #: too stiff (more hard steps, full solves or Newton steps of the lane's own, than allowed).
 RUNNING = -1
 TOO_STIFF = 6
+#: ``run_lanes``' answer when ``halt`` is set and a lane has ended early: the caller stops.
+HALTED = 7
 
 #: Per-lane statistics (``stats`` rows, columns as the scalar kernel's ``S_*``).
 N_STATS = K.N_STATS
@@ -599,6 +601,8 @@ def _newton_lane(
 @njit(cache=True, nogil=True)
 def run_lanes(
     k0: int,
+    k_stop: int,
+    halt: bool,
     n_steps: int,
     dt: float,
     x: F,
@@ -660,7 +664,12 @@ def run_lanes(
     (the kernel has set it for the lanes already solved at k) and calls again with k0 = k.
     Lanes in ``skip`` do not solve the Riccati equation at k0 (their P is that step's).
     ``hard`` counts each lane's hard steps (the caller adds its full solves); a lane past
-    ``limit`` ends as ``TOO_STIFF``.
+    ``limit`` ends as ``TOO_STIFF``. At step ``k_stop`` (when k_stop > k0) the kernel returns
+    ``PAUSED`` before touching that step, as the scalar kernel does: the caller may look at
+    the lanes' trajectories so far (a pruning checkpoint) and call again with k0 = k_stop.
+    With ``halt``, the kernel returns ``HALTED`` at the first step after a lane ended early
+    (diverged, too stiff, a failed solve): a robust trial fails on any condition's failure,
+    so its other conditions need not fly on.
     """
     n = 12
     L = LANES
@@ -674,6 +683,12 @@ def run_lanes(
     ym = vecs[K.V_YM]
     act = flags[LF_ACT]
     for k in range(k0, n_steps + 1):
+        if k == k_stop and k != k0:
+            return K.PAUSED, k
+        if halt:
+            for lane in range(L):
+                if done[lane] != RUNNING and done[lane] != K.DONE:
+                    return HALTED, k
         running = 0
         for lane in range(L):
             if done[lane] != RUNNING:

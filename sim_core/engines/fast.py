@@ -320,6 +320,9 @@ def run_fast_lanes(
     tol: float = DEFAULT_TOL,
     max_iter: int = DEFAULT_MAX_ITER,
     max_fallbacks: int | None = None,
+    checkpoints: Sequence[int] = (),
+    on_checkpoint: Callable[[int, list[EngineRun]], bool] | None = None,
+    halt_on_failure: bool = False,
 ) -> list[EngineRun]:
     """Run the closed loop of one candidate under several conditions at once (lockstep).
 
@@ -332,6 +335,14 @@ def run_fast_lanes(
     group's (``group_*``: lanes, shared Schur forms, shared iterations, lanes that finished a
     step with Newton steps of their own). Groups hold ``_lanes.LANES`` conditions; more run
     as several groups, fewer are padded.
+
+    At each step index in ``checkpoints`` a group pauses and calls ``on_checkpoint(k, runs)``
+    with its lanes' runs so far (a running lane's ``last`` is k - 1; an ended lane's run is
+    final); a False answer stops the group there (its running lanes get ``stopped``). A
+    robust trial uses it to prune a candidate without flying its conditions to the end.
+    With ``halt_on_failure`` a group stops as soon as one of its lanes has ended early
+    (diverged, too stiff, a failed solve): its running lanes get ``stopped``, as a robust
+    trial fails on any condition's failure.
     """
     from sim_core.engines import _lanes as KL  # noqa: N812
 
@@ -350,6 +361,9 @@ def run_fast_lanes(
                 tol=tol,
                 max_iter=max_iter,
                 max_fallbacks=max_fallbacks,
+                checkpoints=checkpoints,
+                on_checkpoint=on_checkpoint,
+                halt_on_failure=halt_on_failure,
             )
         ]
     used = len(scenarios)
@@ -406,6 +420,65 @@ def run_fast_lanes(
     reasons: list[str | None] = [None] * L
     ws = KL.LaneWorkspace()
     bound = first.divergence_bound
+
+    def lane_run(lane: int, k_now: int | None, stopped: bool, elapsed: float) -> EngineRun:
+        """Lane ``lane``'s run: final, or as it stands at a pause at step ``k_now``."""
+        s = stats[lane]
+        fs = FastStats(
+            steps=int(s[K.S_STEPS]),
+            full_solves=int(full[lane]),
+            fallbacks=max(int(full[lane]) - 1, 0),
+            accepted_guess=int(s[K.S_ACCEPT_GUESS]),
+            iterations=int(s[K.S_ITERS]),
+            max_iterations=int(s[K.S_MAX_ITERS]),
+            extrapolated=int(s[K.S_EXTRAPOLATED]),
+            schur_factorizations=int(s[K.S_SCHUR]),
+            chord_iterations=int(s[K.S_CHORD]),
+        )
+        c, e = int(done[lane]), int(end[lane])
+        halted = False
+        if c == KL.RUNNING:  # paused, or stopped there: its steps so far
+            assert k_now is not None
+            reason, last, halted = None, k_now - 1, stopped
+        elif c == K.DONE:
+            reason, last = None, n
+        elif c == KL.TOO_STIFF:
+            reason, last = (
+                (
+                    f"too stiff: {hard[lane]} of {e} steps needed a full Riccati solve or Newton "
+                    "steps of their own (the closed loop changes faster than the control period "
+                    "can follow)"
+                ),
+                e - 1,
+            )
+        elif reasons[lane] is not None:
+            reason, last = reasons[lane], e - 1
+        else:
+            reason, last = _reason(c, x[lane, min(e, n)], z[min(e, n)], bound), e - 1
+        return EngineRun(
+            x=x[lane],
+            tau=tau[lane],
+            tau_cmd=tau_cmd[lane],
+            last=last,
+            reason=reason,
+            elapsed_s=elapsed / used,
+            stopped=halted,
+            stats=fs.to_dict()
+            | {
+                "group_lanes": used,
+                "group_schur_factorizations": int(shared[0]),
+                "group_iterations": int(shared[1]),
+                "group_own_newton": int(shared[2]),
+            },
+        )
+
+    def lane_runs(k_now: int | None, stopped: bool) -> list[EngineRun]:
+        """Every lane's run (``lane_run``)."""
+        elapsed = time.perf_counter() - start
+        return [lane_run(lane, k_now, stopped, elapsed) for lane in range(used)]
+
+    stops = sorted({int(c) for c in checkpoints if 0 < int(c) <= n}) if on_checkpoint else []
+    stopped_at: int | None = None
     start = time.perf_counter()
     k = 0
     while True:
@@ -434,6 +507,8 @@ def run_fast_lanes(
         need[:] = 0
         code, k = KL.run_lanes(
             k,
+            next((c for c in stops if c > k), n + 1),
+            halt_on_failure,
             n,
             dt,
             x,
@@ -481,53 +556,13 @@ def run_fast_lanes(
         )
         if code == K.DONE:
             break
-    elapsed = time.perf_counter() - start
-    runs: list[EngineRun] = []
-    for lane in range(used):
-        s = stats[lane]
-        fs = FastStats(
-            steps=int(s[K.S_STEPS]),
-            full_solves=int(full[lane]),
-            fallbacks=max(int(full[lane]) - 1, 0),
-            accepted_guess=int(s[K.S_ACCEPT_GUESS]),
-            iterations=int(s[K.S_ITERS]),
-            max_iterations=int(s[K.S_MAX_ITERS]),
-            extrapolated=int(s[K.S_EXTRAPOLATED]),
-            schur_factorizations=int(s[K.S_SCHUR]),
-            chord_iterations=int(s[K.S_CHORD]),
-        )
-        c, e = int(done[lane]), int(end[lane])
-        if c == K.DONE:
-            reason, last = None, n
-        elif c == KL.TOO_STIFF:
-            reason, last = (
-                (
-                    f"too stiff: {hard[lane]} of {e} steps needed a full Riccati solve or Newton "
-                    "steps of their own (the closed loop changes faster than the control period "
-                    "can follow)"
-                ),
-                e - 1,
-            )
-        elif reasons[lane] is not None:
-            reason, last = reasons[lane], e - 1
-        else:
-            reason, last = _reason(c, x[lane, min(e, n)], z[min(e, n)], bound), e - 1
-        runs.append(
-            EngineRun(
-                x=x[lane],
-                tau=tau[lane],
-                tau_cmd=tau_cmd[lane],
-                last=last,
-                reason=reason,
-                elapsed_s=elapsed / used,
-                stopped=False,
-                stats=fs.to_dict()
-                | {
-                    "group_lanes": used,
-                    "group_schur_factorizations": int(shared[0]),
-                    "group_iterations": int(shared[1]),
-                    "group_own_newton": int(shared[2]),
-                },
-            )
-        )
-    return runs
+        if code == KL.HALTED:
+            stopped_at = k
+            break
+        if code == K.PAUSED:
+            assert on_checkpoint is not None
+            if not on_checkpoint(k, lane_runs(k, False)):
+                stopped_at = k
+                break
+
+    return lane_runs(stopped_at, stopped_at is not None)

@@ -142,3 +142,55 @@ def test_the_reference_engine_runs_the_conditions_one_by_one() -> None:
     got = simulate_conditions(variants, gains, engine="reference")
     for v, res in zip(variants, got, strict=True):
         assert np.array_equal(res.x, simulate(v, gains, engine="reference").x)
+
+
+def test_pausing_at_checkpoints_changes_no_lane_and_shows_the_runs_so_far() -> None:
+    variants = _variants("spiral-path-real", 10, duration=2.0)  # a group of 8, then 2
+    gains = variants[0].paper_gains
+    plain = simulate_conditions(variants, gains)
+    seen: list[tuple[float, list[int]]] = []
+
+    def look(t: float, runs: list) -> bool:
+        seen.append((t, [r.t.shape[0] for r in runs]))
+        assert all(not r.diverged and not r.stopped for r in runs)
+        return True
+
+    paused = simulate_conditions(variants, gains, checkpoints=(0.5, 1.5), on_checkpoint=look)
+    # Each group pauses at each checkpoint with its own conditions' steps 0 .. k - 1.
+    assert seen == [(0.5, [50] * 8), (1.5, [150] * 8), (0.5, [50] * 2), (1.5, [150] * 2)]
+    for a, b in zip(plain, paused, strict=True):  # the pauses change nothing, bit for bit
+        assert np.array_equal(a.x, b.x) and np.array_equal(a.tau_cmd, b.tau_cmd)
+        assert not b.stopped
+
+
+@pytest.mark.parametrize("engine", ["fast", "reference"])
+def test_a_false_answer_stops_the_group_and_the_groups_after_it(engine: str) -> None:
+    variants = _variants("station-real", 10, duration=1.0)
+    gains = variants[0].paper_gains
+    whole = simulate_conditions(variants, gains, engine=engine)
+    got = simulate_conditions(
+        variants, gains, engine=engine, checkpoints=(0.4,), on_checkpoint=lambda t, r: False
+    )
+    assert len(got) == 8  # the second group never ran
+    for a, b in zip(got, whole, strict=False):
+        assert a.stopped and not a.diverged and a.t.shape[0] == 40
+        assert np.array_equal(a.x, b.x[:40])  # the same run up to the stop
+
+
+def test_halting_on_a_failure_stops_the_others_at_the_same_step() -> None:
+    variants = _variants("spiral-path-real", 10, duration=10.0)
+    # As above: a 3 m/s current sweeps condition 2 past the bound.
+    variants[2] = variants[2].with_overrides(current=(3.0, 0.0, 0.0))
+    variants = [v.with_overrides(divergence_bound=1.0) for v in variants]
+    gains = variants[0].paper_gains
+    whole = simulate_conditions(variants, gains)
+    assert whole[2].diverged and not any(r.diverged for i, r in enumerate(whole) if i != 2)
+    halted = simulate_conditions(variants, gains, halt_on_failure=True)
+    assert len(halted) == 8  # the group after the failure is not flown
+    assert halted[2].diverged and halted[2].t_diverged == whole[2].t_diverged
+    n2 = halted[2].t.shape[0]
+    for i, r in enumerate(halted):
+        if i != 2:
+            # Stopped at the step after the failure, on the same trajectory as before it.
+            assert r.stopped and not r.diverged and r.t.shape[0] == n2 + 1
+            assert np.array_equal(r.x, whole[i].x[: r.t.shape[0]])

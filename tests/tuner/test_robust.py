@@ -22,6 +22,7 @@ from tuner.certify import (
     violation_bound,
 )
 from tuner.conditions import ConditionsSpec, aggregate, draw
+from tuner.objective import CONDITION_CHECKPOINT, SdreObjective
 from tuner.study import StudySpec, TunerError, open_tuning, run_tuning, stored_conditions
 
 optuna.logging.set_verbosity(optuna.logging.ERROR)
@@ -106,7 +107,10 @@ def test_wilcoxon_prunes_a_clearly_worse_candidate_early_and_never_the_paper(
     tuning = open_tuning(spec, url)
     run_tuning(tuning, n_jobs=1)  # the paper's trial first, then random candidates
     paper = tuning.study.trials[0]
-    assert paper.state == TrialState.COMPLETE and len(paper.intermediate_values) == 8
+    # Each condition reports at the group's pause (steps 8-15) and at its end (0-7).
+    assert paper.state == TrialState.COMPLETE and sorted(paper.intermediate_values) == list(
+        range(16)
+    )
     base = get_scenario("spiral-path-real").paper_gains
     awful = Gains(tuple(q * 1e-4 for q in base.q), base.r)  # far softer: 6x the error
     tuning.study.enqueue_trial(tuning.space.params_for(awful))
@@ -114,8 +118,37 @@ def test_wilcoxon_prunes_a_clearly_worse_candidate_early_and_never_the_paper(
     tuning.study.enqueue_trial(tuning.space.params_for(base), user_attrs={st.PAPER: True})
     tuning.study.optimize(tuning.objective_fn, n_trials=2)
     bad, again = tuning.study.trials[-2], tuning.study.trials[-1]
-    assert bad.state == TrialState.PRUNED and len(bad.intermediate_values) < 8
-    assert again.state == TrialState.COMPLETE and len(again.intermediate_values) == 8
+    # Pruned before all its conditions flew to their end (a soft candidate is not worse yet
+    # at the group's pause: its error grows later; the next test covers the pause).
+    assert bad.state == TrialState.PRUNED
+    assert len([step for step in bad.intermediate_values if step < 8]) < 8
+    assert bad.user_attrs[st.CONDITION_RUNS] <= 8.0
+    assert again.state == TrialState.COMPLETE and len(again.intermediate_values) == 16
+    assert again.user_attrs[st.CONDITION_RUNS] == pytest.approx(8.0)
+
+
+def test_a_robust_trial_pauses_each_group_for_the_pruner_and_stops_there() -> None:
+    sc = get_scenario("spiral-path-real", duration=8.0)
+    conds = draw(ConditionsSpec(k=10), seed=5)  # a group of 8, then one of 2
+    obj = SdreObjective([sc], conditions=conds)
+    seen: list[int] = []
+
+    def listen(value: float, step: int) -> bool:
+        seen.append(step)
+        return False
+
+    ev = obj.evaluate(sc.paper_gains, listen, order=list(range(10)))
+    assert ev.values is not None and not ev.pruned and ev.condition_runs == pytest.approx(10.0)
+    # Group by group: its conditions at the pause (steps K + c), then at their ends (c).
+    assert seen == [*range(10, 18), *range(8), 18, 19, 8, 9]
+
+    def stop_at_pause(value: float, step: int) -> bool:
+        return step >= 10  # the first report at the pause prunes
+
+    ev = obj.evaluate(sc.paper_gains, stop_at_pause, order=list(range(10)))
+    assert ev.pruned and ev.values is None
+    # Every condition of the first group stopped at the pause; the second never flew.
+    assert ev.condition_runs == pytest.approx(8 * CONDITION_CHECKPOINT, abs=0.05)
 
 
 @pytest.mark.parametrize(
