@@ -532,12 +532,15 @@ class SdreObjective:
                 if state["pruned"]:
                     ev.pruned = True
                     return ev
+                # Once the last group has flown there is no work left to save: its values
+                # are reported for the record, and the candidate is not pruned on them.
+                last = si == n_sc - 1 and g0 + self.group >= k
                 for ci, res in zip(part, runs, strict=True):
                     terms = Terms.of(res, vehicle.tau_max)
                     norm = self.normalize(terms, self.condition_baselines[si][ci].terms)
                     norms[ci], results[ci] = norm, res
                     figs[ci] = _condition_figures(res, self.scalar(norm))
-                    if report is not None and report(figs[ci]["value"], si * k + ci):
+                    if report is not None and report(figs[ci]["value"], si * k + ci) and not last:
                         ev.pruned = True
                         return ev
             agg = {t: aggregate([norms[c][t] for c in range(k)], kind, alpha) for t in norms[0]}

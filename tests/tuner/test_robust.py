@@ -103,13 +103,15 @@ def test_wilcoxon_prunes_a_clearly_worse_candidate_early_and_never_the_paper(
     tmp_path: Path,
 ) -> None:
     url = f"sqlite:///{tmp_path / 'p.db'}"
-    spec = _spec(scenarios=["spiral-path-real"], pruner="wilcoxon", conditions={"k": 8}, n_trials=4)
+    spec = _spec(
+        scenarios=["spiral-path-real"], pruner="wilcoxon", conditions={"k": 16}, n_trials=4
+    )
     tuning = open_tuning(spec, url)
     run_tuning(tuning, n_jobs=1)  # the paper's trial first, then random candidates
     paper = tuning.study.trials[0]
-    # Each condition reports at the group's pause (steps 8-15) and at its end (0-7).
+    # Each condition reports at its group's pause (steps 16-31) and at its end (0-15).
     assert paper.state == TrialState.COMPLETE and sorted(paper.intermediate_values) == list(
-        range(16)
+        range(32)
     )
     base = get_scenario("spiral-path-real").paper_gains
     awful = Gains(tuple(q * 1e-4 for q in base.q), base.r)  # far softer: 6x the error
@@ -118,13 +120,13 @@ def test_wilcoxon_prunes_a_clearly_worse_candidate_early_and_never_the_paper(
     tuning.study.enqueue_trial(tuning.space.params_for(base), user_attrs={st.PAPER: True})
     tuning.study.optimize(tuning.objective_fn, n_trials=2)
     bad, again = tuning.study.trials[-2], tuning.study.trials[-1]
-    # Pruned before all its conditions flew to their end (a soft candidate is not worse yet
-    # at the group's pause: its error grows later; the next test covers the pause).
+    # Pruned after its first group of 8, the second never flown (a soft candidate is not
+    # worse yet at the group's pause: its error grows later; the next test covers the pause).
     assert bad.state == TrialState.PRUNED
-    assert len([step for step in bad.intermediate_values if step < 8]) < 8
+    assert len([step for step in bad.intermediate_values if step < 16]) <= 8
     assert bad.user_attrs[st.CONDITION_RUNS] <= 8.0
-    assert again.state == TrialState.COMPLETE and len(again.intermediate_values) == 16
-    assert again.user_attrs[st.CONDITION_RUNS] == pytest.approx(8.0)
+    assert again.state == TrialState.COMPLETE and len(again.intermediate_values) == 32
+    assert again.user_attrs[st.CONDITION_RUNS] == pytest.approx(16.0)
 
 
 def test_a_robust_trial_pauses_each_group_for_the_pruner_and_stops_there() -> None:
@@ -149,6 +151,12 @@ def test_a_robust_trial_pauses_each_group_for_the_pruner_and_stops_there() -> No
     assert ev.pruned and ev.values is None
     # Every condition of the first group stopped at the pause; the second never flew.
     assert ev.condition_runs == pytest.approx(8 * CONDITION_CHECKPOINT, abs=0.05)
+    # A "prune" after the first group's ends stops the candidate there ...
+    ev = obj.evaluate(sc.paper_gains, lambda v, step: step < 8, order=list(range(10)))
+    assert ev.pruned and ev.condition_runs == pytest.approx(8.0)
+    # ... but after the last group there is no work left to save: the trial completes.
+    ev = obj.evaluate(sc.paper_gains, lambda v, step: step in (8, 9), order=list(range(10)))
+    assert not ev.pruned and ev.values is not None
 
 
 @pytest.mark.parametrize(
