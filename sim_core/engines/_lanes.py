@@ -515,10 +515,19 @@ def riccati_lanes(
             all_ok = False
             need[lane] = 2
             continue
-        hard[lane] += 1
-        if _newton_lane(
+        it_own = _newton_lane(
             lane, P, Aeta, G, qd, tol, max_iter, stats, mats, cols, vecs, work, ints, chars
-        ):
+        )
+        if it_own >= 0:
+            # One Newton step from the shared iterate: the lane was nearly solved, the
+            # shared form only contracts slowly for a lane far from the group's mean (a
+            # property of the group, not of the candidate: the paper's gains on one
+            # condition of station-real needed this at 115 steps in one group and at none
+            # alone). More than one: the step's solution was far from its warm start,
+            # the sign of a loop too stiff for its control period, as a hand-back is for
+            # the scalar engine. (A failed Newton is handed back: Python counts it.)
+            if it_own > 1:
+                hard[lane] += 1
             continue
         all_ok = False
         need[lane] = 1
@@ -544,8 +553,9 @@ def _newton_lane(
     work: F,
     ints: I32,
     chars: U8,
-) -> bool:
-    """Newton-Kleinman iterations of one lane on its own closed loop, from its current P.
+) -> int:
+    """Newton-Kleinman iterations of one lane on its own closed loop, from its current P;
+    returns how many it took, or -1 if they did not converge (P is then left as it was).
 
     The scalar kernel's routines on contiguous copies; the lane's Schur forms go to spare
     buffers (``cols[4]``, ``cols[5]``) so that the shared form stays in hand.
@@ -591,11 +601,12 @@ def _newton_lane(
         res = res_new
         ok = res <= tol
     stats[lane, K.S_ITERS] += it
-    if ok:
-        for i in range(n):
-            for j in range(n):
-                P[i, j, lane] = Pl[i, j]
-    return ok
+    if not ok:
+        return -1
+    for i in range(n):
+        for j in range(n):
+            P[i, j, lane] = Pl[i, j]
+    return it
 
 
 @njit(cache=True, nogil=True)

@@ -194,3 +194,16 @@ def test_halting_on_a_failure_stops_the_others_at_the_same_step() -> None:
             # Stopped at the step after the failure, on the same trajectory as before it.
             assert r.stopped and not r.diverged and r.t.shape[0] == n2 + 1
             assert np.array_equal(r.x, whole[i].x[: r.t.shape[0]])
+
+
+def test_a_lane_far_from_its_group_is_not_judged_too_stiff() -> None:
+    # The paper's gains on condition 9 of station-real's default draw, in the group a robust
+    # trial flew it in: the shared Schur form contracts slowly for that lane, and one Newton
+    # step of its own finishes it at about 1 step in 50. Counted as hard steps, those ended
+    # the paper's own trial as "too stiff" at 4.3 s, a run that alone needs no hand-back.
+    variants = _variants("station-real", 16, duration=6.0)
+    group = [variants[i] for i in (9, 0, 6, 13, 14, 11, 2, 10)]
+    runs = simulate_conditions(group, group[0].paper_gains, max_fallbacks=100)
+    assert not any(r.diverged for r in runs)
+    stats = runs[0].engine_stats
+    assert stats is not None and stats["group_own_newton"] > 0  # the path was taken
