@@ -349,7 +349,7 @@ def simulate_conditions(
             out.append(_assemble(v, gains, vehicle, t, z, run, engine))
         if on_checkpoint is None or not stops:
             return out
-        return _replay_pauses(variants, out, stops, on_checkpoint, t, z, vehicle, engine)
+        return _replay_pauses(out, stops, on_checkpoint, t, vehicle)
     from sim_core.engines._lanes import LANES
     from sim_core.engines.fast import run_fast_lanes
 
@@ -393,14 +393,11 @@ def truncated(
 
 
 def _replay_pauses(
-    variants: Sequence[Scenario],
     results: list[SimulationResult],
     stops: Sequence[int],
     on_checkpoint: Callable[[float, list[SimulationResult]], bool],
     t: Array,
-    z: Array,
     vehicle: Vehicle,
-    engine: str,
 ) -> list[SimulationResult]:
     """``simulate_conditions``' pauses after the reference engine's full runs: the same
     groups, the same partial views at each pause, the same stop."""
@@ -413,8 +410,8 @@ def _replay_pauses(
         return truncated(r, k, vehicle, stopped=stopped)
 
     out: list[SimulationResult] = []
-    for g0 in range(0, len(variants), LANES):
-        idx = range(g0, min(g0 + LANES, len(variants)))
+    for g0 in range(0, len(results), LANES):
+        idx = range(g0, min(g0 + LANES, len(results)))
         for k in stops:
             if not on_checkpoint(float(t[k]), [at(i, k, False) for i in idx]):
                 return out + [at(i, k, True) for i in idx]
