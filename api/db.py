@@ -26,6 +26,7 @@ from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import ArgumentError
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
+from tuner import storage as st
 from tuner.storage import SQLITE_BUSY_TIMEOUT, engine_options
 
 #: Study states; ``queued -> running -> completed | failed | cancelled``.
@@ -335,6 +336,7 @@ def init_db(url: str) -> Engine:
             # Creating Optuna's tables here, once, rather than in each starting worker: two
             # processes creating them together fail on Optuna's own alembic_version row.
             storage = optuna.storages.RDBStorage(url, engine_kwargs=engine_options(url))
+            st.index_trials(storage.engine)
             from api import summaries
 
             # Studies counted before the summaries table existed get theirs, once.

@@ -6,7 +6,9 @@ Plain functions of what they show, shared by the routes (and testable without a 
 from __future__ import annotations
 
 import csv
+import functools
 import io
+import json
 from typing import Any
 
 import numpy as np
@@ -14,7 +16,7 @@ from optuna.trial import FrozenTrial
 
 from api.db import StudyRow, utcnow
 from api.schemas import BestOut, StudyOut, TrialOut
-from sim_core import ModelInputError, SDREController, Vehicle
+from sim_core import Gains, ModelInputError, SDREController, Vehicle
 from sim_core.errors import RiccatiError
 from sim_core.metrics import json_safe as finite  # re-exported: the routes answer with it
 from tuner import storage as st
@@ -125,15 +127,7 @@ def best_out(
     point for station keeping); ``front``: a multi-objective study's Pareto front (trial
     numbers and values); ``paper``: the study's paper trial, once it has finished."""
     gains = st.trial_gains(ft)
-    sc = StudySpec.parse(row.spec).build_scenario(row.spec["scenarios"][0])
-    x_ref = sc.reference_trajectory(np.zeros(1))[0]
-    K: list[list[float]] | None = None
-    K_error = None
-    try:
-        ctrl = SDREController(Vehicle.load(sc.vehicle), gains)
-        K = ctrl.gains_at(x_ref).K.tolist()
-    except (RiccatiError, ModelInputError) as exc:
-        K_error = str(exc)
+    K, x_ref, K_error = _feedback_at_start(json.dumps(row.spec, sort_keys=True), gains)
     return BestOut(
         study=row.name,
         trial=ft.number,
@@ -144,7 +138,7 @@ def best_out(
         metrics=finite(ft.user_attrs.get(st.METRICS)),
         paper_values=list(paper.values) if paper is not None and paper.values else None,
         K=K,
-        K_state=[float(v) for v in x_ref],
+        K_state=list(x_ref),
         K_error=K_error,
         pareto_front=None
         if front is None
@@ -152,6 +146,25 @@ def best_out(
         certification=finite(certification),
         **labels(row.spec),
     )
+
+
+@functools.lru_cache(maxsize=256)
+def _feedback_at_start(
+    spec: str, gains: Gains
+) -> tuple[list[list[float]] | None, tuple[float, ...], str | None]:
+    """K at the first scenario's reference at t = 0, that state, and why K failed (or None).
+
+    Cached: the dashboard asks for ``/best`` on every change of the study, and building the
+    scenario and solving its Riccati equation was most of that request's time, for an answer
+    that only the spec (as JSON) and the gains decide."""
+    raw = json.loads(spec)
+    sc = StudySpec.parse(raw).build_scenario(raw["scenarios"][0])
+    x_ref = tuple(float(v) for v in sc.reference_trajectory(np.zeros(1))[0])
+    try:
+        ctrl = SDREController(Vehicle.load(sc.vehicle), gains)
+        return ctrl.gains_at(np.array(x_ref)).K.tolist(), x_ref, None
+    except (RiccatiError, ModelInputError) as exc:
+        return None, x_ref, str(exc)
 
 
 def trajectory_csv(data: dict[str, Any]) -> str:

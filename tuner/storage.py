@@ -83,6 +83,21 @@ def engine_options(url: str) -> dict[str, Any]:
     return {"pool_pre_ping": True}
 
 
+#: Our index on Optuna's ``trials`` table: a trial by its study and number (Optuna has only
+#: ``study_id``, so each lookup by number scanned the study's rows: a page or one trial of a
+#: 100,000-trial study cost a scan of 100,000 index entries).
+TRIALS_NUMBER_INDEX = "ix_sdre_trials_study_number"
+
+
+def index_trials(engine: sa.engine.Engine) -> None:
+    """Create ``TRIALS_NUMBER_INDEX`` if it is missing (once per database: the service's
+    setup and ``open_storage`` call it). Optuna's migrations neither need nor drop it."""
+    with engine.begin() as c:
+        c.exec_driver_sql(
+            f"CREATE INDEX IF NOT EXISTS {TRIALS_NUMBER_INDEX} ON trials (study_id, number)"
+        )
+
+
 def is_paper(trial: FrozenTrial) -> bool:
     """True for the trial that evaluates the paper's gains."""
     return bool(trial.user_attrs.get(PAPER))
@@ -109,7 +124,13 @@ def trial_by_number(
         No such study or trial.
     """
     sid = storage.get_study_id_from_name(study_name)
-    return storage.get_trial(storage.get_trial_id_from_study_id_trial_number(sid, number))
+    tid = storage.get_trial_id_from_study_id_trial_number(sid, number)
+    rdb = getattr(storage, "_backend", storage)
+    # A plain RDB storage (the service's API): one light read (``read_trials``). Any other
+    # (the workers' batched storage holds a running trial's unwritten state) asks its own.
+    if type(rdb) is optuna.storages.RDBStorage:
+        return read_trials(rdb, [tid])[0]
+    return storage.get_trial(tid)
 
 
 def trials_page(
@@ -131,13 +152,12 @@ def trials_page(
     if not isinstance(rdb, optuna.storages.RDBStorage):
         every = storage.get_all_trials(sid, deepcopy=False)
         return every[offset : offset + limit], len(every)
-    storage = rdb
     t = models.TrialModel
-    with storage.engine.connect() as c:
+    with rdb.engine.connect() as c:
         total = c.execute(
             sa.select(sa.func.count()).select_from(t).where(t.study_id == sid)
         ).scalar_one()
-        ids = set(
+        ids = list(
             c.execute(
                 sa.select(t.trial_id).where(
                     t.study_id == sid, t.number >= offset, t.number < offset + limit
@@ -146,10 +166,83 @@ def trials_page(
         )
     if not ids:
         return [], int(total)
-    # Optuna's own reader, asked for exactly these trials: "ids above" the largest a 32-bit
-    # id column holds (a larger bound is out of range for PostgreSQL's integer).
-    page = storage._get_trials(sid, None, ids, 2**31 - 1)
-    return sorted(page, key=lambda ft: ft.number), int(total)
+    return read_trials(rdb, ids), int(total)
+
+
+def read_trials(rdb: optuna.storages.RDBStorage, trial_ids: Iterable[int]) -> list[FrozenTrial]:
+    """The trials of these ids, in full (equal to Optuna's own), by number.
+
+    Six primary-key reads with SQLAlchemy Core, each distribution parsed once. Not Optuna's
+    ``_get_trials``: it asks for ``trial_id IN (...) OR trial_id > n``, which SQLite answers
+    by scanning every trial of the study, and builds ORM objects and parses each parameter's
+    distribution twice per trial (a page of 100 trials: 200 ms on the Intel machine of the
+    README, three quarters of it in those two)."""
+    from optuna.distributions import json_to_distribution
+    from optuna.storages._rdb import models as m
+
+    ids = sorted(set(trial_ids))
+    if not ids:
+        return []
+    tables = {
+        "values": m.TrialValueModel.__table__,
+        "params": m.TrialParamModel.__table__,
+        "user": m.TrialUserAttributeModel.__table__,
+        "system": m.TrialSystemAttributeModel.__table__,
+        "steps": m.TrialIntermediateValueModel.__table__,
+    }
+    t = m.TrialModel.__table__
+    with rdb.engine.connect() as c:
+        heads = c.execute(sa.select(t).where(t.c.trial_id.in_(ids))).all()
+        rows = {
+            k: c.execute(sa.select(tb).where(tb.c.trial_id.in_(ids))).all()
+            for k, tb in tables.items()
+        }
+    values: dict[int, dict[int, float]] = {}
+    for r in rows["values"]:
+        values.setdefault(r.trial_id, {})[r.objective] = m.TrialValueModel.stored_repr_to_value(
+            r.value, r.value_type
+        )
+    dists: dict[str, Any] = {}
+    params: dict[int, list[Any]] = {}
+    for r in sorted(rows["params"], key=lambda r: r.param_id):
+        if r.distribution_json not in dists:
+            dists[r.distribution_json] = json_to_distribution(r.distribution_json)
+        params.setdefault(r.trial_id, []).append(r)
+    attrs: dict[str, dict[int, dict[str, Any]]] = {"user": {}, "system": {}}
+    for kind, per in attrs.items():
+        for r in rows[kind]:
+            per.setdefault(r.trial_id, {})[r.key] = json.loads(r.value_json)
+    steps: dict[int, dict[int, float]] = {}
+    for r in rows["steps"]:
+        steps.setdefault(r.trial_id, {})[r.step] = (
+            m.TrialIntermediateValueModel.stored_repr_to_intermediate_value(
+                r.intermediate_value, r.intermediate_value_type
+            )
+        )
+    out = []
+    for h in heads:
+        v = values.get(h.trial_id)
+        ps = params.get(h.trial_id, [])
+        out.append(
+            FrozenTrial(
+                number=h.number,
+                state=h.state if isinstance(h.state, TrialState) else TrialState[h.state],
+                value=None,
+                values=[v[i] for i in range(len(v))] if v else None,
+                datetime_start=h.datetime_start,
+                datetime_complete=h.datetime_complete,
+                params={
+                    p.param_name: dists[p.distribution_json].to_external_repr(p.param_value)
+                    for p in ps
+                },
+                distributions={p.param_name: dists[p.distribution_json] for p in ps},
+                user_attrs=attrs["user"].get(h.trial_id, {}),
+                system_attrs=attrs["system"].get(h.trial_id, {}),
+                intermediate_values=steps.get(h.trial_id, {}),
+                trial_id=h.trial_id,
+            )
+        )
+    return sorted(out, key=lambda ft: ft.number)
 
 
 def certification_key(number: int) -> str:

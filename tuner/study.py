@@ -16,6 +16,7 @@ service's workers). ``open_tuning(..., parallel=True)`` applies the one seeding 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -29,6 +30,7 @@ from typing import Any, Literal
 
 import numpy as np
 import optuna
+import sqlalchemy as sa
 from optuna.trial import FrozenTrial, TrialState
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
 
@@ -285,10 +287,15 @@ def open_storage(url: str) -> optuna.storages.RDBStorage:
         raise TunerError("storage URL is empty")
     try:
         # Batched: a trial's parameters and attributes are written in one transaction.
-        return BatchedRDBStorage(url, engine_kwargs=st.engine_options(url))
+        storage = BatchedRDBStorage(url, engine_kwargs=st.engine_options(url))
     except Exception as exc:  # SQLAlchemy raises many kinds; all mean "cannot open it"
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise TunerError(f"cannot open storage {url!r}: {msg}") from None
+    # Only an optimization: two processes creating it at once on PostgreSQL can collide (the
+    # other one's index stands), a read-only database cannot take it.
+    with contextlib.suppress(sa.exc.SQLAlchemyError):
+        st.index_trials(storage.engine)
+    return storage
 
 
 @dataclass(frozen=True)

@@ -26,16 +26,94 @@ def test_a_page_holds_exactly_its_trials(tmp_path: Path) -> None:
 
 
 def test_a_page_reads_only_its_rows(tmp_path: Path) -> None:
+    import sqlalchemy as sa
+
     storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'q.db'}")
     study = optuna.create_study(study_name="q", storage=storage)
     study.optimize(lambda t: t.suggest_float("x", 0, 1), n_trials=60)
-    fetched: list[int] = []
-    real = storage._build_frozen_trial_from_trial_model
+    want = {t._trial_id for t in study.trials[20:23]}
+    asked: list[set[int]] = []
 
-    def build(model):  # type: ignore[no-untyped-def]
-        fetched.append(model.number)
-        return real(model)
+    def seen(_c, _cur, statement, params, _ctx, _many):  # type: ignore[no-untyped-def]
+        if "trial_id IN" in statement:
+            asked.append({p for p in params if isinstance(p, int)})
 
-    storage._build_frozen_trial_from_trial_model = build  # type: ignore[method-assign]
-    trials_page(storage, "q", 20, 3)
-    assert sorted(fetched) == [20, 21, 22]  # no other trial is built
+    sa.event.listen(storage.engine, "before_cursor_execute", seen)
+    page, _ = trials_page(storage, "q", 20, 3)
+    assert [t.number for t in page] == [20, 21, 22]
+    assert asked and all(ids == want for ids in asked)  # no other trial is read
+
+
+def test_a_page_is_read_by_primary_key_and_equals_optunas_trials(tmp_path: Path) -> None:
+    """No ``IN (...) OR trial_id > n`` (SQLite scans the study's rows for it), and the page's
+    trials are Optuna's own, attribute for attribute."""
+    import sqlalchemy as sa
+
+    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'k.db'}")
+    study = optuna.create_study(study_name="k", storage=storage)
+
+    def objective(t: optuna.Trial) -> float:
+        t.set_user_attr("n", t.number)
+        t.report(1.0, step=0)
+        return t.suggest_float("x", 1e-3, 1.0, log=True) + t.suggest_int("k", 0, 3)
+
+    study.optimize(objective, n_trials=40)
+    seen: list[str] = []
+    sa.event.listen(
+        storage.engine, "before_cursor_execute", lambda *a: seen.append(str(a[2]).upper())
+    )
+    page, _ = trials_page(storage, "k", 30, 10)
+    assert seen and not any(" OR " in q for q in seen)
+    assert page == study.trials[30:40]
+
+
+def test_a_trial_is_found_by_number_through_our_index(tmp_path: Path) -> None:
+    """The tuner's storage (and the service's setup, ``init_db``) index Optuna's trials by
+    study and number; SQLite then finds a trial by number without scanning the study."""
+    import sqlalchemy as sa
+
+    from api.db import init_db
+    from tuner.storage import TRIALS_NUMBER_INDEX
+    from tuner.study import open_storage
+
+    for url, make in (
+        (f"sqlite:///{tmp_path / 'a.db'}", lambda u: open_storage(u).engine),
+        (f"sqlite:///{tmp_path / 'b.db'}", lambda u: init_db(u)),
+    ):
+        make(url)
+        # A new process's view (the service's API and workers start after its setup).
+        engine = sa.create_engine(url)
+        names = {ix["name"] for ix in sa.inspect(engine).get_indexes("trials")}
+        assert TRIALS_NUMBER_INDEX in names, url
+        with engine.connect() as c:
+            plan = " ".join(
+                str(r[-1])
+                for r in c.exec_driver_sql(
+                    "EXPLAIN QUERY PLAN SELECT trial_id FROM trials"
+                    " WHERE study_id = 1 AND number = 7"
+                )
+            )
+        assert TRIALS_NUMBER_INDEX in plan, (url, plan)
+        engine.dispose()
+    open_storage(f"sqlite:///{tmp_path / 'a.db'}")  # a second time: nothing to do, no error
+
+
+def test_a_trial_by_number_is_optunas_own(tmp_path: Path) -> None:
+    """``trial_by_number`` through the service's cached storage and through a plain one: the
+    trial Optuna itself reads, running or finished."""
+    from tuner.storage import trial_by_number
+
+    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'n.db'}")
+    study = optuna.create_study(study_name="n", storage=storage, directions=["minimize"] * 2)
+
+    def objective(t: optuna.Trial) -> tuple[float, float]:
+        t.set_user_attr("q", [1.0, 2.0])
+        return t.suggest_float("x", 0, 1), t.suggest_categorical("c", ["a", "b"]) == "a"
+
+    study.optimize(objective, n_trials=12)
+    running = study.ask()
+    running.suggest_float("x", 0, 1)
+    for s in (storage, optuna.storages.get_storage(storage)):
+        for n in (0, 7, 12):
+            got = trial_by_number(s, "n", n)
+            assert got == storage.get_trial(got._trial_id) and got.number == n
