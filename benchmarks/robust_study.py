@@ -5,8 +5,10 @@ service, queues a nominal study (one condition: the scenario as it is) and a rob
 (K conditions, CVaR, Wilcoxon pruning) with the same sampler, seed, objective and budget,
 waits for both, and certifies the paper's gains, the nominal study's best and the robust
 study's best on the same held-out conditions (seed 1001, drawn apart from the studies').
-Prints how long each study took, the certifications side by side, and the checks of the
-robust-tuning issue (``--json``: one object).
+Prints how long each study took and where its workers' time went (trials and their summed
+durations by ending: complete, pruned, failed, with the failures' reasons), the
+certifications side by side, and the checks of the robust-tuning issue (``--json``: one
+object).
 
     python benchmarks/robust_study.py                               # 300 trials, K = 16
     python benchmarks/robust_study.py --trials 40 --k 4 --certify 50 # a quick look
@@ -52,17 +54,33 @@ def _study(base: str, body: dict[str, Any], reuse: bool) -> dict[str, Any]:
     return _wait(base, r.json()["id"])
 
 
-def _condition_runs(base: str, sid: int) -> float:
-    """Condition runs the study flew (whole horizons; pruned and failed trials too)."""
-    total, offset = 0.0, 0
+def _trials(base: str, sid: int) -> dict[str, Any]:
+    """What the study's trials flew and where its workers' time went: condition runs (whole
+    horizons; pruned and failed trials too), and per kind of ending (complete, pruned,
+    failed: a candidate scored with ``failure_value`` is failed) the trials, their summed
+    duration and, for the failed, the reasons (first words) by count."""
+    runs, offset = 0.0, 0
+    kinds: dict[str, dict[str, Any]] = {
+        k: {"n": 0, "seconds": 0.0} for k in ("complete", "pruned", "failed")
+    }
+    reasons: dict[str, int] = {}
     while True:
         page = httpx.get(
             f"{base}/api/v1/studies/{sid}/trials?offset={offset}&limit=500", timeout=60
         ).json()
-        total += sum(t.get("condition_runs") or 0.0 for t in page["items"])
+        for t in page["items"]:
+            runs += t.get("condition_runs") or 0.0
+            kind = "failed" if t.get("failure") or t["state"] == "fail" else t["state"]
+            if kind in kinds:
+                kinds[kind]["n"] += 1
+                kinds[kind]["seconds"] += t.get("duration_s") or 0.0
+            if kind == "failed":
+                why = " ".join(str(t.get("failure") or t["state"]).split()[:6])
+                reasons[why] = reasons.get(why, 0) + 1
         offset += len(page["items"])
         if not page["items"] or offset >= page["total"]:
-            return total
+            kinds["failed"]["reasons"] = dict(sorted(reasons.items(), key=lambda kv: -kv[1]))
+            return {"condition_runs": runs, "by_kind": kinds}
 
 
 def _best(base: str, sid: int) -> Gains:
@@ -106,8 +124,12 @@ def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
         } | {
             "best_value": s["best_value"],
             "paper_value": s["paper_value"],
-            "condition_runs": _condition_runs(base, s["id"]) if "conditions" in body else None,
         }
+        tr = _trials(base, s["id"])
+        out["studies"][label]["condition_runs"] = (
+            tr["condition_runs"] if "conditions" in body else None
+        )
+        out["studies"][label]["trial_seconds"] = tr["by_kind"]
         gains[f"{label}-tuned"] = _best(base, s["id"])
     print(f"certifying on {args.certify} held-out conditions ...", file=sys.stderr)
     cert = certify(
@@ -199,6 +221,12 @@ def main() -> None:
                 if s["condition_runs"] is not None
                 else ""
             )
+        )
+        by = s["trial_seconds"]
+        print(
+            "  worker time by ending: "
+            + ", ".join(f"{k} {v['n']} trials {v['seconds']:.0f} s" for k, v in by.items())
+            + "".join(f"\n    failed: {n} x {why}" for why, n in by["failed"]["reasons"].items())
         )
     from sdre_tune.cli import certification_text
 

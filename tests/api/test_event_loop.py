@@ -17,12 +17,12 @@ import httpx
 import pytest
 import uvicorn
 from fastapi.testclient import TestClient
-from optuna.storages._cached_storage import _CachedStorage
 
 from api.app import create_app
 from api.settings import Settings
 from sdre_tune.local import free_port
 from tests.api.conftest import post_study, run_worker
+from tuner import storage as st
 
 
 @pytest.fixture
@@ -51,15 +51,16 @@ def test_healthz_answers_while_a_trajectory_read_is_held_up(
 ) -> None:
     url, sid = live_app
     entered, release = threading.Event(), threading.Event()
-    original = _CachedStorage.get_trial
+    original = st.trial_by_number
 
-    def slow_get_trial(self: _CachedStorage, trial_id: int) -> Any:
-        # As a read stuck behind SQLite's busy timeout would be.
+    def slow_trial_by_number(*args: Any) -> Any:
+        # As a read stuck behind SQLite's busy timeout would be (the route reads its trial
+        # through ``tuner.storage.trial_by_number``).
         entered.set()
         release.wait(20)
-        return original(self, trial_id)
+        return original(*args)
 
-    monkeypatch.setattr(_CachedStorage, "get_trial", slow_get_trial)
+    monkeypatch.setattr(st, "trial_by_number", slow_trial_by_number)
     answer: dict[str, Any] = {}
 
     def fetch() -> None:
