@@ -148,7 +148,9 @@ def best_out(
     )
 
 
-@functools.lru_cache(maxsize=256)
+# A few entries: one per study being watched. The key holds the spec's JSON, which carries an
+# uploaded mission or vehicle document (a logged mission can be large).
+@functools.lru_cache(maxsize=32)
 def _feedback_at_start(
     spec: str, gains: Gains
 ) -> tuple[list[list[float]] | None, tuple[float, ...], str | None]:
