@@ -213,7 +213,13 @@ def test_pareto_front_for_multi_objective(live: LocalService, page: tuple[Page, 
     p.locator("#pareto-card").wait_for(state="visible")
     p.wait_for_function("(document.getElementById('pareto').data || []).length === 3")
     others, front, paper = plot_points(p, "pareto")
-    assert front >= 1 and paper == 1 and others + front + paper == s["n_complete"]
+    # The page's front is the server's (without the paper's trial, drawn as its own star).
+    # Whether any candidate joins the paper on the front depends on the search: in a CI run
+    # on a slow machine none did, so the test compares with the server, not with ">= 1".
+    members = live.get(f"/api/v1/studies/{s['id']}/summary").json()["front"]
+    assert len(members) >= 1
+    assert front == sum(1 for m in members if not m.get("paper"))
+    assert paper == 1 and others + front + paper == s["n_complete"]
 
 
 def test_optuna_dashboard_shows_the_study(live: LocalService, page: tuple[Page, Console]) -> None:
