@@ -125,12 +125,16 @@ def trial_by_number(
     """
     sid = storage.get_study_id_from_name(study_name)
     tid = storage.get_trial_id_from_study_id_trial_number(sid, number)
+    rdb = _plain_rdb(storage)
+    return read_trials(rdb, [tid])[0] if rdb is not None else storage.get_trial(tid)
+
+
+def _plain_rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStorage | None:
+    """The plain RDB storage behind ``storage`` (itself or the one Optuna's cache wraps: the
+    service's API), which ``read_trials`` may read directly; None for any other, such as the
+    workers' batched storage, which holds a running trial's unwritten state."""
     rdb = getattr(storage, "_backend", storage)
-    # A plain RDB storage (the service's API): one light read (``read_trials``). Any other
-    # (the workers' batched storage holds a running trial's unwritten state) asks its own.
-    if type(rdb) is optuna.storages.RDBStorage:
-        return read_trials(rdb, [tid])[0]
-    return storage.get_trial(tid)
+    return rdb if type(rdb) is optuna.storages.RDBStorage else None
 
 
 def trials_page(
@@ -148,8 +152,8 @@ def trials_page(
     from optuna.storages._rdb import models
 
     sid = storage.get_study_id_from_name(study_name)
-    rdb = getattr(storage, "_backend", storage)
-    if not isinstance(rdb, optuna.storages.RDBStorage):
+    rdb = _plain_rdb(storage)
+    if rdb is None:
         every = storage.get_all_trials(sid, deepcopy=False)
         return every[offset : offset + limit], len(every)
     t = models.TrialModel
