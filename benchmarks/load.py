@@ -48,7 +48,10 @@ async def _client(
         # requests over one interval (a burst of 50 at t = 0 measures only that burst).
         await asyncio.sleep(random.uniform(0.0, interval))
         i = 0
-        while time.perf_counter() < until:
+        # At least one round of the paths per client, however slow the machine: on a slow
+        # one a fixed window can end after each client's first answer, and the load never
+        # reached the later paths (a CI machine once counted exactly 50 for 50 clients).
+        while time.perf_counter() < until or i < len(paths):
             kind = i % len(paths)
             path = paths[kind].format(id=sid)
             i += 1
@@ -78,13 +81,16 @@ async def poll(
     paths: tuple[str, ...] = PATHS,
 ) -> dict[str, Any]:
     """Run ``clients`` pollers for ``seconds``, each cycling through ``paths`` (``{id}``: the
-    study); latency figures in milliseconds."""
+    study) at least once; latency figures in milliseconds, and the time the load really took
+    (longer than ``seconds`` when one round of the paths takes longer)."""
     lat: list[tuple[int, float]] = []
     errors: list[str] = []
-    until = time.perf_counter() + seconds
+    t0 = time.perf_counter()
+    until = t0 + seconds
     await asyncio.gather(
         *(_client(base, sid, until, interval, lat, errors, paths) for _ in range(clients))
     )
+    elapsed = time.perf_counter() - t0
     ms = np.array([x for _, x in lat]) * 1e3 if lat else np.array([np.nan])
     per_path = {}
     for k, p in enumerate(paths):
@@ -99,8 +105,9 @@ async def poll(
         "clients": clients,
         "seconds": seconds,
         "interval_s": interval,
+        "elapsed_s": elapsed,
         "requests": len(lat),
-        "requests_per_s": len(lat) / seconds,
+        "requests_per_s": len(lat) / elapsed,
         "errors": len(errors),
         "error_samples": errors[:5],
         "p50_ms": float(np.percentile(ms, 50)),
@@ -160,7 +167,7 @@ def main() -> None:
         return
     print(
         f"{out['database']}: {out['clients']} clients (every {out['interval_s']:g} s) for "
-        f"{out['seconds']:g} s with "
+        f"{out['elapsed_s']:.1f} s with "
         f"{out['workers']} workers writing ({out['trials_written']} trials meanwhile)\n"
         f"  {out['requests']} requests ({out['requests_per_s']:.0f}/s), errors {out['errors']}, "
         f"'database is locked' in the server log: {out['locked_errors_in_log']}\n"

@@ -25,7 +25,8 @@ def test_fifty_clients_while_workers_write(db_url: str) -> None:
     out = _load_module().run(db_url, clients=50, seconds=6.0, workers=2)
     assert out["errors"] == 0, out["error_samples"]
     assert out["locked_errors_in_log"] == 0
-    assert out["requests"] > 50 and out["trials_written"] > 0
+    # Every client went through every path once at least (errors are not counted as requests).
+    assert out["requests"] >= 50 * 3 and out["trials_written"] > 0
     print(
         f"\nload ({out['database']}): {out['requests']} requests, p50 {out['p50_ms']:.0f} ms, "
         f"p99 {out['p99_ms']:.0f} ms, {out['trials_written']} trials written"
