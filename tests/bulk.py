@@ -107,12 +107,9 @@ def grow_study(url: str, study_id: int, n: int, *, seed: int = 0) -> dict[str, i
         for i in range(n):
             counted = ("complete", "pruned", "fail")[states[i]]
             counts[counted] += 1
-            c.execute(
-                sa.update(StudyRow)
-                .where(StudyRow.id == study_id)
-                .values(n_done=StudyRow.n_done + 1)
-            )
             w = base * scale[i]
+            # ``seq``: the study's ``n_done`` once this trial is counted, what ``record``
+            # reads in a worker's transaction (here the row is raised once, below).
             summaries.record(
                 c,
                 study_id,
@@ -121,11 +118,13 @@ def grow_study(url: str, study_id: int, n: int, *, seed: int = 0) -> dict[str, i
                 values=[float(values[i])] if counted == "complete" else None,
                 paper=False,
                 weights=w.tolist(),
+                seq=row.n_done + i + 1,
             )
         c.execute(
             sa.update(StudyRow)
             .where(StudyRow.id == study_id)
             .values(
+                n_done=StudyRow.n_done + n,
                 n_trials=StudyRow.n_trials + n,
                 n_claimed=StudyRow.n_claimed + n,
                 n_complete=StudyRow.n_complete + counts["complete"],

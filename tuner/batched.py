@@ -35,6 +35,8 @@ from optuna.storages._rdb import models
 from optuna.storages._rdb.storage import _create_scoped_session
 from optuna.trial import FrozenTrial, TrialState
 
+from tuner import storage as st
+
 
 @dataclass
 class _Held:
@@ -422,7 +424,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             if changed is None:
                 return []
             included_trial_ids = changed
-        trials = super()._get_trials(study_id, states, included_trial_ids, trial_id_greater_than)
+        trials = self._read(study_id, states, included_trial_ids, trial_id_greater_than)
         with self._held_lock:
             for t in trials:
                 if t.state.is_finished():
@@ -430,6 +432,40 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                 else:
                     self._states[t._trial_id] = t.state
         return [self._merged(t) for t in trials]
+
+    def _read(
+        self,
+        study_id: int,
+        states: Container[TrialState] | None,
+        included: set[int],
+        greater: int,
+    ) -> list[FrozenTrial]:
+        """Optuna's ``_get_trials`` (the study's trials in ``states`` that are ``included`` or
+        newer than ``greater``), read with ``tuner.storage.read_trials``.
+
+        Why: a worker's first read of a study is all of it, and Optuna's ORM read of 20,042
+        trials took 30 s on the README's Intel machine against 9 s for ``read_trials``; a
+        worker joining a 100,000-trial study waited minutes for its first trial."""
+        table = models.TrialModel.__table__
+        studies = models.StudyModel.__table__
+        included = {i for i in included if i <= greater}
+        newer = sa.select(table.c.trial_id, table.c.state).where(table.c.study_id == study_id)
+        if greater > -1:
+            newer = newer.where(table.c.trial_id > greater)
+        with self.engine.connect() as c:
+            known = sa.select(studies.c.study_id).where(studies.c.study_id == study_id)
+            if c.execute(known).first() is None:
+                raise KeyError(f"No study with study_id {study_id} exists.")
+            rows = list(c.execute(newer).all())
+            if included:
+                # Separate from ``newer``: one OR of the two is answered by scanning the study.
+                rows += c.execute(
+                    sa.select(table.c.trial_id, table.c.state).where(
+                        table.c.study_id == study_id, table.c.trial_id.in_(included)
+                    )
+                ).all()
+        ids = [tid for tid, state in rows if states is None or TrialState[_name(state)] in states]
+        return st.read_trials(self, ids)
 
     def _changed(self, study_id: int, included: set[int], greater: int) -> set[int] | None:
         """Of the unfinished trials ``included``, those whose state changed since they were

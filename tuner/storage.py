@@ -113,6 +113,25 @@ def paper_trial(trials: Iterable[FrozenTrial]) -> FrozenTrial | None:
     return next((t for t in trials if is_paper(t) and t.values is not None), None)
 
 
+def has_paper_trial(storage: optuna.storages.BaseStorage, study_id: int) -> bool:
+    """Whether the study holds a paper trial (any state), without reading the whole study
+    from an RDB storage (at 20,042 trials that read was 12 s of a worker's start on the
+    README's Intel machine)."""
+    from optuna.storages._rdb import models
+
+    rdb = getattr(storage, "_backend", storage)
+    if not isinstance(rdb, optuna.storages.RDBStorage):
+        return any(is_paper(t) for t in storage.get_all_trials(study_id, deepcopy=False))
+    t, a = models.TrialModel, models.TrialUserAttributeModel
+    with rdb.engine.connect() as c:
+        flags = c.execute(
+            sa.select(a.value_json)
+            .join(t, t.trial_id == a.trial_id)
+            .where(t.study_id == study_id, a.key == PAPER)
+        ).scalars()
+        return any(bool(json.loads(v)) for v in flags)
+
+
 def trial_by_number(
     storage: optuna.storages.BaseStorage, study_name: str, number: int
 ) -> FrozenTrial:
@@ -173,6 +192,10 @@ def trials_page(
     return read_trials(rdb, ids), int(total)
 
 
+#: Trial ids per query of ``read_trials``.
+_READ_CHUNK = 5_000
+
+
 def read_trials(rdb: optuna.storages.RDBStorage, trial_ids: Iterable[int]) -> list[FrozenTrial]:
     """The trials of these ids, in full (equal to Optuna's own), by number.
 
@@ -195,12 +218,16 @@ def read_trials(rdb: optuna.storages.RDBStorage, trial_ids: Iterable[int]) -> li
         "steps": m.TrialIntermediateValueModel.__table__,
     }
     t = m.TrialModel.__table__
+    heads: list[Any] = []
+    rows: dict[str, list[Any]] = {k: [] for k in tables}
     with rdb.engine.connect() as c:
-        heads = c.execute(sa.select(t).where(t.c.trial_id.in_(ids))).all()
-        rows = {
-            k: c.execute(sa.select(tb).where(tb.c.trial_id.in_(ids))).all()
-            for k, tb in tables.items()
-        }
+        # In chunks: a whole study's ids in one IN would pass SQLite's limit of bound
+        # variables (32,766) and PostgreSQL's (65,535) at 100,000 trials.
+        for i in range(0, len(ids), _READ_CHUNK):
+            chunk = ids[i : i + _READ_CHUNK]
+            heads += c.execute(sa.select(t).where(t.c.trial_id.in_(chunk))).all()
+            for k, tb in tables.items():
+                rows[k] += c.execute(sa.select(tb).where(tb.c.trial_id.in_(chunk))).all()
     values: dict[int, dict[int, float]] = {}
     for r in rows["values"]:
         values.setdefault(r.trial_id, {})[r.objective] = m.TrialValueModel.stored_repr_to_value(

@@ -388,8 +388,8 @@ def create_study(
         study.set_user_attr(st.STUDY_CONDITIONS, [c.to_json() for c in prepared.conditions])
     if spec.n_trials != study.user_attrs.get(st.STUDY_N_TRIALS):
         study.set_user_attr(st.STUDY_N_TRIALS, spec.n_trials)  # a resume may extend the budget
-    # Read from the storage itself, not the study's cache (which would keep every trial).
-    if not any(st.is_paper(t) for t in storage.get_all_trials(study._study_id, deepcopy=False)):
+    # Asked of the storage itself, not the study's cache (which would keep every trial).
+    if not st.has_paper_trial(storage, study._study_id):
         enqueue_paper(study, prepared)
     return study
 

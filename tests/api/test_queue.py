@@ -334,9 +334,11 @@ def test_a_trial_told_but_not_counted_is_counted_by_the_reaper(
 def test_a_worker_killed_in_a_20000_trial_study_loses_only_its_trial(
     client: TestClient, db_url: str, tmp_path: Path
 ) -> None:
+    from optuna.storages._rdb import models as om
+
     from api.db import TrialSummaryRow
     from tests.bulk import grow_study
-    from tuner.study import chosen_trial
+    from tuner import storage as st
 
     # 12 spiral trials run for real (~0.2 s each, so the kill lands inside one), then 20,000
     # added in bulk, then 30 more through two worker processes, one of them killed.
@@ -374,7 +376,13 @@ def test_a_worker_killed_in_a_20000_trial_study_loses_only_its_trial(
     row = client.get(f"{V1}/studies/{s['id']}").json()
     assert row["state"] == "completed" and row["n_done"] == 20_042, row
     assert row["n_lost"] <= held <= 1  # its own trial at most
-    trials = _study(db_url, "k20").get_trials(deepcopy=False)
+    # Read with the service's own reader (Optuna's ORM read of 20,042 trials, twice, was
+    # 90 s of this test on a slow machine).
+    rdb = optuna.storages.RDBStorage(db_url)
+    oid = rdb.get_study_id_from_name("k20")
+    with engine.connect() as c:
+        ids = c.scalars(sa.select(om.TrialModel.trial_id).where(om.TrialModel.study_id == oid))
+        trials = st.read_trials(rdb, list(ids))
     lost = [t for t in trials if t.user_attrs.get("lost")]
     assert len(lost) <= row["n_lost"]
     assert all(t.state.is_finished() for t in trials)
@@ -387,8 +395,10 @@ def test_a_worker_killed_in_a_20000_trial_study_loses_only_its_trial(
             .where(TrialSummaryRow.study_id == s["id"])
         )
     assert n == 20_042
-    best = chosen_trial(_study(db_url, "k20"))
-    assert best is not None
+    # Optuna's best (one query; ``chosen_trial`` reads the whole study for the constraints
+    # the study has none of) is a candidate that ran, so it is also ``chosen_trial``'s.
+    best = optuna.load_study(study_name="k20", storage=rdb).best_trial
+    assert not st.is_failure(best)
     assert client.get(f"{V1}/studies/{s['id']}/best").json()["trial"] == best.number
     print(
         f"\nworker kill -9 in a 20,042-trial study ({db_url.split(':')[0]}): lost {row['n_lost']}"

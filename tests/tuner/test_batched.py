@@ -256,3 +256,36 @@ def test_the_step_index_knows_the_best_value(tmp_path: Path) -> None:
     index = mine.completed_steps(study._study_id)
     assert index.best == study.best_value == 0.2
     assert index.n_complete == 6
+
+
+def test_the_batched_storages_reads_are_optunas(tmp_path: Path) -> None:
+    """Its reads go through ``tuner.storage.read_trials`` (Optuna's ORM read of a large study
+    was most of a worker's start): the same trials as Optuna's own for every form of read,
+    a whole study, by state, the newer ones and the included unfinished ones."""
+    batched, plain = _storages(tmp_path)
+    study = optuna.create_study(study_name="r", storage=plain)
+
+    def objective(t: optuna.Trial) -> float:
+        t.set_user_attr("q", [1.0, 2.0])
+        t.report(0.5, step=3)
+        if t.number % 4 == 3:
+            raise optuna.TrialPruned
+        return t.suggest_float("x", 0, 1)
+
+    study.optimize(objective, n_trials=17)
+    running = study.ask()
+    running.suggest_float("x", 0, 1)
+    sid, rid = study._study_id, running._trial_id
+    complete = (optuna.trial.TrialState.COMPLETE,)
+    for states, included, greater in (
+        (None, set(), -1),
+        (complete, set(), -1),
+        (None, set(), 10),
+        (None, {rid, 2}, 10),
+    ):
+        got = BatchedRDBStorage._read(batched, sid, states, included, greater)
+        want = optuna.storages.RDBStorage._get_trials(plain, sid, states, included, greater)
+        assert got == want and got, (states, included, greater)
+    assert batched.get_all_trials(sid) == plain.get_all_trials(sid)
+    with pytest.raises(KeyError):
+        batched.get_all_trials(sid + 99)

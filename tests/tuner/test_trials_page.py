@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import optuna
+import pytest
 
 from tuner.storage import trials_page
 
@@ -117,3 +118,49 @@ def test_a_trial_by_number_is_optunas_own(tmp_path: Path) -> None:
         for n in (0, 7, 12):
             got = trial_by_number(s, "n", n)
             assert got == storage.get_trial(got._trial_id) and got.number == n
+
+
+def test_a_read_in_chunks_equals_optunas(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``read_trials`` splits a long list of ids (a whole study's would pass the databases'
+    limits on bound variables at 100,000 trials); the chunks' trials are Optuna's own."""
+    import sqlalchemy as sa
+
+    from tuner import storage as st
+
+    storage = optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'c.db'}")
+    study = optuna.create_study(study_name="c", storage=storage)
+
+    def objective(t: optuna.Trial) -> float:
+        t.set_user_attr("n", t.number)
+        t.report(float(t.number), step=1)
+        return t.suggest_float("x", 0, 1) + t.suggest_int("k", 0, 3)
+
+    study.optimize(objective, n_trials=23)
+    monkeypatch.setattr(st, "_READ_CHUNK", 5)
+    want = storage.get_all_trials(study._study_id)
+    statements: list[str] = []
+    sa.event.listen(storage.engine, "before_cursor_execute", lambda *a: statements.append(a[2]))
+    assert st.read_trials(storage, reversed([t._trial_id for t in want])) == want
+    heads = [q for q in statements if q.lstrip().startswith("SELECT") and "FROM trials " in q]
+    assert len(heads) == 5  # 23 ids in chunks of 5
+
+
+def test_whether_a_study_holds_its_paper_trial(tmp_path: Path) -> None:
+    """``has_paper_trial`` (create_study asks it to enqueue the paper's gains once) answers
+    from one query on an RDB storage and from the trials on any other, waiting or finished."""
+    from tuner import storage as st
+
+    for storage in (
+        optuna.storages.RDBStorage(f"sqlite:///{tmp_path / 'h.db'}"),
+        optuna.storages.InMemoryStorage(),
+    ):
+        study = optuna.create_study(study_name="h", storage=storage)
+        other = optuna.create_study(study_name="other", storage=storage)
+        other.enqueue_trial({"x": 0.5}, user_attrs={st.PAPER: True})
+        study.optimize(lambda t: t.suggest_float("x", 0, 1), n_trials=3)
+        study.enqueue_trial({"x": 0.5}, user_attrs={st.PAPER: False})
+        assert not st.has_paper_trial(storage, study._study_id)  # only the other study's
+        study.enqueue_trial({"x": 0.5}, user_attrs={st.PAPER: True})
+        assert st.has_paper_trial(storage, study._study_id)  # waiting
+        study.optimize(lambda t: t.suggest_float("x", 0, 1), n_trials=1)
+        assert st.has_paper_trial(storage, study._study_id)  # finished
