@@ -10,7 +10,9 @@ helpers below read Optuna's side of a study for the routes, with the errors the 
 from __future__ import annotations
 
 import secrets
-from collections.abc import Iterator
+import threading
+from collections import OrderedDict
+from collections.abc import AsyncIterator
 from dataclasses import dataclass, field
 from typing import Annotated, Any
 
@@ -19,16 +21,46 @@ from fastapi import Depends, Path, Query, Request
 from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.engine import Engine
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from api.db import StudyRow
 from api.errors import ConflictError, NotFoundError
-from api.schemas import MAX_PAGE
+from api.schemas import MAX_PAGE, TrialOut
 from api.settings import Settings
 from tuner import storage as st
 
 #: Largest id or trial number a path accepts (beyond it, no row can exist: a 404).
 MAX_ID = 2**62
+
+
+class FinishedTrials:
+    """The run history's view of finished trials (``api.responses.trial_out``), by Optuna
+    trial id, least recently used first out.
+
+    Why: a finished trial never changes, and dashboards poll the same pages; reading and
+    converting a page of trials was most of a page request's CPU. Only trials read as
+    finished are kept (a running one changes until it ends). One per process and database
+    (trial ids are the database's)."""
+
+    def __init__(self, size: int = 2_000) -> None:
+        self.size = size
+        self._items: OrderedDict[int, TrialOut] = OrderedDict()
+        self._lock = threading.Lock()  # routes run on the thread pool
+
+    def get(self, trial_id: int) -> TrialOut | None:
+        with self._lock:
+            item = self._items.get(trial_id)
+            if item is not None:
+                self._items.move_to_end(trial_id)
+            return item
+
+    def put(self, trial_id: int, item: TrialOut) -> None:
+        with self._lock:
+            self._items[trial_id] = item
+            self._items.move_to_end(trial_id)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
 
 
 @dataclass
@@ -39,6 +71,7 @@ class Context:
     engine: Engine
     storage: optuna.storages.BaseStorage
     optuna_ids: dict[str, int] = field(default_factory=dict)
+    finished_trials: FinishedTrials = field(default_factory=FinishedTrials)
 
     def optuna_id(self, name: str) -> int | None:
         """The Optuna study id of a study name (ids never change, so they are cached)."""
@@ -80,7 +113,14 @@ class Context:
         return ft
 
 
-def get_context(request: Request) -> Context:
+# Why these two are ``async``: FastAPI runs a plain ``def`` dependency in its thread pool,
+# and each hop to a thread and back cost ~1.2 ms of CPU and ~3 ms of latency on the README's
+# Intel machine (a trivial route: 3.4 ms sync against 2.2 ms async), five hops a request.
+# Neither does I/O on the event loop: the context is an attribute, a Session connects only
+# when a query (in the route's thread) first needs it.
+
+
+async def get_context(request: Request) -> Context:
     """The app's context (made once by ``create_app``)."""
     ctx: Context = request.app.state.ctx
     return ctx
@@ -89,10 +129,20 @@ def get_context(request: Request) -> Context:
 Ctx = Annotated[Context, Depends(get_context)]
 
 
-def get_session(ctx: Ctx) -> Iterator[Session]:
-    """A session on our tables; rows stay usable after commit (responses are built after)."""
-    with Session(ctx.engine, expire_on_commit=False) as s:
+async def get_session(ctx: Ctx) -> AsyncIterator[Session]:
+    """A session on our tables; rows stay usable after commit (responses are built after).
+
+    Closing it gives its connection back to the pool, which rolls the connection back: on
+    SQLite a call into the library without I/O, done here; on a server database a round
+    trip, done in a thread."""
+    s = Session(ctx.engine, expire_on_commit=False)
+    try:
         yield s
+    finally:
+        if ctx.engine.dialect.name == "sqlite":
+            s.close()
+        else:
+            await run_in_threadpool(s.close)
 
 
 Db = Annotated[Session, Depends(get_session)]

@@ -20,6 +20,7 @@ of gravity and buoyancy, so they can be checked against independent values (MODE
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
 from dataclasses import dataclass, field
@@ -450,8 +451,17 @@ def _bundled_text(name: str) -> str:
 
 def bundled_parameter_sets() -> list[str]:
     """Names of the vehicle files shipped with the package ("proteo", "bluerov2-heavy", ...)."""
+    return list(_bundled_names())
+
+
+@functools.cache
+def _bundled_names() -> tuple[str, ...]:
+    # Package data does not change while a process runs; the service asks for every study
+    # it lists (is its vehicle a bundled one?), and each answer listed a directory.
     data = resources.files("sim_core").joinpath("data")
-    return sorted(p.name.removesuffix(".toml") for p in data.iterdir() if p.name.endswith(".toml"))
+    return tuple(
+        sorted(p.name.removesuffix(".toml") for p in data.iterdir() if p.name.endswith(".toml"))
+    )
 
 
 def vehicle_document(name_or_path: str | Path) -> dict[str, Any]:

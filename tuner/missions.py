@@ -12,6 +12,7 @@ scenarios; the vehicle, when the spec names one, is the one every scenario of th
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import re
@@ -67,8 +68,19 @@ def vehicle_label(vehicle: str | dict[str, Any] | None) -> dict[str, str] | None
     for a bundled name), None for the scenarios' own vehicles."""
     if vehicle is None:
         return None
+    if isinstance(vehicle, str) and vehicle in bundled_parameter_sets():
+        return dict(_bundled_label(vehicle))
     doc = vehicle_document(vehicle) if isinstance(vehicle, str) else vehicle
     return {"name": str(doc.get("name", vehicle)), "hash": content_hash(doc)}
+
+
+@functools.lru_cache(maxsize=16)
+def _bundled_label(name: str) -> dict[str, str]:
+    """``vehicle_label`` of a bundled vehicle, whose file is package data and never changes
+    while a process runs. Why cached: every study the service lists names its vehicle, and
+    parsing the TOML file took two thirds of a study request's CPU (8 of 13 ms)."""
+    doc = vehicle_document(name)
+    return {"name": str(doc.get("name", name)), "hash": content_hash(doc)}
 
 
 def flown_vehicle_label(spec: dict[str, Any]) -> dict[str, str] | None:

@@ -168,28 +168,55 @@ def trials_page(
     KeyError
         No such study.
     """
+    heads = page_heads(storage, study_name, offset, limit)
+    if heads is None:
+        every = storage.get_all_trials(storage.get_study_id_from_name(study_name), deepcopy=False)
+        return every[offset : offset + limit], len(every)
+    rows, total = heads
+    return page_trials(storage, [tid for tid, _ in rows]), total
+
+
+def page_heads(
+    storage: optuna.storages.BaseStorage, study_name: str, offset: int, limit: int
+) -> tuple[list[tuple[int, TrialState]], int] | None:
+    """The trial ids and states of trials ``offset`` to ``offset + limit`` of a study (by
+    number), and how many trials it has, from two index reads; None when the storage is not
+    a plain RDB storage (``trials_page`` then reads the whole study).
+
+    Raises
+    ------
+    KeyError
+        No such study.
+    """
     from optuna.storages._rdb import models
 
     sid = storage.get_study_id_from_name(study_name)
     rdb = _plain_rdb(storage)
     if rdb is None:
-        every = storage.get_all_trials(sid, deepcopy=False)
-        return every[offset : offset + limit], len(every)
+        return None
     t = models.TrialModel
     with rdb.engine.connect() as c:
-        total = c.execute(
-            sa.select(sa.func.count()).select_from(t).where(t.study_id == sid)
-        ).scalar_one()
-        ids = list(
-            c.execute(
-                sa.select(t.trial_id).where(
-                    t.study_id == sid, t.number >= offset, t.number < offset + limit
-                )
-            ).scalars()
-        )
-    if not ids:
-        return [], int(total)
-    return read_trials(rdb, ids), int(total)
+        # A study's trial numbers are 0, 1, ... in creation order, and Optuna never deletes
+        # a trial: the count is the largest number + 1, which our (study, number) index
+        # answers at once (``count(*)`` walked 100,000 index entries: 9.5 ms).
+        last = c.execute(sa.select(sa.func.max(t.number)).where(t.study_id == sid)).scalar()
+        rows = c.execute(
+            sa.select(t.trial_id, t.state)
+            .where(t.study_id == sid, t.number >= offset, t.number < offset + limit)
+            .order_by(t.number)
+        ).all()
+    heads = [
+        (int(tid), state if isinstance(state, TrialState) else TrialState[state])
+        for tid, state in rows
+    ]
+    return heads, 0 if last is None else int(last) + 1
+
+
+def page_trials(storage: optuna.storages.BaseStorage, trial_ids: list[int]) -> list[FrozenTrial]:
+    """``read_trials`` of ids that ``page_heads`` gave (the storage is a plain RDB one)."""
+    rdb = _plain_rdb(storage)
+    assert rdb is not None, "page_trials needs the plain RDB storage page_heads accepted"
+    return read_trials(rdb, trial_ids) if trial_ids else []
 
 
 #: Trial ids per query of ``read_trials``.

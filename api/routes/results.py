@@ -6,7 +6,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
-from optuna.trial import FrozenTrial
+from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.orm import Session
 
 from api import summaries
@@ -126,16 +126,37 @@ def trials(row: Study, ctx: Ctx, offset: Offset = 0, limit: Limit = 100) -> Tria
     Reads only the page's trials (a page of a 100,000-trial study costs what a page of a
     small one does)."""
     try:
-        page, total = st.trials_page(ctx.storage, row.name, offset, limit)
+        heads = st.page_heads(ctx.storage, row.name, offset, limit)
+        if heads is None:
+            page, total = st.trials_page(ctx.storage, row.name, offset, limit)
+            items = [trial_out(t) for t in page]
+        else:
+            rows, total = heads
+            items = _page_items(ctx, rows)
     except KeyError:
         raise ConflictError(f"study {row.id} has no Optuna study (deleted?)") from None
     return TrialPage(
-        items=[trial_out(t) for t in page],
+        items=items,
         total=total,
         offset=offset,
         limit=limit,
         **labels(row.spec),
     )
+
+
+def _page_items(ctx: Context, rows: list[tuple[int, TrialState]]) -> list[TrialOut]:
+    """A page's trials: the finished ones the context has seen from its cache, the others
+    read (and kept if they are finished by the time they are read)."""
+    kept: dict[int, TrialOut] = {}
+    for tid, state in rows:
+        seen = ctx.finished_trials.get(tid) if state.is_finished() else None
+        if seen is not None:
+            kept[tid] = seen
+    for t in st.page_trials(ctx.storage, [tid for tid, _ in rows if tid not in kept]):
+        kept[t._trial_id] = trial_out(t)
+        if t.state.is_finished():
+            ctx.finished_trials.put(t._trial_id, kept[t._trial_id])
+    return [kept[tid] for tid, _ in rows if tid in kept]
 
 
 @router.get("/trials/{number}", response_model=TrialOut)

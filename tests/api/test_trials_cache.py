@@ -1,0 +1,89 @@
+"""The run history keeps finished trials it has served (api.deps.FinishedTrials): a page read
+again is the same page, read without the trials' rows, and a trial that was running when a
+page showed it is shown as it ended."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import optuna
+import sqlalchemy as sa
+from fastapi.testclient import TestClient
+
+from api.deps import FinishedTrials
+from tests.api.conftest import post_study, run_worker
+
+V1 = "/api/v1"
+
+
+def _statements(client: TestClient) -> list[str]:
+    """Every SQL statement the app's Optuna storage runs from now on."""
+    seen: list[str] = []
+    engine = client.app.state.ctx.storage._backend.engine  # type: ignore[attr-defined]
+    sa.event.listen(engine, "before_cursor_execute", lambda *a: seen.append(a[2]))
+    return seen
+
+
+def _page(client: TestClient, sid: int, **params: Any) -> dict[str, Any]:
+    r = client.get(f"{V1}/studies/{sid}/trials", params=params)
+    assert r.status_code == 200, r.text
+    body: dict[str, Any] = r.json()
+    return body
+
+
+def test_a_page_read_again_is_the_same_and_reads_no_trial_rows(
+    client: TestClient, db_url: str
+) -> None:
+    s = post_study(client, "cache", n_trials=5)
+    run_worker(db_url)
+    first = _page(client, s["id"])
+    assert len(first["items"]) == 5
+    # The same trials as the one-trial route shows them (it never uses the cache).
+    for item in first["items"]:
+        assert client.get(f"{V1}/studies/{s['id']}/trials/{item['number']}").json() == item
+    seen = _statements(client)
+    assert _page(client, s["id"]) == first
+    assert seen and not any("trial_params" in q or "trial_user_attributes" in q for q in seen)
+
+
+def test_a_running_trial_is_read_until_it_ends(client: TestClient, db_url: str) -> None:
+    s = post_study(client, "running", n_trials=2)
+    run_worker(db_url)
+    study = optuna.load_study(study_name="running", storage=db_url)
+    trial = study.ask()
+    trial.suggest_float("extra", 0.0, 1.0)
+    shown = _page(client, s["id"])["items"]
+    assert len(shown) == 3 and shown[-1]["state"] == "running"
+    study.tell(trial, 7.5)
+    again = _page(client, s["id"])["items"]
+    assert again[-1]["state"] == "complete" and again[-1]["values"] == [7.5]
+    assert again[:-1] == shown[:-1]
+
+
+def test_the_cache_keeps_only_its_size_dropping_the_least_recently_used() -> None:
+    from api.schemas import TrialOut
+
+    def out(n: int) -> TrialOut:
+        return TrialOut(
+            number=n,
+            state="complete",
+            values=[float(n)],
+            Q=None,
+            R=None,
+            params={},
+            metrics=None,
+            normalized=None,
+            failure=None,
+            paper=False,
+            has_trajectory=False,
+            started_at=None,
+            completed_at=None,
+            duration_s=None,
+        )
+
+    cache = FinishedTrials(size=3)
+    for n in range(3):
+        cache.put(n, out(n))
+    assert cache.get(0) is not None  # 0 is now the most recently used
+    cache.put(3, out(3))
+    assert cache.get(1) is None and [cache.get(n) is not None for n in (0, 2, 3)] == [True] * 3
