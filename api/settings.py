@@ -37,7 +37,11 @@ ENV = {
     "lease": "SDRE_TUNE_LEASE_SECONDS",
     "service_url": "SDRE_TUNE_URL",
     "parent_pid": "SDRE_TUNE_PARENT_PID",
+    "worker_nice": "SDRE_TUNE_WORKER_NICE",
 }
+
+#: Default niceness of a worker process (see ``Settings.worker_nice``).
+DEFAULT_WORKER_NICE = 10
 
 
 class SettingsError(ValueError):
@@ -62,6 +66,12 @@ class Settings:
     parent_pid : int or None
         The ``sdre-tune serve`` that started this worker (``SDRE_TUNE_PARENT_PID``; ``serve``
         passes it on the command line).
+    worker_nice : int
+        Niceness a worker process takes on start (``SDRE_TUNE_WORKER_NICE``, 0 to 19;
+        default 10). Why: on a machine the API shares with workers, the workers' closed loops
+        took the cores from the API and a dashboard's requests waited behind them (p99 of
+        the 50-client load 1.0 s); a nice worker still gets every core nobody else wants, so
+        alone on a machine it runs as fast.
     """
 
     db_url: str = DEFAULT_STORAGE
@@ -69,6 +79,7 @@ class Settings:
     lease: float = DEFAULT_LEASE
     service_url: str = DEFAULT_SERVICE_URL
     parent_pid: int | None = None
+    worker_nice: int = DEFAULT_WORKER_NICE
 
     def __post_init__(self) -> None:
         _check_lease(self.lease, "lease")
@@ -80,6 +91,8 @@ class Settings:
             )
         if self.parent_pid is not None and self.parent_pid < 1:
             raise SettingsError(f"parent pid must be a positive integer, got {self.parent_pid}")
+        if not 0 <= self.worker_nice <= 19:
+            raise SettingsError(f"worker niceness must be 0 to 19, got {self.worker_nice}")
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None, **overrides: Any) -> Settings:
@@ -109,6 +122,12 @@ class Settings:
                     "(a process id)"
                 )
             values["parent_pid"] = int(raw["parent_pid"])
+        if raw["worker_nice"]:
+            if not raw["worker_nice"].isdigit() or int(raw["worker_nice"]) > 19:
+                raise SettingsError(
+                    f"{ENV['worker_nice']}={raw['worker_nice']!r}: must be an integer from 0 to 19"
+                )
+            values["worker_nice"] = int(raw["worker_nice"])
         values.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**values)
 

@@ -111,7 +111,9 @@ class Worker:
         self._retry(lambda: queue.register_worker(self.db, self.id, host, pid))
         beat = threading.Thread(target=self._heartbeat_loop, name="heartbeat", daemon=True)
         beat.start()
-        log.info("worker %s: started on %s", self.id, _safe_url(self.url))
+        # The niceness too: ``sdre-tune worker`` lowers its priority (Settings.worker_nice).
+        nice = os.nice(0) if hasattr(os, "nice") else 0
+        log.info("worker %s: started on %s (nice %d)", self.id, _safe_url(self.url), nice)
         try:
             while not self._stop.is_set():
                 if max_trials is not None and self.trials_run >= max_trials:

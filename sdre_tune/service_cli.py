@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -113,25 +114,42 @@ def serve_cmd(
     hidden=True,  # set by ``serve`` for the workers it starts
     help="Stop when this process (the serve that started the worker) is gone.",
 )
+@click.option(
+    "--nice",
+    type=click.IntRange(0, 19),
+    default=None,
+    help="Niceness to run at, so the API and other work on the machine come first "
+    "(default SDRE_TUNE_WORKER_NICE or 10).",
+)
 def worker_cmd(
     db_url: str | None,
     lease: float | None,
     max_trials: int | None,
     exit_when_idle: bool,
     parent_pid: int | None,
+    nice: int | None,
 ) -> None:
     """Run one worker alone, on any machine that reaches the database."""
     import optuna
 
     from api.worker import Worker
 
-    settings = _settings(db_url=db_url, lease=lease, parent_pid=parent_pid)
+    settings = _settings(db_url=db_url, lease=lease, parent_pid=parent_pid, worker_nice=nice)
     _setup_logging()
+    _renice(settings.worker_nice)
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     w = Worker(settings.db_url, lease=settings.lease, parent_pid=settings.parent_pid)
     w.install_signal_handlers()
     n = w.run(max_trials=max_trials, exit_when_idle=exit_when_idle)
     click.echo(f"worker {w.id}: {n} trials", err=True)
+
+
+def _renice(target: int) -> None:
+    """Raise this process's niceness to ``target`` (never lower it: that needs privileges)."""
+    if hasattr(os, "nice"):
+        current = os.nice(0)
+        if target > current:
+            os.nice(target - current)
 
 
 @click.group("studies")

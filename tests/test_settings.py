@@ -51,6 +51,9 @@ def test_environment_is_read_and_options_win() -> None:
         ("SDRE_TUNE_LEASE_SECONDS", "1e9", "between 1 and 3600"),
         ("SDRE_TUNE_PARENT_PID", "-3", "SDRE_TUNE_PARENT_PID='-3': must be a positive integer"),
         ("SDRE_TUNE_URL", "ftp://x", "must start with http:// or https://"),
+        ("SDRE_TUNE_WORKER_NICE", "-1", "SDRE_TUNE_WORKER_NICE='-1': must be an integer from 0"),
+        ("SDRE_TUNE_WORKER_NICE", "20", "from 0 to 19"),
+        ("SDRE_TUNE_WORKER_NICE", "low", "from 0 to 19"),
     ],
 )
 def test_bad_values_are_refused(var: str, value: str, needle: str) -> None:
@@ -77,3 +80,31 @@ def test_a_bad_lease_stops_the_service_at_start(command: str, value: str, tmp_pa
 def test_a_bad_service_url_is_one_line(tmp_path: Path) -> None:
     proc = run_cli("studies", "list", cwd=tmp_path, env={"SDRE_TUNE_URL": "localhost:8000"})
     assert_one_line_error(proc, "service URL must start with http://")
+
+
+@pytest.mark.parametrize(
+    ("env", "args", "want"), [({}, [], 10), ({"SDRE_TUNE_WORKER_NICE": "3"}, ["--nice", "7"], 7)]
+)
+def test_a_worker_runs_at_its_niceness(
+    env: dict[str, str], args: list[str], want: int, tmp_path: Path
+) -> None:
+    """Workers step aside for the API on a shared machine (``Settings.worker_nice``); a
+    process can only raise its niceness, so one started nicer than asked stays so."""
+    import os
+
+    proc = run_cli(
+        "worker",
+        "--db",
+        f"sqlite:///{tmp_path / 'n.db'}",
+        "--exit-when-idle",
+        *args,
+        cwd=tmp_path,
+        env=env,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert f"(nice {max(want, os.nice(0))})" in proc.stderr
+
+
+def test_a_bad_worker_niceness_is_one_line(tmp_path: Path) -> None:
+    proc = run_cli("worker", "--db", f"sqlite:///{tmp_path / 'n.db'}", "--nice", "25", cwd=tmp_path)
+    assert_one_line_error(proc, "--nice")
