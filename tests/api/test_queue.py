@@ -334,8 +334,6 @@ def test_a_trial_told_but_not_counted_is_counted_by_the_reaper(
 def test_a_worker_killed_in_a_20000_trial_study_loses_only_its_trial(
     client: TestClient, db_url: str, tmp_path: Path
 ) -> None:
-    from optuna.storages._rdb import models as om
-
     from api.db import TrialSummaryRow
     from tests.bulk import grow_study
     from tuner import storage as st
@@ -379,10 +377,7 @@ def test_a_worker_killed_in_a_20000_trial_study_loses_only_its_trial(
     # Read with the service's own reader (Optuna's ORM read of 20,042 trials, twice, was
     # 90 s of this test on a slow machine).
     rdb = optuna.storages.RDBStorage(db_url)
-    oid = rdb.get_study_id_from_name("k20")
-    with engine.connect() as c:
-        ids = c.scalars(sa.select(om.TrialModel.trial_id).where(om.TrialModel.study_id == oid))
-        trials = st.read_trials(rdb, list(ids))
+    trials, _ = st.trials_page(rdb, "k20", 0, 10**9)
     lost = [t for t in trials if t.user_attrs.get("lost")]
     assert len(lost) <= row["n_lost"]
     assert all(t.state.is_finished() for t in trials)
