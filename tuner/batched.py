@@ -304,6 +304,36 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         self._remember(trial)
         return trial
 
+    def _get_prepared_new_trial(
+        self,
+        study_id: int,
+        template_trial: FrozenTrial | None,
+        session: Any,
+    ) -> models.TrialModel:
+        """Optuna's new trial, numbered by the study's largest number + 1 instead of a count.
+
+        Why: Optuna numbers a new trial by counting the study's trials before it, a scan of
+        the study's rows in every ``ask`` (22 ms a trial at 100,000 trials on the README's
+        Intel machine, the one per-trial cost that grew with the study). ``max(number)`` is
+        one probe of ``tuner.storage.TRIALS_NUMBER_INDEX``. The same number: Optuna creates
+        a study's trials one at a time (it holds the study's row locked, and SQLite's writer
+        lock, from the insert to the number), each numbered in the transaction that inserts
+        it, so the trials before this one are numbered 0 .. k-1 and the count is k. A trial
+        made from a template (``enqueue_trial``, ``add_trial``: rare) is left to Optuna."""
+        if template_trial is not None:
+            return super()._get_prepared_new_trial(study_id, template_trial, session)
+        trial = models.TrialModel(
+            study_id=study_id, number=None, state=TrialState.RUNNING, datetime_start=datetime.now()
+        )
+        session.add(trial)
+        session.flush()  # the row exists, unnumbered: ``max`` does not see it
+        table = models.TrialModel.__table__
+        last = session.execute(
+            sa.select(sa.func.max(table.c.number)).where(table.c.study_id == study_id)
+        ).scalar()
+        trial.number = 0 if last is None else int(last) + 1
+        return trial
+
     def _remember(self, trial: FrozenTrial) -> None:
         with self._held_lock:
             self._recent[trial._trial_id] = copy.deepcopy(trial)
