@@ -372,7 +372,14 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                     objective.c.value_type,
                 )
                 .select_from(joined)
-                .where(trials.c.study_id == study_id, trials.c.trial_id > index.watermark)
+                .where(
+                    trials.c.study_id == study_id,
+                    # The watermark written into the statement: psycopg prepares a statement
+                    # run 5 times, and PostgreSQL's generic plan for ``trial_id > $2`` (a
+                    # third of the table, it guesses) merge-joins every trial's value, 47 ms
+                    # at 100,000 trials against 0.2 ms planned for the value (measured).
+                    trials.c.trial_id > sa.bindparam("mark", index.watermark, literal_execute=True),
+                )
                 .order_by(trials.c.trial_id)
             ).all()
         index.update(rows)
