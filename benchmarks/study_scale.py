@@ -10,8 +10,8 @@ number of finished trials) reports:
   30 runs before the study starts);
 - every REST call the dashboard and a user make, p50/p99 under ``--clients`` concurrent
   clients (``benchmarks/load.py``'s pollers) while the workers keep writing;
-- the study page in Chromium: seconds from navigation until its charts and the best run are
-  drawn (skipped without Chromium);
+- the study page in Chromium: seconds from navigation until the history, best gains and
+  best run are drawn, and until every chart is (skipped without Chromium);
 - optuna-dashboard's own study request (``/api/studies/{id}``): seconds and bytes;
 - the database's size and the peak resident memory of ``serve`` and of each worker.
 
@@ -114,8 +114,10 @@ def db_size(url: str, tmp: Path) -> int:
     return size
 
 
-def page_seconds(base: str, sid: int) -> float | None:
-    """Seconds from opening the study page until its charts and the best run are drawn."""
+def page_seconds(base: str, sid: int) -> dict[str, float] | None:
+    """Seconds from opening the study page until the history, the best gains and the best
+    run are drawn (``first_s``: what the page draws first) and until every chart is, the
+    parallel coordinates last (``all_s``)."""
     if not (Path(CHROMIUM).exists()):
         return None
     from playwright.sync_api import sync_playwright
@@ -126,13 +128,20 @@ def page_seconds(base: str, sid: int) -> float | None:
         t0 = time.perf_counter()
         page.goto(f"{base}/studies/{sid}")
         page.wait_for_function(
-            "(document.getElementById('weights').data || []).length === 1 && "
+            "(document.getElementById('history').data || []).length > 0 && "
             "document.querySelectorAll('#error-table tbody tr').length >= 6",
             timeout=120_000,
+            polling=50,
+        )
+        first = time.perf_counter() - t0
+        page.wait_for_function(
+            "(document.getElementById('weights').data || []).length === 1",
+            timeout=120_000,
+            polling=50,
         )
         seconds = time.perf_counter() - t0
         b.close()
-    return seconds
+    return {"first_s": first, "all_s": seconds}
 
 
 def optuna_dashboard(base: str, optuna_id: int) -> dict[str, float]:
@@ -240,6 +249,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     }
 
 
+def _page(p: dict[str, float] | None) -> str:
+    """``page_seconds``'s figures for the table: first draw / every chart."""
+    return "n/a" if p is None else f"{p['first_s']:.2f} / {p['all_s']:.2f} s"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--db", default=None, help="database URL (default: a fresh SQLite file)")
@@ -268,7 +282,7 @@ def main() -> None:
         print(
             f"{c['finished']:>7} trials: {c['trials_per_s']:.1f} trials/s, overhead "
             f"{c['overhead_ms']:.1f} ms/trial/worker; requests p99 {c['requests_p99_ms']:.0f} ms "
-            f"({c['request_errors']} errors); page {c['page_s'] or float('nan'):.2f} s; "
+            f"({c['request_errors']} errors); page {_page(c['page_s'])}; "
             f"optuna-dashboard {od['seconds']:.2f} s {od['bytes'] / 1e6:.1f} MB; db "
             f"{c['db_bytes'] / 1e6:.0f} MB; serve peak {(mem['serve_peak'] or 0) / 1e6:.0f} MB, "
             f"workers peak {[round((w or 0) / 1e6) for w in mem['worker_peak']]} MB"

@@ -329,11 +329,12 @@ async function refresh() {
     facts(study);
     if (study.n_done === seen.done && seen.best !== undefined) return;
     seen.done = study.n_done;
+    // Only ask for the best trial once there is one (a 409 would show in the console);
+    // asked before the charts are drawn, so that the server works while the browser draws.
+    const bestP = S.bestTrial !== null ? api(`/studies/${STUDY_ID}/best`) : Promise.resolve(null);
     historyPlot();
-    weightsPlot();
     paretoPlot();
-    // Only ask for the best trial once there is one (a 409 would show in the console).
-    const best = S.bestTrial !== null ? await api(`/studies/${STUDY_ID}/best`) : null;
+    const best = await bestP;
     currentBest = best;
     gainsTable(best);
     robustPlots(best);
@@ -342,6 +343,12 @@ async function refresh() {
       seen.best = key;
       await runPlots(best);
     }
+    // The parallel coordinates last: a WebGL chart, the page's costliest draw (4 s of the
+    // main thread in a software-rendered Chromium on the README's Intel machine, against
+    // 0.5 s for the history), and it sits below the history and the best gains. A frame
+    // first, so that what is drawn so far is painted before it blocks the main thread.
+    await new Promise((r) => requestAnimationFrame(() => setTimeout(r, 0)));
+    weightsPlot();
     msg.textContent = "";
   } catch (e) {
     msg.className = "msg error";

@@ -185,6 +185,8 @@ def test_study_page_plots_and_yaml(
     history = plot_points(p, "history")
     assert history[0] + 1 >= s["n_complete"] >= 2 and history[1] >= 2  # trials, best so far
     assert history[2] == 1  # the paper's gains, marked
+    # The parallel coordinates are drawn last, after a frame (study.js).
+    p.wait_for_function("(document.getElementById('weights').data || []).length === 1")
     assert plot_points(p, "weights") == [s["n_complete"]]
     for plot in ("path", "pos-errors", "ang-errors", "forces", "moments"):
         points = plot_points(p, plot)
