@@ -151,8 +151,17 @@ def main() -> None:
     simulate(sc)
     loop_ms = 1e3 * statistics.median(simulate(sc).elapsed_s for _ in range(30))
     out: dict[str, Any] = {"closed_loop_ms": loop_ms, "modes": {}}
+    if args.db is not None and args.at is None:
+        ap.error("--db is for --at (the comparison of storages runs on SQLite files)")
+    if args.trials < 20:
+        ap.error("--trials must be at least 20 (the first 10 are not timed)")
     if args.at is not None:
-        sizes = sorted(int(x) for x in args.at.split(","))
+        try:
+            sizes = sorted(int(x) for x in args.at.split(","))
+        except ValueError:
+            ap.error(f"--at takes study sizes separated by commas, not {args.at!r}")
+        if not sizes or sizes[0] < 12:
+            ap.error("--at: each size must be at least 12 (the study's real trials)")
         rows = _at_scale(sizes, args.trials, args.db)
         # The closed loop again, after: this machine's speed drifts over minutes.
         after = 1e3 * statistics.median(simulate(sc).elapsed_s for _ in range(30))

@@ -308,7 +308,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         self,
         study_id: int,
         template_trial: FrozenTrial | None,
-        session: Any,
+        session: sa.orm.Session,
     ) -> models.TrialModel:
         """Optuna's new trial, numbered by the study's largest number + 1 instead of a count.
 
