@@ -147,14 +147,12 @@ def main() -> None:
     )
     ap.add_argument("--db", default=None, help="an empty database for --at (default: SQLite)")
     args = ap.parse_args()
-    sc = get_scenario("station", duration=1.0)
-    simulate(sc)
-    loop_ms = 1e3 * statistics.median(simulate(sc).elapsed_s for _ in range(30))
-    out: dict[str, Any] = {"closed_loop_ms": loop_ms, "modes": {}}
+    # Bad arguments are refused before any work (the closed loop is timed first).
     if args.db is not None and args.at is None:
         ap.error("--db is for --at (the comparison of storages runs on SQLite files)")
     if args.trials < 20:
         ap.error("--trials must be at least 20 (the first 10 are not timed)")
+    sizes: list[int] = []
     if args.at is not None:
         try:
             sizes = sorted(int(x) for x in args.at.split(","))
@@ -162,6 +160,11 @@ def main() -> None:
             ap.error(f"--at takes study sizes separated by commas, not {args.at!r}")
         if not sizes or sizes[0] < 12:
             ap.error("--at: each size must be at least 12 (the study's real trials)")
+    sc = get_scenario("station", duration=1.0)
+    simulate(sc)
+    loop_ms = 1e3 * statistics.median(simulate(sc).elapsed_s for _ in range(30))
+    out: dict[str, Any] = {"closed_loop_ms": loop_ms, "modes": {}}
+    if args.at is not None:
         rows = _at_scale(sizes, args.trials, args.db)
         # The closed loop again, after: this machine's speed drifts over minutes.
         after = 1e3 * statistics.median(simulate(sc).elapsed_s for _ in range(30))

@@ -1,0 +1,32 @@
+"""The per-trial benchmark's bad arguments: a one-line error and exit 2, before any work."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--at", "1k,2"], "--at takes study sizes separated by commas"),
+        (["--at", "5"], "each size must be at least 12"),
+        (["--db", "sqlite:///x.db"], "--db is for --at"),
+        (["--trials", "3"], "--trials must be at least 20"),
+    ],
+)
+def test_trial_overhead_rejects_bad_arguments(args: list[str], message: str) -> None:
+    r = subprocess.run(
+        [sys.executable, "-m", "benchmarks.trial_overhead", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert r.returncode == 2
+    assert message in r.stderr and "Traceback" not in r.stderr
