@@ -15,15 +15,16 @@ budget stays exact however many workers share a study:
 from __future__ import annotations
 
 import datetime as dt
+import functools
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NotRequired, TypedDict, Unpack
 
 import optuna
 import sqlalchemy as sa
 from optuna.trial import FrozenTrial, TrialState
-from sqlalchemy.engine import Engine
+from sqlalchemy.engine import Connection, Engine
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -117,44 +118,133 @@ def submit(session: Session, storage: optuna.storages.BaseStorage, spec: StudySp
     return row
 
 
+# -- the worker's statements, built once ------------------------------------------------
+# Why: building a statement costs SQLAlchemy more than running it (measured on the README's
+# Intel machine: 0.64 ms to build ``finish``'s update of the study row, 0.08 ms to run it
+# prebuilt on SQLite), and a trial makes about a dozen. Built once with bound parameters,
+# each is compiled once per dialect and then only executed.
+_CANDIDATES = (
+    sa.select(StudyRow.id, StudyRow.name, StudyRow.spec)
+    .where(StudyRow.state.in_(ACTIVE_STATES), StudyRow.n_claimed < StudyRow.n_trials)
+    .order_by(StudyRow.id)
+    .limit(20)
+)
+
+
+def _take_slot(study: Any) -> sa.Update:
+    """The guarded ``UPDATE`` that takes one slot of the study ``study`` selects."""
+    return (
+        sa.update(StudyRow)
+        .where(
+            StudyRow.id == study,
+            StudyRow.state.in_(ACTIVE_STATES),
+            StudyRow.n_claimed < StudyRow.n_trials,
+        )
+        .values(
+            n_claimed=StudyRow.n_claimed + 1,
+            state=RUNNING,
+            started_at=sa.func.coalesce(
+                StudyRow.started_at, sa.bindparam("p_now", type_=StudyRow.started_at.type)
+            ),
+            updated_at=sa.bindparam("p_now"),
+        )
+    )
+
+
+_TAKE_SLOT = _take_slot(sa.bindparam("p_sid"))
+# The oldest free study's slot. Not correlated: the subquery reads the table on its own.
+_TAKE_OLDEST = _take_slot(
+    _CANDIDATES.with_only_columns(StudyRow.id).limit(1).correlate(None).scalar_subquery()
+).returning(StudyRow.id, StudyRow.name, StudyRow.spec)
+_NEW_CLAIM = (
+    sa.insert(ClaimRow)
+    .values(
+        study_id=sa.bindparam("p_sid"),
+        worker=sa.bindparam("p_worker"),
+        state=CLAIM_ACTIVE,
+        claimed_at=sa.bindparam("p_now"),
+        heartbeat_at=sa.bindparam("p_now"),
+    )
+    .returning(ClaimRow.id)
+)
+_SET_TRIAL = (
+    sa.update(ClaimRow)
+    .where(ClaimRow.id == sa.bindparam("p_cid"))
+    .values(trial_number=sa.bindparam("p_number"))
+)
+_CLAIM_DONE = (
+    sa.update(ClaimRow)
+    .where(ClaimRow.id == sa.bindparam("p_cid"), ClaimRow.state == CLAIM_ACTIVE)
+    .values(state=CLAIM_DONE, heartbeat_at=sa.bindparam("p_now"))
+)
+_STUDY_DONE = (
+    sa.update(StudyRow)
+    .where(
+        StudyRow.id == sa.bindparam("p_sid"),
+        StudyRow.state == RUNNING,
+        StudyRow.n_done >= StudyRow.n_trials,
+    )
+    .values(state=COMPLETED, finished_at=sa.bindparam("p_now"))
+)
+
+
+@functools.cache
+def _count_trial(state: TrialState, with_value: bool, paper: bool) -> sa.Update:
+    """``finish``'s update of the study row for a trial of ``state`` (one of a few shapes)."""
+    update: dict[str, Any] = {
+        "n_done": StudyRow.n_done + 1,
+        "updated_at": sa.bindparam("p_now", type_=StudyRow.updated_at.type),
+    }
+    if state == TrialState.COMPLETE:
+        update["n_complete"] = StudyRow.n_complete + 1
+    elif state == TrialState.PRUNED:
+        update["n_pruned"] = StudyRow.n_pruned + 1
+    else:
+        update["n_failed"] = StudyRow.n_failed + 1
+    if state == TrialState.COMPLETE and with_value:
+        value = sa.bindparam("p_value", type_=sa.Float)
+        number = sa.bindparam("p_number", type_=sa.Integer)
+        # Every SET expression sees the row's old values, so both CASEs agree.
+        better = sa.or_(StudyRow.best_value.is_(None), StudyRow.best_value > value)
+        update["best_value"] = sa.case((better, value), else_=StudyRow.best_value)
+        update["best_trial"] = sa.case((better, number), else_=StudyRow.best_trial)
+        if paper:
+            update["paper_value"] = value
+    if paper:
+        update["paper_trial"] = sa.bindparam("p_number", type_=sa.Integer)
+    return (
+        sa.update(StudyRow)
+        .where(StudyRow.id == sa.bindparam("p_sid"))
+        .values(**update)
+        # What the summary and the study's completion need, without reading the row again.
+        .returning(StudyRow.best_trial, StudyRow.n_done, StudyRow.n_trials, StudyRow.state)
+    )
+
+
 def claim(engine: Engine, worker: str) -> Claim | None:
     """Claim one trial slot of the oldest study that has one free; None when none has."""
-    with Session(engine) as s:
-        candidates = s.execute(
-            sa.select(StudyRow.id, StudyRow.name, StudyRow.spec)
-            .where(StudyRow.state.in_(ACTIVE_STATES), StudyRow.n_claimed < StudyRow.n_trials)
-            .order_by(StudyRow.id)
-            .limit(20)
-        ).all()
+    now = utcnow()
+    with engine.begin() as conn:
+        # The oldest study's slot in one guarded UPDATE (no read before it): the usual case.
+        taken = conn.execute(_TAKE_OLDEST, {"p_now": now}).first()
+        if taken is not None:
+            sid, name, spec = taken
+            cid = conn.execute(
+                _NEW_CLAIM, {"p_sid": sid, "p_worker": worker, "p_now": now}
+            ).scalar_one()
+            return Claim(cid, sid, name, spec)
+    # None free, or another worker took the last slot between the subquery and the update
+    # (PostgreSQL re-checks the row it waited for): the candidates one by one.
+    with engine.connect() as conn:
+        candidates = conn.execute(_CANDIDATES).all()
     for sid, name, spec in candidates:
         now = utcnow()
         with engine.begin() as conn:
-            won = conn.execute(
-                sa.update(StudyRow)
-                .where(
-                    StudyRow.id == sid,
-                    StudyRow.state.in_(ACTIVE_STATES),
-                    StudyRow.n_claimed < StudyRow.n_trials,
-                )
-                .values(
-                    n_claimed=StudyRow.n_claimed + 1,
-                    state=RUNNING,
-                    started_at=sa.func.coalesce(StudyRow.started_at, now),
-                    updated_at=now,
-                )
-            ).rowcount
+            won = conn.execute(_TAKE_SLOT, {"p_sid": sid, "p_now": now}).rowcount
             if won != 1:
                 continue
             cid = conn.execute(
-                sa.insert(ClaimRow)
-                .values(
-                    study_id=sid,
-                    worker=worker,
-                    state=CLAIM_ACTIVE,
-                    claimed_at=now,
-                    heartbeat_at=now,
-                )
-                .returning(ClaimRow.id)
+                _NEW_CLAIM, {"p_sid": sid, "p_worker": worker, "p_now": now}
             ).scalar_one()
         return Claim(cid, sid, name, spec)
     return None
@@ -172,83 +262,67 @@ def has_active_studies(engine: Engine) -> bool:
 def set_trial(engine: Engine, claim_id: int, number: int) -> None:
     """Record which Optuna trial a claim is running (for the reaper)."""
     with engine.begin() as conn:
-        conn.execute(sa.update(ClaimRow).where(ClaimRow.id == claim_id).values(trial_number=number))
+        record_trial(conn, claim_id, number)
 
 
-def finish(
-    engine: Engine,
-    claim: Claim,
-    *,
-    state: TrialState,
-    values: Sequence[float] | None,
-    number: int,
-    paper: bool,
-    weights: Sequence[float] | None = None,
-) -> bool:
+def record_trial(conn: Connection, claim_id: int, number: int) -> None:
+    """``set_trial`` inside the caller's transaction (the worker's: the one creating the
+    trial, ``tuner.batched.BatchedRDBStorage.on_create``)."""
+    conn.execute(_SET_TRIAL, {"p_cid": claim_id, "p_number": number})
+
+
+class Counted(TypedDict):
+    """How a told trial counts (``finish``, ``count``)."""
+
+    #: The trial's state as counted (a failed candidate is ``FAIL`` even when Optuna holds
+    #: it as complete).
+    state: TrialState
+    #: Its objective value(s).
+    values: Sequence[float] | None
+    number: int
+    paper: bool
+    weights: NotRequired[Sequence[float] | None]
+
+
+def finish(engine: Engine, claim: Claim, **how: Unpack[Counted]) -> bool:
     """Count a told trial against the budget and write its summary (``api.summaries``) in
     the same transaction; completes the study at its last trial.
-
-    ``state`` is the trial's state as counted (a failed candidate is ``FAIL`` even when
-    Optuna holds it as complete); ``values`` its objective value(s).
 
     Returns False when the claim was no longer active (it was reaped as lost: its slot has
     been given back, so this trial must not be counted twice).
     """
+    with engine.begin() as conn:
+        return count(conn, claim, **how)
+
+
+def count(conn: Connection, claim: Claim, **how: Unpack[Counted]) -> bool:
+    """``finish`` inside the caller's transaction (the worker's: the one that writes the
+    trial's final state, ``tuner.batched.BatchedRDBStorage.on_finish``)."""
+    state, values, number, paper = how["state"], how["values"], how["number"], how["paper"]
+    weights = how.get("weights")
     value = float(values[0]) if values is not None and len(values) == 1 else None
     now = utcnow()
-    with engine.begin() as conn:
-        ok = conn.execute(
-            sa.update(ClaimRow)
-            .where(ClaimRow.id == claim.id, ClaimRow.state == CLAIM_ACTIVE)
-            .values(state=CLAIM_DONE, heartbeat_at=now)
-        ).rowcount
-        if ok != 1:
-            return False
-        update: dict[str, Any] = {"n_done": StudyRow.n_done + 1, "updated_at": now}
-        if state == TrialState.COMPLETE:
-            update["n_complete"] = StudyRow.n_complete + 1
-        elif state == TrialState.PRUNED:
-            update["n_pruned"] = StudyRow.n_pruned + 1
-        else:
-            update["n_failed"] = StudyRow.n_failed + 1
-        if state == TrialState.COMPLETE and value is not None:
-            # Every SET expression sees the row's old values, so both CASEs agree.
-            better = sa.or_(StudyRow.best_value.is_(None), StudyRow.best_value > value)
-            update["best_value"] = sa.case((better, value), else_=StudyRow.best_value)
-            update["best_trial"] = sa.case((better, number), else_=StudyRow.best_trial)
-            if paper:
-                update["paper_value"] = value
-        if paper:
-            update["paper_trial"] = number
-        # The row's update comes first: on PostgreSQL it locks the study's row, which orders
-        # concurrent finishes of one study for the summary's best and front.
-        conn.execute(sa.update(StudyRow).where(StudyRow.id == claim.study_id).values(**update))
-        summaries.record(
-            conn,
-            claim.study_id,
-            number,
-            counted=summaries.counted_state(state, False),
-            values=values if state == TrialState.COMPLETE else None,
-            paper=paper,
-            weights=weights,
-        )
-        conn.execute(
-            sa.update(StudyRow)
-            .where(
-                StudyRow.id == claim.study_id,
-                StudyRow.state == RUNNING,
-                StudyRow.n_done >= StudyRow.n_trials,
-            )
-            .values(state=COMPLETED, finished_at=now)
-        )
-        conn.execute(
-            sa.update(WorkerRow)
-            .where(
-                WorkerRow.id
-                == sa.select(ClaimRow.worker).where(ClaimRow.id == claim.id).scalar_subquery()
-            )
-            .values(trials_done=WorkerRow.trials_done + 1)
-        )
+    ok = conn.execute(_CLAIM_DONE, {"p_cid": claim.id, "p_now": now}).rowcount
+    if ok != 1:
+        return False
+    # The row's update comes first: on PostgreSQL it locks the study's row, which orders
+    # concurrent finishes of one study for the summary's best and front.
+    best, n_done, n_trials, study_state = conn.execute(
+        _count_trial(state, value is not None, paper),
+        {"p_sid": claim.study_id, "p_now": now, "p_value": value, "p_number": number},
+    ).one()
+    summaries.record(
+        conn,
+        claim.study_id,
+        number,
+        counted=summaries.counted_state(state, False),
+        values=values if state == TrialState.COMPLETE else None,
+        paper=paper,
+        weights=weights,
+        study=(best, n_done),
+    )
+    if study_state == RUNNING and n_done >= n_trials:
+        conn.execute(_STUDY_DONE, {"p_sid": claim.study_id, "p_now": now})
     return True
 
 
@@ -314,8 +388,10 @@ def register_worker(engine: Engine, worker: str, host: str, pid: int) -> None:
         )
 
 
-def heartbeat(engine: Engine, worker: str) -> None:
-    """Renew the leases of a worker's active claims and its own last-seen time."""
+def heartbeat(engine: Engine, worker: str, trials_done: int | None = None) -> None:
+    """Renew the leases of a worker's active claims and its own last-seen time, and record
+    how many trials it has run (written here rather than with every trial: one statement
+    fewer in each trial's commit)."""
     now = utcnow()
     with engine.begin() as conn:
         conn.execute(
@@ -323,7 +399,10 @@ def heartbeat(engine: Engine, worker: str) -> None:
             .where(ClaimRow.worker == worker, ClaimRow.state == CLAIM_ACTIVE)
             .values(heartbeat_at=now)
         )
-        conn.execute(sa.update(WorkerRow).where(WorkerRow.id == worker).values(heartbeat_at=now))
+        seen: dict[str, Any] = {"heartbeat_at": now}
+        if trials_done is not None:
+            seen["trials_done"] = trials_done
+        conn.execute(sa.update(WorkerRow).where(WorkerRow.id == worker).values(**seen))
 
 
 def unregister_worker(engine: Engine, worker: str) -> None:

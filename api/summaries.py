@@ -56,6 +56,13 @@ def counted_state(state: TrialState, failure: bool) -> str:
     return "complete" if state == TrialState.COMPLETE else "pruned"
 
 
+# Built once: a trial's count runs these (``api.queue`` says why building costs).
+_BEST_AND_DONE = sa.select(StudyRow.best_trial, StudyRow.n_done).where(
+    StudyRow.id == sa.bindparam("p_sid")
+)
+_INSERT = sa.insert(T)
+
+
 def record(
     conn: Connection,
     study_id: int,
@@ -66,6 +73,7 @@ def record(
     paper: bool,
     weights: Sequence[float] | None,
     seq: int | None = None,
+    study: tuple[int | None, int] | None = None,
 ) -> None:
     """Write a finished trial's summary (inside the transaction that counts it).
 
@@ -73,13 +81,14 @@ def record(
     caller updated the row first). Two objectives (both minimized): the trial joins the front
     unless a front member dominates it, and the members it dominates leave the front. On
     PostgreSQL the caller's update of the study row locks it, so concurrent finishes of one
-    study update the front one after another; SQLite has a single writer.
+    study update the front one after another; SQLite has a single writer. ``study``: the
+    row's best trial and finished count as that update returned them (read when not given).
     """
     vals = [float(v) for v in values] if values is not None and counted == "complete" else None
     improved = front = False
-    best, n_done = conn.execute(
-        sa.select(StudyRow.best_trial, StudyRow.n_done).where(StudyRow.id == study_id)
-    ).one()
+    best, n_done = (
+        study if study is not None else conn.execute(_BEST_AND_DONE, {"p_sid": study_id}).one()
+    )
     if seq is None:
         seq = n_done
     if vals is not None and len(vals) == 1:
@@ -105,20 +114,21 @@ def record(
                     .values(front=False)
                 )
     conn.execute(
-        sa.insert(T).values(
-            study_id=study_id,
-            number=number,
-            seq=seq,
-            counted=counted,
-            value=vals[0] if vals else None,
-            value2=vals[1] if vals and len(vals) > 1 else None,
-            paper=paper,
-            improved=improved,
-            front=front,
-            level=level(number),
-            weights=[float(w) for w in weights] if weights is not None else None,
-            finished_at=utcnow(),
-        )
+        _INSERT,
+        {
+            "study_id": study_id,
+            "number": number,
+            "seq": seq,
+            "counted": counted,
+            "value": vals[0] if vals else None,
+            "value2": vals[1] if vals and len(vals) > 1 else None,
+            "paper": paper,
+            "improved": improved,
+            "front": front,
+            "level": level(number),
+            "weights": [float(w) for w in weights] if weights is not None else None,
+            "finished_at": utcnow(),
+        },
     )
 
 

@@ -23,6 +23,7 @@ from typing import Any, TypeVar
 
 import optuna
 from optuna.trial import TrialState
+from sqlalchemy.engine import Connection
 from sqlalchemy.exc import DBAPIError, OperationalError
 
 from api import queue, summaries
@@ -169,15 +170,18 @@ class Worker:
             self._retry(lambda: queue.fail_study(self.db, c.study_id, message))
             self._retry(lambda: queue.release(self.db, c))
             return
+        created: list[int] = []  # the numbers the claim was recorded with, in the trial's commit
         try:
-            with self._ask_lock():
+            with self._ask_lock(), self._record_on_create(c, created):
                 trial = self._retry(tuning.study.ask)
         except Exception as exc:
             log.error("study %s: cannot start a trial: %s", c.study_id, _line(exc))
             self._retry(lambda: queue.release(self.db, c))
             self._stop.wait(self.poll)
             return
-        self._retry(lambda: queue.set_trial(self.db, c.id, trial.number))
+        if not created or created[-1] != trial.number:
+            # Popped from the enqueued trials (not created), or Optuna's own storage.
+            self._retry(lambda: queue.set_trial(self.db, c.id, trial.number))
         t0 = time.perf_counter()
         value: float | tuple[float, ...] | None = None
         state = TrialState.COMPLETE
@@ -216,6 +220,26 @@ class Worker:
             self._retry(lambda: trial.set_user_attr(st.FAILURE, OUTAGE_REASON))
             self._retry(lambda: trial.set_user_attr(st.LOST, True))
         attrs = self._retry(lambda: trial.user_attrs)  # read once, while it is held
+        values = None if value is None else (value,) if isinstance(value, float) else value
+        # A candidate scored with the objective's failure_value is complete for Optuna but a
+        # failure for the study's counters (and never its best).
+        counted_as = TrialState.FAIL if st.FAILURE in attrs else state
+
+        def count(conn: Connection) -> bool:
+            return queue.count(
+                conn,
+                c,
+                state=counted_as,
+                values=values,
+                number=trial.number,
+                paper=bool(attrs.get(st.PAPER)),
+                weights=summaries.weights_of(attrs),
+            )
+
+        counts: list[bool] = []  # what the count in the trial's own commit said (the last try)
+        if not outage and isinstance(self.storage, BatchedRDBStorage):
+            # Counted in the transaction that writes the trial's final state: one commit.
+            self.storage.on_finish(trial._trial_id, lambda conn, _state: counts.append(count(conn)))
         told = self._tell(tuning, trial, state, value)
         if not told:
             # Someone else finished the trial (it was reaped as lost): give the slot back if
@@ -225,21 +249,15 @@ class Worker:
         if outage:
             self._retry(lambda: queue.release(self.db, c, lost=True))
             return
-        values = None if value is None else (value,) if isinstance(value, float) else value
-        # A candidate scored with the objective's failure_value is complete for Optuna but a
-        # failure for the study's counters (and never its best).
-        counted_as = TrialState.FAIL if st.FAILURE in attrs else state
-        counted = self._retry(
-            lambda: queue.finish(
-                self.db,
-                c,
-                state=counted_as,
-                values=values,
-                number=trial.number,
-                paper=bool(attrs.get(st.PAPER)),
-                weights=summaries.weights_of(attrs),
-            )
-        )
+        if counts:
+            counted = counts[-1]
+        else:  # not held (Optuna's own storage): its own transaction
+
+            def finish() -> bool:
+                with self.db.begin() as conn:
+                    return count(conn)
+
+            counted = self._retry(finish)
         self.trials_run += 1
         log.info(
             "study %s trial %d: %s%s in %.2f s%s",
@@ -276,6 +294,20 @@ class Worker:
         return True
 
     @contextlib.contextmanager
+    def _record_on_create(self, c: queue.Claim, created: list[int]) -> Iterator[None]:
+        """Record the claim's trial in the transaction that creates it (batched storage)."""
+        if not isinstance(self.storage, BatchedRDBStorage):
+            yield
+            return
+
+        def record(conn: Connection, number: int) -> None:
+            queue.record_trial(conn, c.id, number)
+            created.append(number)
+
+        with self.storage.on_create(record):
+            yield
+
+    @contextlib.contextmanager
     def _ask_lock(self) -> Iterator[None]:
         path = sqlite_path(self.url)
         if path is None or isinstance(self.storage, BatchedRDBStorage):
@@ -293,7 +325,7 @@ class Worker:
         while not self._stop.wait(interval):
             self._check_parent()
             try:
-                queue.heartbeat(self.db, self.id)
+                queue.heartbeat(self.db, self.id, self.trials_run)
             except Exception as exc:  # the next beat retries; the lease covers a few misses
                 log.warning("worker %s: heartbeat failed: %s", self.id, _line(exc))
 

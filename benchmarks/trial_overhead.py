@@ -2,8 +2,9 @@
 
 Queues a ``random``-sampler study on ``station`` cut to 1 s (a closed loop of a few ms),
 runs it with one ``api.worker.Worker`` through the real queue, and times every trial (claim,
-ask, evaluate, tell, count). The overhead is a trial's median time minus the median time of
-the closed-loop run itself, over a window of trials early in the study and at its end. It
+ask, evaluate, tell, count). The overhead is the median over trials of a trial's time minus
+the time of its own closed-loop run (``simulate``, timed around the call in that trial),
+over a window of trials early in the study and at its end. It
 runs twice: with Optuna's plain ``RDBStorage`` (every parameter and attribute its own
 transaction) and with ``tuner.batched.BatchedRDBStorage`` (the default).
 
@@ -46,6 +47,7 @@ from api.settings import Settings  # noqa: E402
 from api.worker import Worker  # noqa: E402
 from sim_core import get_scenario, simulate  # noqa: E402
 from tests.bulk import grow_study  # noqa: E402
+from tuner import objective as objective_module  # noqa: E402
 
 optuna.logging.set_verbosity(optuna.logging.ERROR)
 
@@ -68,36 +70,66 @@ def _queue(db: str, n: int, pruner: str | None = None) -> int:
         return int(r.json()["id"])
 
 
-def _timed(db: str, n: int, batched: bool = True) -> tuple[list[float], float]:
-    """Run ``n`` trials with one in-process worker: the times between trials' ends, and the
-    wall time (which includes the worker's first read of the study)."""
+def _timed(
+    db: str, n: int, batched: bool = True
+) -> tuple[list[float], list[tuple[float, float]], float]:
+    """Run ``n`` trials with one in-process worker: the times between trials' ends, the time
+    each of those trials spent in its closed-loop runs (``simulate``, timed around the call,
+    and the engine's own ``elapsed_s`` within it), and the wall time (which includes the
+    worker's first read of the study).
+
+    Why each trial's own closed loop: this machine's speed drifts by a third over minutes,
+    and a closed loop timed apart from the trials then misstates the overhead by as much."""
     marks: list[float] = []
+    loops: list[tuple[float, float]] = []
+    in_loop = [0.0, 0.0]  # this trial's simulate() calls, and its engine's own elapsed_s
+    real = getattr(objective_module, "simulate")  # noqa: B009 - a name it imports, replaced here
+
+    def timed_simulate(*args: Any, **kwargs: Any) -> Any:
+        t0 = time.perf_counter()
+        try:
+            res = real(*args, **kwargs)
+            in_loop[1] += res.elapsed_s
+            return res
+        finally:
+            in_loop[0] += time.perf_counter() - t0
 
     class Timed(Worker):
         def _run_claim(self, c: Claim) -> None:
+            in_loop[:] = [0.0, 0.0]
             super()._run_claim(c)
             marks.append(time.perf_counter())
+            loops.append((in_loop[0], in_loop[1]))
 
     w = Timed(db, poll=0.01, batched=batched)
-    t0 = time.perf_counter()
-    w.run(max_trials=n)
-    total = time.perf_counter() - t0
+    setattr(objective_module, "simulate", timed_simulate)  # noqa: B010
+    try:
+        t0 = time.perf_counter()
+        w.run(max_trials=n)
+        total = time.perf_counter() - t0
+    finally:
+        setattr(objective_module, "simulate", real)  # noqa: B010
     w.db.dispose()
     w.storage.engine.dispose()
-    return [b - a for a, b in itertools.pairwise(marks)], total
+    # The time between the ends of trials k-1 and k holds trial k's closed loop.
+    return [b - a for a, b in itertools.pairwise(marks)], loops[1:], total
 
 
 def _run(batched: bool, n: int, window: int) -> dict[str, Any]:
     with tempfile.TemporaryDirectory() as d:
         db = f"sqlite:///{Path(d) / 'o.db'}"
         _queue(db, n)
-        dt, total = _timed(db, n, batched)
+        dt, loops, total = _timed(db, n, batched)
         size = (Path(d) / "o.db").stat().st_size
+    over = [a - b for a, (b, _) in zip(dt, loops, strict=True)]
+    early = slice(window // 2, window // 2 + window)
     return {
         "trials": n,
         "wall_s": total,
-        "early_ms_per_trial": 1e3 * statistics.median(dt[window // 2 : window // 2 + window]),
+        "early_ms_per_trial": 1e3 * statistics.median(dt[early]),
         "late_ms_per_trial": 1e3 * statistics.median(dt[-window:]),
+        "early_overhead_ms": 1e3 * statistics.median(over[early]),
+        "late_overhead_ms": 1e3 * statistics.median(over[-window:]),
         "db_mb": size / 2**20,
     }
 
@@ -123,7 +155,7 @@ def _at_scale(sizes: list[int], n: int, url: str | None) -> list[dict[str, Any]]
                     .values(n_trials=StudyRow.n_trials + n, state="running")
                 )
             engine.dispose()
-            dt, total = _timed(db, n)
+            dt, loops, total = _timed(db, n)
             have += n
             out.append(
                 {
@@ -132,6 +164,18 @@ def _at_scale(sizes: list[int], n: int, url: str | None) -> list[dict[str, Any]]
                     "wall_s": total,
                     # The first 10 include the worker's first read of the study.
                     "ms_per_trial": 1e3 * statistics.median(dt[10:]),
+                    # The trial's simulate() calls, and the engine's time within them
+                    # (the rest: building the reference and assembling the result).
+                    "closed_loop_ms": 1e3 * statistics.median(b for b, _ in loops[10:]),
+                    "engine_ms": 1e3 * statistics.median(e for _, e in loops[10:]),
+                    "overhead_ms": 1e3
+                    * statistics.median(
+                        a - b for a, (b, _) in zip(dt[10:], loops[10:], strict=True)
+                    ),
+                    "overhead_beyond_engine_ms": 1e3
+                    * statistics.median(
+                        a - e for a, (_, e) in zip(dt[10:], loops[10:], strict=True)
+                    ),
                 }
             )
     return out
@@ -166,10 +210,7 @@ def main() -> None:
     out: dict[str, Any] = {"closed_loop_ms": loop_ms, "modes": {}}
     if args.at is not None:
         rows = _at_scale(sizes, args.trials, args.db)
-        # The closed loop again, after: this machine's speed drifts over minutes.
         after = 1e3 * statistics.median(simulate(sc).elapsed_s for _ in range(30))
-        for r in rows:
-            r["overhead_ms"] = r["ms_per_trial"] - (loop_ms + after) / 2
         scale = {
             "closed_loop_ms": [loop_ms, after],
             "database": "postgresql" if args.db else "sqlite",
@@ -180,19 +221,20 @@ def main() -> None:
             print(json.dumps(scale, indent=2))
             return
         print(f"closed loop of one trial: {loop_ms:.1f} ms before, {after:.1f} ms after")
-        print("| finished trials before | ms per trial (median) | overhead | wall s |")
-        print("| --- | --- | --- | --- |")
+        print(
+            "| finished trials before | ms per trial (median) | its simulate() (engine) | "
+            "overhead (beyond the engine) | wall s |"
+        )
+        print("| --- | --- | --- | --- | --- |")
         for r in rows:
             print(
                 f"| {r['finished_before']:,} | {r['ms_per_trial']:.1f} | "
-                f"{r['overhead_ms']:.1f} | {r['wall_s']:.0f} |"
+                f"{r['closed_loop_ms']:.1f} ({r['engine_ms']:.1f}) | {r['overhead_ms']:.1f} "
+                f"({r['overhead_beyond_engine_ms']:.1f}) | {r['wall_s']:.0f} |"
             )
         return
     for label, batched in (("plain", False), ("batched", True)):
-        m = _run(batched, args.trials, args.window)
-        m["early_overhead_ms"] = m["early_ms_per_trial"] - loop_ms
-        m["late_overhead_ms"] = m["late_ms_per_trial"] - loop_ms
-        out["modes"][label] = m
+        out["modes"][label] = _run(batched, args.trials, args.window)
     out["machine"] = {"cpu": platform.machine(), "python": platform.python_version()}
     if args.json:
         print(json.dumps(out, indent=2))

@@ -16,13 +16,14 @@ recorded failed ("worker lost") by the reaper, as before.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import json
 import math
 import threading
-from collections.abc import Container, Sequence
+from collections.abc import Callable, Container, Iterator, Sequence
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any, cast
 
 import numpy as np
@@ -38,6 +39,137 @@ from optuna.trial import FrozenTrial, TrialState
 from tuner import storage as st
 
 
+class _NotRunningError(Exception):
+    """The trial to finish is not running (finished elsewhere, or gone)."""
+
+
+def _utc(local: datetime) -> datetime:
+    """A naive local time as Optuna stores it: naive UTC (``TrialModel.datetime_start``)."""
+    return local.astimezone(UTC).replace(tzinfo=None)
+
+
+def _upsert_statements(table: sa.Table, key: str, columns: Sequence[str]) -> _Upsert:
+    """The statements ``_upsert`` runs on a per-trial table keyed by ``key``."""
+    return (
+        sa.select(table.c[key]).where(table.c.trial_id == sa.bindparam("p_tid")),
+        sa.update(table)
+        .where(table.c.trial_id == sa.bindparam("p_tid"), table.c[key] == sa.bindparam("p_key"))
+        .values({c: sa.bindparam(f"p_{c}", type_=table.c[c].type) for c in columns}),
+        sa.insert(table),
+    )
+
+
+_Upsert = tuple[sa.Select[Any], sa.Update, sa.Insert]
+
+
+def _upsert(
+    conn: sa.Connection,
+    keys: sa.Select[Any],
+    update: sa.Update,
+    insert: sa.Insert,
+    trial_id: int,
+    key: str,
+    rows: dict[Any, dict[str, Any]],
+    existing: Container[Any] | None,
+) -> None:
+    """Write a trial's rows of one table: update those it has (by ``key``: ``existing``, or
+    read when not known), insert the rest."""
+    if existing is None:
+        existing = set(conn.execute(keys, {"p_tid": trial_id}).scalars())
+    old = [
+        {"p_tid": trial_id, "p_key": k, **{f"p_{c}": v for c, v in cols.items()}}
+        for k, cols in rows.items()
+        if k in existing
+    ]
+    new = [{"trial_id": trial_id, key: k, **cols} for k, cols in rows.items() if k not in existing]
+    if old:
+        conn.execute(update, old)
+    if new:
+        conn.execute(insert, new)
+
+
+# The statements of ``ask`` and ``tell``, built once. Why: building a statement costs
+# SQLAlchemy more than running it (``api.queue`` has the figures); Optuna's ORM path built
+# some 15 per trial.
+_TRIALS = cast("sa.Table", models.TrialModel.__table__)
+_LOCK_STUDY = (
+    sa.select(models.StudyModel.__table__.c.study_id)
+    .where(models.StudyModel.__table__.c.study_id == sa.bindparam("p_sid"))
+    .with_for_update()
+)
+_NEW_TRIAL = (
+    sa.insert(_TRIALS)
+    .values(
+        number=sa.select(sa.func.coalesce(sa.func.max(_TRIALS.c.number) + 1, 0))
+        .where(_TRIALS.c.study_id == sa.bindparam("p_sid"))
+        .scalar_subquery(),
+        study_id=sa.bindparam("p_sid"),
+        state=TrialState.RUNNING,
+        datetime_start=sa.bindparam("p_start", type_=_TRIALS.c.datetime_start.type),
+    )
+    .returning(_TRIALS.c.trial_id, _TRIALS.c.number)
+)
+_FINISH = (
+    sa.update(_TRIALS)
+    .where(_TRIALS.c.trial_id == sa.bindparam("p_tid"), _TRIALS.c.state == TrialState.RUNNING)
+    .values(
+        state=sa.bindparam("p_state", type_=_TRIALS.c.state.type),
+        datetime_complete=sa.bindparam("p_done", type_=_TRIALS.c.datetime_complete.type),
+    )
+)
+_STEP_VALUES = cast("sa.Table", models.TrialIntermediateValueModel.__table__)
+_OBJECTIVE = cast("sa.Table", models.TrialValueModel.__table__)
+#: ``completed_steps``' read: the study's trials above the watermark, with their
+#: intermediate values and first objective value.
+_ABOVE_MARK = (
+    sa.select(
+        _TRIALS.c.trial_id,
+        _TRIALS.c.state,
+        _STEP_VALUES.c.step,
+        _STEP_VALUES.c.intermediate_value,
+        _STEP_VALUES.c.intermediate_value_type,
+        _OBJECTIVE.c.value,
+        _OBJECTIVE.c.value_type,
+    )
+    .select_from(
+        _TRIALS.outerjoin(_STEP_VALUES, _STEP_VALUES.c.trial_id == _TRIALS.c.trial_id).outerjoin(
+            _OBJECTIVE,
+            sa.and_(_OBJECTIVE.c.trial_id == _TRIALS.c.trial_id, _OBJECTIVE.c.objective == 0),
+        )
+    )
+    .where(
+        _TRIALS.c.study_id == sa.bindparam("p_sid"),
+        # The watermark written into the statement: psycopg prepares a statement run 5
+        # times, and PostgreSQL's generic plan for ``trial_id > $2`` (a third of the table,
+        # it guesses) merge-joins every trial's value, 47 ms at 100,000 trials against
+        # 0.2 ms planned for the value (measured).
+        _TRIALS.c.trial_id > sa.bindparam("mark", type_=sa.Integer, literal_execute=True),
+    )
+    .order_by(_TRIALS.c.trial_id)
+)
+#: ``_changed``' reads: the study's trials after an id, and the states of given trials.
+_NEWER = sa.select(_TRIALS.c.trial_id, _TRIALS.c.state).where(
+    _TRIALS.c.study_id == sa.bindparam("p_sid"), _TRIALS.c.trial_id > sa.bindparam("p_greater")
+)
+_STATES_OF = sa.select(_TRIALS.c.trial_id, _TRIALS.c.state).where(
+    _TRIALS.c.trial_id.in_(sa.bindparam("p_ids", expanding=True))
+)
+_PARAMS = sa.insert(models.TrialParamModel.__table__)
+_USER_ATTRS = _upsert_statements(
+    cast("sa.Table", models.TrialUserAttributeModel.__table__), "key", ("value_json",)
+)
+_SYSTEM_ATTRS = _upsert_statements(
+    cast("sa.Table", models.TrialSystemAttributeModel.__table__), "key", ("value_json",)
+)
+_STEPS = _upsert_statements(
+    cast("sa.Table", models.TrialIntermediateValueModel.__table__),
+    "step",
+    ("intermediate_value", "intermediate_value_type"),
+)
+_VALUES_TABLE = cast("sa.Table", models.TrialValueModel.__table__)
+_VALUES = sa.insert(_VALUES_TABLE)
+
+
 @dataclass
 class _Held:
     """The writes of one held trial, in the order they were made."""
@@ -48,6 +180,11 @@ class _Held:
     intermediate: dict[int, float] = field(default_factory=dict)
     #: The trial as it was read when it was held (RUNNING, owned by this process).
     base: FrozenTrial | None = None
+    #: The keys of its user and system attributes and its steps in the database when it was
+    #: held (Optuna's ``Trial`` changes ``base``'s dicts in place as it writes).
+    stored: tuple[frozenset[str], frozenset[str], frozenset[int]] | None = None
+    #: Run in the transaction that finishes the trial (``BatchedRDBStorage.on_finish``).
+    on_finish: Callable[[sa.Connection, TrialState], None] | None = None
 
 
 @dataclass
@@ -122,6 +259,8 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         self._recent: dict[int, FrozenTrial] = {}
         #: Per study, the completed trials' intermediate values (``completed_steps``).
         self._steps: dict[int, _StepIndex] = {}
+        #: Run in the transaction that creates this thread's next trial (``on_create``).
+        self._on_create = threading.local()
 
     def __getstate__(self) -> dict[Any, Any]:
         state = super().__getstate__()
@@ -130,6 +269,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         state.pop("_states", None)
         state.pop("_recent", None)
         state.pop("_steps", None)
+        state.pop("_on_create", None)
         return state
 
     def __setstate__(self, state: dict[Any, Any]) -> None:
@@ -139,6 +279,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         self._states = {}
         self._recent = {}
         self._steps = {}
+        self._on_create = threading.local()
 
     # -- holding -------------------------------------------------------------------------
     def hold(self, trial_id: int, base: FrozenTrial | None = None) -> None:
@@ -150,8 +291,35 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         re-reads the state, locked)."""
         if base is None or base._trial_id != trial_id or base.state != TrialState.RUNNING:
             base = super().get_trial(trial_id)
+        stored = (
+            frozenset(base.user_attrs),
+            frozenset(base.system_attrs),
+            frozenset(base.intermediate_values),
+        )
         with self._held_lock:
-            self._held.setdefault(trial_id, _Held(base=base))
+            self._held.setdefault(trial_id, _Held(base=base, stored=stored))
+
+    # -- the caller's statements in our transactions -------------------------------------
+    @contextlib.contextmanager
+    def on_create(self, fn: Callable[[sa.Connection, int], None]) -> Iterator[None]:
+        """Run ``fn(connection, number)`` in the transaction that creates the next trial this
+        thread asks for (not one popped from the enqueued ones: the caller checks).
+
+        Why: the service records which trial a claim runs; in the trial's own transaction it
+        is one commit fewer a trial, and no moment in which the trial exists unclaimed."""
+        self._on_create.fn = fn
+        try:
+            yield
+        finally:
+            self._on_create.fn = None
+
+    def on_finish(self, trial_id: int, fn: Callable[[sa.Connection, TrialState], None]) -> None:
+        """Run ``fn(connection, state)`` in the transaction that writes the held trial's final
+        state, after its writes; not run when the trial was finished elsewhere (a reaped
+        lease) or is not held. Why: the service counts the trial in the same commit."""
+        held = self._get_held(trial_id)
+        if held is not None:
+            held.on_finish = fn
 
     def _get_held(self, trial_id: int) -> _Held | None:
         with self._held_lock:
@@ -212,17 +380,20 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         held = self._get_held(trial_id)
         if held is None or not state.is_finished():
             return super().set_trial_state_values(trial_id, state, values)
+        done = datetime.now()  # local, as Optuna's trials carry it (stored as UTC)
         try:
-            with _create_scoped_session(self.scoped_session) as session:
-                # The trial's own writes first, then its state, all in this one transaction.
-                trial = models.TrialModel.find_or_raise_by_id(trial_id, session, for_update=True)
-                self.check_trial_is_updatable(trial_id, trial.state)
-                # Rows added directly: Optuna's per-write helpers look the trial up again
-                # for every parameter and attribute (a query each).
-                # One executemany per table (Core): the ORM's unit of work costs ~0.1 ms a row.
+            with self.engine.begin() as conn:
+                # The guarded state change first: it takes SQLite's writer lock (and the
+                # row's lock on PostgreSQL) and says whether the trial is still running,
+                # in one statement; the trial's own writes follow in the same transaction.
+                changed = conn.execute(
+                    _FINISH, {"p_tid": trial_id, "p_state": state, "p_done": _utc(done)}
+                ).rowcount
+                if changed != 1:
+                    raise _NotRunningError
                 if held.params:
-                    session.execute(
-                        sa.insert(models.TrialParamModel.__table__),
+                    conn.execute(
+                        _PARAMS,
                         [
                             {
                                 "trial_id": trial_id,
@@ -233,110 +404,142 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                             for name, (value, dist) in held.params.items()
                         ],
                     )
-                attr_models: tuple[tuple[Any, dict[str, Any]], ...] = (
-                    (models.TrialUserAttributeModel, held.user_attrs),
-                    (models.TrialSystemAttributeModel, held.system_attrs),
-                )
-                for model_cls, attrs in attr_models:
-                    if not attrs:
-                        continue
-                    # Attributes set before the trial was held (an enqueued trial's) are
-                    # updated, the rest inserted.
-                    existing = {
-                        row.key: row
-                        for row in session.query(model_cls).filter(model_cls.trial_id == trial_id)
-                    }
-                    fresh = []
-                    for key, v in attrs.items():
-                        text = json.dumps(v)
-                        if key in existing:
-                            existing[key].value_json = text
-                        else:
-                            fresh.append({"trial_id": trial_id, "key": key, "value_json": text})
-                    if fresh:
-                        session.execute(sa.insert(model_cls.__table__), fresh)
+                # What the trial had before it was held (an enqueued trial's attributes) is
+                # known from then: nothing else writes a held trial (the reaper's failing it
+                # is caught by the guarded state change above).
+                user, system, steps = held.stored or (None, None, None)
+                for attrs, (keys, update, insert), before in (
+                    (held.user_attrs, _USER_ATTRS, user),
+                    (held.system_attrs, _SYSTEM_ATTRS, system),
+                ):
+                    if attrs:
+                        # Attributes set before the trial was held (an enqueued trial's) are
+                        # updated, the rest inserted.
+                        _upsert(
+                            conn,
+                            keys,
+                            update,
+                            insert,
+                            trial_id,
+                            "key",
+                            {k: {"value_json": json.dumps(v)} for k, v in attrs.items()},
+                            before,
+                        )
                 if held.intermediate:
-                    steps = {
-                        row.step: row
-                        for row in session.query(models.TrialIntermediateValueModel).filter(
-                            models.TrialIntermediateValueModel.trial_id == trial_id
-                        )
-                    }
-                    for step, v in held.intermediate.items():
-                        stored, kind = (
-                            models.TrialIntermediateValueModel.intermediate_value_to_stored_repr(v)
-                        )
-                        if step in steps:
-                            steps[step].intermediate_value = stored
-                            steps[step].intermediate_value_type = kind
-                        else:
-                            session.add(
-                                models.TrialIntermediateValueModel(
-                                    trial_id=trial_id,
-                                    step=step,
-                                    intermediate_value=stored,
-                                    intermediate_value_type=kind,
+                    stored = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr
+                    _upsert(
+                        conn,
+                        *_STEPS,
+                        trial_id,
+                        "step",
+                        {
+                            step: dict(
+                                zip(
+                                    ("intermediate_value", "intermediate_value_type"),
+                                    stored(v),
+                                    strict=True,
                                 )
                             )
+                            for step, v in held.intermediate.items()
+                        },
+                        steps,
+                    )
                 if values is not None:
+                    # Inserted: a running trial has none (Optuna writes values only with a
+                    # finished state, and the guarded change above saw it running).
+                    rows = []
                     for objective, v in enumerate(values):
-                        self._set_trial_value_without_commit(session, trial, objective, v)
-                trial.state = state
-                trial.datetime_complete = datetime.now()
-                finished = self._merged(held.base) if held.base is not None else None
-                if finished is not None:
-                    finished.state = state
-                    finished.values = None if values is None else [float(v) for v in values]
-                    finished.datetime_complete = trial.datetime_complete
-        except optuna.exceptions.UpdateFinishedTrialError:
-            # Someone else finished it (a reaped lease): nothing of ours is written.
+                        value, kind = models.TrialValueModel.value_to_stored_repr(v)
+                        rows.append(
+                            {
+                                "trial_id": trial_id,
+                                "objective": objective,
+                                "value": value,
+                                "value_type": kind,
+                            }
+                        )
+                    conn.execute(_VALUES, rows)
+                if held.on_finish is not None:
+                    held.on_finish(conn, state)
+        except _NotRunningError:
+            # Finished elsewhere (a reaped lease) or gone: nothing of ours is written. What
+            # Optuna raises for each (UpdateFinishedTrialError, KeyError).
             self._drop(trial_id)
-            raise
+            self.check_trial_is_updatable(trial_id, super().get_trial(trial_id).state)
+            raise optuna.exceptions.UpdateFinishedTrialError(
+                f"Trial#{trial_id} is not running; it cannot be finished."
+            ) from None
+        except sa.exc.SQLAlchemyError as exc:
+            # Optuna's wrapping of a failed commit (the worker retries it as an outage).
+            raise optuna.exceptions.StorageInternalError(
+                f"finishing trial {trial_id} failed: {exc}"
+            ) from exc
+        finished = self._merged(held.base) if held.base is not None else None
         self._drop(trial_id)
         if finished is not None:
-            self._remember(finished)
+            finished.state = state
+            finished.values = None if values is None else [float(v) for v in values]
+            finished.datetime_complete = done
+            self._remember(finished, fresh=True)
         return True
 
     def _create_new_trial(
         self, study_id: int, template_trial: FrozenTrial | None = None
     ) -> FrozenTrial:
-        trial = super()._create_new_trial(study_id, template_trial)
-        self._remember(trial)
-        return trial
+        """Optuna's new trial in two prebuilt statements, numbered by the study's largest
+        number + 1 instead of a count.
 
-    def _get_prepared_new_trial(
-        self,
-        study_id: int,
-        template_trial: FrozenTrial | None,
-        session: sa.orm.Session,
-    ) -> models.TrialModel:
-        """Optuna's new trial, numbered by the study's largest number + 1 instead of a count.
-
-        Why: Optuna numbers a new trial by counting the study's trials before it, a scan of
-        the study's rows in every ``ask`` (22 ms a trial at 100,000 trials on the README's
-        Intel machine, the one per-trial cost that grew with the study). ``max(number)`` is
-        one probe of ``tuner.storage.TRIALS_NUMBER_INDEX``. The same number: Optuna creates
-        a study's trials one at a time (it holds the study's row locked, and SQLite's writer
-        lock, from the insert to the number), each numbered in the transaction that inserts
-        it, so the trials before this one are numbered 0 .. k-1 and the count is k. A trial
-        made from a template (``enqueue_trial``, ``add_trial``: rare) is left to Optuna."""
+        Why the number: Optuna numbers a new trial by counting the study's trials before it,
+        a scan of the study's rows in every ``ask`` (22 ms a trial at 100,000 trials on the
+        README's Intel machine, the one per-trial cost that grew with the study);
+        ``max(number)`` is one probe of ``tuner.storage.TRIALS_NUMBER_INDEX``. It is the same
+        number: trials are created one at a time per study (the study's row is locked on
+        PostgreSQL, as Optuna locks it; on SQLite the ``INSERT`` takes the writer lock
+        before it reads the maximum), each numbered in the statement that inserts it, so the
+        trials before this one are numbered 0 .. k-1 and the count is k. Why the statements:
+        Optuna's ORM path cost ~3 ms of Python a trial. A trial made from a template
+        (``enqueue_trial``, ``add_trial``: rare) is left to Optuna."""
         if template_trial is not None:
-            return super()._get_prepared_new_trial(study_id, template_trial, session)
-        trial = models.TrialModel(
-            study_id=study_id, number=None, state=TrialState.RUNNING, datetime_start=datetime.now()
+            trial = super()._create_new_trial(study_id, template_trial)
+            self._remember(trial)
+            return trial
+        start = datetime.now()
+        try:
+            with self.engine.begin() as conn:
+                if conn.execute(_LOCK_STUDY, {"p_sid": study_id}).first() is None:
+                    raise KeyError(f"No study with study_id {study_id} exists.")
+                trial_id, number = conn.execute(
+                    _NEW_TRIAL, {"p_sid": study_id, "p_start": _utc(start)}
+                ).one()
+                hook = getattr(self._on_create, "fn", None)
+                if hook is not None:
+                    hook(conn, int(number))
+        except sa.exc.SQLAlchemyError as exc:
+            raise optuna.exceptions.StorageInternalError(
+                f"creating a trial of study {study_id} failed: {exc}"
+            ) from exc
+        trial = FrozenTrial(
+            number=int(number),
+            state=TrialState.RUNNING,
+            value=None,
+            values=None,
+            datetime_start=start,
+            datetime_complete=None,
+            params={},
+            distributions={},
+            user_attrs={},
+            system_attrs={},
+            intermediate_values={},
+            trial_id=int(trial_id),
         )
-        session.add(trial)
-        session.flush()  # the row exists, unnumbered: ``max`` does not see it
-        table = models.TrialModel.__table__
-        last = session.execute(
-            sa.select(sa.func.max(table.c.number)).where(table.c.study_id == study_id)
-        ).scalar()
-        trial.number = 0 if last is None else int(last) + 1
+        self._remember(trial, fresh=True)
         return trial
 
-    def _remember(self, trial: FrozenTrial) -> None:
+    def _remember(self, trial: FrozenTrial, *, fresh: bool = False) -> None:
+        """Keep a trial this process just wrote; ``fresh``: built here, shared with no one
+        (no copy needed: ``get_trial`` hands out copies)."""
         with self._held_lock:
-            self._recent[trial._trial_id] = copy.deepcopy(trial)
+            self._recent[trial._trial_id] = trial if fresh else copy.deepcopy(trial)
             while len(self._recent) > 16:  # a few trials: the ones being asked and told
                 self._recent.pop(next(iter(self._recent)))
 
@@ -348,40 +551,23 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         at 66,000 trials)."""
         return list(self.completed_steps(study_id).waiting)
 
+    def known_best(self, study_id: int) -> float:
+        """The smallest first objective value of the study's completed trials as last read
+        here (by ``completed_steps``, which a worker's ``ask`` runs at the start of every
+        trial): read once if it never was. May miss a trial another process finished since,
+        which is fine for what it is for (whether to keep a trial's trajectory: a spare
+        trajectory is harmless), and saves a query per trial (2.2 ms on PostgreSQL)."""
+        with self._held_lock:
+            index = self._steps.get(study_id)
+        return (index if index is not None else self.completed_steps(study_id)).best
+
     def completed_steps(self, study_id: int) -> _StepIndex:
         """The intermediate values of the study's completed trials, by step, brought up to
         date by reading only the trials above the last id below which all had finished."""
         with self._held_lock:
             index = self._steps.setdefault(study_id, _StepIndex())
-        trials = models.TrialModel.__table__
-        values = models.TrialIntermediateValueModel.__table__
-        objective = models.TrialValueModel.__table__
-        joined = trials.outerjoin(values, values.c.trial_id == trials.c.trial_id).outerjoin(
-            objective,
-            sa.and_(objective.c.trial_id == trials.c.trial_id, objective.c.objective == 0),
-        )
-        with _create_scoped_session(self.scoped_session) as session:
-            rows = session.execute(
-                sa.select(
-                    trials.c.trial_id,
-                    trials.c.state,
-                    values.c.step,
-                    values.c.intermediate_value,
-                    values.c.intermediate_value_type,
-                    objective.c.value,
-                    objective.c.value_type,
-                )
-                .select_from(joined)
-                .where(
-                    trials.c.study_id == study_id,
-                    # The watermark written into the statement: psycopg prepares a statement
-                    # run 5 times, and PostgreSQL's generic plan for ``trial_id > $2`` (a
-                    # third of the table, it guesses) merge-joins every trial's value, 47 ms
-                    # at 100,000 trials against 0.2 ms planned for the value (measured).
-                    trials.c.trial_id > sa.bindparam("mark", index.watermark, literal_execute=True),
-                )
-                .order_by(trials.c.trial_id)
-            ).all()
+        with self.engine.connect() as conn:
+            rows = conn.execute(_ABOVE_MARK, {"p_sid": study_id, "mark": index.watermark}).all()
         index.update(rows)
         return index
 
@@ -507,22 +693,13 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
     def _changed(self, study_id: int, included: set[int], greater: int) -> set[int] | None:
         """Of the unfinished trials ``included``, those whose state changed since they were
         last read here; None when that set is empty and no trial is newer than ``greater``."""
-        table = models.TrialModel.__table__
         included = {i for i in included if i <= greater}
         # Two primary-key reads, not one OR (which SQLite answers by scanning the study's
         # rows: 90 ms at 66,000 trials, against 0.3 ms).
-        with _create_scoped_session(self.scoped_session) as session:
-            rows = list(
-                session.execute(
-                    sa.select(table.c.trial_id, table.c.state).where(
-                        table.c.study_id == study_id, table.c.trial_id > greater
-                    )
-                )
-            )
+        with self.engine.connect() as conn:
+            rows = list(conn.execute(_NEWER, {"p_sid": study_id, "p_greater": greater}))
             if included:
-                rows += session.execute(
-                    sa.select(table.c.trial_id, table.c.state).where(table.c.trial_id.in_(included))
-                ).all()
+                rows += conn.execute(_STATES_OF, {"p_ids": list(included)}).all()
         with self._held_lock:
             # A trial never read here (or an unknown state) is read: only a known, unchanged
             # unfinished trial is skipped.

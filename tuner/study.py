@@ -199,8 +199,9 @@ class Tuning:
         backend = getattr(self.study._storage, "_backend", self.study._storage)
         if isinstance(backend, BatchedRDBStorage):
             # Optuna's best_value sorts every value of the study (49 % of a worker's time at
-            # 30,000 trials); the storage's incremental index knows the best of those read.
-            best = backend.completed_steps(self.study._study_id).best
+            # 30,000 trials); the storage's incremental index knows the best of those read
+            # (at this trial's ask).
+            best = backend.known_best(self.study._study_id)
         else:
             try:
                 best = self.study.best_value

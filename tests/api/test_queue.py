@@ -398,3 +398,33 @@ def test_a_worker_killed_in_a_20000_trial_study_loses_only_its_trial(
     print(
         f"\nworker kill -9 in a 20,042-trial study ({db_url.split(':')[0]}): lost {row['n_lost']}"
     )
+
+
+def test_a_trial_is_three_commits_and_its_claim_and_count_are_in_them(
+    client: TestClient, db_url: str
+) -> None:
+    """One commit claims the slot, one creates the trial with the claim's record of it, one
+    writes the final state with the count (``BatchedRDBStorage.on_create``/``on_finish``),
+    on both databases; every claim ends done with its trial's number and the counters add
+    up."""
+    s = post_study(client, "commits", n_trials=8, sampler="random", seed=3, pruner="none")
+    w = Worker(db_url, poll=0.05, lease=600.0)  # no heartbeat during the study
+    commits: list[str] = []
+    for label, engine in (("queue", w.db), ("optuna", w.storage.engine)):
+        sa.event.listen(engine, "commit", lambda _c, label=label: commits.append(label))
+    w.run(exit_when_idle=True)
+    with w.db.connect() as conn:
+        claims = conn.execute(
+            sa.select(ClaimRow.state, ClaimRow.trial_number).where(ClaimRow.study_id == s["id"])
+        ).all()
+    assert sorted(n for _, n in claims) == list(range(8))
+    assert {state for state, _ in claims} == {"done"}
+    row = _row(db_url, s["id"])
+    assert row.n_done == row.n_complete == 8 and row.state == "completed"
+    # After the first trial (the paper's, popped from the enqueued trials, and the worker's
+    # first reads of the study): the claim, the trial, its end; then the claim that found
+    # no slot and the unregistering.
+    tail = ["queue", "optuna", "optuna"] * 7 + ["queue", "queue"]
+    assert commits[-23:] == tail, " ".join(commits)
+    study = _study(db_url, "commits")
+    assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 8

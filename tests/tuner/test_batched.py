@@ -8,9 +8,11 @@ from pathlib import Path
 
 import optuna
 import pytest
+import sqlalchemy
+from optuna.trial import TrialState
 from sqlalchemy import event
 
-from tuner.batched import BatchedRDBStorage, forget, hold
+from tuner.batched import BatchedRDBStorage, forget, hold, use_light_reads
 
 optuna.logging.set_verbosity(optuna.logging.ERROR)
 
@@ -258,6 +260,37 @@ def test_the_step_index_knows_the_best_value(tmp_path: Path) -> None:
     assert index.n_complete == 6
 
 
+def test_known_best_reads_once_then_answers_from_the_last_read(tmp_path: Path) -> None:
+    mine, other = _storages(tmp_path)
+    study = optuna.create_study(study_name="kb", storage=mine)
+    use_light_reads(study)  # as the tuner and the workers open a study
+    theirs = optuna.load_study(study_name="kb", storage=other)
+    for v in (3.0, 1.5):
+        theirs.tell(theirs.ask(), v)
+    assert mine.known_best(study._study_id) == 1.5  # never read here: read now
+    theirs.tell(theirs.ask(), 0.5)
+    assert mine.known_best(study._study_id) == 1.5  # as last read: no query
+    study.ask()  # a worker's ask reads the index (its enqueued trials)
+    assert mine.known_best(study._study_id) == 0.5
+
+
+def test_a_reaped_held_trial_is_not_overwritten(tmp_path: Path) -> None:
+    """Finishing a held trial that another process failed meanwhile raises Optuna's error
+    and writes none of what it held."""
+    mine, other = _storages(tmp_path)
+    study = optuna.create_study(study_name="reaped", storage=mine)
+    t = study.ask()
+    hold(study, t)
+    t.suggest_float("x", 0.0, 1.0)
+    t.set_user_attr("k", 1)
+    other.set_trial_state_values(t._trial_id, TrialState.FAIL)
+    with pytest.raises(optuna.exceptions.UpdateFinishedTrialError):
+        mine.set_trial_state_values(t._trial_id, TrialState.COMPLETE, [0.5])
+    seen = other.get_trial(t._trial_id)
+    assert seen.state == TrialState.FAIL and seen.params == {} and seen.user_attrs == {}
+    assert seen.values is None
+
+
 def test_the_batched_storages_reads_are_optunas(tmp_path: Path) -> None:
     """Its reads go through ``tuner.storage.read_trials`` (Optuna's ORM read of a large study
     was most of a worker's start): the same trials as Optuna's own for every form of read,
@@ -289,3 +322,44 @@ def test_the_batched_storages_reads_are_optunas(tmp_path: Path) -> None:
     assert batched.get_all_trials(sid) == plain.get_all_trials(sid)
     with pytest.raises(KeyError):
         batched.get_all_trials(sid + 99)
+
+
+def test_the_callers_statements_share_the_trials_transactions(tmp_path: Path) -> None:
+    """``on_create`` runs in the transaction that creates the trial and ``on_finish`` in the
+    one that finishes it: when the caller's statement fails, the trial is neither created
+    nor finished (nothing half-written), and a retry writes both."""
+    mine, other = _storages(tmp_path)
+    study = optuna.create_study(study_name="hooks", storage=mine)
+    use_light_reads(study)
+    with mine.engine.begin() as c:
+        c.exec_driver_sql("CREATE TABLE mark (number INTEGER PRIMARY KEY, what TEXT)")
+
+    def fail(_conn: object, *_args: object) -> None:
+        raise sqlalchemy.exc.OperationalError("INSERT", {}, Exception("gone"))
+
+    with mine.on_create(fail), pytest.raises(optuna.exceptions.StorageInternalError):
+        study.ask()
+    assert other.get_all_trials(study._study_id) == []
+
+    def created(conn: sqlalchemy.Connection, number: int) -> None:
+        conn.exec_driver_sql(f"INSERT INTO mark VALUES ({number}, 'created')")
+
+    with mine.on_create(created):
+        t = study.ask()
+    hold(study, t)
+    t.suggest_float("x", 0.0, 1.0)
+    mine.on_finish(t._trial_id, fail)
+    with pytest.raises(optuna.exceptions.StorageInternalError):
+        study.tell(t, 0.5)
+    seen = other.get_trial(t._trial_id)
+    assert seen.state == TrialState.RUNNING and seen.params == {}
+
+    def finished(conn: sqlalchemy.Connection, state: TrialState) -> None:
+        conn.exec_driver_sql(f"UPDATE mark SET what = '{state.name}' WHERE number = 0")
+
+    mine.on_finish(t._trial_id, finished)
+    study.tell(t, 0.5)
+    done = other.get_trial(t._trial_id)
+    assert done.state == TrialState.COMPLETE and done.params == {"x": pytest.approx(t.params["x"])}
+    with mine.engine.connect() as c:
+        assert c.exec_driver_sql("SELECT number, what FROM mark").all() == [(0, "COMPLETE")]
