@@ -615,8 +615,10 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             **{n: d.to_external_repr(v) for n, (v, d) in held.params.items()},
         }
         out.distributions = {**trial.distributions, **{n: d for n, (_, d) in held.params.items()}}
-        out.user_attrs = {**trial.user_attrs, **copy.deepcopy(held.user_attrs)}
-        out.system_attrs = {**trial.system_attrs, **copy.deepcopy(held.system_attrs)}
+        # New dicts, the values shared: they were copied when set (``set_trial_user_attr``),
+        # and nothing changes an attribute's value in place (Optuna sets whole values).
+        out.user_attrs = {**trial.user_attrs, **held.user_attrs}
+        out.system_attrs = {**trial.system_attrs, **held.system_attrs}
         out.intermediate_values = {**trial.intermediate_values, **held.intermediate}
         return out
 
@@ -627,7 +629,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         with self._held_lock:
             recent = self._recent.get(trial_id)
         if recent is not None:
-            return copy.deepcopy(recent)  # callers change the trials they are given
+            return _copied(recent)  # callers change the trials they are given
         return self._merged(super().get_trial(trial_id))
 
     def _get_trials(
@@ -723,6 +725,24 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         if held is not None and param_name in held.params:
             return held.params[param_name][0]
         return super().get_trial_param(trial_id, param_name)
+
+
+def _copied(trial: FrozenTrial) -> FrozenTrial:
+    """A copy of ``trial`` whose dicts and values list are its own, their values shared.
+
+    What a caller changes of a trial it is given: Optuna's ``Trial`` sets entries of its
+    frozen trial's dicts (a parameter, an attribute); nothing changes a value in place.
+    Why not ``deepcopy``: a finished trial's attributes (metrics, weights, a best run's
+    trajectory) and 18 distributions made it ~3 ms of each trial, twice (profiled)."""
+    out = copy.copy(trial)
+    out.params = dict(trial.params)
+    out.distributions = dict(trial.distributions)
+    out.user_attrs = dict(trial.user_attrs)
+    out.system_attrs = dict(trial.system_attrs)
+    out.intermediate_values = dict(trial.intermediate_values)
+    if trial.values is not None:
+        out.values = list(trial.values)
+    return out
 
 
 def _name(state: Any) -> str:

@@ -193,7 +193,9 @@ class Tuning:
         """The enqueued trial with the paper's gains, once it has completed."""
         return st.paper_trial(self.study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)))
 
-    def _store_if_best(self, trial: optuna.Trial, values: tuple[float, ...], ev: Any) -> None:
+    def _store_if_best(
+        self, trial: optuna.Trial, values: tuple[float, ...], ev: Any, paper: bool
+    ) -> None:
         if self.n_objectives != 1:
             return
         backend = getattr(self.study._storage, "_backend", self.study._storage)
@@ -209,7 +211,7 @@ class Tuning:
                 best = math.inf
         # Two processes may both store a trajectory for what each saw as a new best: harmless,
         # each stays with its own trial.
-        if values[0] < best or trial.user_attrs.get(st.PAPER):
+        if values[0] < best or paper:
             trial.set_user_attr(
                 st.TRAJECTORY, {name: downsample(r) for name, r in ev.results.items()}
             )
@@ -217,12 +219,12 @@ class Tuning:
     def objective_fn(self, trial: optuna.Trial) -> float | tuple[float, ...]:
         """The function handed to ``study.optimize``."""
         hold_trial(self.study, trial)  # its writes go to the database with its final state
+        # Read once, before the trial's own attributes (``user_attrs`` deep-copies them all).
+        paper = bool(trial.user_attrs.get(st.PAPER))
         gains = self.space.suggest(trial)
         trial.set_user_attr(st.Q, list(gains.q))
         trial.set_user_attr(st.R, list(gains.r))
         prune = self.n_objectives == 1 and self.spec.pruner != "none"
-
-        paper = bool(trial.user_attrs.get(st.PAPER))
 
         def report(value: float, step: int) -> bool:
             trial.report(value, step)
@@ -249,7 +251,7 @@ class Tuning:
             raise CandidateFailed(reason)
         trial.set_user_attr(st.METRICS, _compact(ev.metrics))
         trial.set_user_attr(st.NORMALIZED, ev.normalized)
-        self._store_if_best(trial, ev.values, ev)
+        self._store_if_best(trial, ev.values, ev, paper)
         return ev.values[0] if self.n_objectives == 1 else ev.values
 
 
