@@ -223,23 +223,19 @@ class Worker:
         values = None if value is None else (value,) if isinstance(value, float) else value
         # A candidate scored with the objective's failure_value is complete for Optuna but a
         # failure for the study's counters (and never its best).
-        counted_as = TrialState.FAIL if st.FAILURE in attrs else state
-
-        def count(conn: Connection) -> bool:
-            return queue.count(
-                conn,
-                c,
-                state=counted_as,
-                values=values,
-                number=trial.number,
-                paper=bool(attrs.get(st.PAPER)),
-                weights=summaries.weights_of(attrs),
-            )
-
+        how: queue.Counted = {
+            "state": TrialState.FAIL if st.FAILURE in attrs else state,
+            "values": values,
+            "number": trial.number,
+            "paper": bool(attrs.get(st.PAPER)),
+            "weights": summaries.weights_of(attrs),
+        }
         counts: list[bool] = []  # what the count in the trial's own commit said (the last try)
         if not outage and isinstance(self.storage, BatchedRDBStorage):
             # Counted in the transaction that writes the trial's final state: one commit.
-            self.storage.on_finish(trial._trial_id, lambda conn, _state: counts.append(count(conn)))
+            self.storage.on_finish(
+                trial._trial_id, lambda conn, _state: counts.append(queue.count(conn, c, **how))
+            )
         told = self._tell(tuning, trial, state, value)
         if not told:
             # Someone else finished the trial (it was reaped as lost): give the slot back if
@@ -249,15 +245,8 @@ class Worker:
         if outage:
             self._retry(lambda: queue.release(self.db, c, lost=True))
             return
-        if counts:
-            counted = counts[-1]
-        else:  # not held (Optuna's own storage): its own transaction
-
-            def finish() -> bool:
-                with self.db.begin() as conn:
-                    return count(conn)
-
-            counted = self._retry(finish)
+        # Not held (Optuna's own storage): counted in its own transaction.
+        counted = counts[-1] if counts else self._retry(lambda: queue.finish(self.db, c, **how))
         self.trials_run += 1
         log.info(
             "study %s trial %d: %s%s in %.2f s%s",

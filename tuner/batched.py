@@ -51,7 +51,6 @@ def _utc(local: datetime) -> datetime:
 def _upsert_statements(table: sa.Table, key: str, columns: Sequence[str]) -> _Upsert:
     """The statements ``_upsert`` runs on a per-trial table keyed by ``key``."""
     return (
-        sa.select(table.c[key]).where(table.c.trial_id == sa.bindparam("p_tid")),
         sa.update(table)
         .where(table.c.trial_id == sa.bindparam("p_tid"), table.c[key] == sa.bindparam("p_key"))
         .values({c: sa.bindparam(f"p_{c}", type_=table.c[c].type) for c in columns}),
@@ -59,23 +58,20 @@ def _upsert_statements(table: sa.Table, key: str, columns: Sequence[str]) -> _Up
     )
 
 
-_Upsert = tuple[sa.Select[Any], sa.Update, sa.Insert]
+_Upsert = tuple[sa.Update, sa.Insert]
 
 
 def _upsert(
     conn: sa.Connection,
-    keys: sa.Select[Any],
     update: sa.Update,
     insert: sa.Insert,
     trial_id: int,
     key: str,
     rows: dict[Any, dict[str, Any]],
-    existing: Container[Any] | None,
+    existing: Container[Any],
 ) -> None:
-    """Write a trial's rows of one table: update those it has (by ``key``: ``existing``, or
-    read when not known), insert the rest."""
-    if existing is None:
-        existing = set(conn.execute(keys, {"p_tid": trial_id}).scalars())
+    """Write a trial's rows of one table: update those it has (by ``key``, ``existing``),
+    insert the rest."""
     old = [
         {"p_tid": trial_id, "p_key": k, **{f"p_{c}": v for c, v in cols.items()}}
         for k, cols in rows.items()
@@ -182,7 +178,11 @@ class _Held:
     base: FrozenTrial | None = None
     #: The keys of its user and system attributes and its steps in the database when it was
     #: held (Optuna's ``Trial`` changes ``base``'s dicts in place as it writes).
-    stored: tuple[frozenset[str], frozenset[str], frozenset[int]] | None = None
+    stored: tuple[frozenset[str], frozenset[str], frozenset[int]] = (
+        frozenset(),
+        frozenset(),
+        frozenset(),
+    )
     #: Run in the transaction that finishes the trial (``BatchedRDBStorage.on_finish``).
     on_finish: Callable[[sa.Connection, TrialState], None] | None = None
 
@@ -407,8 +407,8 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                 # What the trial had before it was held (an enqueued trial's attributes) is
                 # known from then: nothing else writes a held trial (the reaper's failing it
                 # is caught by the guarded state change above).
-                user, system, steps = held.stored or (None, None, None)
-                for attrs, (keys, update, insert), before in (
+                user, system, steps = held.stored
+                for attrs, (update, insert), before in (
                     (held.user_attrs, _USER_ATTRS, user),
                     (held.system_attrs, _SYSTEM_ATTRS, system),
                 ):
@@ -417,7 +417,6 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                         # updated, the rest inserted.
                         _upsert(
                             conn,
-                            keys,
                             update,
                             insert,
                             trial_id,
