@@ -59,11 +59,11 @@ class SQLiteConnection(sqlite3.Connection):
     """A SQLite connection in ``synchronous = NORMAL``, the setting SQLite recommends with WAL.
 
     Why: the default (FULL) syncs the disk at every commit, and a trial through the service
-    commits five times (claim, ask, tell, count...). In WAL mode NORMAL never corrupts the
-    database and loses nothing when a process dies (``kill -9``); only an operating-system
-    crash or power loss may roll back the last transactions before a checkpoint
-    (https://www.sqlite.org/pragma.html#pragma_synchronous). Set per connection, and so
-    through ``connect_args`` (every engine on a URL gets it, Optuna's included).
+    commits three times (claim, the new trial, its end with its count). In WAL mode NORMAL
+    never corrupts the database and loses nothing when a process dies (``kill -9``); only an
+    operating-system crash or power loss may roll back the last transactions before a
+    checkpoint (https://www.sqlite.org/pragma.html#pragma_synchronous). Set per connection,
+    and so through ``connect_args`` (every engine on a URL gets it, Optuna's included).
     """
 
     def __init__(self, *args: Any, **kwargs: Any) -> None:
