@@ -157,13 +157,8 @@ _USER_ATTRS = _upsert_statements(
 _SYSTEM_ATTRS = _upsert_statements(
     cast("sa.Table", models.TrialSystemAttributeModel.__table__), "key", ("value_json",)
 )
-_STEPS = _upsert_statements(
-    cast("sa.Table", models.TrialIntermediateValueModel.__table__),
-    "step",
-    ("intermediate_value", "intermediate_value_type"),
-)
-_VALUES_TABLE = cast("sa.Table", models.TrialValueModel.__table__)
-_VALUES = sa.insert(_VALUES_TABLE)
+_STEPS = _upsert_statements(_STEP_VALUES, "step", ("intermediate_value", "intermediate_value_type"))
+_VALUES = sa.insert(_OBJECTIVE)
 
 
 @dataclass
