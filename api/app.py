@@ -17,7 +17,7 @@ from fastapi import FastAPI
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from api.db import check_url, init_db
+from api.db import check_url, init_db, make_engine
 from api.deps import Context
 from api.errors import install_handlers
 from api.routes import ROUTERS
@@ -105,6 +105,7 @@ def create_app(settings: Settings | None = None, *, dashboard: bool = True) -> F
     ctx = Context(
         settings=settings,
         engine=engine,
+        reads=make_engine(url, reads=True),
         # One cached storage for the process: Optuna's cache keeps finished trials (which
         # never change) between requests, so a page of a long study does not re-read it all.
         storage=optuna.storages.get_storage(
@@ -116,6 +117,7 @@ def create_app(settings: Settings | None = None, *, dashboard: bool = True) -> F
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
         yield
         engine.dispose()
+        ctx.reads.dispose()
 
     app = FastAPI(
         title="sdre-tune",

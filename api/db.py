@@ -238,11 +238,20 @@ def is_sqlite(url: str) -> bool:
     return make_url(url).get_backend_name() == "sqlite"
 
 
-def make_engine(url: str) -> Engine:
-    """An engine on ``url`` (checked and completed with ``check_url``)."""
+def make_engine(url: str, *, reads: bool = False) -> Engine:
+    """An engine on ``url`` (checked and completed with ``check_url``).
+
+    ``reads``: an engine only for reads (the API's event loop, ``api.deps.Context.reads``):
+    on PostgreSQL in autocommit, so a read is one round trip and not three (``BEGIN``, the
+    query, ``ROLLBACK`` when the connection goes back to the pool; under READ COMMITTED
+    each statement takes its own snapshot either way). SQLite keeps its transactions,
+    which cost no round trip there and give a read of several statements one snapshot."""
     url = check_url(url)
+    options = engine_options(url)
+    if reads and not is_sqlite(url):
+        options["isolation_level"] = "AUTOCOMMIT"
     try:
-        engine = sa.create_engine(url, **engine_options(url))
+        engine = sa.create_engine(url, **options)
     except Exception as exc:  # a missing driver, a bad option: one line for the user
         raise DatabaseError(f"cannot open database {url!r}: {_first_line(exc)}") from None
     if is_sqlite(url):

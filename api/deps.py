@@ -46,7 +46,7 @@ class FinishedTrials:
     def __init__(self, size: int = 2_000) -> None:
         self.size = size
         self._items: OrderedDict[int, TrialOut] = OrderedDict()
-        self._lock = threading.Lock()  # routes run on the thread pool
+        self._lock = threading.Lock()  # the loop and the thread pool's routes share it
 
     def get(self, trial_id: int) -> TrialOut | None:
         with self._lock:
@@ -70,6 +70,13 @@ class Context:
     settings: Settings
     engine: Engine
     storage: optuna.storages.BaseStorage
+    #: The event loop's own engine on the same database, for the reads routes run on the
+    #: loop ("Polled reads" below): used only in ``with`` blocks with no ``await`` inside,
+    #: so the loop never waits for one of its connections. Why not ``engine``: its
+    #: connections stay with a request until the request's teardown, which runs on the
+    #: loop; a loop waiting for one of them waits for itself (seen on PostgreSQL under 50
+    #: clients: the pool's 15 connections held, the server stuck until its 30 s timeout).
+    reads: Engine
     optuna_ids: dict[str, int] = field(default_factory=dict)
     finished_trials: FinishedTrials = field(default_factory=FinishedTrials)
 
@@ -96,12 +103,15 @@ class Context:
             raise ConflictError(f"study {row.id} has no Optuna study (deleted?)")
         return self.storage.get_study_user_attrs(oid)
 
-    def trial(self, row: StudyRow, number: int) -> FrozenTrial:
-        """One trial of a study by number, without reading the whole study; 404 if none."""
+    def trial(self, row: StudyRow, number: int, engine: Engine | None = None) -> FrozenTrial:
+        """One trial of a study by number, without reading the whole study; 404 if none
+        (``engine``: ``reads`` on the event loop, else Optuna's storage's own)."""
         if not 0 <= number < MAX_ID:
             raise NotFoundError(f"study {row.id} has no trial {number}")
         try:
-            return st.trial_by_number(self.storage, row.name, number)
+            return st.trial_by_number(
+                self.storage, row.name, number, self.optuna_id(row.name), engine
+            )
         except KeyError:
             raise NotFoundError(f"study {row.id} has no trial {number}") from None
 
@@ -113,11 +123,26 @@ class Context:
         return ft
 
 
-# Why these two are ``async``: FastAPI runs a plain ``def`` dependency in its thread pool,
+# Why these are ``async``: FastAPI runs a plain ``def`` dependency in its thread pool,
 # and each hop to a thread and back cost ~1.2 ms of CPU and ~3 ms of latency on the README's
 # Intel machine (a trivial route: 3.4 ms sync against 2.2 ms async), five hops a request.
-# Neither does I/O on the event loop: the context is an attribute, a Session connects only
-# when a query (in the route's thread) first needs it.
+# The context is an attribute, a Session connects only when a query first needs it.
+#
+# Polled reads on the event loop: ``get_study_row`` and the small, bounded reads the
+# dashboards poll (the studies list, a study, a page of trials, one trial) are ``async``
+# and run on the event loop, database reads included. Measured (2026-12-17, the README's
+# Intel machine, ``benchmarks/load.py``: 50 clients, 2 workers writing): in the thread
+# pool a page of 50 trials took 79 ms p50 / 411 ms p99 inside the app (7.6 ms alone), as
+# every request thread and the loop take turns at one GIL and each SQLite call gives it up
+# and waits up to the 5 ms switch interval to get it back; on the loop, one after another,
+# 10 / 26 ms, and the whole load's p99 fell from ~500 ms to 40-90 ms. The cost: while one
+# runs nothing else does; each is a few indexed reads (SQLite: no network; PostgreSQL: a
+# few local round trips, and MVCC reads wait for no lock) of at most ``MAX_PAGE`` trials.
+# Routes that may take long (a simulation, a Riccati solve, a certification, the
+# summary's first load, writes) stay plain ``def``s on the thread pool. What runs on the
+# loop reads our tables through ``Context.reads`` (``loop_session``), never the ``Db``
+# session; Optuna's storage it may read as the threads do (its connections are held only
+# inside Optuna's calls and our ``with`` blocks, and given back without the loop).
 
 
 async def get_context(request: Request) -> Context:
@@ -148,9 +173,20 @@ async def get_session(ctx: Ctx) -> AsyncIterator[Session]:
 Db = Annotated[Session, Depends(get_session)]
 
 
-def get_study_row(s: Db, study_id: Annotated[int, Path()]) -> StudyRow:
-    """The study of the path's ``study_id``; 404 if there is none."""
-    row = s.get(StudyRow, study_id) if 1 <= study_id < MAX_ID else None
+def loop_session(ctx: Context) -> Session:
+    """A session on ``Context.reads`` for a route on the event loop: use it as ``with
+    loop_session(ctx) as s:`` around the reads, with no ``await`` inside."""
+    return Session(ctx.reads, expire_on_commit=False)
+
+
+async def get_study_row(ctx: Ctx, study_id: Annotated[int, Path()]) -> StudyRow:
+    """The study of the path's ``study_id``; 404 if there is none. One read by primary key,
+    on the event loop with its own engine ("Polled reads"); the row comes detached, its
+    columns loaded (a route that changes the study reads it again in its own session)."""
+    row = None
+    if 1 <= study_id < MAX_ID:
+        with Session(ctx.reads) as s:
+            row = s.get(StudyRow, study_id)
     if row is None:
         raise NotFoundError(f"no study with id {study_id}")
     return row

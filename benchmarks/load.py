@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import aiohttp
 import httpx
 import numpy as np
 
@@ -43,7 +44,12 @@ async def _client(
     errors: list[str],
     paths: tuple[str, ...] = PATHS,
 ) -> None:
-    async with httpx.AsyncClient(base_url=base, timeout=30) as http:
+    # aiohttp, not httpx: the 50 clients share this one process and its event loop, and with
+    # httpx they took 7.7-9.9 ms of CPU a request (about half a core of the 2 at 70
+    # requests/s) against 1.7 ms with aiohttp, measured in one run each (2026-12-17, Intel):
+    # a client that busy measures its own queueing as the server's latency.
+    timeout = aiohttp.ClientTimeout(total=30)
+    async with aiohttp.ClientSession(base_url=base, timeout=timeout) as http:
         # Independent dashboards do not start in the same millisecond: spread the first
         # requests over one interval (a burst of 50 at t = 0 measures only that burst).
         await asyncio.sleep(random.uniform(0.0, interval))
@@ -57,14 +63,14 @@ async def _client(
             i += 1
             t0 = time.perf_counter()
             try:
-                r = await http.get(path)
-                ok = r.status_code == 200
-                if ok:
-                    if r.headers.get("content-type", "").startswith("application/json"):
-                        r.json()
-                else:
-                    errors.append(f"{path}: {r.status_code} {r.text[:200]}")
-            except (httpx.HTTPError, ValueError) as exc:
+                async with http.get(path) as r:
+                    body = await r.read()
+                    if r.status == 200:
+                        if r.content_type == "application/json":
+                            json.loads(body)
+                    else:
+                        errors.append(f"{path}: {r.status} {body[:200]!r}")
+            except (aiohttp.ClientError, TimeoutError, ValueError) as exc:
                 errors.append(f"{path}: {type(exc).__name__}: {exc}")
                 continue
             lat.append((kind, time.perf_counter() - t0))
@@ -86,11 +92,14 @@ async def poll(
     lat: list[tuple[int, float]] = []
     errors: list[str] = []
     t0 = time.perf_counter()
+    cpu0 = time.process_time()
     until = t0 + seconds
     await asyncio.gather(
         *(_client(base, sid, until, interval, lat, errors, paths) for _ in range(clients))
     )
     elapsed = time.perf_counter() - t0
+    # The load generator's own CPU: it shares the machine with the server it measures.
+    client_cpu = time.process_time() - cpu0
     ms = np.array([x for _, x in lat]) * 1e3 if lat else np.array([np.nan])
     per_path = {}
     for k, p in enumerate(paths):
@@ -108,6 +117,7 @@ async def poll(
         "elapsed_s": elapsed,
         "requests": len(lat),
         "requests_per_s": len(lat) / elapsed,
+        "client_cpu_ms_per_request": client_cpu / max(len(lat), 1) * 1e3,
         "errors": len(errors),
         "error_samples": errors[:5],
         "p50_ms": float(np.percentile(ms, 50)),
@@ -172,7 +182,8 @@ def main() -> None:
         f"  {out['requests']} requests ({out['requests_per_s']:.0f}/s), errors {out['errors']}, "
         f"'database is locked' in the server log: {out['locked_errors_in_log']}\n"
         f"  latency p50 {out['p50_ms']:.1f} ms, p99 {out['p99_ms']:.1f} ms, "
-        f"max {out['max_ms']:.1f} ms"
+        f"max {out['max_ms']:.1f} ms\n"
+        f"  the clients' own CPU: {out['client_cpu_ms_per_request']:.1f} ms a request"
     )
     for p, f in out["per_path"].items():
         print(f"    {p}: p50 {f['p50_ms']:.1f} ms, p99 {f['p99_ms']:.1f} ms")

@@ -11,10 +11,11 @@ from __future__ import annotations
 import json
 import sqlite3
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, cast
 
 import optuna
 import sqlalchemy as sa
+from optuna.storages._rdb import models
 from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.engine import make_url
 
@@ -132,20 +133,50 @@ def has_paper_trial(storage: optuna.storages.BaseStorage, study_id: int) -> bool
         return any(bool(json.loads(v)) for v in flags)
 
 
+# The API's reads of a trial or a page, prebuilt once with bound parameters: building a
+# ``select`` and its cache key on each request was most of the CPU of these reads (a page's
+# two statements and the study-id lookup ~60 % of the route, profiled 2026-12-17).
+_T = cast("sa.Table", models.TrialModel.__table__)
+_TRIAL_ID = sa.select(_T.c.trial_id).where(
+    _T.c.study_id == sa.bindparam("sid"), _T.c.number == sa.bindparam("number")
+)
+_LAST_NUMBER = sa.select(sa.func.max(_T.c.number)).where(_T.c.study_id == sa.bindparam("sid"))
+_PAGE = (
+    sa.select(_T.c.trial_id, _T.c.state)
+    .where(
+        _T.c.study_id == sa.bindparam("sid"),
+        _T.c.number >= sa.bindparam("lo"),
+        _T.c.number < sa.bindparam("hi"),
+    )
+    .order_by(_T.c.number)
+)
+
+
 def trial_by_number(
-    storage: optuna.storages.BaseStorage, study_name: str, number: int
+    storage: optuna.storages.BaseStorage,
+    study_name: str,
+    number: int,
+    study_id: int | None = None,
+    engine: sa.engine.Engine | None = None,
 ) -> FrozenTrial:
-    """One trial of a study by its number, without reading the whole study.
+    """One trial of a study by its number, without reading the whole study (``study_id``:
+    the study's Optuna id when the caller knows it, one query fewer; ``engine``: another
+    engine on the storage's database to read with, see ``page_heads``).
 
     Raises
     ------
     KeyError
         No such study or trial.
     """
-    sid = storage.get_study_id_from_name(study_name)
-    tid = storage.get_trial_id_from_study_id_trial_number(sid, number)
+    sid = storage.get_study_id_from_name(study_name) if study_id is None else study_id
     rdb = _plain_rdb(storage)
-    return read_trials(rdb, [tid])[0] if rdb is not None else storage.get_trial(tid)
+    if rdb is None:
+        return storage.get_trial(storage.get_trial_id_from_study_id_trial_number(sid, number))
+    with (engine or rdb.engine).connect() as c:
+        tid = c.execute(_TRIAL_ID, {"sid": sid, "number": number}).scalar()
+    if tid is None:
+        raise KeyError(f"no trial {number} in study {sid}")
+    return read_trials(rdb, [int(tid)], engine)[0]
 
 
 def _plain_rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStorage | None:
@@ -177,34 +208,35 @@ def trials_page(
 
 
 def page_heads(
-    storage: optuna.storages.BaseStorage, study_name: str, offset: int, limit: int
+    storage: optuna.storages.BaseStorage,
+    study_name: str,
+    offset: int,
+    limit: int,
+    study_id: int | None = None,
+    engine: sa.engine.Engine | None = None,
 ) -> tuple[list[tuple[int, TrialState]], int] | None:
     """The trial ids and states of trials ``offset`` to ``offset + limit`` of a study (by
     number), and how many trials it has, from two index reads; None when the storage is not
-    a plain RDB storage (``trials_page`` then reads the whole study).
+    a plain RDB storage (``trials_page`` then reads the whole study). ``study_id``: the
+    study's Optuna id when the caller knows it (the API caches them), one query fewer.
+    ``engine``: another engine on the storage's database to read with (the API's event
+    loop reads with its own, ``api.deps.Context.reads``), else the storage's.
 
     Raises
     ------
     KeyError
         No such study.
     """
-    from optuna.storages._rdb import models
-
-    sid = storage.get_study_id_from_name(study_name)
+    sid = storage.get_study_id_from_name(study_name) if study_id is None else study_id
     rdb = _plain_rdb(storage)
     if rdb is None:
         return None
-    t = models.TrialModel
-    with rdb.engine.connect() as c:
+    with (engine or rdb.engine).connect() as c:
         # A study's trial numbers are 0, 1, ... in creation order, and Optuna never deletes
         # a trial: the count is the largest number + 1, which our (study, number) index
         # answers at once (``count(*)`` walked 100,000 index entries: 9.5 ms).
-        last = c.execute(sa.select(sa.func.max(t.number)).where(t.study_id == sid)).scalar()
-        rows = c.execute(
-            sa.select(t.trial_id, t.state)
-            .where(t.study_id == sid, t.number >= offset, t.number < offset + limit)
-            .order_by(t.number)
-        ).all()
+        last = c.execute(_LAST_NUMBER, {"sid": sid}).scalar()
+        rows = c.execute(_PAGE, {"sid": sid, "lo": offset, "hi": offset + limit}).all()
     heads = [
         (int(tid), state if isinstance(state, TrialState) else TrialState[state])
         for tid, state in rows
@@ -212,19 +244,44 @@ def page_heads(
     return heads, 0 if last is None else int(last) + 1
 
 
-def page_trials(storage: optuna.storages.BaseStorage, trial_ids: list[int]) -> list[FrozenTrial]:
+def page_trials(
+    storage: optuna.storages.BaseStorage,
+    trial_ids: list[int],
+    engine: sa.engine.Engine | None = None,
+) -> list[FrozenTrial]:
     """``read_trials`` of ids that ``page_heads`` gave (the storage is a plain RDB one)."""
     rdb = _plain_rdb(storage)
     assert rdb is not None, "page_trials needs the plain RDB storage page_heads accepted"
-    return read_trials(rdb, trial_ids) if trial_ids else []
+    return read_trials(rdb, trial_ids, engine) if trial_ids else []
 
 
 #: Trial ids per query of ``read_trials``.
 _READ_CHUNK = 5_000
 
 
-def read_trials(rdb: optuna.storages.RDBStorage, trial_ids: Iterable[int]) -> list[FrozenTrial]:
-    """The trials of these ids, in full (equal to Optuna's own), by number.
+def _by_ids(table: Any) -> sa.Select[Any]:
+    """Every row of ``table`` whose trial is in the bound list ``ids`` (prebuilt once)."""
+    tb = cast("sa.Table", table)
+    return sa.select(tb).where(tb.c.trial_id.in_(sa.bindparam("ids", expanding=True)))
+
+
+_READ_HEADS = _by_ids(models.TrialModel.__table__)
+_READS = {
+    "values": _by_ids(models.TrialValueModel.__table__),
+    "params": _by_ids(models.TrialParamModel.__table__),
+    "user": _by_ids(models.TrialUserAttributeModel.__table__),
+    "system": _by_ids(models.TrialSystemAttributeModel.__table__),
+    "steps": _by_ids(models.TrialIntermediateValueModel.__table__),
+}
+
+
+def read_trials(
+    rdb: optuna.storages.RDBStorage,
+    trial_ids: Iterable[int],
+    engine: sa.engine.Engine | None = None,
+) -> list[FrozenTrial]:
+    """The trials of these ids, in full (equal to Optuna's own), by number (read with
+    ``engine``, an engine on the same database, else the storage's).
 
     Six primary-key reads with SQLAlchemy Core, each distribution parsed once. Not Optuna's
     ``_get_trials``: it asks for ``trial_id IN (...) OR trial_id > n``, which SQLite answers
@@ -232,29 +289,21 @@ def read_trials(rdb: optuna.storages.RDBStorage, trial_ids: Iterable[int]) -> li
     distribution twice per trial (a page of 100 trials: 200 ms on the Intel machine of the
     README, three quarters of it in those two)."""
     from optuna.distributions import json_to_distribution
-    from optuna.storages._rdb import models as m
 
+    m = models
     ids = sorted(set(trial_ids))
     if not ids:
         return []
-    tables = {
-        "values": m.TrialValueModel.__table__,
-        "params": m.TrialParamModel.__table__,
-        "user": m.TrialUserAttributeModel.__table__,
-        "system": m.TrialSystemAttributeModel.__table__,
-        "steps": m.TrialIntermediateValueModel.__table__,
-    }
-    t = m.TrialModel.__table__
     heads: list[Any] = []
-    rows: dict[str, list[Any]] = {k: [] for k in tables}
-    with rdb.engine.connect() as c:
+    rows: dict[str, list[Any]] = {k: [] for k in _READS}
+    with (engine or rdb.engine).connect() as c:
         # In chunks: a whole study's ids in one IN would pass SQLite's limit of bound
         # variables (32,766) and PostgreSQL's (65,535) at 100,000 trials.
         for i in range(0, len(ids), _READ_CHUNK):
-            chunk = ids[i : i + _READ_CHUNK]
-            heads += c.execute(sa.select(t).where(t.c.trial_id.in_(chunk))).all()
-            for k, tb in tables.items():
-                rows[k] += c.execute(sa.select(tb).where(tb.c.trial_id.in_(chunk))).all()
+            chunk = {"ids": ids[i : i + _READ_CHUNK]}
+            heads += c.execute(_READ_HEADS, chunk).all()
+            for k, stmt in _READS.items():
+                rows[k] += c.execute(stmt, chunk).all()
     values: dict[int, dict[int, float]] = {}
     for r in rows["values"]:
         values.setdefault(r.trial_id, {})[r.objective] = m.TrialValueModel.stored_repr_to_value(

@@ -119,14 +119,17 @@ def summary(
     )
 
 
+# ``async``: a polled, bounded read, run on the event loop ("Polled reads" in api/deps.py).
 @router.get("/trials", response_model=TrialPage)
-def trials(row: Study, ctx: Ctx, offset: Offset = 0, limit: Limit = 100) -> TrialPage:
+async def trials(row: Study, ctx: Ctx, offset: Offset = 0, limit: Limit = 100) -> TrialPage:
     """The run history: every trial's weights, values, metrics, state, duration, failure.
 
     Reads only the page's trials (a page of a 100,000-trial study costs what a page of a
     small one does)."""
     try:
-        heads = st.page_heads(ctx.storage, row.name, offset, limit)
+        heads = st.page_heads(
+            ctx.storage, row.name, offset, limit, ctx.optuna_id(row.name), ctx.reads
+        )
         if heads is None:
             page, total = st.trials_page(ctx.storage, row.name, offset, limit)
             items = [trial_out(t) for t in page]
@@ -152,7 +155,7 @@ def _page_items(ctx: Context, rows: list[tuple[int, TrialState]]) -> list[TrialO
         seen = ctx.finished_trials.get(tid) if state.is_finished() else None
         if seen is not None:
             kept[tid] = seen
-    for t in st.page_trials(ctx.storage, [tid for tid, _ in rows if tid not in kept]):
+    for t in st.page_trials(ctx.storage, [tid for tid, _ in rows if tid not in kept], ctx.reads):
         kept[t._trial_id] = trial_out(t)
         if t.state.is_finished():
             ctx.finished_trials.put(t._trial_id, kept[t._trial_id])
@@ -160,9 +163,9 @@ def _page_items(ctx: Context, rows: list[tuple[int, TrialState]]) -> list[TrialO
 
 
 @router.get("/trials/{number}", response_model=TrialOut)
-def one_trial(row: Study, ctx: Ctx, number: int) -> TrialOut:
+async def one_trial(row: Study, ctx: Ctx, number: int) -> TrialOut:
     """One trial."""
-    return trial_out(ctx.trial(row, number))
+    return trial_out(ctx.trial(row, number, ctx.reads))
 
 
 # A plain ``def``: FastAPI runs it on its thread pool, so its database reads and (for a trial

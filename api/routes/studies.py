@@ -9,7 +9,7 @@ from fastapi import APIRouter, Body, Query
 
 from api import queue
 from api.db import STATES, StudyRow
-from api.deps import AUTH, Ctx, Db, Limit, Offset, Study
+from api.deps import AUTH, Ctx, Db, Limit, Offset, Study, loop_session
 from api.errors import InputError
 from api.responses import study_out
 from api.routes.library import resolve_study
@@ -28,9 +28,9 @@ def create_study(s: Db, ctx: Ctx, body: Annotated[StudyIn, Body()]) -> StudyOut:
     return study_out(row, ctx.optuna_id(row.name))
 
 
+# ``async``: polled, bounded reads, run on the event loop ("Polled reads" in api/deps.py).
 @router.get("", response_model=StudyPage)
-def list_studies(
-    s: Db,
+async def list_studies(
     ctx: Ctx,
     offset: Offset = 0,
     limit: Limit = 50,
@@ -44,17 +44,19 @@ def list_studies(
             raise InputError(f"state: unknown state {state!r} (known: {', '.join(STATES)})")
         q = q.where(StudyRow.state == state)
         cq = cq.where(StudyRow.state == state)
-    rows = s.scalars(q.order_by(StudyRow.id.desc()).offset(offset).limit(limit)).all()
+    with loop_session(ctx) as s:
+        rows = s.scalars(q.order_by(StudyRow.id.desc()).offset(offset).limit(limit)).all()
+        total = int(s.scalar(cq) or 0)
     return StudyPage(
         items=[study_out(r, ctx.optuna_id(r.name)) for r in rows],
-        total=int(s.scalar(cq) or 0),
+        total=total,
         offset=offset,
         limit=limit,
     )
 
 
 @router.get("/{study_id}", response_model=StudyOut)
-def get_study(row: Study, ctx: Ctx) -> StudyOut:
+async def get_study(row: Study, ctx: Ctx) -> StudyOut:
     """One study."""
     return study_out(row, ctx.optuna_id(row.name))
 
@@ -63,5 +65,6 @@ def get_study(row: Study, ctx: Ctx) -> StudyOut:
 def cancel_study(s: Db, ctx: Ctx, row: Study) -> StudyOut:
     """Cancel a queued or running study (running trials finish); 409 once it has ended."""
     queue.cancel(ctx.engine, row.id)
-    s.refresh(row)
-    return study_out(row, ctx.optuna_id(row.name))
+    fresh = s.get(StudyRow, row.id)  # ``row`` came detached (``api.deps.get_study_row``)
+    assert fresh is not None  # a study is never deleted
+    return study_out(fresh, ctx.optuna_id(fresh.name))

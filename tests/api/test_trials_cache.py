@@ -17,10 +17,12 @@ V1 = "/api/v1"
 
 
 def _statements(client: TestClient) -> list[str]:
-    """Every SQL statement the app's Optuna storage runs from now on."""
+    """Every SQL statement the app runs from now on on Optuna's tables: through its Optuna
+    storage and through the event loop's engine (the page reads with that one)."""
     seen: list[str] = []
-    engine = client.app.state.ctx.storage._backend.engine  # type: ignore[attr-defined]
-    sa.event.listen(engine, "before_cursor_execute", lambda *a: seen.append(a[2]))
+    ctx = client.app.state.ctx  # type: ignore[attr-defined]
+    for engine in (ctx.storage._backend.engine, ctx.reads):
+        sa.event.listen(engine, "before_cursor_execute", lambda *a: seen.append(a[2]))
     return seen
 
 
