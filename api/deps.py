@@ -12,7 +12,7 @@ from __future__ import annotations
 import secrets
 import threading
 from collections import OrderedDict
-from collections.abc import AsyncIterator
+from collections.abc import AsyncIterator, Hashable
 from dataclasses import dataclass, field
 from typing import Annotated, Any
 
@@ -26,7 +26,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from api.db import StudyRow
 from api.errors import ConflictError, NotFoundError
-from api.schemas import MAX_PAGE, TrialOut
+from api.schemas import MAX_PAGE, StudyOut, TrialOut
 from api.settings import Settings
 from tuner import storage as st
 
@@ -63,6 +63,30 @@ class FinishedTrials:
                 self._items.popitem(last=False)
 
 
+class FirstSummaries:
+    """Serialized first loads of study summaries (``GET /studies/{id}/summary``), kept while
+    the study's own view (``StudyOut``: counts, best, state) is the one they were made
+    with; the most recent ``size`` asked for. Only the event loop uses it."""
+
+    def __init__(self, size: int = 64) -> None:
+        self.size = size
+        self._items: OrderedDict[Hashable, tuple[StudyOut, bytes]] = OrderedDict()
+
+    def get(self, key: Hashable, study: StudyOut) -> bytes | None:
+        """The body kept for ``key`` if it was made with this ``study``, else None."""
+        item = self._items.get(key)
+        if item is None or item[0] != study:
+            return None
+        self._items.move_to_end(key)
+        return item[1]
+
+    def put(self, key: Hashable, study: StudyOut, body: bytes) -> None:
+        self._items[key] = (study, body)
+        self._items.move_to_end(key)
+        while len(self._items) > self.size:
+            self._items.popitem(last=False)
+
+
 @dataclass
 class Context:
     """What the routes share: the settings, our engine, Optuna's (cached) storage."""
@@ -79,6 +103,7 @@ class Context:
     reads: Engine
     optuna_ids: dict[str, int] = field(default_factory=dict)
     finished_trials: FinishedTrials = field(default_factory=FinishedTrials)
+    first_summaries: FirstSummaries = field(default_factory=FirstSummaries)
 
     def optuna_id(self, name: str) -> int | None:
         """The Optuna study id of a study name (ids never change, so they are cached)."""
@@ -115,9 +140,11 @@ class Context:
         except KeyError:
             raise NotFoundError(f"study {row.id} has no trial {number}") from None
 
-    def completed_trial(self, row: StudyRow, number: int) -> FrozenTrial:
+    def completed_trial(
+        self, row: StudyRow, number: int, engine: Engine | None = None
+    ) -> FrozenTrial:
         """``trial``, and a 409 unless it has completed."""
-        ft = self.trial(row, number)
+        ft = self.trial(row, number, engine)
         if ft.state != TrialState.COMPLETE:
             raise ConflictError(f"trial {number} of study {row.id} is {ft.state.name.lower()}")
         return ft

@@ -7,17 +7,19 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Query
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from optuna.trial import FrozenTrial, TrialState
-from sqlalchemy.orm import Session
+from sqlalchemy.engine import Connection, Engine
+from starlette.concurrency import run_in_threadpool
 
 from api import summaries
 from api.db import StudyRow
-from api.deps import AUTH, Context, Ctx, Db, Limit, Offset, Study, TrialQuery
+from api.deps import AUTH, Context, Ctx, Limit, Offset, Study, TrialQuery
 from api.errors import ConflictError, InputError, NotFoundError
 from api.responses import best_out, finite, labels, study_out, trajectory_csv, trial_out
 from api.schemas import (
     BestOut,
     CertifyIn,
     SampleInfo,
+    StudyOut,
     SummaryOut,
     SummaryPoint,
     TrialOut,
@@ -34,64 +36,113 @@ from tuner.study import StudySpec
 router = APIRouter(prefix="/studies/{study_id}", tags=["results"])
 
 
-def choose_trial(ctx: Context, row: StudyRow, number: int | None, session: Session) -> FrozenTrial:
+def choose_trial(
+    ctx: Context, row: StudyRow, number: int | None, conn: Connection, engine: Engine | None
+) -> FrozenTrial:
     """The trial ``best`` and ``export`` answer with: the one named (it must have completed),
     else the study's choice (``tuner.study.chosen_trial``, read from the summaries: the
     study's best, or the front member with the smallest tracking error); 409 while there is
-    none."""
+    none. ``conn`` reads our tables, ``engine`` (or Optuna's own) the trial."""
     if number is None:
-        # The request's own connection: a second one per request would exhaust the pool
-        # under load (15 connections; 50 clients waited out its 30 s timeout).
-        number = summaries.chosen(session.connection(), row)
+        number = summaries.chosen(conn, row)
         if number is None:
             raise ConflictError(f"study {row.id} has no completed trial yet")
-    return ctx.completed_trial(row, number)
+    return ctx.completed_trial(row, number, engine)
 
 
-def paper_trial(ctx: Context, row: StudyRow) -> FrozenTrial | None:
+def paper_trial(ctx: Context, row: StudyRow, engine: Engine | None = None) -> FrozenTrial | None:
     """The study's paper (baseline) trial once it has finished."""
     if row.paper_trial is None:
         return None
     try:
-        return ctx.trial(row, row.paper_trial)
+        return ctx.trial(row, row.paper_trial, engine)
     except NotFoundError:
         return None
 
 
+# ``best``, ``export`` and ``summary`` run on the event loop too ("Polled reads" in
+# api/deps.py): each is a few indexed reads and K, cached per gains. Left on the thread
+# pool beside the loop's reads, they waited for the GIL and for the loop at each of their
+# hops: at 100,012 trials under the 50 clients ``/best`` took 3.1 s p50 (12.7 ms alone).
 @router.get("/best", response_model=BestOut)
-def best(row: Study, ctx: Ctx, s: Db, trial: TrialQuery = None) -> BestOut:
+async def best(row: Study, ctx: Ctx, trial: TrialQuery = None) -> BestOut:
     """The best gains (or, multi-objective, a Pareto trial), their metrics and K.
 
     Reads the chosen trial, the paper's trial and the front from the service's summaries:
     as fast at 100,000 trials as at 100."""
-    ft = choose_trial(ctx, row, trial, s)
-    front = None
-    if row.spec.get("objective", {}).get("kind") == "multi":
-        front = [(p.number, p.values or []) for p in summaries.front(s.connection(), row.id)]
+    with ctx.reads.connect() as conn:
+        ft = choose_trial(ctx, row, trial, conn, ctx.reads)
+        front = None
+        if row.spec.get("objective", {}).get("kind") == "multi":
+            front = [(p.number, p.values or []) for p in summaries.front(conn, row.id)]
     cert = ctx.study_attrs(row).get(st.certification_key(ft.number))
-    return best_out(row, ft, front=front, paper=paper_trial(ctx, row), certification=cert)
+    paper = paper_trial(ctx, row, ctx.reads)
+    return best_out(row, ft, front=front, paper=paper, certification=cert)
+
+
+#: The summary's defaults: a request within them runs on the event loop; a larger one
+#: (up to 20,000 points) on the thread pool, so that one client cannot hold the loop.
+_SUMMARY_DEFAULTS = (2000, 300, 50)
 
 
 @router.get("/summary", response_model=SummaryOut)
-def summary(
+async def summary(
     row: Study,
     ctx: Ctx,
-    s: Db,
     since: Annotated[
         int, Query(ge=0, le=2**31 - 1, description="The `seq` of the client's last summary.")
     ] = 0,
     points: Annotated[
         int, Query(ge=10, le=20_000, description="Bound on the history's sample.")
-    ] = 2000,
+    ] = _SUMMARY_DEFAULTS[0],
     lines: Annotated[
         int, Query(ge=10, le=5000, description="Bound on the parallel coordinates' sample.")
-    ] = 300,
-    top: Annotated[int, Query(ge=0, le=500, description="Best trials sent with weights.")] = 50,
-) -> SummaryOut:
+    ] = _SUMMARY_DEFAULTS[1],
+    top: Annotated[
+        int, Query(ge=0, le=500, description="Best trials sent with weights.")
+    ] = _SUMMARY_DEFAULTS[2],
+) -> Response:
     """What the study page draws: a bounded, incremental sample of the finished trials
     (every improvement and the paper's trial always in it), the best trials with their
-    weights, the Pareto front, and the counts. Never reads the trials themselves."""
-    conn = s.connection()  # the request's own (see choose_trial)
+    weights, the Pareto front, and the counts. Never reads the trials themselves.
+
+    A first load (``since=0``) is kept, serialized, until the study changes: every page
+    opened on a study asks for it, and at 100,012 trials it cost 62 ms of CPU."""
+    study = study_out(row, ctx.optuna_id(row.name))
+    key = (row.id, row.paper_trial, since, points, lines, top)
+    if since == 0:
+        # Kept while the study's own view (counts, best, state, times) is the same: the
+        # summaries change in the transaction that counts a trial, and so with ``n_done``
+        # (or in ``init_db``'s backfill at a start, which also sets ``paper_trial``).
+        body = ctx.first_summaries.get(key, study)
+        if body is not None:
+            return Response(body, media_type="application/json")
+    args = (row, study, since, points, lines, top)
+    if all(a <= b for a, b in zip((points, lines, top), _SUMMARY_DEFAULTS, strict=True)):
+        with ctx.reads.connect() as conn:
+            out = _summary(conn, *args)
+    else:
+        out = await run_in_threadpool(_summary_in_thread, ctx, *args)
+    body = out.model_dump_json().encode()
+    if since == 0:
+        ctx.first_summaries.put(key, study, body)
+    return Response(body, media_type="application/json")
+
+
+def _summary_in_thread(ctx: Context, *args: Any) -> SummaryOut:
+    with ctx.engine.connect() as conn:
+        return _summary(conn, *args)
+
+
+def _summary(
+    conn: Connection,
+    row: StudyRow,
+    study: StudyOut,
+    since: int,
+    points: int,
+    lines: int,
+    top: int,
+) -> SummaryOut:
     n = row.n_done
     lh = summaries.sample_level(n, points)
     ll = summaries.sample_level(n, lines)
@@ -105,7 +156,7 @@ def summary(
         return SampleInfo(level=lvl, stride=2**lvl, population=n, sampled=lvl > 0)
 
     return SummaryOut(
-        study=study_out(row, ctx.optuna_id(row.name)),
+        study=study,
         since=since,
         seq=row.n_done,
         best_trial=chosen,
@@ -203,10 +254,13 @@ def trajectory(
 
 
 @router.get("/export.yaml", responses={200: {"content": {"application/yaml": {}}}})
-def export(row: Study, ctx: Ctx, s: Db, trial: TrialQuery = None) -> Response:
-    """The tuned gains as the YAML gains file (``sdre-tune simulate --gains FILE``)."""
+async def export(row: Study, ctx: Ctx, trial: TrialQuery = None) -> Response:
+    """The tuned gains as the YAML gains file (``sdre-tune simulate --gains FILE``). On the
+    event loop, as ``best`` (see there)."""
     study = ctx.load_study(row)
-    text = export_yaml(study, choose_trial(ctx, row, trial, s), paper=paper_trial(ctx, row))
+    with ctx.reads.connect() as conn:
+        ft = choose_trial(ctx, row, trial, conn, ctx.reads)
+    text = export_yaml(study, ft, paper=paper_trial(ctx, row, ctx.reads))
     return Response(
         text,
         media_type="application/yaml",

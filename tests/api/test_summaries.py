@@ -195,3 +195,27 @@ def test_bad_summary_queries_are_422(client: TestClient, query: str) -> None:
     assert r.status_code == 422, r.text
     assert query.split("=")[0] in r.text
     assert client.get("/api/v1/studies/999/summary").status_code == 404
+
+
+def test_a_first_load_is_kept_until_the_study_changes(client: TestClient, db_url: str) -> None:
+    s = post_study(client, n_trials=6)
+    run_worker(db_url)
+    first = _summary(client, s["id"])
+    seen: list[str] = []
+    reads = client.app.state.ctx.reads  # type: ignore[attr-defined]
+    sa.event.listen(reads, "before_cursor_execute", lambda *a: seen.append(a[2]))
+    assert _summary(client, s["id"]) == first
+    assert not any(TrialSummaryRow.__tablename__ in q for q in seen)  # served as kept
+    # Another trial counted changes the study's view: the summary is made again.
+    engine = make_engine(db_url)
+    with engine.begin() as c:
+        c.execute(sa.update(StudyRow).values(n_failed=StudyRow.n_failed + 1))
+    again = _summary(client, s["id"])
+    assert any(TrialSummaryRow.__tablename__ in q for q in seen)
+    assert again["study"]["n_failed"] == first["study"]["n_failed"] + 1
+    assert again["history"] == first["history"]
+    # An incremental poll is never kept.
+    seen.clear()
+    _summary(client, s["id"], since=again["seq"])
+    _summary(client, s["id"], since=again["seq"])
+    assert sum(TrialSummaryRow.__tablename__ in q for q in seen) >= 2
