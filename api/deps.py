@@ -156,7 +156,8 @@ class Context:
 # The context is an attribute, a Session connects only when a query first needs it.
 #
 # Polled reads on the event loop: ``get_study_row`` and the small, bounded reads the
-# dashboards poll (the studies list, a study, a page of trials, one trial) are ``async``
+# dashboards poll (the studies list, a study, a page of trials, one trial, ``/best``, the
+# export, the summary within its defaults) are ``async``
 # and run on the event loop, database reads included. Measured (2026-12-17, the README's
 # Intel machine, ``benchmarks/load.py``: 50 clients, 2 workers writing): in the thread
 # pool a page of 50 trials took 79 ms p50 / 411 ms p99 inside the app (7.6 ms alone), as
@@ -165,8 +166,8 @@ class Context:
 # 10 / 26 ms, and the whole load's p99 fell from ~500 ms to 40-90 ms. The cost: while one
 # runs nothing else does; each is a few indexed reads (SQLite: no network; PostgreSQL: a
 # few local round trips, and MVCC reads wait for no lock) of at most ``MAX_PAGE`` trials.
-# Routes that may take long (a simulation, a Riccati solve, a certification, the
-# summary's first load, writes) stay plain ``def``s on the thread pool. What runs on the
+# Routes that may take long (a simulation, a certification, a summary larger than its
+# defaults, writes) stay plain ``def``s on the thread pool. What runs on the
 # loop reads our tables through ``Context.reads`` (``loop_session``), never the ``Db``
 # session; Optuna's storage it may read as the threads do (its connections are held only
 # inside Optuna's calls and our ``with`` blocks, and given back without the loop).
