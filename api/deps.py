@@ -157,20 +157,20 @@ class Context:
 #
 # Polled reads on the event loop: ``get_study_row`` and the small, bounded reads the
 # dashboards poll (the studies list, a study, a page of trials, one trial, ``/best``, the
-# export, the summary within its defaults) are ``async``
-# and run on the event loop, database reads included. Measured (2026-12-17, the README's
-# Intel machine, ``benchmarks/load.py``: 50 clients, 2 workers writing): in the thread
-# pool a page of 50 trials took 79 ms p50 / 411 ms p99 inside the app (7.6 ms alone), as
-# every request thread and the loop take turns at one GIL and each SQLite call gives it up
-# and waits up to the 5 ms switch interval to get it back; on the loop, one after another,
-# 10 / 26 ms, and the whole load's p99 fell from ~500 ms to 40-90 ms. The cost: while one
-# runs nothing else does; each is a few indexed reads (SQLite: no network; PostgreSQL: a
-# few local round trips, and MVCC reads wait for no lock) of at most ``MAX_PAGE`` trials.
-# Routes that may take long (a simulation, a certification, a summary larger than its
-# defaults, writes) stay plain ``def``s on the thread pool. What runs on the
-# loop reads our tables through ``Context.reads`` (``loop_session``), never the ``Db``
-# session; Optuna's storage it may read as the threads do (its connections are held only
-# inside Optuna's calls and our ``with`` blocks, and given back without the loop).
+# export, the summary within its defaults) are ``async`` and run on the event loop,
+# database reads included. Measured (2026-12-17, the README's Intel machine,
+# ``benchmarks/load.py``: 50 clients, 2 workers writing): in the thread pool a page of 50
+# trials took 79 ms p50 / 411 ms p99 inside the app (7.6 ms alone), as every request
+# thread and the loop take turns at one GIL and each SQLite call gives it up and waits up
+# to the 5 ms switch interval to get it back; on the loop, one after another, 10 / 26 ms.
+# The cost: while one runs nothing else does; each is a few indexed reads (SQLite: no
+# network; PostgreSQL: a few local round trips, and MVCC reads wait for no lock) of at
+# most ``MAX_PAGE`` trials. Routes that may take long (a simulation, a certification, a
+# summary larger than its defaults, writes) stay plain ``def``s on the thread pool. What
+# runs on the loop reads our tables through ``Context.reads`` (``loop_session``), never
+# the ``Db`` session; Optuna's storage it may read as the threads do (its connections are
+# held only inside Optuna's calls and our ``with`` blocks, and given back without the
+# loop).
 
 
 async def get_context(request: Request) -> Context:
@@ -213,7 +213,7 @@ async def get_study_row(ctx: Ctx, study_id: Annotated[int, Path()]) -> StudyRow:
     columns loaded (a route that changes the study reads it again in its own session)."""
     row = None
     if 1 <= study_id < MAX_ID:
-        with Session(ctx.reads) as s:
+        with loop_session(ctx) as s:
             row = s.get(StudyRow, study_id)
     if row is None:
         raise NotFoundError(f"no study with id {study_id}")
