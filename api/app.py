@@ -9,6 +9,7 @@ Routes are under ``/api/v1``; OpenAPI docs at ``/docs``.
 
 from __future__ import annotations
 
+import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -31,6 +32,33 @@ from tuner.storage import engine_options
 MAX_BODY = 256 * 1024
 
 PREFIX = "/api/v1"
+
+
+class ServerTiming:
+    """ASGI middleware: every response says how long the app took until it started, as a
+    ``Server-Timing: app;dur=<ms>`` header (the W3C header browsers' developer tools show).
+
+    Why: a client's latency is the server's time plus the waits before and after it (the
+    event loop's queue, the transfer, the client's own loop); ``benchmarks/load.py`` reports
+    this figure beside its own, so a slow load generator is not taken for a slow server."""
+
+    def __init__(self, app: ASGIApp) -> None:
+        self.app = app
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        t0 = time.perf_counter()
+
+        async def timed(msg: Message) -> None:
+            if msg["type"] == "http.response.start":
+                ms = (time.perf_counter() - t0) * 1e3
+                headers = [*msg.get("headers", []), (b"server-timing", b"app;dur=%.1f" % ms)]
+                msg = {**msg, "headers": headers}
+            await send(msg)
+
+        await self.app(scope, receive, timed)
 
 
 class BodyLimit:
@@ -148,5 +176,6 @@ def create_app(settings: Settings | None = None, *, dashboard: bool = True) -> F
         from api import web
 
         web.install(app, ctx.storage, settings.token)
-    app.add_middleware(BodyLimit)  # outermost: every path, optuna-dashboard's too
+    app.add_middleware(BodyLimit)  # every path, optuna-dashboard's too
+    app.add_middleware(ServerTiming)  # outermost: the 413s and the dashboard's paths too
     return app

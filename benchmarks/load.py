@@ -40,10 +40,12 @@ async def _client(
     sid: int,
     until: float,
     interval: float,
-    lat: list[tuple[int, float]],
+    lat: list[tuple[int, float, float, float]],
     errors: list[str],
     paths: tuple[str, ...] = PATHS,
 ) -> None:
+    """One polling client; appends (path index, latency, time to the response's headers,
+    the server's own ``Server-Timing``), in seconds, for each answered request."""
     # aiohttp, not httpx: the 50 clients share this one process and its event loop, and with
     # httpx they took 7.7-9.9 ms of CPU a request (about half a core of the 2 at 70
     # requests/s) against 1.7 ms with aiohttp, measured in one run each (2026-12-17, Intel):
@@ -64,6 +66,8 @@ async def _client(
             t0 = time.perf_counter()
             try:
                 async with http.get(path) as r:
+                    headers_at = time.perf_counter()
+                    app_s = _server_timing(r.headers.get("server-timing", ""))
                     body = await r.read()
                     if r.status == 200:
                         if r.content_type == "application/json":
@@ -73,9 +77,33 @@ async def _client(
             except (aiohttp.ClientError, TimeoutError, ValueError) as exc:
                 errors.append(f"{path}: {type(exc).__name__}: {exc}")
                 continue
-            lat.append((kind, time.perf_counter() - t0))
+            lat.append((kind, time.perf_counter() - t0, headers_at - t0, app_s))
             if interval > 0:
                 await asyncio.sleep(interval)
+
+
+def _server_timing(header: str) -> float:
+    """The ``app;dur=<ms>`` of a Server-Timing header, in s (NaN without one)."""
+    for part in header.split(","):
+        name, _, rest = part.strip().partition(";")
+        if name == "app" and rest.startswith("dur="):
+            try:
+                return float(rest[4:]) / 1e3
+            except ValueError:
+                break
+    return float("nan")
+
+
+def _percentiles(xs: list[float], prefix: str = "") -> dict[str, float]:
+    """p50 and p99 in ms of ``xs`` (s), NaNs dropped; NaN when nothing is left."""
+    a = np.array(xs, dtype=float) * 1e3
+    a = a[~np.isnan(a)]
+    if not a.size:
+        return {f"{prefix}p50_ms": float("nan"), f"{prefix}p99_ms": float("nan")}
+    return {
+        f"{prefix}p50_ms": float(np.percentile(a, 50)),
+        f"{prefix}p99_ms": float(np.percentile(a, 99)),
+    }
 
 
 async def poll(
@@ -88,8 +116,13 @@ async def poll(
 ) -> dict[str, Any]:
     """Run ``clients`` pollers for ``seconds``, each cycling through ``paths`` (``{id}``: the
     study) at least once; latency figures in milliseconds, and the time the load really took
-    (longer than ``seconds`` when one round of the paths takes longer)."""
-    lat: list[tuple[int, float]] = []
+    (longer than ``seconds`` when one round of the paths takes longer).
+
+    Beside each latency (the request sent to its body read), ``ttfb_``: until the response's
+    headers arrived, and ``app_``: the server's own time (its ``Server-Timing``). The gap
+    between them is waiting: the server's event loop busy with other requests before this
+    one, the transfer, and this process's own loop busy with other clients' answers."""
+    lat: list[tuple[int, float, float, float]] = []
     errors: list[str] = []
     t0 = time.perf_counter()
     cpu0 = time.process_time()
@@ -100,16 +133,19 @@ async def poll(
     elapsed = time.perf_counter() - t0
     # The load generator's own CPU: it shares the machine with the server it measures.
     client_cpu = time.process_time() - cpu0
-    ms = np.array([x for _, x in lat]) * 1e3 if lat else np.array([np.nan])
+    ms = np.array([x[1] for x in lat]) * 1e3 if lat else np.array([np.nan])
     per_path = {}
     for k, p in enumerate(paths):
-        mk = np.array([x for kk, x in lat if kk == k]) * 1e3
-        if mk.size:
+        mine = [x for x in lat if x[0] == k]
+        if mine:
             per_path[p] = {
-                "p50_ms": float(np.percentile(mk, 50)),
-                "p99_ms": float(np.percentile(mk, 99)),
+                **_percentiles([x[1] for x in mine]),
+                **_percentiles([x[2] for x in mine], "ttfb_"),
+                **_percentiles([x[3] for x in mine], "app_"),
             }
     return {
+        **_percentiles([x[2] for x in lat], "ttfb_"),
+        **_percentiles([x[3] for x in lat], "app_"),
         "per_path": per_path,
         "clients": clients,
         "seconds": seconds,
@@ -183,10 +219,16 @@ def main() -> None:
         f"'database is locked' in the server log: {out['locked_errors_in_log']}\n"
         f"  latency p50 {out['p50_ms']:.1f} ms, p99 {out['p99_ms']:.1f} ms, "
         f"max {out['max_ms']:.1f} ms\n"
+        f"  headers arrived p50 {out['ttfb_p50_ms']:.1f} ms, p99 {out['ttfb_p99_ms']:.1f} ms; "
+        f"the server's own time (Server-Timing) p50 {out['app_p50_ms']:.1f} ms, "
+        f"p99 {out['app_p99_ms']:.1f} ms\n"
         f"  the clients' own CPU: {out['client_cpu_ms_per_request']:.1f} ms a request"
     )
     for p, f in out["per_path"].items():
-        print(f"    {p}: p50 {f['p50_ms']:.1f} ms, p99 {f['p99_ms']:.1f} ms")
+        print(
+            f"    {p}: p50 {f['p50_ms']:.1f} ms, p99 {f['p99_ms']:.1f} ms "
+            f"(server p50 {f['app_p50_ms']:.1f}, p99 {f['app_p99_ms']:.1f})"
+        )
     for e in out["error_samples"]:
         print("  error:", e)
 

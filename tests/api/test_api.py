@@ -290,6 +290,20 @@ def test_create_rejects_malformed_json_and_duplicates(client: TestClient) -> Non
     _problem(client.post(f"{V1}/studies", json={"name": "dup", **SMALL}), 409, "exists")
 
 
+def test_every_response_says_the_servers_own_time(client: TestClient) -> None:
+    big = '{"pad": "' + "x" * MAX_BODY + '"}'
+    answers = [
+        client.get(f"{V1}/studies"),
+        client.get(f"{V1}/studies/999"),  # a 404
+        client.post(f"{V1}/studies", content=big, headers={"content-type": "application/json"}),
+        client.get("/healthz"),
+    ]
+    assert [r.status_code for r in answers] == [200, 404, 413, 200]
+    for r in answers:
+        name, _, dur = r.headers["server-timing"].partition(";dur=")
+        assert name == "app" and 0.0 <= float(dur) < 60_000.0, r.headers["server-timing"]
+
+
 def test_body_size_limit(client: TestClient) -> None:
     big = '{"name": "b", "scenarios": ["station"], "pad": "' + "x" * MAX_BODY + '"}'
     r = client.post(f"{V1}/studies", content=big, headers={"content-type": "application/json"})
