@@ -56,11 +56,16 @@ async def _client(
         # requests over one interval (a burst of 50 at t = 0 measures only that burst).
         await asyncio.sleep(random.uniform(0.0, interval))
         i = 0
+        # Each client starts its round of the paths at a random one: clients that all begin
+        # with the first path stay in step and ask for the costly paths together (measured
+        # at 100,012 trials: 293 ms p50 before the export's headers against 7.5 ms before
+        # the studies list's; from random starts, 80-100 ms before every path alike).
+        phase = random.randrange(len(paths))
         # At least one round of the paths per client, however slow the machine: on a slow
         # one a fixed window can end after each client's first answer, and the load never
         # reached the later paths (a CI machine once counted exactly 50 for 50 clients).
         while time.perf_counter() < until or i < len(paths):
-            kind = i % len(paths)
+            kind = (i + phase) % len(paths)
             path = paths[kind].format(id=sid)
             i += 1
             t0 = time.perf_counter()
