@@ -118,8 +118,6 @@ def has_paper_trial(storage: optuna.storages.BaseStorage, study_id: int) -> bool
     """Whether the study holds a paper trial (any state), without reading the whole study
     from an RDB storage (at 20,042 trials that read was 12 s of a worker's start on the
     README's Intel machine)."""
-    from optuna.storages._rdb import models
-
     rdb = getattr(storage, "_backend", storage)
     if not isinstance(rdb, optuna.storages.RDBStorage):
         return any(is_paper(t) for t in storage.get_all_trials(study_id, deepcopy=False))
@@ -290,7 +288,6 @@ def read_trials(
     README, three quarters of it in those two)."""
     from optuna.distributions import json_to_distribution
 
-    m = models
     ids = sorted(set(trial_ids))
     if not ids:
         return []
@@ -306,9 +303,8 @@ def read_trials(
                 rows[k] += c.execute(stmt, chunk).all()
     values: dict[int, dict[int, float]] = {}
     for r in rows["values"]:
-        values.setdefault(r.trial_id, {})[r.objective] = m.TrialValueModel.stored_repr_to_value(
-            r.value, r.value_type
-        )
+        value = models.TrialValueModel.stored_repr_to_value(r.value, r.value_type)
+        values.setdefault(r.trial_id, {})[r.objective] = value
     dists: dict[str, Any] = {}
     params: dict[int, list[Any]] = {}
     for r in sorted(rows["params"], key=lambda r: r.param_id):
@@ -322,7 +318,7 @@ def read_trials(
     steps: dict[int, dict[int, float]] = {}
     for r in rows["steps"]:
         steps.setdefault(r.trial_id, {})[r.step] = (
-            m.TrialIntermediateValueModel.stored_repr_to_intermediate_value(
+            models.TrialIntermediateValueModel.stored_repr_to_intermediate_value(
                 r.intermediate_value, r.intermediate_value_type
             )
         )
