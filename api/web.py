@@ -1,8 +1,10 @@
 """The dashboard: our pages at ``/`` and ``/studies/{id}``, and optuna-dashboard beside them.
 
 Our pages are static HTML and JavaScript shipped in the package (``api/dashboard/``) that call
-the REST API; their charts use Plotly, whose ``plotly.min.js`` comes with the ``plotly`` package
-from PyPI and is served from ``/assets/``, so nothing is fetched from the internet.
+the REST API; their charts use Plotly, a bundle of plotly.js with only the traces they draw
+(``dashboard/plotly.min.js``, 1.3 MB against the full 4.8 MB; rebuilt by
+``scripts/plotly-bundle/build.sh``) served from ``/assets/`` like the rest, so nothing is
+fetched from the internet.
 
 optuna-dashboard is a WSGI (bottle) application whose page loads its bundle and API from
 absolute paths (``/static/...``, ``/api/...``, ``/dashboard``), so mounting it under a prefix
@@ -28,12 +30,6 @@ ASSETS = Path(__file__).resolve().parent / "dashboard"
 #: Path prefixes that belong to optuna-dashboard.
 OPTUNA_PREFIXES = ("/dashboard", "/static/", "/csv/", "/artifacts/", "/api/")
 OUR_API = "/api/v1"
-
-
-def _plotly_js() -> Path:
-    import plotly
-
-    return Path(plotly.__file__).resolve().parent / "package_data" / "plotly.min.js"
 
 
 def is_optuna_path(path: str) -> bool:
@@ -77,7 +73,6 @@ class OptunaDashboardRouter:
 
 def install(app: FastAPI, storage: Any, token: str | None) -> None:
     """Serve our pages and assets, and route optuna-dashboard's paths to it."""
-    plotly_js = _plotly_js()
 
     @app.get("/", include_in_schema=False)
     def index() -> FileResponse:
@@ -87,10 +82,6 @@ def install(app: FastAPI, storage: Any, token: str | None) -> None:
     def study_page(study_id: int) -> FileResponse:
         # The page asks the API for the study and shows its 404 itself.
         return FileResponse(ASSETS / "study.html", media_type="text/html")
-
-    @app.get("/assets/plotly.min.js", include_in_schema=False)
-    def plotly() -> FileResponse:
-        return FileResponse(plotly_js, media_type="text/javascript")
 
     @app.get("/assets/{name}", include_in_schema=False)
     def asset(name: str) -> FileResponse:

@@ -117,7 +117,7 @@ def db_size(url: str, tmp: Path) -> int:
 def page_seconds(base: str, sid: int) -> dict[str, float] | None:
     """Seconds from opening the study page until the history, the best gains and the best
     run are drawn (``first_s``: what the page draws first) and until every chart is, the
-    parallel coordinates last (``all_s``)."""
+    parallel coordinates, drawn once scrolled to, last (``all_s``: scrolled to at once)."""
     if not (Path(CHROMIUM).exists()):
         return None
     from playwright.sync_api import sync_playwright
@@ -134,6 +134,8 @@ def page_seconds(base: str, sid: int) -> dict[str, float] | None:
             polling=50,
         )
         first = time.perf_counter() - t0
+        # The parallel coordinates are drawn once scrolled to (study.js).
+        page.locator("#weights").scroll_into_view_if_needed()
         page.wait_for_function(
             "(document.getElementById('weights').data || []).length === 1",
             timeout=120_000,

@@ -316,6 +316,32 @@ function robustPlots(best) {
   table.replaceChildren(el("thead", {}, head), el("tbody", {}, ...rows));
 }
 
+// Plotly loads after this script (study.html: async), so that the facts and the best gains
+// need not wait for its parse; every chart waits for it.
+const plotlyReady = new Promise((resolve, reject) => {
+  if (window.Plotly) { resolve(); return; }
+  const tag = document.getElementById("plotly-js");
+  tag.addEventListener("load", () => resolve());
+  tag.addEventListener("error", () => reject(new Error("the chart library (/assets/plotly.min.js) did not load")));
+});
+
+// The parallel coordinates are drawn only while they are on screen (or nearly): a WebGL
+// chart, the page's costliest draw (3.3-4.2 s of the main thread at 100,000 trials in the
+// software-rendered Chromium of the README's Intel machine, against 0.5 s for the history),
+// and it sits below the fold, so a page that drew it at once was frozen until it had.
+let weightsInView = false;
+let weightsStale = false;
+
+function drawWeights() {
+  weightsStale = false;
+  weightsPlot();
+}
+
+new IntersectionObserver((entries) => {
+  weightsInView = entries.some((e) => e.isIntersecting);
+  if (weightsInView && weightsStale) plotlyReady.then(drawWeights, () => {});
+}, { rootMargin: "200px" }).observe(document.getElementById("weights"));
+
 let currentBest = null;
 let polling = false; // a poll never starts while the last one is still running
 
@@ -331,24 +357,26 @@ async function refresh() {
     seen.done = study.n_done;
     // Only ask for the best trial once there is one (a 409 would show in the console);
     // asked before the charts are drawn, so that the server works while the browser draws.
-    const bestP = S.bestTrial !== null ? api(`/studies/${STUDY_ID}/best`) : Promise.resolve(null);
+    // The best gains are a table, drawn as soon as they arrive, Plotly or not.
+    const bestP = (S.bestTrial !== null ? api(`/studies/${STUDY_ID}/best`) : Promise.resolve(null))
+      .then((b) => { gainsTable(b); return b; });
+    await plotlyReady;
     historyPlot();
     paretoPlot();
     const best = await bestP;
     currentBest = best;
-    gainsTable(best);
     robustPlots(best);
     const key = best ? best.trial : null;
     if (key !== seen.best) {
       seen.best = key;
       await runPlots(best);
     }
-    // The parallel coordinates last: a WebGL chart, the page's costliest draw (4 s of the
-    // main thread in a software-rendered Chromium on the README's Intel machine, against
-    // 0.5 s for the history), and it sits below the history and the best gains. A frame
-    // first, so that what is drawn so far is painted before it blocks the main thread.
-    await new Promise((r) => requestAnimationFrame(() => setTimeout(r, 0)));
-    weightsPlot();
+    weightsStale = true;
+    if (weightsInView) {
+      // A frame first, so that what is drawn so far is painted before it blocks the main thread.
+      await new Promise((r) => requestAnimationFrame(() => setTimeout(r, 0)));
+      drawWeights();
+    }
     msg.textContent = "";
   } catch (e) {
     msg.className = "msg error";

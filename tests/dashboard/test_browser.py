@@ -17,7 +17,7 @@ from typing import Any
 
 import pytest
 import yaml
-from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
+from playwright.sync_api import Browser, ConsoleMessage, Page, Route, sync_playwright
 
 from sdre_tune.local import CHROMIUM, CHROMIUM_ARGS, LocalService, start_service
 
@@ -185,7 +185,12 @@ def test_study_page_plots_and_yaml(
     history = plot_points(p, "history")
     assert history[0] + 1 >= s["n_complete"] >= 2 and history[1] >= 2  # trials, best so far
     assert history[2] == 1  # the paper's gains, marked
-    # The parallel coordinates are drawn last, after a frame (study.js).
+    # The parallel coordinates are below the fold (and the observer's 200 px margin): drawn
+    # once scrolled to (study.js).
+    top = p.evaluate("document.getElementById('weights').getBoundingClientRect().top")
+    assert top > 900 + 200, top
+    assert p.evaluate("(document.getElementById('weights').data || []).length") == 0
+    p.locator("#weights").scroll_into_view_if_needed()
     p.wait_for_function("(document.getElementById('weights').data || []).length === 1")
     assert plot_points(p, "weights") == [s["n_complete"]]
     for plot in ("path", "pos-errors", "ang-errors", "forces", "moments"):
@@ -206,6 +211,44 @@ def test_study_page_plots_and_yaml(
     assert doc["Q"] == best["Q"] and doc["R"] == best["R"]
     assert doc["provenance"]["study"] == "path-hill"
     assert info.value.suggested_filename == "path-hill.yaml"
+
+
+def test_study_page_shows_its_figures_before_the_chart_library_has_loaded(
+    live: LocalService, page: tuple[Page, Console]
+) -> None:
+    """The facts and the best gains do not wait for Plotly (study.html loads it async): with
+    its request held, they are on the page; once it is let through, the charts draw."""
+    p, _ = page
+    s = wait_study(live, "path-hill")
+    held: list[Route] = []
+    p.route("**/assets/plotly.min.js", held.append)
+    # Not until "load": that waits for the async script too.
+    p.goto(f"{live.url}/studies/{s['id']}", wait_until="domcontentloaded")
+    p.locator("#gains-table").wait_for()
+    best = live.get(f"/api/v1/studies/{s['id']}/best").json()
+    assert f"best (trial {best['trial']})" in p.locator("#gains").inner_text()
+    assert f"{s['n_complete']} complete" in p.locator("#facts").inner_text()
+    assert held and p.evaluate("typeof window.Plotly") == "undefined"
+    assert p.evaluate("(document.getElementById('history').data || []).length") == 0
+    held[0].continue_()
+    p.wait_for_function("(document.getElementById('history').data || []).length > 0")
+    p.locator("#weights").scroll_into_view_if_needed()
+    p.wait_for_function("(document.getElementById('weights').data || []).length === 1")
+
+
+def test_the_served_plotly_has_the_traces_the_pages_draw(
+    live: LocalService, page: tuple[Page, Console]
+) -> None:
+    """The committed bundle (scripts/plotly-bundle/build.sh) registers scatter, box and
+    parcoords, and is the small one (the full plotly.min.js is 4.8 MB)."""
+    p, _ = page
+    r = live.get("/assets/plotly.min.js")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/javascript")
+    assert len(r.content) < 2_000_000
+    p.goto(f"{live.url}/studies/1")
+    p.wait_for_function("window.Plotly !== undefined")
+    traces = p.evaluate("Object.keys(Plotly.PlotSchema.get().traces).sort()")
+    assert {"scatter", "box", "parcoords"} <= set(traces), traces
 
 
 def test_pareto_front_for_multi_objective(live: LocalService, page: tuple[Page, Console]) -> None:
@@ -432,10 +475,11 @@ def test_a_20000_trial_study_page_draws_sampled_charts_and_true_figures(
     p, _ = page
     t0 = time.monotonic()
     p.goto(f"{server.url}/studies/{sid}")
-    p.wait_for_function("(document.getElementById('weights').data || []).length === 1")
     p.wait_for_function(
         "document.querySelectorAll('#error-table tbody tr').length >= 6", timeout=30_000
     )
+    p.locator("#weights").scroll_into_view_if_needed()
+    p.wait_for_function("(document.getElementById('weights').data || []).length === 1")
     print(f"20,012-trial study page: charts and best run drawn in {time.monotonic() - t0:.2f} s")
     # The charts say they are sampled, and are bounded.
     note = p.locator("#history-note").inner_text()
