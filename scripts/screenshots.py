@@ -63,6 +63,9 @@ def main() -> None:
                 ids = {s["name"]: s["id"] for s in items}
                 page.goto(f"{url}/studies/{ids['spiral-path-hill']}")
                 page.wait_for_function("document.querySelectorAll('#error-table tr').length > 6")
+                # The parallel coordinates are drawn once scrolled to (study.js).
+                page.locator("#weights").scroll_into_view_if_needed()
+                page.wait_for_function("(document.getElementById('weights').data || []).length")
                 page.wait_for_timeout(1500)
                 page.screenshot(path=out / "dashboard-study.png", full_page=True)
                 page.goto(f"{url}/studies/{ids['station-dist-nsga2']}")
