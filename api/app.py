@@ -9,6 +9,7 @@ Routes are under ``/api/v1``; OpenAPI docs at ``/docs``.
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
@@ -143,6 +144,13 @@ def create_app(settings: Settings | None = None, *, dashboard: bool = True) -> F
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        # What is loaded by now (numpy, scipy, numba, Optuna, SQLAlchemy, the app) stays for
+        # the process's life: out of the collector's sight, so that its full collections
+        # scan only what requests made. They had taken 100-200 ms each, every few seconds,
+        # under benchmarks/load.py at 100,012 trials: the requests waiting for one of them
+        # were the p99 (gc callbacks timed, 2026-12-17).
+        gc.collect()
+        gc.freeze()
         yield
         engine.dispose()
         ctx.reads.dispose()

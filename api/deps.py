@@ -14,7 +14,7 @@ import threading
 from collections import OrderedDict
 from collections.abc import AsyncIterator, Hashable
 from dataclasses import dataclass, field
-from typing import Annotated, Any
+from typing import Annotated, Any, Generic, TypeVar
 
 import optuna
 from fastapi import Depends, Path, Query, Request
@@ -34,42 +34,66 @@ from tuner import storage as st
 MAX_ID = 2**62
 
 
-class FinishedTrials:
+K = TypeVar("K", bound=Hashable)
+V = TypeVar("V")
+
+
+class Kept(Generic[K, V]):
+    """What a process keeps of things that never change once read, the most recently used
+    ``size`` first, shared by the event loop and the thread pool's routes (a lock)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self._items: OrderedDict[K, V] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, key: K) -> V | None:
+        with self._lock:
+            item = self._items.get(key)
+            if item is not None:
+                self._items.move_to_end(key)
+            return item
+
+    def put(self, key: K, item: V) -> None:
+        with self._lock:
+            self._items[key] = item
+            self._items.move_to_end(key)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+
+
+def finished_trials() -> Kept[int, TrialOut]:
     """The run history's view of finished trials (``api.responses.trial_out``), by Optuna
-    trial id, least recently used first out.
+    trial id.
 
     Why: a finished trial never changes, and dashboards poll the same pages; reading and
     converting a page of trials was most of a page request's CPU. Only trials read as
     finished are kept (a running one changes until it ends). One per process and database
     (trial ids are the database's)."""
+    return Kept(2_000)
 
-    def __init__(self, size: int = 2_000) -> None:
+
+def frozen_trials() -> Kept[tuple[int | None, int], FrozenTrial]:
+    """Finished trials as Optuna's ``FrozenTrial``, by (Optuna study id, number): what
+    ``Context.trial`` read. A finished trial never changes (Optuna refuses to update one);
+    callers must not modify what they get."""
+    return Kept(256)
+
+
+class Summaries:
+    """Serialized study summaries (``GET /studies/{id}/summary``), first loads and polls,
+    kept while the study's own view (``StudyOut``: counts, best, state) is the one they
+    were made with; the most recent ``size`` asked for. Only the event loop uses it.
+
+    Why polls too: every dashboard on a study that has caught up polls with the same
+    ``since`` (the ``seq`` of the last answer), so they ask the same question until the
+    study changes; a poll at 100,012 trials cost 9-10 ms of CPU (its top 50 with weights)."""
+
+    def __init__(self, size: int = 256, max_bytes: int = 32 << 20) -> None:
         self.size = size
-        self._items: OrderedDict[int, TrialOut] = OrderedDict()
-        self._lock = threading.Lock()  # the loop and the thread pool's routes share it
-
-    def get(self, trial_id: int) -> TrialOut | None:
-        with self._lock:
-            item = self._items.get(trial_id)
-            if item is not None:
-                self._items.move_to_end(trial_id)
-            return item
-
-    def put(self, trial_id: int, item: TrialOut) -> None:
-        with self._lock:
-            self._items[trial_id] = item
-            self._items.move_to_end(trial_id)
-            while len(self._items) > self.size:
-                self._items.popitem(last=False)
-
-
-class FirstSummaries:
-    """Serialized first loads of study summaries (``GET /studies/{id}/summary``), kept while
-    the study's own view (``StudyOut``: counts, best, state) is the one they were made
-    with; the most recent ``size`` asked for. Only the event loop uses it."""
-
-    def __init__(self, size: int = 64) -> None:
-        self.size = size
+        # Bodies go up to a few MB (20,000 points asked for): bounded in bytes as well.
+        self.max_bytes = max_bytes
+        self.bytes = 0
         self._items: OrderedDict[Hashable, tuple[StudyOut, bytes]] = OrderedDict()
 
     def get(self, key: Hashable, study: StudyOut) -> bytes | None:
@@ -81,10 +105,13 @@ class FirstSummaries:
         return item[1]
 
     def put(self, key: Hashable, study: StudyOut, body: bytes) -> None:
+        old = self._items.pop(key, None)
+        if old is not None:
+            self.bytes -= len(old[1])
         self._items[key] = (study, body)
-        self._items.move_to_end(key)
-        while len(self._items) > self.size:
-            self._items.popitem(last=False)
+        self.bytes += len(body)
+        while self._items and (len(self._items) > self.size or self.bytes > self.max_bytes):
+            self.bytes -= len(self._items.popitem(last=False)[1][1])
 
 
 @dataclass
@@ -102,8 +129,9 @@ class Context:
     #: clients: the pool's 15 connections held, the server stuck until its 30 s timeout).
     reads: Engine
     optuna_ids: dict[str, int] = field(default_factory=dict)
-    finished_trials: FinishedTrials = field(default_factory=FinishedTrials)
-    first_summaries: FirstSummaries = field(default_factory=FirstSummaries)
+    finished_trials: Kept[int, TrialOut] = field(default_factory=finished_trials)
+    frozen_trials: Kept[tuple[int | None, int], FrozenTrial] = field(default_factory=frozen_trials)
+    summaries: Summaries = field(default_factory=Summaries)
 
     def optuna_id(self, name: str) -> int | None:
         """The Optuna study id of a study name (ids never change, so they are cached)."""
@@ -121,24 +149,33 @@ class Context:
         except KeyError:
             raise ConflictError(f"study {row.id} has no Optuna study (deleted?)") from None
 
-    def study_attrs(self, row: StudyRow) -> dict[str, Any]:
-        """The Optuna study's user attributes (its spec, conditions, certifications)."""
+    def study_attrs(self, row: StudyRow, engine: Engine | None = None) -> dict[str, Any]:
+        """The Optuna study's user attributes (its spec, conditions, certifications);
+        ``engine`` as in ``trial``."""
         oid = self.optuna_id(row.name)
         if oid is None:
             raise ConflictError(f"study {row.id} has no Optuna study (deleted?)")
-        return self.storage.get_study_user_attrs(oid)
+        return st.study_user_attrs(self.storage, oid, engine)
 
     def trial(self, row: StudyRow, number: int, engine: Engine | None = None) -> FrozenTrial:
         """One trial of a study by number, without reading the whole study; 404 if none
-        (``engine``: ``reads`` on the event loop, else Optuna's storage's own)."""
+        (``engine``: ``reads`` on the event loop, else Optuna's storage's own). A finished
+        trial is kept (``frozen_trials``): ``/best`` and the export read the same two, the
+        best and the paper's, on every poll (two reads of 6-7 statements each)."""
         if not 0 <= number < MAX_ID:
             raise NotFoundError(f"study {row.id} has no trial {number}")
+        oid = self.optuna_id(row.name)
+        key = (oid, number)
+        kept = self.frozen_trials.get(key)
+        if kept is not None:
+            return kept
         try:
-            return st.trial_by_number(
-                self.storage, row.name, number, self.optuna_id(row.name), engine
-            )
+            ft = st.trial_by_number(self.storage, row.name, number, oid, engine)
         except KeyError:
             raise NotFoundError(f"study {row.id} has no trial {number}") from None
+        if ft.state.is_finished():
+            self.frozen_trials.put(key, ft)
+        return ft
 
     def completed_trial(
         self, row: StudyRow, number: int, engine: Engine | None = None

@@ -10,6 +10,7 @@ leases of its claims; database errors (a restarting PostgreSQL) are retried, not
 from __future__ import annotations
 
 import contextlib
+import gc
 import logging
 import os
 import signal
@@ -114,6 +115,10 @@ class Worker:
         beat.start()
         # The niceness too: ``sdre-tune worker`` lowers its priority (Settings.worker_nice).
         nice = os.nice(0) if hasattr(os, "nice") else 0
+        # As the API's (api/app.py, lifespan): the modules loaded by now stay, so the
+        # collector's full passes need not scan them (100-200 ms each every few seconds).
+        gc.collect()
+        gc.freeze()
         log.info("worker %s: started on %s (nice %d)", self.id, _safe_url(self.url), nice)
         try:
             while not self._stop.is_set():

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import gc
 import json
 import os
 import platform
@@ -129,6 +130,10 @@ async def poll(
     one, the transfer, and this process's own loop busy with other clients' answers."""
     lat: list[tuple[int, float, float, float]] = []
     errors: list[str] = []
+    # The generator's own full collections (100 ms and more with the modules a benchmark
+    # loads) would stall every client at once and count as the server's latency.
+    gc.collect()
+    gc.freeze()
     t0 = time.perf_counter()
     cpu0 = time.process_time()
     until = t0 + seconds

@@ -1,6 +1,7 @@
 """REST calls and the study page with a large study present, the workers busy meanwhile.
 
-Starts ``sdre-tune serve`` (2 workers) on a fresh SQLite file, runs a 12-trial study for real,
+Starts ``sdre-tune serve`` (2 workers) on a fresh SQLite file (or ``--db``, an empty
+database such as a PostgreSQL one), runs a 12-trial study for real,
 grows it by ``--trials`` finished trials in bulk (``tests/bulk.py``: minutes instead of the
 hours the queue would take), queues a second study that keeps both workers busy, then runs
 ``benchmarks/load.py``'s 50 pollers over the requests of ``benchmarks/study_scale.py`` for
@@ -64,9 +65,12 @@ def main() -> None:
     ap.add_argument("--clients", type=int, default=50)
     ap.add_argument("--seconds", type=float, default=15.0)
     ap.add_argument("--sequential", type=int, default=20, help="requests per path, unloaded")
+    ap.add_argument(
+        "--db", default=None, help="an empty database to use (default: a fresh SQLite file)"
+    )
     args = ap.parse_args()
     tmp = Path(tempfile.mkdtemp())
-    url = f"sqlite:///{tmp / 'r.db'}"
+    url = args.db or f"sqlite:///{tmp / 'r.db'}"
     srv = start_service(url, tmp, workers=2)
     try:
         body = {

@@ -21,6 +21,9 @@ from numpy.typing import NDArray
 from sim_core.errors import GainsError
 from sim_core.files import parse_yaml, read_text
 
+#: PyYAML's dumper in C (libyaml) where it was built with it, else its Python one.
+_DUMPER: Any = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
 N_Q = 12
 N_R = 6
 
@@ -118,4 +121,6 @@ def dump_gains(gains: Gains, extra: Mapping[str, Any] | None = None) -> str:
     doc: dict[str, Any] = gains.to_dict()
     if extra:
         doc.update({k: v for k, v in extra.items() if k not in ("Q", "R")})
-    return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
+    # libyaml's emitter when PyYAML has it: the same text (checked on an export of 1.5 kB)
+    # in a fifth of the time, which was most of the API's export request.
+    return yaml.dump(doc, Dumper=_DUMPER, sort_keys=False, default_flow_style=None)

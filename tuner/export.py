@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import datetime as dt
 import json
+from collections.abc import Mapping
 from typing import Any
 
 import optuna
@@ -32,12 +33,19 @@ def provenance(
 ) -> dict[str, Any]:
     """Where a trial's gains came from, as plain data. ``paper``: the study's paper trial, if
     the caller has it (else it is looked up among all the study's trials)."""
-    attrs = study.user_attrs
-    spec = json.loads(attrs.get(st.STUDY_SPEC, "{}"))
     if paper is None:
         paper = st.paper_trial(study.get_trials(deepcopy=False))
+    return provenance_of(study.study_name, study.user_attrs, trial, paper)
+
+
+def provenance_of(
+    study_name: str, attrs: Mapping[str, Any], trial: FrozenTrial, paper: FrozenTrial | None
+) -> dict[str, Any]:
+    """``provenance`` from the study's name and user attributes, for a caller that has read
+    them (the API, without loading the Optuna study)."""
+    spec = json.loads(attrs.get(st.STUDY_SPEC, "{}"))
     return {
-        "study": study.study_name,
+        "study": study_name,
         "trial": trial.number,
         "sampler": spec.get("sampler"),
         "seed": spec.get("seed"),

@@ -177,6 +177,24 @@ def trial_by_number(
     return read_trials(rdb, [int(tid)], engine)[0]
 
 
+_STUDY_ATTRS = sa.select(
+    models.StudyUserAttributeModel.key, models.StudyUserAttributeModel.value_json
+).where(models.StudyUserAttributeModel.study_id == sa.bindparam("sid"))
+
+
+def study_user_attrs(
+    storage: optuna.storages.BaseStorage, study_id: int, engine: sa.engine.Engine | None = None
+) -> dict[str, Any]:
+    """A study's user attributes (its spec, conditions, certifications), in one prebuilt
+    read from an RDB storage (``engine``: as in ``trial_by_number``). Optuna's own read
+    through its ORM was a third of ``GET /best``'s CPU at 100,012 trials (2026-12-17)."""
+    rdb = _plain_rdb(storage)
+    if rdb is None:
+        return storage.get_study_user_attrs(study_id)
+    with (engine or rdb.engine).connect() as c:
+        return {k: json.loads(v) for k, v in c.execute(_STUDY_ATTRS, {"sid": study_id})}
+
+
 def _plain_rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStorage | None:
     """The plain RDB storage behind ``storage`` (itself or the one Optuna's cache wraps: the
     service's API), which ``read_trials`` may read directly; None for any other, such as the

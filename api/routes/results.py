@@ -25,11 +25,11 @@ from api.schemas import (
     TrialOut,
     TrialPage,
 )
-from sim_core import simulate
+from sim_core import dump_gains, simulate
 from tuner import storage as st
 from tuner.certify import CertifyError, certify, check_spec
 from tuner.conditions import ConditionsSpec
-from tuner.export import export_yaml
+from tuner.export import provenance_of
 from tuner.objective import downsample
 from tuner.study import StudySpec
 
@@ -75,7 +75,7 @@ async def best(row: Study, ctx: Ctx, trial: TrialQuery = None) -> BestOut:
         front = None
         if row.spec.get("objective", {}).get("kind") == "multi":
             front = [(p.number, p.values or []) for p in summaries.front(conn, row.id)]
-    cert = ctx.study_attrs(row).get(st.certification_key(ft.number))
+    cert = ctx.study_attrs(row, ctx.reads).get(st.certification_key(ft.number))
     paper = paper_trial(ctx, row, ctx.reads)
     return best_out(row, ft, front=front, paper=paper, certification=cert)
 
@@ -106,17 +106,17 @@ async def summary(
     (every improvement and the paper's trial always in it), the best trials with their
     weights, the Pareto front, and the counts. Never reads the trials themselves.
 
-    A first load (``since=0``) is kept, serialized, until the study changes: every page
-    opened on a study asks for it, and at 100,012 trials it cost 62 ms of CPU."""
+    An answer is kept, serialized, until the study changes (``api.deps.Summaries``): every
+    page opened on a study asks for the first load (62 ms of CPU at 100,012 trials), and
+    every page that has caught up polls with the same ``since``."""
     study = study_out(row, ctx.optuna_id(row.name))
     key = (row.id, row.paper_trial, since, points, lines, top)
-    if since == 0:
-        # Kept while the study's own view (counts, best, state, times) is the same: the
-        # summaries change in the transaction that counts a trial, and so with ``n_done``
-        # (or in ``init_db``'s backfill at a start, which also sets ``paper_trial``).
-        body = ctx.first_summaries.get(key, study)
-        if body is not None:
-            return Response(body, media_type="application/json")
+    # Kept while the study's own view (counts, best, state, times) is the same: the
+    # summaries change in the transaction that counts a trial, and so with ``n_done``
+    # (or in ``init_db``'s backfill at a start, which also sets ``paper_trial``).
+    body = ctx.summaries.get(key, study)
+    if body is not None:
+        return Response(body, media_type="application/json")
     args = (row, study, since, points, lines, top)
     if all(a <= b for a, b in zip((points, lines, top), _SUMMARY_DEFAULTS, strict=True)):
         with ctx.reads.connect() as conn:
@@ -124,8 +124,7 @@ async def summary(
     else:
         out = await run_in_threadpool(_summary_in_thread, ctx, *args)
     body = out.model_dump_json().encode()
-    if since == 0:
-        ctx.first_summaries.put(key, study, body)
+    ctx.summaries.put(key, study, body)
     return Response(body, media_type="application/json")
 
 
@@ -257,10 +256,11 @@ def trajectory(
 async def export(row: Study, ctx: Ctx, trial: TrialQuery = None) -> Response:
     """The tuned gains as the YAML gains file (``sdre-tune simulate --gains FILE``). On the
     event loop, as ``best`` (see there)."""
-    study = ctx.load_study(row)
     with ctx.reads.connect() as conn:
         ft = choose_trial(ctx, row, trial, conn, ctx.reads)
-    text = export_yaml(study, ft, paper=paper_trial(ctx, row, ctx.reads))
+    attrs = ctx.study_attrs(row, ctx.reads)
+    prov = provenance_of(row.name, attrs, ft, paper_trial(ctx, row, ctx.reads))
+    text = dump_gains(st.trial_gains(ft), {"provenance": prov})
     return Response(
         text,
         media_type="application/yaml",

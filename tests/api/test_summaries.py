@@ -197,7 +197,7 @@ def test_bad_summary_queries_are_422(client: TestClient, query: str) -> None:
     assert client.get("/api/v1/studies/999/summary").status_code == 404
 
 
-def test_a_first_load_is_kept_until_the_study_changes(client: TestClient, db_url: str) -> None:
+def test_a_summary_is_kept_until_the_study_changes(client: TestClient, db_url: str) -> None:
     s = post_study(client, n_trials=6)
     run_worker(db_url)
     first = _summary(client, s["id"])
@@ -214,8 +214,29 @@ def test_a_first_load_is_kept_until_the_study_changes(client: TestClient, db_url
     assert any(TrialSummaryRow.__tablename__ in q for q in seen)
     assert again["study"]["n_failed"] == first["study"]["n_failed"] + 1
     assert again["history"] == first["history"]
-    # An incremental poll is never kept.
+    # A poll is kept the same way: asked again, served as kept; the study changes, made again.
     seen.clear()
-    _summary(client, s["id"], since=again["seq"])
-    _summary(client, s["id"], since=again["seq"])
-    assert sum(TrialSummaryRow.__tablename__ in q for q in seen) >= 2
+    poll = _summary(client, s["id"], since=2)
+    assert any(TrialSummaryRow.__tablename__ in q for q in seen)
+    seen.clear()
+    assert _summary(client, s["id"], since=2) == poll
+    assert not any(TrialSummaryRow.__tablename__ in q for q in seen)
+    with engine.begin() as c:
+        c.execute(sa.update(StudyRow).values(n_failed=StudyRow.n_failed + 1))
+    assert _summary(client, s["id"], since=2)["study"]["n_failed"] == poll["study"]["n_failed"] + 1
+    assert any(TrialSummaryRow.__tablename__ in q for q in seen)
+
+
+def test_the_kept_summaries_are_bounded_in_count_and_bytes() -> None:
+    from api.deps import Summaries
+
+    kept = Summaries(size=3, max_bytes=100)
+    study: Any = object()  # any view: only compared with itself
+    for k in range(3):
+        kept.put(k, study, b"x" * 30)
+    assert kept.get(0, study) is not None
+    kept.put(3, study, b"x" * 30)
+    assert kept.get(1, study) is None and kept.bytes == 90
+    kept.put(4, study, b"x" * 60)
+    assert kept.bytes <= 100 and kept.get(4, study) is not None
+    assert kept.get(0, study) is None

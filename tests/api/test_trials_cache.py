@@ -1,6 +1,7 @@
-"""The run history keeps finished trials it has served (api.deps.FinishedTrials): a page read
+"""The run history keeps finished trials it has served (api.deps.finished_trials): a page read
 again is the same page, read without the trials' rows, and a trial that was running when a
-page showed it is shown as it ended."""
+page showed it is shown as it ended. The same for one trial (api.deps.frozen_trials: one
+trial, ``/best`` and the export), and the study's attributes read in one statement."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import optuna
 import sqlalchemy as sa
 from fastapi.testclient import TestClient
 
-from api.deps import FinishedTrials
+from api.deps import Kept
 from tests.api.conftest import post_study, run_worker
 
 V1 = "/api/v1"
@@ -40,7 +41,7 @@ def test_a_page_read_again_is_the_same_and_reads_no_trial_rows(
     run_worker(db_url)
     first = _page(client, s["id"])
     assert len(first["items"]) == 5
-    # The same trials as the one-trial route shows them (it never uses the cache).
+    # The same trials as the one-trial route shows them (it has a cache of its own).
     for item in first["items"]:
         assert client.get(f"{V1}/studies/{s['id']}/trials/{item['number']}").json() == item
     seen = _statements(client)
@@ -83,9 +84,60 @@ def test_the_cache_keeps_only_its_size_dropping_the_least_recently_used() -> Non
             duration_s=None,
         )
 
-    cache = FinishedTrials(size=3)
+    cache: Kept[int, TrialOut] = Kept(size=3)
     for n in range(3):
         cache.put(n, out(n))
     assert cache.get(0) is not None  # 0 is now the most recently used
     cache.put(3, out(3))
     assert cache.get(1) is None and [cache.get(n) is not None for n in (0, 2, 3)] == [True] * 3
+
+
+def test_one_trial_running_is_read_until_it_ends_and_then_kept(
+    client: TestClient, db_url: str
+) -> None:
+    s = post_study(client, "one-running", n_trials=2)
+    run_worker(db_url)
+    study = optuna.load_study(study_name="one-running", storage=db_url)
+    trial = study.ask()
+    trial.suggest_float("extra", 0.0, 1.0)
+    url = f"{V1}/studies/{s['id']}/trials/{trial.number}"
+    assert client.get(url).json()["state"] == "running"
+    study.tell(trial, 7.5)
+    ended = client.get(url).json()
+    assert ended["state"] == "complete" and ended["values"] == [7.5]
+    seen = _statements(client)
+    assert client.get(url).json() == ended
+    assert not any("trial_params" in q or "trial_user_attributes" in q for q in seen)
+
+
+def test_best_and_export_read_no_trial_rows_the_second_time(
+    client: TestClient, db_url: str
+) -> None:
+    s = post_study(client, "best-kept", n_trials=4)
+    run_worker(db_url)
+    best = client.get(f"{V1}/studies/{s['id']}/best").json()
+    export = client.get(f"{V1}/studies/{s['id']}/export.yaml").text
+    seen = _statements(client)
+    assert client.get(f"{V1}/studies/{s['id']}/best").json() == best
+    again = client.get(f"{V1}/studies/{s['id']}/export.yaml").text
+    # The same file but for the time of the export.
+    assert [x for x in again.splitlines() if "exported_at" not in x] == [
+        x for x in export.splitlines() if "exported_at" not in x
+    ]
+    assert seen and not any("trial_params" in q or "trial_user_attributes" in q for q in seen)
+
+
+def test_the_study_attributes_read_equal_optunas(client: TestClient, db_url: str) -> None:
+    from tuner import storage as st
+
+    post_study(client, "attrs", n_trials=2)
+    run_worker(db_url)
+    storage = optuna.storages.RDBStorage(db_url)
+    sid = storage.get_study_id_from_name("attrs")
+    storage.set_study_user_attr(sid, "extra", {"a": [1, 2.5, None], "b": "x"})
+    ours = st.study_user_attrs(storage, sid)
+    assert ours == storage.get_study_user_attrs(sid) and ours["extra"]["a"] == [1, 2.5, None]
+    memory = optuna.storages.InMemoryStorage()
+    mid = memory.create_new_study([optuna.study.StudyDirection.MINIMIZE], "m")
+    memory.set_study_user_attr(mid, "k", 3)
+    assert st.study_user_attrs(memory, mid) == {"k": 3}
