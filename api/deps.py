@@ -9,6 +9,7 @@ helpers below read Optuna's side of a study for the routes, with the errors the 
 
 from __future__ import annotations
 
+import gzip
 import secrets
 import threading
 from collections import OrderedDict
@@ -87,31 +88,48 @@ class Summaries:
 
     Why polls too: every dashboard on a study that has caught up polls with the same
     ``since`` (the ``seq`` of the last answer), so they ask the same question until the
-    study changes; a poll at 100,012 trials cost 9-10 ms of CPU (its top 50 with weights)."""
+    study changes; a poll at 100,012 trials cost 9-10 ms of CPU (its top 50 with weights).
+
+    A large body is kept gzipped too, compressed once, for the clients that accept it: a
+    first load at 100,012 trials is 300 kB of JSON, 72 kB gzipped, for a dashboard across a
+    network (on the loopback the load benchmark's latency did not change measurably)."""
+
+    #: Bodies from this size on are also kept gzipped.
+    GZIP_FROM = 16_384
 
     def __init__(self, size: int = 256, max_bytes: int = 32 << 20) -> None:
         self.size = size
         # Bodies go up to a few MB (20,000 points asked for): bounded in bytes as well.
         self.max_bytes = max_bytes
         self.bytes = 0
-        self._items: OrderedDict[Hashable, tuple[StudyOut, bytes]] = OrderedDict()
+        self._items: OrderedDict[Hashable, tuple[StudyOut, bytes, bytes | None]] = OrderedDict()
 
-    def get(self, key: Hashable, study: StudyOut) -> bytes | None:
-        """The body kept for ``key`` if it was made with this ``study``, else None."""
+    def get(self, key: Hashable, study: StudyOut) -> tuple[bytes, bytes | None] | None:
+        """The body (and its gzipped form, if large) kept for ``key`` if it was made with
+        this ``study``, else None."""
         item = self._items.get(key)
         if item is None or item[0] != study:
             return None
         self._items.move_to_end(key)
-        return item[1]
+        return item[1], item[2]
 
-    def put(self, key: Hashable, study: StudyOut, body: bytes) -> None:
+    def put(self, key: Hashable, study: StudyOut, body: bytes) -> tuple[bytes, bytes | None]:
+        """Keep ``body``; returns it and its gzipped form (None for a small body)."""
         old = self._items.pop(key, None)
         if old is not None:
-            self.bytes -= len(old[1])
-        self._items[key] = (study, body)
-        self.bytes += len(body)
+            self.bytes -= _size(old)
+        # Level 1: on the event loop, once per answer; 300 kB of JSON to 72 kB in 4.7 ms
+        # (level 6: 66 kB in 12.8 ms).
+        gz = gzip.compress(body, compresslevel=1, mtime=0) if len(body) >= self.GZIP_FROM else None
+        self._items[key] = item = (study, body, gz)
+        self.bytes += _size(item)
         while self._items and (len(self._items) > self.size or self.bytes > self.max_bytes):
-            self.bytes -= len(self._items.popitem(last=False)[1][1])
+            self.bytes -= _size(self._items.popitem(last=False)[1])
+        return body, gz
+
+
+def _size(item: tuple[StudyOut, bytes, bytes | None]) -> int:
+    return len(item[1]) + len(item[2] or b"")
 
 
 @dataclass

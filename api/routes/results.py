@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Query
+from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.engine import Connection, Engine
@@ -87,6 +87,7 @@ _SUMMARY_DEFAULTS = (2000, 300, 50)
 
 @router.get("/summary", response_model=SummaryOut)
 async def summary(
+    request: Request,
     row: Study,
     ctx: Ctx,
     since: Annotated[
@@ -114,18 +115,23 @@ async def summary(
     # Kept while the study's own view (counts, best, state, times) is the same: the
     # summaries change in the transaction that counts a trial, and so with ``n_done``
     # (or in ``init_db``'s backfill at a start, which also sets ``paper_trial``).
-    body = ctx.summaries.get(key, study)
-    if body is not None:
-        return Response(body, media_type="application/json")
-    args = (row, study, since, points, lines, top)
-    if all(a <= b for a, b in zip((points, lines, top), _SUMMARY_DEFAULTS, strict=True)):
-        with ctx.reads.connect() as conn:
-            out = _summary(conn, *args)
-    else:
-        out = await run_in_threadpool(_summary_in_thread, ctx, *args)
-    body = out.model_dump_json().encode()
-    ctx.summaries.put(key, study, body)
-    return Response(body, media_type="application/json")
+    kept = ctx.summaries.get(key, study)
+    if kept is None:
+        args = (row, study, since, points, lines, top)
+        if all(a <= b for a, b in zip((points, lines, top), _SUMMARY_DEFAULTS, strict=True)):
+            with ctx.reads.connect() as conn:
+                out = _summary(conn, *args)
+        else:
+            out = await run_in_threadpool(_summary_in_thread, ctx, *args)
+        kept = ctx.summaries.put(key, study, out.model_dump_json().encode())
+    body, gz = kept
+    if gz is not None and "gzip" in request.headers.get("accept-encoding", ""):
+        return Response(
+            gz,
+            media_type="application/json",
+            headers={"Content-Encoding": "gzip", "Vary": "Accept-Encoding"},
+        )
+    return Response(body, media_type="application/json", headers={"Vary": "Accept-Encoding"})
 
 
 def _summary_in_thread(ctx: Context, *args: Any) -> SummaryOut:

@@ -227,6 +227,35 @@ def test_a_summary_is_kept_until_the_study_changes(client: TestClient, db_url: s
     assert any(TrialSummaryRow.__tablename__ in q for q in seen)
 
 
+def test_a_large_summary_is_sent_gzipped_to_a_client_that_takes_it(
+    client: TestClient, db_url: str
+) -> None:
+    import gzip
+    import json
+
+    from api.deps import Summaries
+
+    s = post_study(client, n_trials=6)
+    run_worker(db_url)
+    ctx = client.app.state.ctx  # type: ignore[attr-defined]
+    plain = client.get(f"/api/v1/studies/{s['id']}/summary", headers={"Accept-Encoding": ""})
+    assert plain.headers.get("content-encoding") is None
+    assert "Accept-Encoding" in plain.headers["vary"]
+    small = len(plain.content)
+    ctx.summaries = Summaries()
+    ctx.summaries.GZIP_FROM = small // 2  # this study's summary counts as large
+    raw = client.get(f"/api/v1/studies/{s['id']}/summary", headers={"Accept-Encoding": "gzip"})
+    assert raw.headers["content-encoding"] == "gzip"
+    # httpx decoded it: the same document as the plain one.
+    assert raw.json() == plain.json()
+    # And kept gzipped: the next answer is the same compressed bytes.
+    key = next(iter(ctx.summaries._items))
+    body, gz = ctx.summaries._items[key][1:]
+    assert gz is not None and json.loads(gzip.decompress(gz)) == json.loads(body)
+    again = client.get(f"/api/v1/studies/{s['id']}/summary", headers={"Accept-Encoding": "gzip"})
+    assert again.headers["content-encoding"] == "gzip" and again.json() == plain.json()
+
+
 def test_the_kept_summaries_are_bounded_in_count_and_bytes() -> None:
     from api.deps import Summaries
 
