@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import os
 import platform
@@ -75,8 +76,8 @@ def _status(path: str) -> dict[str, int]:
     return out
 
 
-def memory(server: LocalService) -> dict[str, Any]:
-    """Resident memory now and at peak (bytes) of ``serve`` and each of its workers."""
+def _pids(server: LocalService) -> list[int]:
+    """``serve``'s process id, then its workers'."""
     pid = server.proc.pid
     children = []
     for d in Path("/proc").iterdir():
@@ -87,6 +88,22 @@ def memory(server: LocalService) -> dict[str, Any]:
                 continue
             if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
                 children.append(int(d.name))
+    return [pid, *children]
+
+
+def reset_peaks(server: LocalService) -> None:
+    """Start each process's peak resident memory again from its current size (Linux's
+    ``clear_refs`` 5), so that a checkpoint's peak is that checkpoint's, not an earlier
+    optuna-dashboard request's."""
+    for pid in _pids(server):
+        with contextlib.suppress(OSError):
+            Path(f"/proc/{pid}/clear_refs").write_text("5")
+
+
+def memory(server: LocalService) -> dict[str, Any]:
+    """Resident memory now and at peak (bytes) of ``serve`` and each of its workers, the
+    peak since the last ``reset_peaks``."""
+    pid, *children = _pids(server)
     serve = _status(f"/proc/{pid}/status")
     workers = []
     for c in children:
@@ -165,6 +182,7 @@ def checkpoint(
         .replace("{last}", str(max(0, n - 1 - 2 * args.workers)))
         for p in REQUESTS
     )
+    reset_peaks(server)
     load = asyncio.run(poll(server.url, sid, args.clients, args.load_seconds, 0.5, paths))
     out: dict[str, Any] = {
         "finished": n,
@@ -175,9 +193,12 @@ def checkpoint(
         "error_samples": load["error_samples"],
     }
     out["page_s"] = None if args.no_browser else page_seconds(server.url, sid)
-    out["optuna_dashboard"] = optuna_dashboard(server.url, s["optuna_study_id"])
-    out["db_bytes"] = db_size(url, tmp)
+    # serve's own memory (the requests, the page) before optuna-dashboard's request, which
+    # builds every trial in memory, and then with it.
     out["memory"] = memory(server)
+    out["optuna_dashboard"] = optuna_dashboard(server.url, s["optuna_study_id"])
+    out["memory_with_optuna_dashboard"] = memory(server)
+    out["db_bytes"] = db_size(url, tmp)
     return out
 
 
@@ -281,11 +302,13 @@ def main() -> None:
     for c in out["checkpoints"]:
         mem = c["memory"]
         od = c["optuna_dashboard"]
+        od_peak = (c["memory_with_optuna_dashboard"]["serve_peak"] or 0) / 1e6
         print(
             f"{c['finished']:>7} trials: {c['trials_per_s']:.1f} trials/s, overhead "
             f"{c['overhead_ms']:.1f} ms/trial/worker; requests p99 {c['requests_p99_ms']:.0f} ms "
             f"({c['request_errors']} errors); page {_page(c['page_s'])}; "
-            f"optuna-dashboard {od['seconds']:.2f} s {od['bytes'] / 1e6:.1f} MB; db "
+            f"optuna-dashboard {od['seconds']:.2f} s {od['bytes'] / 1e6:.1f} MB "
+            f"(serve peak {od_peak:.0f} MB with it); db "
             f"{c['db_bytes'] / 1e6:.0f} MB; serve peak {(mem['serve_peak'] or 0) / 1e6:.0f} MB, "
             f"workers peak {[round((w or 0) / 1e6) for w in mem['worker_peak']]} MB"
         )
