@@ -19,8 +19,9 @@ from fastapi import FastAPI
 from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+from api import web
 from api.db import check_url, init_db, make_engine
-from api.deps import Context
+from api.deps import Context, Summaries
 from api.errors import install_handlers
 from api.routes import ROUTERS
 from api.routes.service import healthz
@@ -140,6 +141,15 @@ def create_app(settings: Settings | None = None, *, dashboard: bool = True) -> F
         storage=optuna.storages.get_storage(
             optuna.storages.RDBStorage(url, engine_kwargs=engine_options(url))
         ),
+        summaries=Summaries(max_age=settings.summary_max_age),
+    )
+    # optuna-dashboard's own cached storage, so that what it reads can be let go (api/web.py).
+    od_storage = (
+        optuna.storages.get_storage(
+            optuna.storages.RDBStorage(url, engine_kwargs=engine_options(url))
+        )
+        if dashboard
+        else None
     )
 
     @asynccontextmanager
@@ -154,6 +164,8 @@ def create_app(settings: Settings | None = None, *, dashboard: bool = True) -> F
         yield
         engine.dispose()
         ctx.reads.dispose()
+        if od_storage is not None:
+            web.dispose(od_storage)
 
     app = FastAPI(
         title="sdre-tune",
@@ -181,9 +193,7 @@ def create_app(settings: Settings | None = None, *, dashboard: bool = True) -> F
         "/healthz", healthz, methods=["GET"], response_model=Health, include_in_schema=False
     )
     if dashboard:
-        from api import web
-
-        web.install(app, ctx.storage, settings.token)
+        web.install(app, od_storage, settings.token)
     app.add_middleware(BodyLimit)  # every path, optuna-dashboard's too
     app.add_middleware(ServerTiming)  # outermost: the 413s and the dashboard's paths too
     return app

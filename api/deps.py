@@ -12,6 +12,7 @@ from __future__ import annotations
 import gzip
 import secrets
 import threading
+import time
 from collections import OrderedDict
 from collections.abc import AsyncIterator, Hashable
 from dataclasses import dataclass, field
@@ -97,39 +98,66 @@ class Summaries:
     #: Bodies from this size on are also kept gzipped.
     GZIP_FROM = 16_384
 
-    def __init__(self, size: int = 256, max_bytes: int = 32 << 20) -> None:
+    def __init__(self, size: int = 256, max_bytes: int = 32 << 20, max_age: float = 0.0) -> None:
         self.size = size
         # Bodies go up to a few MB (20,000 points asked for): bounded in bytes as well.
         self.max_bytes = max_bytes
+        #: Seconds a running study's answer is served after the study changed
+        #: (``Settings.summary_max_age``).
+        self.max_age = max_age
         self.bytes = 0
-        self._items: OrderedDict[Hashable, tuple[StudyOut, bytes, bytes | None]] = OrderedDict()
+        self._items: OrderedDict[Hashable, _Kept] = OrderedDict()
 
     def get(self, key: Hashable, study: StudyOut) -> tuple[bytes, bytes | None] | None:
         """The body (and its gzipped form, if large) kept for ``key`` if it was made with
-        this ``study``, else None."""
+        this ``study``, or, while the study runs, made less than ``max_age`` seconds ago
+        and not empty; else None. A state change (the study ending, cancelled) is never
+        served late, nor an answer with nothing new in it (a page would ask the same again:
+        a first load made before the study's first trial, a poll that had caught up)."""
         item = self._items.get(key)
-        if item is None or item[0] != study:
+        if item is None:
+            return None
+        if item.study != study and not (
+            study.state == item.study.state == "running"
+            and not item.empty
+            and time.monotonic() - item.made < self.max_age
+        ):
             return None
         self._items.move_to_end(key)
-        return item[1], item[2]
+        return item.body, item.gz
 
-    def put(self, key: Hashable, study: StudyOut, body: bytes) -> tuple[bytes, bytes | None]:
-        """Keep ``body``; returns it and its gzipped form (None for a small body)."""
+    def put(
+        self, key: Hashable, study: StudyOut, body: bytes, *, empty: bool = False
+    ) -> tuple[bytes, bytes | None]:
+        """Keep ``body`` (``empty``: it has no trial the asker did not have); returns it and
+        its gzipped form (None for a small body)."""
         old = self._items.pop(key, None)
         if old is not None:
-            self.bytes -= _size(old)
+            self.bytes -= old.size
         # Level 1: on the event loop, once per answer; 300 kB of JSON to 72 kB in 4.7 ms
         # (level 6: 66 kB in 12.8 ms).
         gz = gzip.compress(body, compresslevel=1, mtime=0) if len(body) >= self.GZIP_FROM else None
-        self._items[key] = item = (study, body, gz)
-        self.bytes += _size(item)
+        self._items[key] = item = _Kept(study, body, gz, time.monotonic(), empty)
+        self.bytes += item.size
         while self._items and (len(self._items) > self.size or self.bytes > self.max_bytes):
-            self.bytes -= _size(self._items.popitem(last=False)[1])
+            self.bytes -= self._items.popitem(last=False)[1].size
         return body, gz
 
 
-def _size(item: tuple[StudyOut, bytes, bytes | None]) -> int:
-    return len(item[1]) + len(item[2] or b"")
+@dataclass(frozen=True, slots=True)
+class _Kept:
+    """A kept summary: the study's view it was made with, its body, gzipped body, when,
+    and whether it had nothing new for its asker."""
+
+    study: StudyOut
+    body: bytes
+    gz: bytes | None
+    made: float
+    empty: bool
+
+    @property
+    def size(self) -> int:
+        return len(self.body) + len(self.gz or b"")
 
 
 @dataclass

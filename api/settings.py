@@ -38,10 +38,15 @@ ENV = {
     "service_url": "SDRE_TUNE_URL",
     "parent_pid": "SDRE_TUNE_PARENT_PID",
     "worker_nice": "SDRE_TUNE_WORKER_NICE",
+    "summary_max_age": "SDRE_TUNE_SUMMARY_MAX_AGE",
 }
 
 #: Default niceness of a worker process (see ``Settings.worker_nice``).
 DEFAULT_WORKER_NICE = 10
+
+#: Default and accepted range of ``Settings.summary_max_age``, seconds.
+DEFAULT_SUMMARY_MAX_AGE = 1.0
+SUMMARY_MAX_AGE_RANGE = (0.0, 60.0)
 
 
 class SettingsError(ValueError):
@@ -72,6 +77,14 @@ class Settings:
         took the cores from the API and a dashboard's requests waited behind them (p99 of
         the 50-client load 1.0 s); a nice worker still gets every core nobody else wants, so
         alone on a machine it runs as fast.
+    summary_max_age : float
+        Seconds a running study's summary (``GET /studies/{id}/summary``) may be served as
+        made, though trials have finished since (``SDRE_TUNE_SUMMARY_MAX_AGE``, 0 to 60;
+        default 1; 0: always made afresh once the study changed). Why: a running study
+        changes with every trial, so every page's first load and poll was made again, 40-75
+        ms of the event loop each at 1,000-30,000 trials, and 50 pages asked more than the
+        loop had. An answer is consistent as of its ``seq``, and a page's next poll (``since``
+        that ``seq``) brings what came after, so a page is at most this much older.
     """
 
     db_url: str = DEFAULT_STORAGE
@@ -80,6 +93,7 @@ class Settings:
     service_url: str = DEFAULT_SERVICE_URL
     parent_pid: int | None = None
     worker_nice: int = DEFAULT_WORKER_NICE
+    summary_max_age: float = DEFAULT_SUMMARY_MAX_AGE
 
     def __post_init__(self) -> None:
         _check_lease(self.lease, "lease")
@@ -93,6 +107,7 @@ class Settings:
             raise SettingsError(f"parent pid must be a positive integer, got {self.parent_pid}")
         if not 0 <= self.worker_nice <= 19:
             raise SettingsError(f"worker niceness must be 0 to 19, got {self.worker_nice}")
+        _check_max_age(self.summary_max_age, "summary max age")
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None, **overrides: Any) -> Settings:
@@ -128,6 +143,15 @@ class Settings:
                     f"{ENV['worker_nice']}={raw['worker_nice']!r}: must be an integer from 0 to 19"
                 )
             values["worker_nice"] = int(raw["worker_nice"])
+        if raw["summary_max_age"]:
+            var = ENV["summary_max_age"]
+            try:
+                age = float(raw["summary_max_age"])
+            except ValueError:
+                raise SettingsError(
+                    f"{var}={raw['summary_max_age']!r}: not a number; give seconds from 0 to 60"
+                ) from None
+            values["summary_max_age"] = _check_max_age(age, f"{var}={raw['summary_max_age']!r}")
         values.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**values)
 
@@ -152,4 +176,11 @@ def _check_lease(value: float, label: str) -> float:
     low, high = LEASE_RANGE
     if not (math.isfinite(value) and low <= value <= high):
         raise SettingsError(f"{label}: must be seconds between {low:g} and {high:g}")
+    return float(value)
+
+
+def _check_max_age(value: float, label: str) -> float:
+    low, high = SUMMARY_MAX_AGE_RANGE
+    if not (math.isfinite(value) and low <= value <= high):
+        raise SettingsError(f"{label}: must be seconds from {low:g} to {high:g}")
     return float(value)

@@ -171,6 +171,20 @@ class Point:
             out["weights"] = self.weights
         return out
 
+    def as_field(self, *, with_weights: bool = False) -> dict[str, Any]:
+        """The point as ``api.schemas.SummaryPoint`` serializes it: every field, in order
+        (the summary's body is built from these without making a model of each: 1,450
+        models were 40 % of a large study's first load, profiled)."""
+        return {
+            "number": self.number,
+            "state": self.counted,
+            "values": self.values,
+            "paper": self.paper,
+            "improved": self.improved,
+            "front": self.front,
+            "weights": self.weights if with_weights else None,
+        }
+
 
 def _point(row: Any, *, weights: bool = False) -> Point:
     """A row of ``_COLS`` (and the weights, with ``weights``) as a ``Point``."""

@@ -12,6 +12,13 @@ serves a blank page. ``OptunaDashboardRouter`` instead sends exactly its paths t
 FastAPI routes anything: ``/dashboard...``, ``/static/...``, ``/api/...`` except our
 ``/api/v1/...``, ``/csv/...``, ``/artifacts/...`` and ``/favicon.ico``. With a token set, its
 mutating requests need the token like ours.
+
+optuna-dashboard reads every trial of a study for its study request and keeps the list in
+its own cache for good, and Optuna's cached storage keeps every finished trial it read: one
+look at a 100,000-trial study left ``serve`` at 4.2 GB resident until it was restarted
+(measured, ``benchmarks/study_scale.py``). So optuna-dashboard gets a cached storage of its
+own (not the API's), and a study of more than ``OPTUNA_DASHBOARD_KEEPS`` trials is dropped
+from both caches after each of its requests; a smaller one stays cached, as it would.
 """
 
 from __future__ import annotations
@@ -26,6 +33,9 @@ from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 ASSETS = Path(__file__).resolve().parent / "dashboard"
+
+#: Trials of one study optuna-dashboard may keep in memory between its requests.
+OPTUNA_DASHBOARD_KEEPS = 20_000
 
 #: Path prefixes that belong to optuna-dashboard.
 OPTUNA_PREFIXES = ("/dashboard", "/static/", "/csv/", "/artifacts/", "/api/")
@@ -48,8 +58,37 @@ class OptunaDashboardRouter:
 
         self.app = app
         self.token = token
+        self.storage = storage
+        od = wsgi(storage)
+        # Its private per-process cache (optuna_dashboard._inmemory_cache.InMemoryCache);
+        # absent in another version, the bound is then not applied.
+        self._od_cache = getattr(od, "_inmemory_cache", None)
         # a2wsgi types its ASGI side with its own TypedDicts; Starlette's are the same dicts.
-        self.optuna: ASGIApp = WSGIMiddleware(wsgi(storage))  # type: ignore[assignment]
+        self.optuna: ASGIApp = WSGIMiddleware(od)  # type: ignore[assignment]
+
+    def bound_cache(self) -> None:
+        """Drop the studies of more than ``OPTUNA_DASHBOARD_KEEPS`` trials from
+        optuna-dashboard's cache (it re-reads a study after 10 s anyway) and from its
+        storage's cache. Both are private to their packages: what is not found is left."""
+        cache = self._od_cache
+        trials = getattr(cache, "_trials_cache", None)
+        lock = getattr(cache, "_trials_cache_lock", None)
+        if isinstance(trials, dict) and lock is not None:
+            with lock:
+                for sid in [k for k, v in trials.items() if len(v) > OPTUNA_DASHBOARD_KEEPS]:
+                    del trials[sid]
+                    getattr(cache, "_trials_last_fetched_at", {}).pop(sid, None)
+        # optuna.storages._CachedStorage: ``_studies`` by study id, each with ``trials``.
+        studies = getattr(self.storage, "_studies", None)
+        slock = getattr(self.storage, "_lock", None)
+        if isinstance(studies, dict) and slock is not None:
+            with slock:
+                for sid in [
+                    k
+                    for k, v in studies.items()
+                    if len(getattr(v, "trials", ())) > OPTUNA_DASHBOARD_KEEPS
+                ]:
+                    del studies[sid]
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or not is_optuna_path(scope["path"]):
@@ -68,7 +107,18 @@ class OptunaDashboardRouter:
                 )
                 await resp(scope, receive, send)
                 return
-        await self.optuna(scope, receive, send)
+        try:
+            await self.optuna(scope, receive, send)
+        finally:
+            self.bound_cache()
+
+
+def dispose(storage: Any) -> None:
+    """Close the connections of optuna-dashboard's storage (at the app's shutdown)."""
+    backend = getattr(storage, "_backend", storage)
+    engine = getattr(backend, "engine", None)
+    if engine is not None:
+        engine.dispose()
 
 
 def install(app: FastAPI, storage: Any, token: str | None) -> None:

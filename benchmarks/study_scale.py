@@ -171,9 +171,16 @@ def optuna_dashboard(base: str, optuna_id: int) -> dict[str, float]:
 
 
 def checkpoint(
-    server: LocalService, url: str, tmp: Path, sid: int, args: argparse.Namespace
+    server: LocalService,
+    url: str,
+    tmp: Path,
+    sid: int,
+    args: argparse.Namespace,
+    last: bool = False,
 ) -> dict[str, Any]:
-    """Everything measured at one checkpoint (the workers keep writing meanwhile)."""
+    """Everything measured at one checkpoint (the workers keep writing meanwhile);
+    optuna-dashboard's request at each one or only at the ``last``
+    (``--optuna-dashboard``: it leaves memory behind in ``serve``)."""
     s = server.get(f"/api/v1/studies/{sid}").json()
     n = s["n_done"]
     paths = tuple(
@@ -196,8 +203,9 @@ def checkpoint(
     # serve's own memory (the requests, the page) before optuna-dashboard's request, which
     # builds every trial in memory, and then with it.
     out["memory"] = memory(server)
-    out["optuna_dashboard"] = optuna_dashboard(server.url, s["optuna_study_id"])
-    out["memory_with_optuna_dashboard"] = memory(server)
+    if args.optuna_dashboard == "each" or last:
+        out["optuna_dashboard"] = optuna_dashboard(server.url, s["optuna_study_id"])
+        out["memory_with_optuna_dashboard"] = memory(server)
     out["db_bytes"] = db_size(url, tmp)
     return out
 
@@ -240,13 +248,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     "overhead per trial per worker; measuring ...",
                     flush=True,
                 )
-                row = checkpoint(server, url, tmp, sid, args)
+                row = checkpoint(server, url, tmp, sid, args, last=target == checkpoints[-1])
                 row.update(
                     trials_per_s=rate,
                     trial_s_per_worker=per_worker,
                     overhead_ms=1e3 * (per_worker - sim),
                 )
                 results.append(row)
+                if args.json:  # each checkpoint as it is measured: a cut-off run keeps them
+                    print(json.dumps({"checkpoint": row}), flush=True)
                 # The next window starts after the measurement (its load slows the workers).
                 t_last, n_last = (
                     time.perf_counter(),
@@ -287,6 +297,13 @@ def main() -> None:
     ap.add_argument("--load-seconds", type=float, default=15.0)
     ap.add_argument("--duration", type=float, default=1.0, help="closed-loop seconds")
     ap.add_argument("--no-browser", action="store_true")
+    ap.add_argument(
+        "--optuna-dashboard",
+        choices=("each", "last"),
+        default="each",
+        help="ask optuna-dashboard for the study at each checkpoint or only the last (what "
+        "it reads stays in serve's memory, so 'last' shows serve's own memory as it grows)",
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
     if args.trials < 1 or args.workers < 1 or args.clients < 1:
@@ -301,14 +318,19 @@ def main() -> None:
     )
     for c in out["checkpoints"]:
         mem = c["memory"]
-        od = c["optuna_dashboard"]
-        od_peak = (c["memory_with_optuna_dashboard"]["serve_peak"] or 0) / 1e6
+        od = c.get("optuna_dashboard")
+        od_text = "not asked"
+        if od is not None:
+            od_peak = (c["memory_with_optuna_dashboard"]["serve_peak"] or 0) / 1e6
+            od_text = (
+                f"{od['seconds']:.2f} s {od['bytes'] / 1e6:.1f} MB (serve peak {od_peak:.0f} MB "
+                "with it)"
+            )
         print(
             f"{c['finished']:>7} trials: {c['trials_per_s']:.1f} trials/s, overhead "
             f"{c['overhead_ms']:.1f} ms/trial/worker; requests p99 {c['requests_p99_ms']:.0f} ms "
             f"({c['request_errors']} errors); page {_page(c['page_s'])}; "
-            f"optuna-dashboard {od['seconds']:.2f} s {od['bytes'] / 1e6:.1f} MB "
-            f"(serve peak {od_peak:.0f} MB with it); db "
+            f"optuna-dashboard {od_text}; db "
             f"{c['db_bytes'] / 1e6:.0f} MB; serve peak {(mem['serve_peak'] or 0) / 1e6:.0f} MB, "
             f"workers peak {[round((w or 0) / 1e6) for w in mem['worker_peak']]} MB"
         )

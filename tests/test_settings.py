@@ -16,6 +16,8 @@ def test_defaults_without_environment() -> None:
     assert s.db_url == DEFAULT_STORAGE and s.lease == DEFAULT_LEASE
     assert s.token is None and s.parent_pid is None
     assert s.service_url == "http://127.0.0.1:8000"
+    assert s.summary_max_age == 1.0
+    assert Settings.from_env({"SDRE_TUNE_SUMMARY_MAX_AGE": "0"}).summary_max_age == 0.0
 
 
 def test_environment_is_read_and_options_win() -> None:
@@ -54,6 +56,9 @@ def test_environment_is_read_and_options_win() -> None:
         ("SDRE_TUNE_WORKER_NICE", "-1", "SDRE_TUNE_WORKER_NICE='-1': must be an integer from 0"),
         ("SDRE_TUNE_WORKER_NICE", "20", "from 0 to 19"),
         ("SDRE_TUNE_WORKER_NICE", "low", "from 0 to 19"),
+        ("SDRE_TUNE_SUMMARY_MAX_AGE", "soon", "SDRE_TUNE_SUMMARY_MAX_AGE='soon': not a number"),
+        ("SDRE_TUNE_SUMMARY_MAX_AGE", "-1", "must be seconds from 0 to 60"),
+        ("SDRE_TUNE_SUMMARY_MAX_AGE", "inf", "must be seconds from 0 to 60"),
     ],
 )
 def test_bad_values_are_refused(var: str, value: str, needle: str) -> None:

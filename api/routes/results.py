@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
+import pydantic_core
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import JSONResponse, PlainTextResponse, Response
 from optuna.trial import FrozenTrial, TrialState
@@ -21,7 +22,6 @@ from api.schemas import (
     SampleInfo,
     StudyOut,
     SummaryOut,
-    SummaryPoint,
     TrialOut,
     TrialPage,
 )
@@ -123,7 +123,7 @@ async def summary(
                 out = _summary(conn, *args)
         else:
             out = await run_in_threadpool(_summary_in_thread, ctx, *args)
-        kept = ctx.summaries.put(key, study, out.model_dump_json().encode())
+        kept = ctx.summaries.put(key, study, out, empty=row.n_done <= since)
     body, gz = kept
     if gz is not None and "gzip" in request.headers.get("accept-encoding", ""):
         return Response(
@@ -134,7 +134,7 @@ async def summary(
     return Response(body, media_type="application/json", headers={"Vary": "Accept-Encoding"})
 
 
-def _summary_in_thread(ctx: Context, *args: Any) -> SummaryOut:
+def _summary_in_thread(ctx: Context, *args: Any) -> bytes:
     with ctx.engine.connect() as conn:
         return _summary(conn, *args)
 
@@ -147,7 +147,8 @@ def _summary(
     points: int,
     lines: int,
     top: int,
-) -> SummaryOut:
+) -> bytes:
+    """The summary's JSON body (``SummaryOut``)."""
     n = row.n_done
     lh = summaries.sample_level(n, points)
     ll = summaries.sample_level(n, lines)
@@ -160,19 +161,28 @@ def _summary(
     def info(lvl: int) -> SampleInfo:
         return SampleInfo(level=lvl, stride=2**lvl, population=n, sampled=lvl > 0)
 
-    return SummaryOut(
+    # The small parts through the model (validated), the points as plain fields: the body
+    # is what ``SummaryOut.model_dump_json()`` gives (tests/api/test_summaries.py checks).
+    head = SummaryOut(
         study=study,
         since=since,
         seq=row.n_done,
         best_trial=chosen,
         paper_trial=row.paper_trial,
-        history=[SummaryPoint(**p.to_json()) for p in hist],
+        history=[],
         history_sample=info(lh),
-        lines=[SummaryPoint(**p.to_json(with_weights=True)) for p in sample],
+        lines=[],
         lines_sample=info(ll),
-        top=[SummaryPoint(**p.to_json(with_weights=True)) for p in best_lines],
-        front=None if front is None else [SummaryPoint(**p.to_json()) for p in front],
-    )
+        top=[],
+        front=None if front is None else [],
+    ).model_dump(mode="json")
+    head["history"] = [p.as_field() for p in hist]
+    head["lines"] = [p.as_field(with_weights=True) for p in sample]
+    head["top"] = [p.as_field(with_weights=True) for p in best_lines]
+    if front is not None:
+        head["front"] = [p.as_field() for p in front]
+    # Non-finite values as null, as the models serialize them (ser_json_inf_nan).
+    return pydantic_core.to_json(head, inf_nan_mode="null")
 
 
 # ``async``: a polled, bounded read, run on the event loop ("Polled reads" in api/deps.py).

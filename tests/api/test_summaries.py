@@ -6,6 +6,7 @@ summaries can never quietly disagree with the storage they summarize.
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import optuna
@@ -14,7 +15,10 @@ import sqlalchemy as sa
 from fastapi.testclient import TestClient
 
 from api import summaries
+from api.app import create_app
 from api.db import StudyRow, TrialSummaryRow, init_db, make_engine, utcnow
+from api.schemas import SummaryOut
+from api.settings import Settings
 from tests.api.conftest import post_study, run_worker
 from tuner import storage as st
 from tuner.study import chosen_trial
@@ -49,6 +53,8 @@ def _optuna_trials(db_url: str, name: str) -> list[optuna.trial.FrozenTrial]:
 def _summary(client: TestClient, sid: int, **query: Any) -> dict[str, Any]:
     r = client.get(f"/api/v1/studies/{sid}/summary", params=query)
     assert r.status_code == 200, r.text
+    # The body is built without a model per point: it must be exactly the model's JSON.
+    assert SummaryOut.model_validate_json(r.content).model_dump_json().encode() == r.content
     body: dict[str, Any] = r.json()
     return body
 
@@ -227,6 +233,51 @@ def test_a_summary_is_kept_until_the_study_changes(client: TestClient, db_url: s
     assert any(TrialSummaryRow.__tablename__ in q for q in seen)
 
 
+def test_a_running_studys_summary_is_served_up_to_its_max_age(db_url: str) -> None:
+    """While a study runs it changes with every trial; its summary is served as made for
+    ``summary_max_age`` seconds (a page's next poll brings the rest), then made again; an
+    ended study is never served late."""
+    app = create_app(Settings(db_url=db_url, summary_max_age=0.6))
+    with TestClient(app) as client:
+        s = post_study(client, n_trials=6)
+        run_worker(db_url)
+        engine = make_engine(db_url)
+        with engine.begin() as c:
+            c.execute(sa.update(StudyRow).values(state="running"))
+        first = _summary(client, s["id"])
+        assert first["study"]["state"] == "running"
+        seen: list[str] = []
+        sa.event.listen(app.state.ctx.reads, "before_cursor_execute", lambda *a: seen.append(a[2]))
+
+        def made() -> bool:
+            out = any(TrialSummaryRow.__tablename__ in q for q in seen)
+            seen.clear()
+            return out
+
+        t0 = time.monotonic()
+        with engine.begin() as c:
+            c.execute(sa.update(StudyRow).values(n_failed=StudyRow.n_failed + 1))
+        late = _summary(client, s["id"])
+        assert time.monotonic() - t0 < 0.6  # else this machine is too slow to tell
+        assert late == first and not made()  # the study changed, the answer is young
+        time.sleep(0.7)
+        fresh = _summary(client, s["id"])
+        assert made() and fresh["study"]["n_failed"] == first["study"]["n_failed"] + 1
+        # A poll that had caught up is not served late: the page would ask it again.
+        caught_up = _summary(client, s["id"], since=6)
+        assert caught_up["seq"] == 6 and caught_up["history"] == [] and made()
+        with engine.begin() as c:
+            c.execute(sa.update(StudyRow).values(n_pruned=StudyRow.n_pruned + 1))
+        assert _summary(client, s["id"], since=6)["study"]["n_pruned"] == (
+            caught_up["study"]["n_pruned"] + 1
+        )
+        assert made()
+        # Ended: the next request sees it at once, however young the kept answer.
+        with engine.begin() as c:
+            c.execute(sa.update(StudyRow).values(state="completed"))
+        assert _summary(client, s["id"])["study"]["state"] == "completed" and made()
+
+
 def test_a_large_summary_is_sent_gzipped_to_a_client_that_takes_it(
     client: TestClient, db_url: str
 ) -> None:
@@ -250,7 +301,8 @@ def test_a_large_summary_is_sent_gzipped_to_a_client_that_takes_it(
     assert raw.json() == plain.json()
     # And kept gzipped: the next answer is the same compressed bytes.
     key = next(iter(ctx.summaries._items))
-    body, gz = ctx.summaries._items[key][1:]
+    kept = ctx.summaries._items[key]
+    body, gz = kept.body, kept.gz
     assert gz is not None and json.loads(gzip.decompress(gz)) == json.loads(body)
     again = client.get(f"/api/v1/studies/{s['id']}/summary", headers={"Accept-Encoding": "gzip"})
     assert again.headers["content-encoding"] == "gzip" and again.json() == plain.json()

@@ -141,3 +141,43 @@ def test_the_study_attributes_read_equal_optunas(client: TestClient, db_url: str
     mid = memory.create_new_study([optuna.study.StudyDirection.MINIMIZE], "m")
     memory.set_study_user_attr(mid, "k", 3)
     assert st.study_user_attrs(memory, mid) == {"k": 3}
+
+
+def _optuna_dashboard(client: TestClient) -> Any:
+    from api.web import OptunaDashboardRouter
+
+    node = client.app.middleware_stack  # type: ignore[attr-defined]
+    while node is not None and not isinstance(node, OptunaDashboardRouter):
+        node = getattr(node, "app", None)
+    assert node is not None, "optuna-dashboard is not installed"
+    return node
+
+
+def test_optuna_dashboard_keeps_no_large_study_in_memory(
+    client: TestClient, db_url: str, monkeypatch: Any
+) -> None:
+    """optuna-dashboard keeps a study's every trial in its cache for good, and so does its
+    cached storage; a study above ``OPTUNA_DASHBOARD_KEEPS`` trials is dropped from both
+    after each request, and what it read is not in the API's own Optuna cache."""
+    from api import web
+
+    s = post_study(client, "od", n_trials=5)
+    run_worker(db_url)
+    oid = client.get(f"{V1}/studies/{s['id']}").json()["optuna_study_id"]
+    od = _optuna_dashboard(client)
+    ctx = client.app.state.ctx  # type: ignore[attr-defined]
+    cached_before = len(ctx.storage._studies.get(oid).trials) if oid in ctx.storage._studies else 0
+
+    def look() -> None:
+        r = client.get(f"/api/studies/{oid}?after=0")
+        assert r.status_code == 200 and len(r.json()["trials"]) == 5
+
+    look()  # small: optuna-dashboard keeps it, as it would
+    assert len(od._od_cache._trials_cache[oid]) == 5
+    assert len(od.storage._studies[oid].trials) == 5
+    assert od.storage is not ctx.storage
+    monkeypatch.setattr(web, "OPTUNA_DASHBOARD_KEEPS", 4)
+    look()  # "large": dropped once the request is answered
+    assert oid not in od._od_cache._trials_cache and oid not in od.storage._studies
+    cached = len(ctx.storage._studies.get(oid).trials) if oid in ctx.storage._studies else 0
+    assert cached == cached_before
