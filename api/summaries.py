@@ -155,22 +155,6 @@ class Point:
     front: bool
     weights: list[float] | None = None
 
-    def to_json(self, *, with_weights: bool = False) -> dict[str, Any]:
-        out: dict[str, Any] = {
-            "number": self.number,
-            "state": self.counted,
-            "values": self.values,
-        }
-        if self.paper:
-            out["paper"] = True
-        if self.improved:
-            out["improved"] = True
-        if self.front:
-            out["front"] = True
-        if with_weights:
-            out["weights"] = self.weights
-        return out
-
     def as_field(self, *, with_weights: bool = False) -> dict[str, Any]:
         """The point as ``api.schemas.SummaryPoint`` serializes it: every field, in order
         (the summary's body is built from these without making a model of each: 1,450
