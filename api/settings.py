@@ -38,11 +38,15 @@ ENV = {
     "service_url": "SDRE_TUNE_URL",
     "parent_pid": "SDRE_TUNE_PARENT_PID",
     "worker_nice": "SDRE_TUNE_WORKER_NICE",
+    "worker_idle": "SDRE_TUNE_WORKER_IDLE",
     "summary_max_age": "SDRE_TUNE_SUMMARY_MAX_AGE",
 }
 
 #: Default niceness of a worker process (see ``Settings.worker_nice``).
 DEFAULT_WORKER_NICE = 10
+
+#: The words ``SDRE_TUNE_WORKER_IDLE`` accepts.
+_TRUE, _FALSE = ("1", "true", "yes", "on"), ("0", "false", "no", "off")
 
 #: Default and accepted range of ``Settings.summary_max_age``, seconds.
 DEFAULT_SUMMARY_MAX_AGE = 1.0
@@ -77,6 +81,16 @@ class Settings:
         took the cores from the API and a dashboard's requests waited behind them (p99 of
         the 50-client load 1.0 s); a nice worker still gets every core nobody else wants, so
         alone on a machine it runs as fast.
+    worker_idle : bool
+        Whether a worker also runs under Linux's ``SCHED_IDLE`` scheduling policy
+        (``SDRE_TUNE_WORKER_IDLE``, 1/0, true/false, yes/no, on/off; default on; ignored
+        where the platform has no such policy). Why: a nice worker still keeps a core
+        until its time slice ends when the API wakes up, and the API's requests waited
+        behind those slices; the kernel preempts an idle-policy task at once for any other
+        task that wakes (50-client load on a running study, 2 workers on 2 cores: p99
+        107-145 ms at nice 10, 74-140 ms at nice 19, 64-72 ms idle; 45-54 ms with the
+        workers not running). An idle-policy task still gets a small share of a machine
+        busy with other work, so its lease heartbeats go on.
     summary_max_age : float
         Seconds a running study's summary (``GET /studies/{id}/summary``) may be served as
         made, though trials have finished since (``SDRE_TUNE_SUMMARY_MAX_AGE``, 0 to 60;
@@ -93,6 +107,7 @@ class Settings:
     service_url: str = DEFAULT_SERVICE_URL
     parent_pid: int | None = None
     worker_nice: int = DEFAULT_WORKER_NICE
+    worker_idle: bool = True
     summary_max_age: float = DEFAULT_SUMMARY_MAX_AGE
 
     def __post_init__(self) -> None:
@@ -143,6 +158,14 @@ class Settings:
                     f"{ENV['worker_nice']}={raw['worker_nice']!r}: must be an integer from 0 to 19"
                 )
             values["worker_nice"] = int(raw["worker_nice"])
+        if raw["worker_idle"]:
+            word = raw["worker_idle"].lower()
+            if word not in _TRUE + _FALSE:
+                raise SettingsError(
+                    f"{ENV['worker_idle']}={raw['worker_idle']!r}: must be 1 or 0 "
+                    "(true/false, yes/no, on/off)"
+                )
+            values["worker_idle"] = word in _TRUE
         if raw["summary_max_age"]:
             var = ENV["summary_max_age"]
             try:

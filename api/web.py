@@ -19,10 +19,15 @@ look at a 100,000-trial study left ``serve`` at 4.2 GB resident until it was res
 (measured, ``benchmarks/study_scale.py``). So optuna-dashboard gets a cached storage of its
 own (not the API's), and a study of more than ``OPTUNA_DASHBOARD_KEEPS`` trials is dropped
 from both caches after each of its requests; a smaller one stays cached, as it would.
+What was dropped is then handed back to the operating system (``release_memory``): the
+freed trials otherwise stayed with the C allocator, ``serve`` resident at 3.4 GB after one
+request at 100,000 trials though nothing referred to them.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import secrets
 from pathlib import Path
 from typing import Any
@@ -71,12 +76,14 @@ class OptunaDashboardRouter:
         optuna-dashboard's cache (it re-reads a study after 10 s anyway) and from its
         storage's cache. Both are private to their packages: what is not found is left."""
         cache = self._od_cache
+        dropped = False
         trials = getattr(cache, "_trials_cache", None)
         lock = getattr(cache, "_trials_cache_lock", None)
         if isinstance(trials, dict) and lock is not None:
             with lock:
                 for sid in [k for k, v in trials.items() if len(v) > OPTUNA_DASHBOARD_KEEPS]:
                     del trials[sid]
+                    dropped = True
                     getattr(cache, "_trials_last_fetched_at", {}).pop(sid, None)
         # optuna.storages._CachedStorage: ``_studies`` by study id, each with ``trials``.
         studies = getattr(self.storage, "_studies", None)
@@ -89,6 +96,9 @@ class OptunaDashboardRouter:
                     if len(getattr(v, "trials", ())) > OPTUNA_DASHBOARD_KEEPS
                 ]:
                     del studies[sid]
+                    dropped = True
+        if dropped:
+            release_memory()
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or not is_optuna_path(scope["path"]):
@@ -111,6 +121,23 @@ class OptunaDashboardRouter:
             await self.optuna(scope, receive, send)
         finally:
             self.bound_cache()
+
+
+def release_memory() -> bool:
+    """Return the C allocator's free memory to the operating system (glibc's
+    ``malloc_trim``); False where there is none (another libc). Python's own allocator
+    gives back its arenas once they are empty; the freed dicts, lists and strings of a
+    large study sit in glibc's heaps, which it shrinks only from their top."""
+    name = ctypes.util.find_library("c")
+    if name is None:
+        return False
+    try:
+        trim = ctypes.CDLL(name).malloc_trim
+    except (OSError, AttributeError):
+        return False
+    trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
+    trim(0)
+    return True
 
 
 def dispose(storage: Any) -> None:

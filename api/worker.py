@@ -115,11 +115,18 @@ class Worker:
         beat.start()
         # The niceness too: ``sdre-tune worker`` lowers its priority (Settings.worker_nice).
         nice = os.nice(0) if hasattr(os, "nice") else 0
+        idle = hasattr(os, "SCHED_IDLE") and os.sched_getscheduler(0) == os.SCHED_IDLE
         # As the API's (api/app.py, lifespan): the modules loaded by now stay, so the
         # collector's full passes need not scan them (100-200 ms each every few seconds).
         gc.collect()
         gc.freeze()
-        log.info("worker %s: started on %s (nice %d)", self.id, _safe_url(self.url), nice)
+        log.info(
+            "worker %s: started on %s (nice %d%s)",
+            self.id,
+            _safe_url(self.url),
+            nice,
+            ", SCHED_IDLE" if idle else "",
+        )
         try:
             while not self._stop.is_set():
                 if max_trials is not None and self.trials_run >= max_trials:

@@ -7,7 +7,11 @@ number of finished trials) reports:
 
 - trials/s through the queue since the last checkpoint, and the service's overhead per trial
   per worker: workers / rate minus the closed-loop run's own time (measured here, median of
-  30 runs before the study starts);
+  30 runs before the study starts); and the median of each worker's own cycle, claim to
+  next claim (``sdre_claims.claimed_at``), minus that time: the overhead trial by trial;
+- where the CPU went over that window, in ms per trial: ``serve``, the workers, the
+  database server's processes (PostgreSQL's ``postgres``; SQLite is inside the workers),
+  and what the 2 cores had left;
 - every REST call the dashboard and a user make, p50/p99 under ``--clients`` concurrent
   clients (``benchmarks/load.py``'s pollers) while the workers keep writing;
 - the study page in Chromium: seconds from navigation until the history, best gains and
@@ -25,6 +29,8 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import datetime as dt
+import itertools
 import json
 import os
 import platform
@@ -37,6 +43,7 @@ from typing import Any
 import httpx
 import sqlalchemy as sa
 
+from api.db import ClaimRow
 from benchmarks.load import poll
 from sdre_tune.local import CHROMIUM, CHROMIUM_ARGS, LocalService, start_service
 from sim_core import get_scenario, simulate
@@ -89,6 +96,81 @@ def _pids(server: LocalService) -> list[int]:
             if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
                 children.append(int(d.name))
     return [pid, *children]
+
+
+def _ticks(pid: int) -> int:
+    """User + system CPU clock ticks of a process so far (0 if it is gone)."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return 0
+    return int(fields[11]) + int(fields[12])
+
+
+def _database_pids() -> list[int]:
+    """PostgreSQL's processes on this machine (its postmaster and backends)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            with contextlib.suppress(OSError):
+                if (d / "comm").read_text().strip() == "postgres":
+                    pids.append(int(d.name))
+    return pids
+
+
+def cpu_snapshot(server: LocalService) -> dict[str, Any]:
+    """CPU seconds so far of ``serve``, its workers and the database server, with the
+    wall clock (a process that ends between two snapshots drops out of both: the workers
+    and backends here live for the whole run)."""
+    hz = os.sysconf("SC_CLK_TCK")
+    pid, *workers = _pids(server)
+    return {
+        "at": time.perf_counter(),
+        "wall": dt.datetime.now(dt.UTC),
+        "serve": {pid: _ticks(pid) / hz},
+        "workers": {w: _ticks(w) / hz for w in workers},
+        "database": {d: _ticks(d) / hz for d in _database_pids()},
+    }
+
+
+def cpu_per_trial(a: dict[str, Any], b: dict[str, Any], trials: int) -> dict[str, float]:
+    """Milliseconds of CPU per finished trial between two ``cpu_snapshot``s, by part, and
+    what the machine's cores had left (idle)."""
+    out: dict[str, float] = {}
+    for part in ("serve", "workers", "database"):
+        common = a[part].keys() & b[part].keys()
+        out[part] = 1e3 * sum(b[part][p] - a[part][p] for p in common) / max(trials, 1)
+    cores = os.cpu_count() or 1
+    out["idle"] = 1e3 * cores * (b["at"] - a["at"]) / max(trials, 1) - sum(out.values())
+    return out
+
+
+def cycle_overhead(url: str, since: dt.datetime, until: dt.datetime, sim: float) -> dict[str, Any]:
+    """Each worker's cycle, one claim to its next (the claim, ask, closed-loop run, tell
+    and store of one trial), for the claims made between ``since`` and ``until``: median
+    and p90 minus the closed-loop run's time ``sim``, in ms."""
+    engine = sa.create_engine(url.replace("postgresql://", "postgresql+psycopg://", 1))
+    try:
+        with engine.connect() as c:
+            rows = c.execute(
+                sa.select(ClaimRow.worker, ClaimRow.claimed_at)
+                .where(ClaimRow.claimed_at >= since, ClaimRow.claimed_at < until)
+                .order_by(ClaimRow.worker, ClaimRow.claimed_at)
+            ).all()
+    finally:
+        engine.dispose()
+    cycles: list[float] = []
+    for (w0, t0), (w1, t1) in itertools.pairwise(rows):
+        if w0 == w1:
+            cycles.append((t1 - t0).total_seconds())
+    if not cycles:
+        return {"cycles": 0, "overhead_median_ms": float("nan"), "overhead_p90_ms": float("nan")}
+    cycles.sort()
+    return {
+        "cycles": len(cycles),
+        "overhead_median_ms": 1e3 * (statistics.median(cycles) - sim),
+        "overhead_p90_ms": 1e3 * (cycles[int(0.9 * (len(cycles) - 1))] - sim),
+    }
 
 
 def reset_peaks(server: LocalService) -> None:
@@ -234,6 +316,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             r.raise_for_status()
             sid = r.json()["id"]
             t_last, n_last = time.perf_counter(), 0
+            cpu_last = cpu_snapshot(server)
             for target in checkpoints:
                 while True:
                     s = server.get(f"/api/v1/studies/{sid}").json()
@@ -241,6 +324,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                         break
                     time.sleep(1.0)
                 now = time.perf_counter()
+                cpu_now = cpu_snapshot(server)
                 rate = (s["n_done"] - n_last) / (now - t_last)
                 per_worker = args.workers / rate if rate > 0 else float("nan")
                 print(
@@ -253,6 +337,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     trials_per_s=rate,
                     trial_s_per_worker=per_worker,
                     overhead_ms=1e3 * (per_worker - sim),
+                    cpu_ms_per_trial=cpu_per_trial(cpu_last, cpu_now, s["n_done"] - n_last),
+                    **cycle_overhead(url, cpu_last["wall"], cpu_now["wall"], sim),
                 )
                 results.append(row)
                 if args.json:  # each checkpoint as it is measured: a cut-off run keeps them
@@ -262,6 +348,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     time.perf_counter(),
                     server.get(f"/api/v1/studies/{sid}").json()["n_done"],
                 )
+                cpu_last = cpu_snapshot(server)
             log = server.log.read_text()
         finally:
             server.stop(60)
@@ -326,9 +413,12 @@ def main() -> None:
                 f"{od['seconds']:.2f} s {od['bytes'] / 1e6:.1f} MB (serve peak {od_peak:.0f} MB "
                 "with it)"
             )
+        cpu = ", ".join(f"{k} {v:.1f}" for k, v in c["cpu_ms_per_trial"].items())
         print(
             f"{c['finished']:>7} trials: {c['trials_per_s']:.1f} trials/s, overhead "
-            f"{c['overhead_ms']:.1f} ms/trial/worker; requests p99 {c['requests_p99_ms']:.0f} ms "
+            f"{c['overhead_ms']:.1f} ms/trial/worker (median cycle "
+            f"{c['overhead_median_ms']:.1f}, p90 {c['overhead_p90_ms']:.1f}); CPU ms/trial: "
+            f"{cpu}; requests p99 {c['requests_p99_ms']:.0f} ms "
             f"({c['request_errors']} errors); page {_page(c['page_s'])}; "
             f"optuna-dashboard {od_text}; db "
             f"{c['db_bytes'] / 1e6:.0f} MB; serve peak {(mem['serve_peak'] or 0) / 1e6:.0f} MB, "

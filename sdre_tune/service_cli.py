@@ -7,6 +7,7 @@ http://127.0.0.1:8000) so that nobody has to hand-write curl; every command take
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import json
 import os
@@ -121,6 +122,12 @@ def serve_cmd(
     help="Niceness to run at, so the API and other work on the machine come first "
     "(default SDRE_TUNE_WORKER_NICE or 10).",
 )
+@click.option(
+    "--idle/--no-idle",
+    default=None,
+    help="Run under Linux's SCHED_IDLE policy: any other process that wakes takes the core "
+    "at once (default SDRE_TUNE_WORKER_IDLE or on).",
+)
 def worker_cmd(
     db_url: str | None,
     lease: float | None,
@@ -128,15 +135,20 @@ def worker_cmd(
     exit_when_idle: bool,
     parent_pid: int | None,
     nice: int | None,
+    idle: bool | None,
 ) -> None:
     """Run one worker alone, on any machine that reaches the database."""
     import optuna
 
     from api.worker import Worker
 
-    settings = _settings(db_url=db_url, lease=lease, parent_pid=parent_pid, worker_nice=nice)
+    settings = _settings(
+        db_url=db_url, lease=lease, parent_pid=parent_pid, worker_nice=nice, worker_idle=idle
+    )
     _setup_logging()
     _renice(settings.worker_nice)
+    if settings.worker_idle:
+        _idle_policy()
     optuna.logging.set_verbosity(optuna.logging.ERROR)
     w = Worker(settings.db_url, lease=settings.lease, parent_pid=settings.parent_pid)
     w.install_signal_handlers()
@@ -150,6 +162,15 @@ def _renice(target: int) -> None:
         current = os.nice(0)
         if target > current:
             os.nice(target - current)
+
+
+def _idle_policy() -> None:
+    """Put this process under ``SCHED_IDLE`` where the platform has it (Linux); a
+    platform or sandbox that refuses leaves the process as it was (its niceness still
+    holds)."""
+    if hasattr(os, "sched_setscheduler") and hasattr(os, "SCHED_IDLE"):
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
 
 
 @click.group("studies")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -59,6 +60,7 @@ def test_environment_is_read_and_options_win() -> None:
         ("SDRE_TUNE_SUMMARY_MAX_AGE", "soon", "SDRE_TUNE_SUMMARY_MAX_AGE='soon': not a number"),
         ("SDRE_TUNE_SUMMARY_MAX_AGE", "-1", "must be seconds from 0 to 60"),
         ("SDRE_TUNE_SUMMARY_MAX_AGE", "inf", "must be seconds from 0 to 60"),
+        ("SDRE_TUNE_WORKER_IDLE", "maybe", "SDRE_TUNE_WORKER_IDLE='maybe': must be 1 or 0"),
     ],
 )
 def test_bad_values_are_refused(var: str, value: str, needle: str) -> None:
@@ -88,15 +90,22 @@ def test_a_bad_service_url_is_one_line(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(
-    ("env", "args", "want"), [({}, [], 10), ({"SDRE_TUNE_WORKER_NICE": "3"}, ["--nice", "7"], 7)]
+    ("env", "args", "nice", "idle"),
+    [
+        ({}, [], 10, True),
+        ({"SDRE_TUNE_WORKER_NICE": "3"}, ["--nice", "7"], 7, True),
+        ({"SDRE_TUNE_WORKER_IDLE": "off"}, [], 10, False),
+        ({"SDRE_TUNE_WORKER_IDLE": "0"}, ["--idle"], 10, True),
+        ({}, ["--no-idle"], 10, False),
+    ],
 )
-def test_a_worker_runs_at_its_niceness(
-    env: dict[str, str], args: list[str], want: int, tmp_path: Path
+def test_a_worker_runs_at_its_niceness_and_policy(
+    env: dict[str, str], args: list[str], nice: int, idle: bool, tmp_path: Path
 ) -> None:
-    """Workers step aside for the API on a shared machine (``Settings.worker_nice``); a
-    process can only raise its niceness, so one started nicer than asked stays so."""
-    import os
-
+    """Workers step aside for the API on a shared machine: ``Settings.worker_nice`` (a
+    process can only raise its niceness, so one started nicer than asked stays so) and
+    ``Settings.worker_idle`` (the kernel gives the API the core the moment it wakes). The
+    worker's log line says both, read back from the kernel."""
     proc = run_cli(
         "worker",
         "--db",
@@ -107,7 +116,15 @@ def test_a_worker_runs_at_its_niceness(
         env=env,
     )
     assert proc.returncode == 0, proc.stderr
-    assert f"(nice {max(want, os.nice(0))})" in proc.stderr
+    assert f"(nice {max(nice, os.nice(0))}" in proc.stderr
+    if hasattr(os, "SCHED_IDLE"):  # Linux; elsewhere the policy is not there to take
+        assert ("SCHED_IDLE)" in proc.stderr) is idle, proc.stderr
+
+
+def test_settings_read_the_idle_policy_words() -> None:
+    for word, want in [("1", True), ("TRUE", True), ("on", True), ("no", False), ("0", False)]:
+        assert Settings.from_env({"SDRE_TUNE_WORKER_IDLE": word}).worker_idle is want
+    assert Settings.from_env({}).worker_idle is True
 
 
 def test_a_bad_worker_niceness_is_one_line(tmp_path: Path) -> None:

@@ -172,12 +172,29 @@ def test_optuna_dashboard_keeps_no_large_study_in_memory(
         r = client.get(f"/api/studies/{oid}?after=0")
         assert r.status_code == 200 and len(r.json()["trials"]) == 5
 
+    released: list[bool] = []
+    monkeypatch.setattr(web, "release_memory", lambda: released.append(True) or True)
     look()  # small: optuna-dashboard keeps it, as it would
     assert len(od._od_cache._trials_cache[oid]) == 5
     assert len(od.storage._studies[oid].trials) == 5
     assert od.storage is not ctx.storage
+    assert not released  # nothing dropped, nothing to give back
     monkeypatch.setattr(web, "OPTUNA_DASHBOARD_KEEPS", 4)
-    look()  # "large": dropped once the request is answered
+    look()  # "large": dropped once the request is answered, and the memory given back
     assert oid not in od._od_cache._trials_cache and oid not in od.storage._studies
+    assert released
     cached = len(ctx.storage._studies.get(oid).trials) if oid in ctx.storage._studies else 0
     assert cached == cached_before
+
+
+def test_release_memory_hands_freed_memory_back_where_glibc_is() -> None:
+    """``web.release_memory`` calls glibc's ``malloc_trim``: True on a glibc Linux (this
+    suite's machines), and it must not disturb anything still in use."""
+    import platform
+
+    from api import web
+
+    keep = [bytes(1000) for _ in range(1000)]
+    want = platform.system() == "Linux" and platform.libc_ver()[0] == "glibc"
+    assert web.release_memory() is want
+    assert all(len(b) == 1000 for b in keep)
