@@ -9,12 +9,14 @@ helpers below read Optuna's side of a study for the routes, with the errors the 
 
 from __future__ import annotations
 
+import asyncio
 import gzip
+import logging
 import secrets
 import threading
 import time
 from collections import OrderedDict
-from collections.abc import AsyncIterator, Hashable
+from collections.abc import AsyncIterator, Callable, Hashable
 from dataclasses import dataclass, field
 from typing import Annotated, Any, Generic, TypeVar
 
@@ -31,6 +33,8 @@ from api.errors import ConflictError, NotFoundError
 from api.schemas import MAX_PAGE, StudyOut, TrialOut
 from api.settings import Settings
 from tuner import storage as st
+
+log = logging.getLogger(__name__)
 
 #: Largest id or trial number a path accepts (beyond it, no row can exist: a 404).
 MAX_ID = 2**62
@@ -93,7 +97,13 @@ class Summaries:
 
     A large body is kept gzipped too, compressed once, for the clients that accept it: a
     first load at 100,012 trials is 300 kB of JSON, 72 kB gzipped, for a dashboard across a
-    network (on the loopback the load benchmark's latency did not change measurably)."""
+    network (on the loopback the load benchmark's latency did not change measurably).
+
+    A large running study's answer is remade off the event loop (``refresh``): once it is
+    older than ``max_age``, the requests that find it get it once more while one worker
+    thread makes its successor, instead of each waiting for a make on the loop (a first
+    load at 30,013 trials took 62 ms of the loop, once a second, and every request that
+    arrived meanwhile waited for it: the 50-client p99 was 108 ms, that path's 134 ms)."""
 
     #: Bodies from this size on are also kept gzipped.
     GZIP_FROM = 16_384
@@ -107,6 +117,37 @@ class Summaries:
         self.max_age = max_age
         self.bytes = 0
         self._items: OrderedDict[Hashable, _Kept] = OrderedDict()
+        #: The refreshes under way, by key (kept referenced so that they run to the end).
+        self._refreshing: dict[Hashable, asyncio.Task[None]] = {}
+
+    def stale(self, key: Hashable, study: StudyOut) -> tuple[bytes, bytes | None] | None:
+        """The body kept for ``key`` if it may still be served while its successor is
+        made: the study and the kept answer both running, the answer not empty (as in
+        ``get``), however old; else None."""
+        item = self._items.get(key)
+        if item is None or item.empty or not (study.state == item.study.state == "running"):
+            return None
+        return item.body, item.gz
+
+    def refresh(
+        self, key: Hashable, study: StudyOut, make: Callable[[], bytes], *, empty: bool
+    ) -> None:
+        """Make ``key``'s answer again in a worker thread and keep it, unless that is under
+        way already (one make per key at a time). A make that fails is logged; the next
+        request tries again."""
+        if key in self._refreshing:
+            return
+
+        async def run() -> None:
+            try:
+                body = await run_in_threadpool(make)
+                self.put(key, study, body, empty=empty)
+            except Exception:
+                log.exception("summary %r: remaking it failed", key)
+            finally:
+                self._refreshing.pop(key, None)
+
+        self._refreshing[key] = asyncio.get_running_loop().create_task(run())
 
     def get(self, key: Hashable, study: StudyOut) -> tuple[bytes, bytes | None] | None:
         """The body (and its gzipped form, if large) kept for ``key`` if it was made with

@@ -84,6 +84,11 @@ async def best(row: Study, ctx: Ctx, trial: TrialQuery = None) -> BestOut:
 #: (up to 20,000 points) on the thread pool, so that one client cannot hold the loop.
 _SUMMARY_DEFAULTS = (2000, 300, 50)
 
+#: New trials in an answer from which a running study's aged answer is remade in a thread
+#: while the kept one is served (``api.deps.Summaries.refresh``); below it a make is a few
+#: ms on the loop (a first load at 1,046 trials: 5-10 ms), cheaper than a thread's hop.
+REFRESH_FROM = 5000
+
 
 @router.get("/summary", response_model=SummaryOut)
 async def summary(
@@ -118,12 +123,23 @@ async def summary(
     kept = ctx.summaries.get(key, study)
     if kept is None:
         args = (row, study, since, points, lines, top)
-        if all(a <= b for a, b in zip((points, lines, top), _SUMMARY_DEFAULTS, strict=True)):
-            with ctx.reads.connect() as conn:
-                out = _summary(conn, *args)
-        else:
-            out = await run_in_threadpool(_summary_in_thread, ctx, *args)
-        kept = ctx.summaries.put(key, study, out, empty=row.n_done <= since)
+        empty = row.n_done <= since
+        small = all(a <= b for a, b in zip((points, lines, top), _SUMMARY_DEFAULTS, strict=True))
+        # A large running study's answer that has aged: served once more, its successor
+        # made in a thread (``Summaries.refresh``), so no request waits on the loop for it.
+        if row.n_done - since >= REFRESH_FROM:
+            kept = ctx.summaries.stale(key, study)
+            if kept is not None:
+                ctx.summaries.refresh(
+                    key, study, lambda: _summary_in_thread(ctx, *args), empty=empty
+                )
+        if kept is None:
+            if small:
+                with ctx.reads.connect() as conn:
+                    out = _summary(conn, *args)
+            else:
+                out = await run_in_threadpool(_summary_in_thread, ctx, *args)
+            kept = ctx.summaries.put(key, study, out, empty=empty)
     body, gz = kept
     if gz is not None and "gzip" in request.headers.get("accept-encoding", ""):
         return Response(

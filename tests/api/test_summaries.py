@@ -321,3 +321,72 @@ def test_the_kept_summaries_are_bounded_in_count_and_bytes() -> None:
     kept.put(4, study, b"x" * 60)
     assert kept.bytes <= 100 and kept.get(4, study) is not None
     assert kept.get(0, study) is None
+
+
+def test_a_large_running_studys_aged_summary_is_remade_in_the_background(
+    db_url: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """From ``REFRESH_FROM`` new trials on, a running study's aged answer is served once
+    more while a thread makes its successor; the next requests get the new one. An ended
+    study is still never served late."""
+    from api.routes import results
+
+    monkeypatch.setattr(results, "REFRESH_FROM", 1)  # this small study counts as large
+    app = create_app(Settings(db_url=db_url, summary_max_age=0.2))
+    with TestClient(app) as client:
+        s = post_study(client, n_trials=6)
+        run_worker(db_url)
+        engine = make_engine(db_url)
+        with engine.begin() as c:
+            c.execute(sa.update(StudyRow).values(state="running"))
+        first = _summary(client, s["id"])
+        with engine.begin() as c:
+            c.execute(sa.update(StudyRow).values(n_failed=StudyRow.n_failed + 1))
+        time.sleep(0.3)  # older than its max age
+        assert _summary(client, s["id"]) == first  # served once more, its successor under way
+        deadline = time.monotonic() + 10
+        while (now := _summary(client, s["id"]))["study"]["n_failed"] == first["study"]["n_failed"]:
+            assert time.monotonic() < deadline, "the summary was never made again"
+            time.sleep(0.05)
+        assert now["study"]["n_failed"] == first["study"]["n_failed"] + 1
+        with engine.begin() as c:
+            c.execute(sa.update(StudyRow).values(state="completed"))
+        assert _summary(client, s["id"])["study"]["state"] == "completed"
+
+
+def test_one_remake_per_summary_at_a_time_and_a_failed_one_is_not_kept() -> None:
+    import asyncio
+
+    from api.deps import Summaries
+
+    class View:  # what ``Summaries`` compares: the state, and the view itself
+        def __init__(self, state: str) -> None:
+            self.state = state
+
+    running: Any = View("running")
+    kept = Summaries(max_age=0.0)
+    kept.put("k", running, b"old")
+    assert kept.stale("k", running) == (b"old", None)
+    assert kept.stale("k", View("completed")) is None  # an ended study: never late
+    kept.put("e", running, b"none new", empty=True)
+    assert kept.stale("e", running) is None  # nothing new in it: the page would ask again
+    calls: list[int] = []
+
+    def make() -> bytes:
+        calls.append(1)
+        time.sleep(0.05)
+        return b"new"
+
+    def broken() -> bytes:
+        raise RuntimeError("the database went away")
+
+    async def go() -> None:
+        kept.refresh("k", running, make, empty=False)
+        kept.refresh("k", running, make, empty=False)  # under way: not started twice
+        await asyncio.gather(*kept._refreshing.values())
+        kept.refresh("x", running, broken, empty=False)
+        await asyncio.gather(*kept._refreshing.values())
+
+    asyncio.run(go())
+    assert calls == [1] and kept.get("k", running) == (b"new", None)
+    assert kept.get("x", running) is None and not kept._refreshing
