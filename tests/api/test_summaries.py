@@ -233,17 +233,24 @@ def test_a_summary_is_kept_until_the_study_changes(client: TestClient, db_url: s
     assert any(TrialSummaryRow.__tablename__ in q for q in seen)
 
 
+def _running_study(client: TestClient, db_url: str) -> tuple[dict[str, Any], sa.Engine]:
+    """A finished 6-trial study marked running again (so that its answers may be served
+    late), and an engine on its database to change it with."""
+    s = post_study(client, n_trials=6)
+    run_worker(db_url)
+    engine = make_engine(db_url)
+    with engine.begin() as c:
+        c.execute(sa.update(StudyRow).values(state="running"))
+    return s, engine
+
+
 def test_a_running_studys_summary_is_served_up_to_its_max_age(db_url: str) -> None:
     """While a study runs it changes with every trial; its summary is served as made for
     ``summary_max_age`` seconds (a page's next poll brings the rest), then made again; an
     ended study is never served late."""
     app = create_app(Settings(db_url=db_url, summary_max_age=0.6))
     with TestClient(app) as client:
-        s = post_study(client, n_trials=6)
-        run_worker(db_url)
-        engine = make_engine(db_url)
-        with engine.begin() as c:
-            c.execute(sa.update(StudyRow).values(state="running"))
+        s, engine = _running_study(client, db_url)
         first = _summary(client, s["id"])
         assert first["study"]["state"] == "running"
         seen: list[str] = []
@@ -334,11 +341,7 @@ def test_a_large_running_studys_aged_summary_is_remade_in_the_background(
     monkeypatch.setattr(results, "REFRESH_FROM", 1)  # this small study counts as large
     app = create_app(Settings(db_url=db_url, summary_max_age=0.2))
     with TestClient(app) as client:
-        s = post_study(client, n_trials=6)
-        run_worker(db_url)
-        engine = make_engine(db_url)
-        with engine.begin() as c:
-            c.execute(sa.update(StudyRow).values(state="running"))
+        s, engine = _running_study(client, db_url)
         first = _summary(client, s["id"])
         with engine.begin() as c:
             c.execute(sa.update(StudyRow).values(n_failed=StudyRow.n_failed + 1))
@@ -367,7 +370,8 @@ def test_one_remake_per_summary_at_a_time_and_a_failed_one_is_not_kept() -> None
     kept = Summaries(max_age=0.0)
     kept.put("k", running, b"old")
     assert kept.stale("k", running) == (b"old", None)
-    assert kept.stale("k", View("completed")) is None  # an ended study: never late
+    completed: Any = View("completed")
+    assert kept.stale("k", completed) is None  # an ended study: never late
     kept.put("e", running, b"none new", empty=True)
     assert kept.stale("e", running) is None  # nothing new in it: the page would ask again
     calls: list[int] = []
