@@ -19,9 +19,10 @@ look at a 100,000-trial study left ``serve`` at 4.2 GB resident until it was res
 (measured, ``benchmarks/study_scale.py``). So optuna-dashboard gets a cached storage of its
 own (not the API's), and a study of more than ``OPTUNA_DASHBOARD_KEEPS`` trials is dropped
 from both caches after each of its requests; a smaller one stays cached, as it would.
-What was dropped is then handed back to the operating system (``release_memory``): the
-freed trials otherwise stayed with the C allocator, ``serve`` resident at 3.4 GB after one
-request at 100,000 trials though nothing referred to them.
+What the C allocator then holds free is handed back to the operating system
+(``release_memory``); measured, that gives back little (``serve`` resident at 3.0 GB after
+one request at 100,000 trials, 3.4 GB without it): most of it stays in Python's own
+allocator, whose arenas are returned only once entirely empty.
 """
 
 from __future__ import annotations
@@ -125,9 +126,8 @@ class OptunaDashboardRouter:
 
 def release_memory() -> bool:
     """Return the C allocator's free memory to the operating system (glibc's
-    ``malloc_trim``); False where there is none (another libc). Python's own allocator
-    gives back its arenas once they are empty; the freed dicts, lists and strings of a
-    large study sit in glibc's heaps, which it shrinks only from their top."""
+    ``malloc_trim``: its heaps otherwise shrink only from their top); False where there is
+    no such call (another libc). Cheap (~6 ms), so called only after a large drop."""
     name = ctypes.util.find_library("c")
     if name is None:
         return False

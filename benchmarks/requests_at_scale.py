@@ -19,7 +19,6 @@ from __future__ import annotations
 import argparse
 import asyncio
 import json
-import os
 import tempfile
 import time
 from pathlib import Path
@@ -29,15 +28,9 @@ import httpx
 import numpy as np
 
 from benchmarks.load import poll
-from benchmarks.study_scale import REQUESTS, page_seconds
+from benchmarks.study_scale import REQUESTS, cpu_seconds, page_seconds
 from sdre_tune.local import start_service
 from tests.bulk import grow_study
-
-
-def _cpu_s(pid: int) -> float:
-    """User plus system CPU seconds of process ``pid`` so far (``/proc/PID/stat``)."""
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def unloaded(base: str, paths: tuple[str, ...], sid: int, pid: int, n: int) -> dict[str, Any]:
@@ -49,12 +42,12 @@ def unloaded(base: str, paths: tuple[str, ...], sid: int, pid: int, n: int) -> d
             path = p.format(id=sid)
             http.get(path).raise_for_status()  # warm: the first read fills caches
             wall = []
-            c0 = _cpu_s(pid)
+            c0 = cpu_seconds(pid)
             for _ in range(n):
                 t0 = time.perf_counter()
                 http.get(path).raise_for_status()
                 wall.append(time.perf_counter() - t0)
-            cpu = (_cpu_s(pid) - c0) / n
+            cpu = (cpu_seconds(pid) - c0) / n
             out[p] = {"p50_ms": 1e3 * float(np.median(wall)), "cpu_ms": 1e3 * cpu}
     return out
 

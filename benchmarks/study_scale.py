@@ -98,13 +98,14 @@ def _pids(server: LocalService) -> list[int]:
     return [pid, *children]
 
 
-def _ticks(pid: int) -> int:
-    """User + system CPU clock ticks of a process so far (0 if it is gone)."""
+def cpu_seconds(pid: int) -> float:
+    """User plus system CPU seconds of process ``pid`` so far (``/proc/PID/stat``; 0 if
+    it is gone)."""
     try:
         fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     except OSError:
-        return 0
-    return int(fields[11]) + int(fields[12])
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _database_pids() -> list[int]:
@@ -119,17 +120,15 @@ def _database_pids() -> list[int]:
 
 
 def cpu_snapshot(server: LocalService) -> dict[str, Any]:
-    """CPU seconds so far of ``serve``, its workers and the database server, with the
-    wall clock (a process that ends between two snapshots drops out of both: the workers
-    and backends here live for the whole run)."""
-    hz = os.sysconf("SC_CLK_TCK")
+    """CPU seconds so far of ``serve``, its workers and the database server's processes,
+    with the wall clock."""
     pid, *workers = _pids(server)
     return {
         "at": time.perf_counter(),
         "wall": dt.datetime.now(dt.UTC),
-        "serve": {pid: _ticks(pid) / hz},
-        "workers": {w: _ticks(w) / hz for w in workers},
-        "database": {d: _ticks(d) / hz for d in _database_pids()},
+        "serve": {pid: cpu_seconds(pid)},
+        "workers": {w: cpu_seconds(w) for w in workers},
+        "database": {d: cpu_seconds(d) for d in _database_pids()},
     }
 
 
@@ -138,18 +137,26 @@ def cpu_per_trial(a: dict[str, Any], b: dict[str, Any], trials: int) -> dict[str
     what the machine's cores had left (idle)."""
     out: dict[str, float] = {}
     for part in ("serve", "workers", "database"):
-        common = a[part].keys() & b[part].keys()
-        out[part] = 1e3 * sum(b[part][p] - a[part][p] for p in common) / max(trials, 1)
+        # A process that started in the window (a backend for a new pooled connection)
+        # spent all its CPU in it; one that ended in it is not seen (none here do).
+        spent = sum(cpu - a[part].get(p, 0.0) for p, cpu in b[part].items())
+        out[part] = 1e3 * spent / max(trials, 1)
     cores = os.cpu_count() or 1
     out["idle"] = 1e3 * cores * (b["at"] - a["at"]) / max(trials, 1) - sum(out.values())
     return out
+
+
+def _engine(url: str) -> sa.Engine:
+    """An engine on the benchmark's database (a bare ``postgresql://`` URL through
+    psycopg 3, the driver the project installs)."""
+    return sa.create_engine(url.replace("postgresql://", "postgresql+psycopg://", 1))
 
 
 def cycle_overhead(url: str, since: dt.datetime, until: dt.datetime, sim: float) -> dict[str, Any]:
     """Each worker's cycle, one claim to its next (the claim, ask, closed-loop run, tell
     and store of one trial), for the claims made between ``since`` and ``until``: median
     and p90 minus the closed-loop run's time ``sim``, in ms."""
-    engine = sa.create_engine(url.replace("postgresql://", "postgresql+psycopg://", 1))
+    engine = _engine(url)
     try:
         with engine.connect() as c:
             rows = c.execute(
@@ -206,7 +213,7 @@ def db_size(url: str, tmp: Path) -> int:
     if url.startswith("sqlite"):
         path = Path(url.removeprefix("sqlite:///"))
         return sum(p.stat().st_size for p in path.parent.glob(path.name + "*") if p.is_file())
-    engine = sa.create_engine(url.replace("postgresql://", "postgresql+psycopg://", 1))
+    engine = _engine(url)
     with engine.connect() as c:
         size = int(c.scalar(sa.text("SELECT pg_database_size(current_database())")) or 0)
     engine.dispose()
