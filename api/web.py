@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import ctypes
 import ctypes.util
+import functools
 import secrets
 from pathlib import Path
 from typing import Any
@@ -127,17 +128,27 @@ class OptunaDashboardRouter:
 def release_memory() -> bool:
     """Return the C allocator's free memory to the operating system (glibc's
     ``malloc_trim``: its heaps otherwise shrink only from their top); False where there is
-    no such call (another libc). Cheap (~6 ms), so called only after a large drop."""
+    no such call (another libc). Called only after a large drop."""
+    trim = _malloc_trim()
+    if trim is None:
+        return False
+    trim(0)
+    return True
+
+
+@functools.cache
+def _malloc_trim() -> Any:
+    """glibc's ``malloc_trim``, looked up once (``find_library`` runs ``ldconfig``), or
+    None."""
     name = ctypes.util.find_library("c")
     if name is None:
-        return False
+        return None
     try:
         trim = ctypes.CDLL(name).malloc_trim
     except (OSError, AttributeError):
-        return False
+        return None
     trim.argtypes, trim.restype = [ctypes.c_size_t], ctypes.c_int
-    trim(0)
-    return True
+    return trim
 
 
 def dispose(storage: Any) -> None:
