@@ -228,6 +228,9 @@ class Worker:
             )
             with contextlib.suppress(Exception):
                 trial.set_user_attr(st.FAILURE, reason)
+        # The objective's own time (its draws, closed-loop runs and metrics): the rest of a
+        # trial's cycle is the service's bookkeeping (benchmarks/study_scale.py reads both).
+        evaluated = time.perf_counter() - t0
         if outage:
             self._retry(lambda: trial.set_user_attr(st.FAILURE, OUTAGE_REASON))
             self._retry(lambda: trial.set_user_attr(st.LOST, True))
@@ -261,12 +264,13 @@ class Worker:
         counted = counts[-1] if counts else self._retry(lambda: queue.finish(self.db, c, **how))
         self.trials_run += 1
         log.info(
-            "study %s trial %d: %s%s in %.2f s%s",
+            "study %s trial %d: %s%s in %.2f s (evaluated in %.1f ms)%s",
             c.study_id,
             trial.number,
             state.name.lower(),
             f" {value}" if value is not None else "",
             time.perf_counter() - t0,
+            1e3 * evaluated,
             "" if counted else " (lease had expired: not counted)",
         )
 

@@ -41,12 +41,13 @@ async def _client(
     sid: int,
     until: float,
     interval: float,
-    lat: list[tuple[int, float, float, float]],
+    lat: list[tuple[int, float, float, float, float]],
     errors: list[str],
     paths: tuple[str, ...] = PATHS,
 ) -> None:
     """One polling client; appends (path index, latency, time to the response's headers,
-    the server's own ``Server-Timing``), in seconds, for each answered request."""
+    the server's own ``Server-Timing``, when it was sent), in seconds, for each answered
+    request."""
     # aiohttp, not httpx: the 50 clients share this one process and its event loop, and with
     # httpx they took 7.7-9.9 ms of CPU a request (about half a core of the 2 at 70
     # requests/s) against 1.7 ms with aiohttp, measured in one run each (2026-12-17, Intel):
@@ -83,7 +84,7 @@ async def _client(
             except (aiohttp.ClientError, TimeoutError, ValueError) as exc:
                 errors.append(f"{path}: {type(exc).__name__}: {exc}")
                 continue
-            lat.append((kind, time.perf_counter() - t0, headers_at - t0, app_s))
+            lat.append((kind, time.perf_counter() - t0, headers_at - t0, app_s, t0))
             if interval > 0:
                 await asyncio.sleep(interval)
 
@@ -128,7 +129,7 @@ async def poll(
     headers arrived, and ``app_``: the server's own time (its ``Server-Timing``). The gap
     between them is waiting: the server's event loop busy with other requests before this
     one, the transfer, and this process's own loop busy with other clients' answers."""
-    lat: list[tuple[int, float, float, float]] = []
+    lat: list[tuple[int, float, float, float, float]] = []
     errors: list[str] = []
     # The generator's own full collections (100 ms and more with the modules a benchmark
     # loads) would stall every client at once and count as the server's latency.
@@ -169,6 +170,30 @@ async def poll(
         "p50_ms": float(np.percentile(ms, 50)),
         "p99_ms": float(np.percentile(ms, 99)),
         "max_ms": float(np.max(ms)),
+        "slowest": _slowest(lat, paths, t0),
+    }
+
+
+def _slowest(
+    lat: list[tuple[int, float, float, float, float]], paths: tuple[str, ...], t0: float
+) -> dict[str, Any]:
+    """The slowest 1 % of the requests (those that make the p99): when each was sent (s
+    into the load), its path, latency and the server's own time, in ms; and how many
+    distinct 0.5 s windows they were sent in. Why: a tail of a few windows is one stall of
+    the machine or the event loop that every client waited through (a cold start, a
+    collector pass, a vacuum), a tail spread over the whole load is steady queueing."""
+    worst = sorted(lat, key=lambda x: x[1], reverse=True)[: max(1, len(lat) // 100)]
+    return {
+        "windows": len({int((x[4] - t0) / 0.5) for x in worst}),
+        "requests": [
+            {
+                "at_s": round(x[4] - t0, 3),
+                "path": paths[x[0]],
+                "ms": round(1e3 * x[1], 1),
+                "app_ms": round(1e3 * x[3], 1),
+            }
+            for x in sorted(worst, key=lambda x: x[4])
+        ],
     }
 
 

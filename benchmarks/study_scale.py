@@ -7,8 +7,9 @@ number of finished trials) reports:
 
 - trials/s through the queue since the last checkpoint, and the service's overhead per trial
   per worker: workers / rate minus the closed-loop run's own time (measured here, median of
-  30 runs before the study starts); and the median of each worker's own cycle, claim to
-  next claim (``sdre_claims.claimed_at``), minus that time: the overhead trial by trial;
+  30 runs before the study starts); the median of each worker's own cycle, claim to
+  next claim (``sdre_claims.claimed_at``), minus that time; and the median of each cycle
+  minus its own trial's objective time (logged by the worker): the overhead trial by trial;
 - where the CPU went over that window, in ms per trial: ``serve``, the workers, the
   database server's processes (PostgreSQL's ``postgres``; SQLite is inside the workers),
   and what the 2 cores had left;
@@ -17,7 +18,9 @@ number of finished trials) reports:
 - the study page in Chromium: seconds from navigation until the history, best gains and
   best run are drawn, and until every chart is (skipped without Chromium);
 - optuna-dashboard's own study request (``/api/studies/{id}``): seconds and bytes;
-- the database's size and the peak resident memory of ``serve`` and of each worker.
+- the database's size and the peak resident memory of ``serve`` and of each worker;
+- on PostgreSQL, how much of the load's window its autovacuum was running, and on what
+  (sampled from ``pg_stat_activity``): a vacuum of a just-grown table shares the cores.
 
     python -m benchmarks.study_scale --trials 10000                     # SQLite, a table
     python -m benchmarks.study_scale --trials 100000 --checkpoints 1000,10000,100000 --json
@@ -34,9 +37,13 @@ import itertools
 import json
 import os
 import platform
+import re
 import statistics
 import tempfile
+import threading
 import time
+from collections import Counter
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -152,32 +159,133 @@ def _engine(url: str) -> sa.Engine:
     return sa.create_engine(url.replace("postgresql://", "postgresql+psycopg://", 1))
 
 
-def cycle_overhead(url: str, since: dt.datetime, until: dt.datetime, sim: float) -> dict[str, Any]:
+#: A worker's line for a finished trial, with the objective's own time (``api.worker``).
+_EVALUATED = re.compile(r"study (\d+) trial (\d+): .* \(evaluated in ([0-9.]+) ms\)")
+
+
+def evaluation_seconds(log: str, study_id: int) -> dict[int, float]:
+    """Each trial's objective time (its draws, closed-loop run and metrics) by trial number,
+    from the workers' lines in ``serve``'s log."""
+    out: dict[int, float] = {}
+    for m in _EVALUATED.finditer(log):
+        if int(m.group(1)) == study_id:
+            out[int(m.group(2))] = float(m.group(3)) / 1e3
+    return out
+
+
+def cycle_overhead(
+    url: str,
+    since: dt.datetime,
+    until: dt.datetime,
+    sim: float,
+    evaluated: dict[int, float] | None = None,
+) -> dict[str, Any]:
     """Each worker's cycle, one claim to its next (the claim, ask, closed-loop run, tell
-    and store of one trial), for the claims made between ``since`` and ``until``: median
-    and p90 minus the closed-loop run's time ``sim``, in ms."""
+    and store of one trial), for the claims made between ``since`` and ``until``, in ms:
+    median and p90 minus the closed-loop run's time ``sim`` (timed apart, before the
+    study), and, with ``evaluated`` (``evaluation_seconds``), median and p90 of each cycle
+    minus its own trial's objective time, with that time's median.
+
+    Why both: this machine's speed drifts by a third over minutes, so a closed loop timed
+    once before the study can misstate the overhead by as much; a trial's own objective
+    time is taken in the same seconds as its cycle (and holds the sampler's draws and the
+    metrics besides the closed loop, so the second figure is if anything low)."""
     engine = _engine(url)
     try:
         with engine.connect() as c:
             rows = c.execute(
-                sa.select(ClaimRow.worker, ClaimRow.claimed_at)
+                sa.select(ClaimRow.worker, ClaimRow.claimed_at, ClaimRow.trial_number)
                 .where(ClaimRow.claimed_at >= since, ClaimRow.claimed_at < until)
                 .order_by(ClaimRow.worker, ClaimRow.claimed_at)
             ).all()
     finally:
         engine.dispose()
     cycles: list[float] = []
-    for (w0, t0), (w1, t1) in itertools.pairwise(rows):
-        if w0 == w1:
-            cycles.append((t1 - t0).total_seconds())
-    if not cycles:
-        return {"cycles": 0, "overhead_median_ms": float("nan"), "overhead_p90_ms": float("nan")}
-    cycles.sort()
-    return {
+    beyond: list[float] = []
+    evals: list[float] = []
+    for (w0, t0, n0), (w1, t1, _) in itertools.pairwise(rows):
+        if w0 != w1:
+            continue
+        cycle = (t1 - t0).total_seconds()
+        cycles.append(cycle)
+        if evaluated is not None and n0 is not None and n0 in evaluated:
+            beyond.append(cycle - evaluated[n0])
+            evals.append(evaluated[n0])
+    nan = float("nan")
+    out: dict[str, Any] = {
         "cycles": len(cycles),
-        "overhead_median_ms": 1e3 * (statistics.median(cycles) - sim),
-        "overhead_p90_ms": 1e3 * (cycles[int(0.9 * (len(cycles) - 1))] - sim),
+        "overhead_median_ms": 1e3 * (statistics.median(cycles) - sim) if cycles else nan,
+        "overhead_p90_ms": 1e3 * (_p90(cycles) - sim) if cycles else nan,
     }
+    if evaluated is not None:
+        out.update(
+            paired_cycles=len(beyond),
+            evaluation_median_ms=1e3 * statistics.median(evals) if evals else nan,
+            overhead_beyond_objective_median_ms=1e3 * statistics.median(beyond) if beyond else nan,
+            overhead_beyond_objective_p90_ms=1e3 * _p90(beyond) if beyond else nan,
+        )
+    return out
+
+
+def _p90(xs: list[float]) -> float:
+    ys = sorted(xs)
+    return ys[int(0.9 * (len(ys) - 1))]
+
+
+#: What PostgreSQL's autovacuum workers are doing (``query`` reads "autovacuum: VACUUM
+#: public.trials" and the like).
+_AUTOVACUUM = sa.text("SELECT query FROM pg_stat_activity WHERE backend_type = 'autovacuum worker'")
+#: Autovacuum's finished passes so far, by table (vacuums and analyzes).
+_AUTOVACUUM_DONE = sa.text(
+    "SELECT relname, autovacuum_count + autoanalyze_count FROM pg_stat_user_tables"
+)
+
+
+@contextlib.contextmanager
+def autovacuum_watch(url: str, every: float = 0.25) -> Iterator[dict[str, Any]]:
+    """Sample PostgreSQL's autovacuum workers every ``every`` s while the block runs; the
+    dict it yields is filled at the end: samples taken, those with a worker running, how
+    often each job was seen, and the passes autovacuum finished meanwhile by table (a
+    short one falls between samples). Nothing to watch on SQLite (an empty dict)."""
+    out: dict[str, Any] = {}
+    if not url.startswith("postgresql"):
+        yield out
+        return
+    engine = _engine(url)
+    stop = threading.Event()
+    jobs: Counter[str] = Counter()
+    seen = [0, 0]
+
+    def done() -> dict[str, int]:
+        with engine.connect() as c:
+            return {str(t): int(n) for t, n in c.execute(_AUTOVACUUM_DONE)}
+
+    before = done()
+
+    def sample() -> None:
+        with engine.connect() as c:
+            while not stop.wait(every):
+                running = [str(q) for q in c.execute(_AUTOVACUUM).scalars()]
+                c.rollback()  # each sample its own snapshot of the statistics
+                seen[0] += 1
+                seen[1] += bool(running)
+                jobs.update(running)
+
+    thread = threading.Thread(target=sample, name="autovacuum-watch", daemon=True)
+    thread.start()
+    try:
+        yield out
+    finally:
+        stop.set()
+        thread.join(10)
+        passes = {t: n - before.get(t, 0) for t, n in done().items()}
+        engine.dispose()
+        out.update(
+            samples=seen[0],
+            with_autovacuum=seen[1],
+            jobs=dict(jobs.most_common(8)),
+            passes={t: n for t, n in passes.items() if n},
+        )
 
 
 def reset_peaks(server: LocalService) -> None:
@@ -279,14 +387,18 @@ def checkpoint(
         for p in REQUESTS
     )
     reset_peaks(server)
-    load = asyncio.run(poll(server.url, sid, args.clients, args.load_seconds, 0.5, paths))
+    with autovacuum_watch(url) as vacuum:
+        load = asyncio.run(poll(server.url, sid, args.clients, args.load_seconds, 0.5, paths))
     out: dict[str, Any] = {
         "finished": n,
         "requests": {p: f for p, f in load["per_path"].items()},
         "requests_p99_ms": load["p99_ms"],
+        "requests_max_ms": load["max_ms"],
+        "slowest": load["slowest"],
         "requests_per_s": load["requests_per_s"],
         "request_errors": load["errors"],
         "error_samples": load["error_samples"],
+        "autovacuum": vacuum or None,
     }
     out["page_s"] = None if args.no_browser else page_seconds(server.url, sid)
     # serve's own memory (the requests, the page) before optuna-dashboard's request, which
@@ -345,7 +457,13 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                     trial_s_per_worker=per_worker,
                     overhead_ms=1e3 * (per_worker - sim),
                     cpu_ms_per_trial=cpu_per_trial(cpu_last, cpu_now, s["n_done"] - n_last),
-                    **cycle_overhead(url, cpu_last["wall"], cpu_now["wall"], sim),
+                    **cycle_overhead(
+                        url,
+                        cpu_last["wall"],
+                        cpu_now["wall"],
+                        sim,
+                        evaluation_seconds(server.log.read_text(), sid),
+                    ),
                 )
                 results.append(row)
                 if args.json:  # each checkpoint as it is measured: a cut-off run keeps them
@@ -424,7 +542,9 @@ def main() -> None:
         print(
             f"{c['finished']:>7} trials: {c['trials_per_s']:.1f} trials/s, overhead "
             f"{c['overhead_ms']:.1f} ms/trial/worker (median cycle "
-            f"{c['overhead_median_ms']:.1f}, p90 {c['overhead_p90_ms']:.1f}); CPU ms/trial: "
+            f"{c['overhead_median_ms']:.1f}, p90 {c['overhead_p90_ms']:.1f}; beyond each "
+            f"trial's objective {c['overhead_beyond_objective_median_ms']:.1f}, p90 "
+            f"{c['overhead_beyond_objective_p90_ms']:.1f}); CPU ms/trial: "
             f"{cpu}; requests p99 {c['requests_p99_ms']:.0f} ms "
             f"({c['request_errors']} errors); page {_page(c['page_s'])}; "
             f"optuna-dashboard {od_text}; db "

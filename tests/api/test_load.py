@@ -27,6 +27,12 @@ def test_fifty_clients_while_workers_write(db_url: str) -> None:
     assert out["locked_errors_in_log"] == 0
     # Every client went through every path once at least (errors are not counted as requests).
     assert out["requests"] >= 50 * 3 and out["trials_written"] > 0
+    # The tail it reports is the slowest 1 %, each with when it was sent and its path.
+    worst = out["slowest"]["requests"]
+    assert len(worst) == max(1, out["requests"] // 100)
+    assert min(w["ms"] for w in worst) >= out["p50_ms"] - 0.1
+    assert 1 <= out["slowest"]["windows"] <= len(worst)
+    assert all(0 <= w["at_s"] <= out["elapsed_s"] and w["path"] for w in worst)
     print(
         f"\nload ({out['database']}): {out['requests']} requests, p50 {out['p50_ms']:.0f} ms, "
         f"p99 {out['p99_ms']:.0f} ms, {out['trials_written']} trials written"
