@@ -31,7 +31,7 @@ from api import queue, summaries
 from api.db import check_url, file_lock, init_db, sqlite_path
 from api.settings import DEFAULT_LEASE
 from tuner import storage as st
-from tuner.batched import BatchedRDBStorage, forget
+from tuner.batched import BatchedRDBStorage, forget, release
 from tuner.objective import CandidateFailed
 from tuner.study import StudySpec, TunerError, Tuning, open_tuning
 
@@ -262,6 +262,8 @@ class Worker:
             return
         # Not held (Optuna's own storage): counted in its own transaction.
         counted = counts[-1] if counts else self._retry(lambda: queue.finish(self.db, c, **how))
+        if not tuning.reads_history:
+            release(tuning.study, trial._trial_id)  # not kept in Optuna's cache for good
         self.trials_run += 1
         log.info(
             "study %s trial %d: %s%s in %.2f s (evaluated in %.1f ms)%s",

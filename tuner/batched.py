@@ -751,6 +751,32 @@ def forget(study: optuna.Study, trial: optuna.Trial) -> None:
         backend._drop(trial._trial_id)
 
 
+def release(study: optuna.Study, trial_id: int) -> None:
+    """Drop a finished trial from Optuna's cache of ``study``, for a process whose sampler
+    and pruner never read the study's history (``Tuning.reads_history``: a service worker
+    on a ``random`` study). Why: Optuna's cache keeps every trial this process created for
+    good, with our attributes (a worker's peak grew from 242 to 309 MB over a 100,000-trial
+    study on PostgreSQL, 50,000 of them its own; 241 to 277 MB with this, measured by
+    ``benchmarks/study_scale.py``).
+
+    The cache then has holes, so its mark of "every trial up to here has been read" is
+    reset: anything that does read the study later (a sampler, ``get_trials``) reads all of
+    it again from the database and gets every trial, not a cache with gaps."""
+    cache = study._storage
+    if not isinstance(cache, _CachedStorage):
+        return
+    with cache._lock:
+        key = cache._trial_id_to_study_id_and_number.pop(trial_id, None)
+        if key is None:
+            return
+        cache._study_id_and_number_to_trial_id.pop(key, None)
+        info = cache._studies.get(key[0])
+        if info is not None:
+            info.trials.pop(key[1], None)
+            info.unfinished_trial_ids.discard(trial_id)
+            info.last_finished_trial_id = -1
+
+
 def hold(study: optuna.Study, trial: optuna.Trial) -> None:
     """Hold ``trial``'s writes until it finishes, when the study's storage can (the tuner's
     ``open_storage`` and the service's workers make one that can)."""

@@ -181,6 +181,14 @@ class Tuning:
         """1 or 2."""
         return self.spec.objective.n_objectives
 
+    @property
+    def reads_history(self) -> bool:
+        """Whether running a trial reads the study's earlier trials: every sampler but
+        ``random`` learns from them, and the halving and Wilcoxon pruners rank them (the
+        median pruner reads the batched storage's step index instead). When not, a worker
+        need not keep its finished trials in memory (``tuner.batched.release``)."""
+        return self.spec.sampler != "random" or self.spec.pruner not in ("median", "none")
+
     def finished_trials(self) -> list[FrozenTrial]:
         """Trials that are complete, pruned or failed (they count against the budget)."""
         return st.finished(self.study.get_trials(deepcopy=False))

@@ -428,3 +428,26 @@ def test_a_trial_is_three_commits_and_its_claim_and_count_are_in_them(
     assert commits[-23:] == tail, " ".join(commits)
     study = _study(db_url, "commits")
     assert [t.state for t in study.trials] == [TrialState.COMPLETE] * 8
+
+
+@pytest.mark.parametrize(
+    ("sampler", "pruner", "kept"), [("random", "median", False), ("random", "halving", True)]
+)
+def test_a_worker_keeps_finished_trials_only_when_its_study_reads_them(
+    client: TestClient, db_url: str, sampler: str, pruner: str, kept: bool
+) -> None:
+    # A random study with the median pruner never reads its history: the worker's Optuna
+    # cache lets its finished trials go, so its memory stays flat however long the study.
+    # The halving pruner ranks every trial at each report: they are kept.
+    s = post_study(client, f"mem-{pruner}", n_trials=6, sampler=sampler, pruner=pruner)
+    w = Worker(db_url, poll=0.1)
+    assert w.run(exit_when_idle=True) == 6
+    tuning = w._tunings[s["id"]]
+    assert tuning.reads_history is kept
+    cached = tuning.study._storage._studies[tuning.study._study_id].trials  # type: ignore[attr-defined]
+    assert len(cached) == (6 if kept else 0)
+    # A cache with holes is never taken for the study: a later read gets every trial.
+    trials = tuning.study.get_trials(deepcopy=False)
+    assert [t.number for t in trials] == list(range(6))
+    assert all(t.state.is_finished() and "Q" in t.user_attrs for t in trials)
+    assert client.get(f"{V1}/studies/{s['id']}").json()["n_done"] == 6
