@@ -761,9 +761,11 @@ def release(study: optuna.Study, trial_id: int) -> None:
 
     The cache then has holes, so its mark of "every trial up to here has been read" is
     reset: anything that does read the study later (a sampler, ``get_trials``) reads all of
-    it again from the database and gets every trial, not a cache with gaps."""
+    it again from the database and gets every trial, not a cache with gaps. Only on the
+    batched storage, whose median pruner reads its step index instead: on Optuna's own, the
+    median pruner ranks the cached trials, and each reset would make that a whole read."""
     cache = study._storage
-    if not isinstance(cache, _CachedStorage):
+    if not isinstance(cache, _CachedStorage) or not isinstance(cache._backend, BatchedRDBStorage):
         return
     with cache._lock:
         key = cache._trial_id_to_study_id_and_number.pop(trial_id, None)

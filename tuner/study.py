@@ -186,7 +186,8 @@ class Tuning:
         """Whether running a trial reads the study's earlier trials: every sampler but
         ``random`` learns from them, and the halving and Wilcoxon pruners rank them (the
         median pruner reads the batched storage's step index instead). When not, a worker
-        need not keep its finished trials in memory (``tuner.batched.release``)."""
+        on the batched storage need not keep its finished trials in memory
+        (``tuner.batched.release``)."""
         return self.spec.sampler != "random" or self.spec.pruner not in ("median", "none")
 
     def finished_trials(self) -> list[FrozenTrial]:

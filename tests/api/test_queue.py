@@ -431,19 +431,21 @@ def test_a_trial_is_three_commits_and_its_claim_and_count_are_in_them(
 
 
 @pytest.mark.parametrize(
-    ("sampler", "pruner", "kept"), [("random", "median", False), ("random", "halving", True)]
+    ("pruner", "batched", "kept"),
+    [("median", True, False), ("halving", True, True), ("median", False, True)],
 )
 def test_a_worker_keeps_finished_trials_only_when_its_study_reads_them(
-    client: TestClient, db_url: str, sampler: str, pruner: str, kept: bool
+    client: TestClient, db_url: str, pruner: str, batched: bool, kept: bool
 ) -> None:
     # A random study with the median pruner never reads its history: the worker's Optuna
-    # cache lets its finished trials go, so its memory stays flat however long the study.
-    # The halving pruner ranks every trial at each report: they are kept.
-    s = post_study(client, f"mem-{pruner}", n_trials=6, sampler=sampler, pruner=pruner)
-    w = Worker(db_url, poll=0.1)
+    # cache lets its finished trials go, so its memory does not grow with them. The
+    # halving pruner ranks every trial at each report, and so does the median pruner on
+    # Optuna's own storage (no step index): they are kept.
+    s = post_study(client, f"mem-{pruner}-{batched}", n_trials=6, pruner=pruner)
+    w = Worker(db_url, poll=0.1, batched=batched)
     assert w.run(exit_when_idle=True) == 6
     tuning = w._tunings[s["id"]]
-    assert tuning.reads_history is kept
+    assert tuning.reads_history is (pruner != "median")
     cached = tuning.study._storage._studies[tuning.study._study_id].trials  # type: ignore[attr-defined]
     assert len(cached) == (6 if kept else 0)
     # A cache with holes is never taken for the study: a later read gets every trial.
