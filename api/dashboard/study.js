@@ -339,8 +339,17 @@ function drawWeights() {
 
 new IntersectionObserver((entries) => {
   weightsInView = entries.some((e) => e.isIntersecting);
-  if (weightsInView && weightsStale) plotlyReady.then(drawWeights, () => {});
+  if (weightsInView && weightsStale && weightsNearView()) plotlyReady.then(drawWeights, () => {});
 }, { rootMargin: "200px" }).observe(document.getElementById("weights"));
+
+// Whether the chart is on screen or within the observer's margin now, from the layout
+// itself. Why not the observer's flag alone: before the other charts are drawn the chart
+// sits at the top of an empty page, in view, and the observer's word that it has been
+// pushed below the fold can come after the first draw asks (a CI run drew it at load).
+function weightsNearView() {
+  const r = document.getElementById("weights").getBoundingClientRect();
+  return r.top < window.innerHeight + 200 && r.bottom > -200;
+}
 
 let currentBest = null;
 let polling = false; // a poll never starts while the last one is still running
@@ -375,7 +384,7 @@ async function refresh() {
     if (weightsInView) {
       // A frame first, so that what is drawn so far is painted before it blocks the main thread.
       await new Promise((r) => requestAnimationFrame(() => setTimeout(r, 0)));
-      drawWeights();
+      if (weightsNearView()) drawWeights(); // else the observer draws it when scrolled to
     }
     msg.textContent = "";
   } catch (e) {
