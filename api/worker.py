@@ -168,7 +168,6 @@ class Worker:
                 self.url,
                 engine=self.sim_engine,
                 storage=self.storage,
-                parallel=True,  # one of many workers: the tuner's seeding rule
             )
             self._tunings[c.study_id] = t
         return t

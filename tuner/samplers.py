@@ -11,7 +11,8 @@ seeded study run by one worker is reproducible.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
@@ -22,6 +23,7 @@ from optuna.samplers import BaseGASampler, BaseSampler, RandomSampler
 from optuna.search_space import IntersectionSearchSpace
 from optuna.study import Study, StudyDirection
 from optuna.trial import FrozenTrial, TrialState
+from scipy.stats import qmc as scipy_qmc
 
 #: Sampler names the tuner accepts.
 SAMPLERS = ("tpe", "cmaes", "gp", "nsga2", "qmc", "random", "ga", "hill")
@@ -30,9 +32,13 @@ SAMPLERS = ("tpe", "cmaes", "gp", "nsga2", "qmc", "random", "ga", "hill")
 SINGLE_OBJECTIVE_ONLY = ("cmaes", "ga", "hill")
 
 
-#: Samplers whose draws depend on (seed, trial number) only, not on a per-process stream:
-#: processes running one study need not reseed them (``tuner.study.seed_parallel_worker``).
-PER_TRIAL_SEEDED = frozenset({"ga", "hill"})
+#: Samplers whose draws depend on (seed, trial number) by their own design; every other one
+#: is wrapped in ``TrialSeeded`` by ``make_sampler``, which gives it the same property.
+PER_TRIAL_SEEDED = frozenset({"ga", "hill", "qmc"})
+
+#: How many trials' samplers ``TrialSeeded`` keeps (a process runs one trial at a time; a
+#: few more cover ``study.optimize``'s ask of the next trial before the last one's tell).
+_KEPT_TRIALS = 8
 
 
 class SamplerError(ValueError):
@@ -71,11 +77,98 @@ class _Seeded:
     def _fresh() -> int:
         return int(np.random.default_rng().integers(0, 2**63))
 
+    @property
+    def seed(self) -> int:
+        return self._seed
+
     def reseed(self) -> None:
         self._seed = self._fresh()
 
     def rng(self, trial: FrozenTrial, salt: int = 0) -> np.random.Generator:
         return np.random.default_rng([self._seed, trial.number, salt])
+
+
+def trial_seed(seed: int, number: int) -> int:
+    """The seed of one trial's draws: a hash of the study's seed and the trial number, so
+    that trials draw independent streams whichever process runs them."""
+    return int(np.random.SeedSequence([seed, number]).generate_state(1)[0])
+
+
+class TrialSeeded(BaseSampler):
+    """One of Optuna's samplers, made afresh for each trial with the seed
+    ``trial_seed(seed, trial.number)``.
+
+    Why: Optuna's samplers keep one random stream per process, started from the seed. Run
+    by several processes, a seeded study draws the same candidates in each unless they are
+    reseeded, and a reseed (``reseed_rng``) takes fresh entropy, so the study is then not
+    reproducible even on one worker (measured: trial 1's ``q_phi`` was 8567, 5.38, 17824
+    and 7.50 in four runs of one seeded random study through the service). Drawn afresh per
+    trial, a trial's candidate depends only on the seed, its number and the stored history
+    it reads: one worker reproduces a study exactly, and trials run at once by several
+    workers draw different streams. Every sampler wrapped here keeps its own state in the
+    study's storage (CMA-ES its optimizer, NSGA-II its generations), which is why a fresh
+    instance per trial loses nothing.
+    """
+
+    def __init__(self, build: Callable[[int], BaseSampler], seed: int | None) -> None:
+        self._build = build
+        self._seed = seed if seed is not None else _Seeded._fresh()
+        self._by_trial: OrderedDict[int, BaseSampler] = OrderedDict()
+
+    def for_trial(self, trial: FrozenTrial) -> BaseSampler:
+        """The sampler that draws ``trial`` (made on first use)."""
+        sampler = self._by_trial.get(trial.number)
+        if sampler is None:
+            sampler = self._build(trial_seed(self._seed, trial.number))
+            self._by_trial[trial.number] = sampler
+            while len(self._by_trial) > _KEPT_TRIALS:
+                self._by_trial.popitem(last=False)
+        return sampler
+
+    def reseed_rng(self) -> None:
+        """A new base seed (only an unseeded study's processes need one: Optuna calls this
+        for the threads of ``optimize(n_jobs > 1)``)."""
+        self._seed = _Seeded._fresh()
+        self._by_trial.clear()
+
+    def before_trial(self, study: Study, trial: FrozenTrial) -> None:
+        """Make this trial's sampler and let it prepare."""
+        self.for_trial(trial).before_trial(study, trial)
+
+    def infer_relative_search_space(
+        self, study: Study, trial: FrozenTrial
+    ) -> dict[str, BaseDistribution]:
+        """This trial's sampler's relative space."""
+        return self.for_trial(trial).infer_relative_search_space(study, trial)
+
+    def sample_relative(
+        self, study: Study, trial: FrozenTrial, search_space: dict[str, BaseDistribution]
+    ) -> dict[str, Any]:
+        """This trial's sampler's relative draw."""
+        return self.for_trial(trial).sample_relative(study, trial, search_space)
+
+    def sample_independent(
+        self,
+        study: Study,
+        trial: FrozenTrial,
+        param_name: str,
+        param_distribution: BaseDistribution,
+    ) -> Any:
+        """This trial's sampler's independent draw."""
+        return self.for_trial(trial).sample_independent(
+            study, trial, param_name, param_distribution
+        )
+
+    def after_trial(
+        self,
+        study: Study,
+        trial: FrozenTrial,
+        state: TrialState,
+        values: Sequence[float] | None,
+    ) -> None:
+        """Let this trial's sampler finish, then forget it."""
+        self.for_trial(trial).after_trial(study, trial, state, values)
+        self._by_trial.pop(trial.number, None)
 
 
 def _untransform(trans: _SearchSpaceTransform, point: np.ndarray) -> dict[str, Any]:
@@ -335,6 +428,64 @@ class HillClimbSampler(_StoredStateSampler):
         return _untransform(trans, point)
 
 
+class SobolSampler(BaseSampler):
+    """Quasi-Monte Carlo: trial n takes point n of a scrambled Sobol' sequence over the
+    [0, 1]-scaled (log) space, scrambled by the seed.
+
+    Why our own rather than Optuna's ``QMCSampler``: that one numbers its points by a
+    counter in the study's attributes that it reads and then writes, so two workers asking
+    at once can take the same point (its own comment says so). The trial number is unique
+    in the storage: each point is drawn once, and the same seed gives the same sequence on
+    any number of workers. Parameters outside the relative space (those of the first
+    trials) are drawn at random from (seed, trial number).
+    """
+
+    def __init__(self, *, seed: int | None = None) -> None:
+        self._streams = _Seeded(seed)
+        self._space = IntersectionSearchSpace()
+        self._engines: dict[int, scipy_qmc.Sobol] = {}
+
+    def reseed_rng(self) -> None:
+        """A new scramble (only for an unseeded study)."""
+        self._streams.reseed()
+        self._engines.clear()
+
+    def infer_relative_search_space(
+        self, study: Study, trial: FrozenTrial
+    ) -> dict[str, BaseDistribution]:
+        """The parameters every completed trial has, excluding single-valued ones."""
+        return _relative_space(self._space, study)
+
+    def sample_relative(
+        self, study: Study, trial: FrozenTrial, search_space: dict[str, BaseDistribution]
+    ) -> dict[str, Any]:
+        """Point ``trial.number`` of the sequence."""
+        if not search_space:
+            return {}
+        trans = _SearchSpaceTransform(
+            search_space, transform_log=True, transform_step=True, transform_0_1=True
+        )
+        d = trans.bounds.shape[0]
+        engine = self._engines.get(d)
+        if engine is None:
+            seed = trial_seed(self._streams.seed, d)
+            engine = self._engines[d] = scipy_qmc.Sobol(d, scramble=True, seed=seed)
+        engine.reset()
+        engine.fast_forward(trial.number)
+        return _untransform(trans, engine.random(1)[0])
+
+    def sample_independent(
+        self,
+        study: Study,
+        trial: FrozenTrial,
+        param_name: str,
+        param_distribution: BaseDistribution,
+    ) -> Any:
+        """Parameters outside the relative space: at random, from (seed, trial number)."""
+        sampler = RandomSampler(seed=trial_seed(self._streams.seed, trial.number))
+        return sampler.sample_independent(study, trial, param_name, param_distribution)
+
+
 def make_sampler(
     name: str, *, seed: int | None = None, n_objectives: int = 1, population_size: int | None = None
 ) -> BaseSampler:
@@ -346,11 +497,12 @@ def make_sampler(
             f"sampler {name!r} is single-objective; use nsga2, tpe, gp, qmc "
             "or random for a multi-objective study"
         )
-    s = optuna.samplers
-    if name == "tpe":
-        return s.TPESampler(seed=seed, multivariate=True, constant_liar=True)
-    if name == "cmaes":
-        return s.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+    if name == "ga":
+        return GASampler(seed=seed, population_size=population_size or 24)
+    if name == "hill":
+        return HillClimbSampler(seed=seed)
+    if name == "qmc":
+        return SobolSampler(seed=seed)
     if name == "gp":
         try:
             import torch  # noqa: F401  (GPSampler imports it late, mid-study)
@@ -358,16 +510,21 @@ def make_sampler(
             raise SamplerError(
                 "the gp sampler needs PyTorch (pip install 'sdre-tune[gp]')"
             ) from None
+    return TrialSeeded(lambda s: _optuna_sampler(name, s, population_size), seed)
+
+
+def _optuna_sampler(name: str, seed: int, population_size: int | None) -> BaseSampler:
+    """One of Optuna's samplers, as the tuner configures it."""
+    s = optuna.samplers
+    if name == "tpe":
+        return s.TPESampler(seed=seed, multivariate=True, constant_liar=True)
+    if name == "cmaes":
+        return s.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+    if name == "gp":
         return s.GPSampler(seed=seed)
     if name == "nsga2":
         return s.NSGAIISampler(seed=seed, population_size=population_size or 24)
-    if name == "qmc":
-        return s.QMCSampler(seed=seed, scramble=True, warn_independent_sampling=False)
-    if name == "random":
-        return s.RandomSampler(seed=seed)
-    if name == "ga":
-        return GASampler(seed=seed, population_size=population_size or 24)
-    return HillClimbSampler(seed=seed)
+    return s.RandomSampler(seed=seed)
 
 
 def sampler_names() -> Sequence[str]:

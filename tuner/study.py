@@ -10,8 +10,9 @@ user attribute ``tuner.storage.PAPER``), so its improvement over the hand tuning
 record.
 
 Parallel runs: several processes may run one study on one storage (``tune --jobs`` and the
-service's workers). ``open_tuning(..., parallel=True)`` applies the one seeding rule both use
-(see ``seed_parallel_worker``).
+service's workers). Every sampler draws a trial's candidate from (the study's seed, the trial
+number) and the stored history (``tuner.samplers.TrialSeeded``), so a seeded study run by one
+process is reproducible and trials run at once by several processes draw different streams.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ from tuner.conditions import draw as draw_conditions
 from tuner.loop import LoopSpec
 from tuner.missions import build_scenario, check_missions
 from tuner.objective import CandidateFailed, ObjectiveSpec, SdreObjective, downsample
-from tuner.samplers import PER_TRIAL_SEEDED, SamplerError, make_sampler, sampler_names
+from tuner.samplers import SamplerError, make_sampler, sampler_names
 from tuner.space import SearchSpace, SearchSpaceError, SearchSpaceSpec
 from tuner.storage import DEFAULT_STORAGE, trial_gains
 from tuner.validation import one_line
@@ -426,13 +427,13 @@ def open_tuning(
     *,
     engine: str = "fast",
     storage: optuna.storages.BaseStorage | None = None,
-    parallel: bool = False,
 ) -> Tuning:
     """Validate everything, then create the study or resume the one of that name.
 
     ``storage`` reuses an open storage on ``storage_url`` (the service's workers do).
-    ``parallel`` says this process is one of several running the study at once (a worker of
-    ``tune --jobs`` or of the service): its sampler is seeded by ``seed_parallel_worker``.
+    Several processes may run the study at once (``tune --jobs``, the service's workers)
+    with no reseed: every sampler draws each trial from (seed, trial number), see
+    ``tuner.samplers.TrialSeeded``.
 
     Raises
     ------
@@ -459,8 +460,6 @@ def open_tuning(
     )
     study = create_study(spec, storage, prepared)
     use_light_reads(study)
-    if parallel:
-        seed_parallel_worker(study.sampler, spec.sampler)
     return Tuning(spec, study, prepared.space, objective, storage_url)
 
 
@@ -472,19 +471,6 @@ def stored_conditions(storage: optuna.storages.BaseStorage, name: str) -> list[C
         return None
     raw = storage.get_study_user_attrs(sid).get(st.STUDY_CONDITIONS)
     return None if raw is None else [Condition.from_json(c) for c in raw]
-
-
-def seed_parallel_worker(sampler: optuna.samplers.BaseSampler, name: str) -> None:
-    """The seeding rule for one of several processes running a study.
-
-    Optuna's samplers keep one random stream per process, started from the study's seed:
-    without a reseed, every process of a seeded study draws the same candidates (measured:
-    ``tune --jobs 2`` with seed 3 drew 8 distinct candidates in 15 random trials). Ours
-    (``PER_TRIAL_SEEDED``: ga, hill) draw from (seed, trial number), which trial numbers
-    already keep apart, and stay reproducible on one process; they are left alone.
-    """
-    if name not in PER_TRIAL_SEEDED:
-        sampler.reseed_rng()
 
 
 def run_tuning(
@@ -562,7 +548,7 @@ def _optimize(
 def _worker(spec: dict[str, Any], storage_url: str, engine: str) -> None:
     """One worker process of ``run_tuning``: resume the study and run until the budget."""
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    _optimize(open_tuning(StudySpec.parse(spec), storage_url, engine=engine, parallel=True), [])
+    _optimize(open_tuning(StudySpec.parse(spec), storage_url, engine=engine), [])
 
 
 def best_of(study: optuna.Study) -> list[FrozenTrial]:
@@ -611,7 +597,6 @@ __all__ = [
     "prepare",
     "run_tuning",
     "scenario_overrides",
-    "seed_parallel_worker",
     "stored_conditions",
     "trial_gains",
 ]

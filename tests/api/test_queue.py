@@ -407,7 +407,17 @@ def test_a_trial_is_three_commits_and_its_claim_and_count_are_in_them(
     writes the final state with the count (``BatchedRDBStorage.on_create``/``on_finish``),
     on both databases; every claim ends done with its trial's number and the counters add
     up."""
-    s = post_study(client, "commits", n_trials=8, sampler="random", seed=3, pruner="none")
+    # Candidates within a factor of 2 of the paper's gains, none of which diverges: what is
+    # counted here must not depend on which candidates the sampler draws.
+    s = post_study(
+        client,
+        "commits",
+        n_trials=8,
+        sampler="random",
+        seed=3,
+        pruner="none",
+        space={"factor": 2.0},
+    )
     w = Worker(db_url, poll=0.05, lease=600.0)  # no heartbeat during the study
     commits: list[str] = []
     for label, engine in (("queue", w.db), ("optuna", w.storage.engine)):

@@ -9,11 +9,19 @@ import pytest
 from optuna.samplers import BaseSampler
 from optuna.testing.pytest_samplers import (
     BasicSamplerTestCase,
+    MultiObjectiveSamplerTestCase,
     RelativeSamplerTestCase,
     SingleOnlySamplerTestCase,
 )
 
-from tuner.samplers import GASampler, HillClimbSampler, SamplerError, make_sampler
+from tuner.samplers import (
+    GASampler,
+    HillClimbSampler,
+    SamplerError,
+    SobolSampler,
+    TrialSeeded,
+    make_sampler,
+)
 
 optuna.logging.set_verbosity(optuna.logging.WARNING)
 
@@ -28,6 +36,69 @@ class TestHillConformance(BasicSamplerTestCase, RelativeSamplerTestCase, SingleO
     @pytest.fixture
     def sampler(self) -> Callable[[], BaseSampler]:
         return lambda: HillClimbSampler(seed=1)
+
+
+class TestSobolConformance(
+    BasicSamplerTestCase, RelativeSamplerTestCase, MultiObjectiveSamplerTestCase
+):
+    @pytest.fixture
+    def sampler(self) -> Callable[[], BaseSampler]:
+        return lambda: SobolSampler(seed=1)
+
+
+class TestTrialSeededConformance(
+    BasicSamplerTestCase, RelativeSamplerTestCase, SingleOnlySamplerTestCase
+):
+    # Wrapping a sampler that samples relative from the first told trial (TPE and CMA-ES
+    # start with independent draws, which the relative suite does not expect).
+    @pytest.fixture
+    def sampler(self) -> Callable[[], BaseSampler]:
+        return lambda: TrialSeeded(lambda s: HillClimbSampler(seed=s), seed=1)
+
+
+class TestTrialSeededMultiObjective(BasicSamplerTestCase, MultiObjectiveSamplerTestCase):
+    @pytest.fixture
+    def sampler(self) -> Callable[[], BaseSampler]:
+        return lambda: TrialSeeded(lambda s: optuna.samplers.NSGAIISampler(seed=s), seed=1)
+
+
+def _params(name: str, n_jobs_pattern: list[int]) -> list[dict[str, float]]:
+    """The candidates of a seeded 14-trial study whose trials are asked in batches of the
+    given sizes before any is told (as several workers would), as plain dicts."""
+    study = optuna.create_study(sampler=make_sampler(name, seed=5, population_size=4))
+    for k in n_jobs_pattern:
+        trials = [study.ask() for _ in range(k)]
+        for t in trials:
+            study.tell(t, _sphere(t))
+    return [t.params for t in study.trials]
+
+
+@pytest.mark.parametrize("name", ["tpe", "cmaes", "gp", "nsga2", "qmc", "random", "ga", "hill"])
+def test_a_seeded_sampler_draws_from_seed_and_trial_number(name: str) -> None:
+    # Two fresh processes' worth of samplers: a study made twice from the seed is the same
+    # trial for trial; trials asked together (two workers at once) never share a candidate.
+    # (A genetic sampler's child may copy a parent, on one worker as on two: only the pairs
+    # drawn at once are compared.)
+    one = _params(name, [1] * 14)
+    assert _params(name, [1] * 14) == one
+    together = _params(name, [2] * 7)
+    assert all(together[i] != together[i + 1] for i in range(0, 14, 2))
+
+
+def test_trial_seeded_builds_one_sampler_per_trial_from_the_seed() -> None:
+    seeds: list[int] = []
+
+    def build(s: int) -> BaseSampler:
+        seeds.append(s)
+        return optuna.samplers.RandomSampler(seed=s)
+
+    study = optuna.create_study(sampler=TrialSeeded(build, seed=9))
+    study.optimize(_sphere, n_trials=3)
+    again = TrialSeeded(build, seed=9)
+    study2 = optuna.create_study(sampler=again)
+    study2.optimize(_sphere, n_trials=3)
+    assert seeds[:3] == seeds[3:] and len(set(seeds[:3])) == 3
+    assert again._by_trial == {}  # each trial's sampler is let go at its tell
 
 
 def _sphere(trial: optuna.Trial) -> float:
