@@ -267,7 +267,7 @@ def set_trial(engine: Engine, claim_id: int, number: int) -> None:
 
 def record_trial(conn: Connection, claim_id: int, number: int) -> None:
     """``set_trial`` inside the caller's transaction (the worker's: the one creating the
-    trial, ``tuner.batched.BatchedRDBStorage.on_create``)."""
+    trial, ``tuner.optuna_adapter.batched.BatchedRDBStorage.on_create``)."""
     conn.execute(_SET_TRIAL, {"p_cid": claim_id, "p_number": number})
 
 
@@ -297,7 +297,7 @@ def finish(engine: Engine, claim: Claim, **how: Unpack[Counted]) -> bool:
 
 def count(conn: Connection, claim: Claim, **how: Unpack[Counted]) -> bool:
     """``finish`` inside the caller's transaction (the worker's: the one that writes the
-    trial's final state, ``tuner.batched.BatchedRDBStorage.on_finish``)."""
+    trial's final state, ``tuner.optuna_adapter.batched.BatchedRDBStorage.on_finish``)."""
     state, values, number, paper = how["state"], how["values"], how["number"], how["paper"]
     weights = how.get("weights")
     value = float(values[0]) if values is not None and len(values) == 1 else None

@@ -39,6 +39,8 @@ from fastapi.responses import FileResponse, RedirectResponse
 from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
 
+from tuner.optuna_adapter import backend_of, drop_large_studies
+
 ASSETS = Path(__file__).resolve().parent / "dashboard"
 
 #: Trials of one study optuna-dashboard may keep in memory between its requests.
@@ -87,18 +89,7 @@ class OptunaDashboardRouter:
                     del trials[sid]
                     dropped = True
                     getattr(cache, "_trials_last_fetched_at", {}).pop(sid, None)
-        # optuna.storages._CachedStorage: ``_studies`` by study id, each with ``trials``.
-        studies = getattr(self.storage, "_studies", None)
-        slock = getattr(self.storage, "_lock", None)
-        if isinstance(studies, dict) and slock is not None:
-            with slock:
-                for sid in [
-                    k
-                    for k, v in studies.items()
-                    if len(getattr(v, "trials", ())) > OPTUNA_DASHBOARD_KEEPS
-                ]:
-                    del studies[sid]
-                    dropped = True
+        dropped = drop_large_studies(self.storage, OPTUNA_DASHBOARD_KEEPS) or dropped
         if dropped:
             release_memory()
 
@@ -153,8 +144,7 @@ def _malloc_trim() -> Any:
 
 def dispose(storage: Any) -> None:
     """Close the connections of optuna-dashboard's storage (at the app's shutdown)."""
-    backend = getattr(storage, "_backend", storage)
-    engine = getattr(backend, "engine", None)
+    engine = getattr(backend_of(storage), "engine", None)
     if engine is not None:
         engine.dispose()
 

@@ -31,8 +31,9 @@ from api import queue, summaries
 from api.db import check_url, file_lock, init_db, sqlite_path
 from api.settings import DEFAULT_LEASE
 from tuner import storage as st
-from tuner.batched import BatchedRDBStorage, forget, release
 from tuner.objective import CandidateFailed
+from tuner.optuna_adapter import trial_id
+from tuner.optuna_adapter.batched import BatchedRDBStorage, forget, release
 from tuner.study import StudySpec, TunerError, Tuning, open_tuning
 
 log = logging.getLogger("sdre_tune.worker")
@@ -248,7 +249,7 @@ class Worker:
         if not outage and isinstance(self.storage, BatchedRDBStorage):
             # Counted in the transaction that writes the trial's final state: one commit.
             self.storage.on_finish(
-                trial._trial_id, lambda conn, _state: counts.append(queue.count(conn, c, **how))
+                trial_id(trial), lambda conn, _state: counts.append(queue.count(conn, c, **how))
             )
         told = self._tell(tuning, trial, state, value)
         if not told:
@@ -262,7 +263,7 @@ class Worker:
         # Not held (Optuna's own storage): counted in its own transaction.
         counted = counts[-1] if counts else self._retry(lambda: queue.finish(self.db, c, **how))
         if not tuning.reads_history:
-            release(tuning.study, trial._trial_id)  # not kept in Optuna's cache for good
+            release(tuning.study, trial_id(trial))  # not kept in Optuna's cache for good
         self.trials_run += 1
         log.info(
             "study %s trial %d: %s%s in %.2f s (evaluated in %.1f ms)%s",

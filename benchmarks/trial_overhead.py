@@ -6,7 +6,7 @@ ask, evaluate, tell, count). The overhead is the median over trials of a trial's
 the time of its own closed-loop run (``simulate``, timed around the call in that trial),
 over a window of trials early in the study and at its end. It
 runs twice: with Optuna's plain ``RDBStorage`` (every parameter and attribute its own
-transaction) and with ``tuner.batched.BatchedRDBStorage`` (the default).
+transaction) and with ``tuner.optuna_adapter.batched.BatchedRDBStorage`` (the default).
 
 With ``--at``, the same worker's cost as the study grows (batched storage only): a 12-trial
 study run for real, grown in bulk (``tests/bulk.py``) to each size in turn, and at each size

@@ -17,13 +17,14 @@ from typing import Any
 
 import numpy as np
 import optuna
-from optuna._transform import _SearchSpaceTransform
 from optuna.distributions import BaseDistribution
 from optuna.samplers import BaseGASampler, BaseSampler, RandomSampler
 from optuna.search_space import IntersectionSearchSpace
 from optuna.study import Study, StudyDirection
 from optuna.trial import FrozenTrial, TrialState
 from scipy.stats import qmc as scipy_qmc
+
+from tuner.optuna_adapter import SearchSpaceTransform, cached_trials, storage_of, trial_id
 
 #: Sampler names the tuner accepts.
 SAMPLERS = ("tpe", "cmaes", "gp", "nsga2", "qmc", "random", "ga", "hill")
@@ -61,7 +62,7 @@ def _sign(study: Study) -> float:
 def _completed(study: Study) -> list[FrozenTrial]:
     return [
         t
-        for t in study._get_trials(deepcopy=False, states=(TrialState.COMPLETE,), use_cache=True)
+        for t in cached_trials(study, states=(TrialState.COMPLETE,))
         if t.value is not None and math.isfinite(t.value)
     ]
 
@@ -171,7 +172,7 @@ class TrialSeeded(BaseSampler):
         self._by_trial.pop(trial.number, None)
 
 
-def _untransform(trans: _SearchSpaceTransform, point: np.ndarray) -> dict[str, Any]:
+def _untransform(trans: SearchSpaceTransform, point: np.ndarray) -> dict[str, Any]:
     params = trans.untransform(np.clip(point, 0.0, 1.0))
     # Python scalars, as Optuna's samplers return.
     return {k: (v.item() if isinstance(v, np.generic) else v) for k, v in params.items()}
@@ -195,9 +196,9 @@ class _StoredStateSampler(BaseSampler):
 
     def _scaled(
         self, search_space: dict[str, BaseDistribution], trial: FrozenTrial
-    ) -> tuple[_SearchSpaceTransform, np.random.Generator]:
+    ) -> tuple[SearchSpaceTransform, np.random.Generator]:
         """The [0, 1]-scaled (log) space of search_space, and this trial's random stream."""
-        trans = _SearchSpaceTransform(
+        trans = SearchSpaceTransform(
             search_space, transform_log=True, transform_step=True, transform_0_1=True
         )
         return trans, self._streams.rng(trial)
@@ -381,7 +382,7 @@ class HillClimbSampler(_StoredStateSampler):
 
     def climb_state(self, study: Study) -> tuple[int, FrozenTrial | None, float, bool]:
         """(climb number, incumbent, sigma, restart due) replayed from the stored trials."""
-        trials = study._get_trials(deepcopy=False, use_cache=True)
+        trials = cached_trials(study)
         climb = max((int(t.system_attrs.get(self._EPOCH_KEY, 0)) for t in trials), default=0)
         sign = _sign(study)
         members = [
@@ -411,14 +412,14 @@ class HillClimbSampler(_StoredStateSampler):
             return {}
         trans, rng = self._scaled(search_space, trial)
         climb, best, sigma, restart = self.climb_state(study)
-        storage = study._storage
+        storage, tid = storage_of(study), trial_id(trial)
         if best is None or restart or not all(n in best.params for n in search_space):
             climb = climb + 1 if restart else climb
-            storage.set_trial_system_attr(trial._trial_id, self._EPOCH_KEY, climb)
-            storage.set_trial_system_attr(trial._trial_id, self._SIGMA_KEY, self._sigma0)
+            storage.set_trial_system_attr(tid, self._EPOCH_KEY, climb)
+            storage.set_trial_system_attr(tid, self._SIGMA_KEY, self._sigma0)
             return _untransform(trans, np.asarray(rng.uniform(0.0, 1.0, trans.bounds.shape[0])))
-        storage.set_trial_system_attr(trial._trial_id, self._EPOCH_KEY, climb)
-        storage.set_trial_system_attr(trial._trial_id, self._SIGMA_KEY, sigma)
+        storage.set_trial_system_attr(tid, self._EPOCH_KEY, climb)
+        storage.set_trial_system_attr(tid, self._SIGMA_KEY, sigma)
         center = trans.transform({n: best.params[n] for n in search_space})
         step = rng.normal(0.0, sigma, center.size)
         point = center + step
@@ -462,7 +463,7 @@ class SobolSampler(BaseSampler):
         """Point ``trial.number`` of the sequence."""
         if not search_space:
             return {}
-        trans = _SearchSpaceTransform(
+        trans = SearchSpaceTransform(
             search_space, transform_log=True, transform_step=True, transform_0_1=True
         )
         d = trans.bounds.shape[0]

@@ -15,11 +15,11 @@ from typing import Any, cast
 
 import optuna
 import sqlalchemy as sa
-from optuna.storages._rdb import models
 from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.engine import make_url
 
 from sim_core import Gains
+from tuner.optuna_adapter import backend_of, models
 
 #: The default storage of the tuner and the service: a SQLite file in the working directory.
 DEFAULT_STORAGE = "sqlite:///sdre-tune.db"
@@ -118,7 +118,7 @@ def has_paper_trial(storage: optuna.storages.BaseStorage, study_id: int) -> bool
     """Whether the study holds a paper trial (any state), without reading the whole study
     from an RDB storage (at 20,042 trials that read was 12 s of a worker's start on the
     README's Intel machine)."""
-    rdb = getattr(storage, "_backend", storage)
+    rdb = backend_of(storage)
     if not isinstance(rdb, optuna.storages.RDBStorage):
         return any(is_paper(t) for t in storage.get_all_trials(study_id, deepcopy=False))
     t, a = models.TrialModel, models.TrialUserAttributeModel
@@ -199,7 +199,7 @@ def _plain_rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStora
     """The plain RDB storage behind ``storage`` (itself or the one Optuna's cache wraps: the
     service's API), which ``read_trials`` may read directly; None for any other, such as the
     workers' batched storage, which holds a running trial's unwritten state."""
-    rdb = getattr(storage, "_backend", storage)
+    rdb = backend_of(storage)
     return rdb if type(rdb) is optuna.storages.RDBStorage else None
 
 

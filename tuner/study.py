@@ -37,13 +37,14 @@ from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, mo
 
 from sim_core import ModelInputError, Scenario
 from tuner import storage as st
-from tuner.batched import BatchedRDBStorage, MedianPruner, use_light_reads
-from tuner.batched import hold as hold_trial
 from tuner.conditions import Condition, ConditionsSpec
 from tuner.conditions import draw as draw_conditions
 from tuner.loop import LoopSpec
 from tuner.missions import build_scenario, check_missions
 from tuner.objective import CandidateFailed, ObjectiveSpec, SdreObjective, downsample
+from tuner.optuna_adapter import backend_of, study_id
+from tuner.optuna_adapter.batched import BatchedRDBStorage, MedianPruner, use_light_reads
+from tuner.optuna_adapter.batched import hold as hold_trial
 from tuner.samplers import SamplerError, make_sampler, sampler_names
 from tuner.space import SearchSpace, SearchSpaceError, SearchSpaceSpec
 from tuner.storage import DEFAULT_STORAGE, trial_gains
@@ -188,7 +189,7 @@ class Tuning:
         ``random`` learns from them, and the halving and Wilcoxon pruners rank them (the
         median pruner reads the batched storage's step index instead). When not, a worker
         on the batched storage need not keep its finished trials in memory
-        (``tuner.batched.release``)."""
+        (``tuner.optuna_adapter.batched.release``)."""
         return self.spec.sampler != "random" or self.spec.pruner not in ("median", "none")
 
     def finished_trials(self) -> list[FrozenTrial]:
@@ -208,12 +209,12 @@ class Tuning:
     ) -> None:
         if self.n_objectives != 1:
             return
-        backend = getattr(self.study._storage, "_backend", self.study._storage)
+        backend = backend_of(self.study)
         if isinstance(backend, BatchedRDBStorage):
             # Optuna's best_value sorts every value of the study (49 % of a worker's time at
             # 30,000 trials); the storage's incremental index knows the best of those read
             # (at this trial's ask).
-            best = backend.known_best(self.study._study_id)
+            best = backend.known_best(study_id(self.study))
         else:
             try:
                 best = self.study.best_value
@@ -402,7 +403,7 @@ def create_study(
     if spec.n_trials != study.user_attrs.get(st.STUDY_N_TRIALS):
         study.set_user_attr(st.STUDY_N_TRIALS, spec.n_trials)  # a resume may extend the budget
     # Asked of the storage itself, not the study's cache (which would keep every trial).
-    if not st.has_paper_trial(storage, study._study_id):
+    if not st.has_paper_trial(storage, study_id(study)):
         enqueue_paper(study, prepared)
     return study
 

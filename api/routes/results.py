@@ -31,6 +31,7 @@ from tuner.certify import CertifyError, certify, check_spec
 from tuner.conditions import ConditionsSpec
 from tuner.export import provenance_of
 from tuner.objective import downsample
+from tuner.optuna_adapter import trial_id
 from tuner.study import StudySpec
 
 router = APIRouter(prefix="/studies/{study_id}", tags=["results"])
@@ -238,9 +239,10 @@ def _page_items(ctx: Context, rows: list[tuple[int, TrialState]]) -> list[TrialO
         if seen is not None:
             kept[tid] = seen
     for t in st.page_trials(ctx.storage, [tid for tid, _ in rows if tid not in kept], ctx.reads):
-        kept[t._trial_id] = trial_out(t)
+        tid = trial_id(t)
+        kept[tid] = trial_out(t)
         if t.state.is_finished():
-            ctx.finished_trials.put(t._trial_id, kept[t._trial_id])
+            ctx.finished_trials.put(tid, kept[tid])
     return [kept[tid] for tid, _ in rows if tid in kept]
 
 

@@ -16,7 +16,7 @@ import optuna
 import sqlalchemy as sa
 
 from tuner import storage as st
-from tuner.batched import BatchedRDBStorage
+from tuner.optuna_adapter.batched import BatchedRDBStorage
 
 optuna.logging.set_verbosity(optuna.logging.ERROR)
 

@@ -12,7 +12,7 @@ import sqlalchemy
 from optuna.trial import TrialState
 from sqlalchemy import event
 
-from tuner.batched import BatchedRDBStorage, forget, hold, use_light_reads
+from tuner.optuna_adapter.batched import BatchedRDBStorage, forget, hold, use_light_reads
 
 optuna.logging.set_verbosity(optuna.logging.ERROR)
 
@@ -178,7 +178,7 @@ def test_what_tell_hands_back_is_what_the_database_holds(tmp_path: Path) -> None
 
 
 def test_the_light_median_pruner_decides_as_optunas(tmp_path: Path) -> None:
-    from tuner.batched import MedianPruner, use_light_reads
+    from tuner.optuna_adapter.batched import MedianPruner, use_light_reads
 
     mine, _ = _storages(tmp_path)
     ours = MedianPruner(n_startup_trials=5, n_warmup_steps=1)
@@ -212,7 +212,7 @@ def test_the_light_median_pruner_decides_as_optunas(tmp_path: Path) -> None:
 
 
 def test_ask_pops_enqueued_trials_without_reading_the_study(tmp_path: Path) -> None:
-    from tuner.batched import use_light_reads
+    from tuner.optuna_adapter.batched import use_light_reads
 
     mine, other = _storages(tmp_path)
     study = optuna.create_study(study_name="q", storage=mine)

@@ -30,13 +30,22 @@ import numpy as np
 import optuna
 import sqlalchemy as sa
 from optuna import distributions
-from optuna.pruners import _percentile
-from optuna.storages._cached_storage import _CachedStorage, _StudyInfo
-from optuna.storages._rdb import models
-from optuna.storages._rdb.storage import _create_scoped_session
 from optuna.trial import FrozenTrial, TrialState
 
 from tuner import storage as st
+from tuner.optuna_adapter import (
+    add_to_cache,
+    asked_trial,
+    backend_of,
+    create_scoped_session,
+    drop_from_cache,
+    models,
+    percentile,
+    replace_pop_waiting,
+    storage_of,
+    study_id,
+    trial_id,
+)
 
 
 class _NotRunningError(Exception):
@@ -579,7 +588,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         ``ask`` with a file lock for it, which also serialized every worker's sampling). An
         ``UPDATE ... WHERE state = 'WAITING'`` is atomic on both."""
         table = models.TrialModel.__table__
-        with _create_scoped_session(self.scoped_session) as session:
+        with create_scoped_session(self.scoped_session) as session:
             changed = cast(
                 "sa.CursorResult[Any]",
                 session.execute(
@@ -746,9 +755,9 @@ def _name(state: Any) -> str:
 
 def forget(study: optuna.Study, trial: optuna.Trial) -> None:
     """Drop what a held trial kept (it was finished elsewhere: a reaped lease)."""
-    backend = getattr(study._storage, "_backend", study._storage)
+    backend = backend_of(study)
     if isinstance(backend, BatchedRDBStorage):
-        backend._drop(trial._trial_id)
+        backend._drop(trial_id(trial))
 
 
 def release(study: optuna.Study, trial_id: int) -> None:
@@ -764,28 +773,17 @@ def release(study: optuna.Study, trial_id: int) -> None:
     it again from the database and gets every trial, not a cache with gaps. Only on the
     batched storage, whose median pruner reads its step index instead: on Optuna's own, the
     median pruner ranks the cached trials, and each reset would make that a whole read."""
-    cache = study._storage
-    if not isinstance(cache, _CachedStorage) or not isinstance(cache._backend, BatchedRDBStorage):
-        return
-    with cache._lock:
-        key = cache._trial_id_to_study_id_and_number.pop(trial_id, None)
-        if key is None:
-            return
-        cache._study_id_and_number_to_trial_id.pop(key, None)
-        info = cache._studies.get(key[0])
-        if info is not None:
-            info.trials.pop(key[1], None)
-            info.unfinished_trial_ids.discard(trial_id)
-            info.last_finished_trial_id = -1
+    if isinstance(backend_of(study), BatchedRDBStorage):
+        drop_from_cache(study, trial_id)
 
 
 def hold(study: optuna.Study, trial: optuna.Trial) -> None:
     """Hold ``trial``'s writes until it finishes, when the study's storage can (the tuner's
     ``open_storage`` and the service's workers make one that can)."""
-    backend = getattr(study._storage, "_backend", study._storage)
+    backend = backend_of(study)
     if isinstance(backend, BatchedRDBStorage):
         # The trial as ``ask`` read it (Optuna's Trial keeps it): no second read.
-        backend.hold(trial._trial_id, getattr(trial, "_cached_frozen_trial", None))
+        backend.hold(trial_id(trial), asked_trial(trial))
 
 
 def pop_waiting(study: optuna.Study) -> int | None:
@@ -793,37 +791,26 @@ def pop_waiting(study: optuna.Study) -> int | None:
     trial (through its cache, which then holds the whole study in memory) to find the
     waiting ones; this asks for the waiting ids (one indexed query) and pops them with the
     guarded ``UPDATE`` of ``BatchedRDBStorage._pop``."""
-    backend = getattr(study._storage, "_backend", study._storage)
+    backend = backend_of(study)
     assert isinstance(backend, BatchedRDBStorage)
-    for trial_id in backend.waiting_trial_ids(study._study_id):
+    for tid in backend.waiting_trial_ids(study_id(study)):
         try:
-            if study._storage.set_trial_state_values(trial_id, state=TrialState.RUNNING):
-                _register(study, backend.get_trial(trial_id))
-                return trial_id
+            if storage_of(study).set_trial_state_values(tid, state=TrialState.RUNNING):
+                # Optuna's cache looks a running trial's study up by id on every write.
+                add_to_cache(study, backend.get_trial(tid))
+                return tid
         except optuna.exceptions.UpdateFinishedTrialError:
             continue
     return None
-
-
-def _register(study: optuna.Study, trial: FrozenTrial) -> None:
-    """Tell Optuna's cache of ``study`` about a trial it did not read (it looks a running
-    trial's study up by id on every write); what its own pop's read would have done."""
-    cache = study._storage
-    if not isinstance(cache, _CachedStorage):
-        return
-    with cache._lock:
-        if study._study_id not in cache._studies:
-            cache._studies[study._study_id] = _StudyInfo()
-        cache._add_trials_to_cache(study._study_id, [trial])
 
 
 def use_light_reads(study: optuna.Study) -> None:
     """Make ``study.ask`` pop enqueued trials by ``pop_waiting`` when its storage is batched
     (the workers' and ``tune``'s). Why an instance attribute: Optuna builds the study; its
     pop is a private method that this replaces for this object only."""
-    backend = getattr(study._storage, "_backend", study._storage)
+    backend = backend_of(study)
     if isinstance(backend, BatchedRDBStorage):
-        study._pop_waiting_trial_id = lambda: pop_waiting(study)  # type: ignore[method-assign]
+        replace_pop_waiting(study, lambda: pop_waiting(study))
 
 
 class MedianPruner(optuna.pruners.MedianPruner):
@@ -834,21 +821,21 @@ class MedianPruner(optuna.pruners.MedianPruner):
     decisions (tested against Optuna's on the same trials)."""
 
     def prune(self, study: optuna.Study, trial: FrozenTrial) -> bool:
-        backend = getattr(study._storage, "_backend", study._storage)
+        backend = backend_of(study)
         if not isinstance(backend, BatchedRDBStorage) or len(study.directions) != 1:
             return super().prune(study, trial)
-        index = backend.completed_steps(study._study_id)
+        index = backend.completed_steps(study_id(study))
         if index.n_complete == 0 or index.n_complete < self._n_startup_trials:
             return False
         step = trial.last_step
         if step is None or step < self._n_warmup_steps:
             return False
-        if not _percentile._is_first_in_interval_step(
+        if not percentile._is_first_in_interval_step(
             step, trial.intermediate_values.keys(), self._n_warmup_steps, self._interval_steps
         ):
             return False
         direction = study.direction
-        best = _percentile._get_best_intermediate_result_over_steps(trial, direction)
+        best = percentile._get_best_intermediate_result_over_steps(trial, direction)
         if math.isnan(best):
             return True
         values = index.values(step)

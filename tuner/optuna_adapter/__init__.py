@@ -1,0 +1,153 @@
+"""The one place that reaches Optuna's private API, and the versions it was checked against.
+
+sdre-tune reads and writes Optuna's storage faster than Optuna's public API can (one
+transaction per trial, reads of only the trials that changed, its tables read directly for
+pages of 100,000 trials), and that needs Optuna's private modules and attributes: its RDB
+table models, its cache's internals, a study's storage and ids, the search-space transform
+its samplers use. Every such use is here or in ``tuner.optuna_adapter.batched`` (the batched
+storage, which subclasses ``RDBStorage``); the rest of the project calls the names below.
+``tests/tuner/test_optuna_adapter.py`` checks that no other module reaches a private name,
+and that the installed Optuna is one this adapter was checked against (``CHECKED``), which
+is also the bound on ``optuna`` in ``pyproject.toml``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Container
+from typing import Any
+
+import optuna
+from optuna._transform import _SearchSpaceTransform as SearchSpaceTransform
+from optuna.pruners import _percentile as percentile
+from optuna.storages._cached_storage import _CachedStorage as CachedStorage
+from optuna.storages._cached_storage import _StudyInfo as StudyInfo
+from optuna.storages._rdb import models
+from optuna.storages._rdb.storage import _create_scoped_session as create_scoped_session
+from optuna.trial import FrozenTrial, TrialState
+
+#: The Optuna releases (major.minor) whose private API this adapter was checked against:
+#: the ones CI installs (``requirements/constraints.txt``).
+CHECKED = ("5.1",)
+
+
+class UncheckedOptunaError(RuntimeError):
+    """The installed Optuna is not a release this adapter was checked against."""
+
+
+def check_version(version: str | None = None) -> None:
+    """Raise ``UncheckedOptunaError`` unless ``version`` (default: the installed Optuna's) is
+    one of ``CHECKED``; the message says what to do."""
+    version = optuna.__version__ if version is None else version
+    if ".".join(version.split(".")[:2]) not in CHECKED:
+        raise UncheckedOptunaError(
+            f"Optuna {version} is installed, but tuner.optuna_adapter was checked against "
+            f"Optuna {', '.join(CHECKED)} only: install the pinned one "
+            "(pip install -c requirements/constraints.txt -e .), or check the adapter's uses "
+            "of Optuna's private API against this release and add it to CHECKED"
+        )
+
+
+def storage_of(study: optuna.Study) -> optuna.storages.BaseStorage:
+    """The storage a study reads and writes (Optuna's cache, when it made one)."""
+    return study._storage
+
+
+def backend_of(study_or_storage: optuna.Study | optuna.storages.BaseStorage) -> Any:
+    """The storage behind Optuna's cache (or the storage itself when there is no cache)."""
+    storage = (
+        study_or_storage._storage
+        if isinstance(study_or_storage, optuna.Study)
+        else study_or_storage
+    )
+    return getattr(storage, "_backend", storage)
+
+
+def study_id(study: optuna.Study) -> int:
+    """A study's id in its storage."""
+    return study._study_id
+
+
+def trial_id(trial: optuna.Trial | FrozenTrial) -> int:
+    """A trial's id in its storage (unique across studies, unlike its number)."""
+    return trial._trial_id
+
+
+def asked_trial(trial: optuna.Trial) -> FrozenTrial | None:
+    """The frozen trial ``study.ask`` read for ``trial`` (Optuna keeps it), if any."""
+    return getattr(trial, "_cached_frozen_trial", None)
+
+
+def cached_trials(
+    study: optuna.Study, states: Container[TrialState] | None = None
+) -> list[FrozenTrial]:
+    """A study's trials through its storage's cache, not copied (what samplers read)."""
+    return study._get_trials(deepcopy=False, states=states, use_cache=True)
+
+
+def replace_pop_waiting(study: optuna.Study, pop: Any) -> None:
+    """Make ``study.ask`` take its enqueued trials from ``pop`` (for this study object only)."""
+    study._pop_waiting_trial_id = pop  # type: ignore[method-assign]
+
+
+def drop_from_cache(study: optuna.Study, trial_id_: int) -> None:
+    """Forget a trial in Optuna's cache of ``study``, and reset the cache's "read up to here"
+    mark so that any later read of the study is whole (see ``batched.release``)."""
+    cache = study._storage
+    if not isinstance(cache, CachedStorage):
+        return
+    with cache._lock:
+        key = cache._trial_id_to_study_id_and_number.pop(trial_id_, None)
+        if key is None:
+            return
+        cache._study_id_and_number_to_trial_id.pop(key, None)
+        info = cache._studies.get(key[0])
+        if info is not None:
+            info.trials.pop(key[1], None)
+            info.unfinished_trial_ids.discard(trial_id_)
+            info.last_finished_trial_id = -1
+
+
+def add_to_cache(study: optuna.Study, trial: FrozenTrial) -> None:
+    """Tell Optuna's cache of ``study`` about a trial it did not read."""
+    cache = study._storage
+    if not isinstance(cache, CachedStorage):
+        return
+    with cache._lock:
+        if study._study_id not in cache._studies:
+            cache._studies[study._study_id] = StudyInfo()
+        cache._add_trials_to_cache(study._study_id, [trial])
+
+
+def drop_large_studies(storage: optuna.storages.BaseStorage, keep: int) -> bool:
+    """Drop every study of more than ``keep`` trials from Optuna's cache ``storage`` (it
+    reads them again when asked); True if one was dropped."""
+    if not isinstance(storage, CachedStorage):
+        return False
+    with storage._lock:
+        big = [k for k, v in storage._studies.items() if len(v.trials) > keep]
+        for sid in big:
+            del storage._studies[sid]
+    return bool(big)
+
+
+__all__ = [
+    "CHECKED",
+    "CachedStorage",
+    "SearchSpaceTransform",
+    "StudyInfo",
+    "UncheckedOptunaError",
+    "add_to_cache",
+    "asked_trial",
+    "backend_of",
+    "cached_trials",
+    "check_version",
+    "create_scoped_session",
+    "drop_from_cache",
+    "drop_large_studies",
+    "models",
+    "percentile",
+    "replace_pop_waiting",
+    "storage_of",
+    "study_id",
+    "trial_id",
+]
