@@ -20,9 +20,10 @@ from fastapi.responses import JSONResponse
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import web
-from api.db import check_url, init_db, make_engine
+from api.db import check_url, make_engine
 from api.deps import Context, Summaries
 from api.errors import install_handlers
+from api.migrate import init_db
 from api.routes import ROUTERS
 from api.routes.service import healthz
 from api.schemas import Health, Problem

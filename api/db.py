@@ -26,7 +26,6 @@ from sqlalchemy.engine import Engine, make_url
 from sqlalchemy.exc import ArgumentError
 from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column
 
-from tuner import storage as st
 from tuner.storage import SQLITE_BUSY_TIMEOUT, engine_options
 
 #: Study states; ``queued -> running -> completed | failed | cancelled``.
@@ -253,7 +252,7 @@ def make_engine(url: str, *, reads: bool = False) -> Engine:
     try:
         engine = sa.create_engine(url, **options)
     except Exception as exc:  # a missing driver, a bad option: one line for the user
-        raise DatabaseError(f"cannot open database {url!r}: {_first_line(exc)}") from None
+        raise DatabaseError(f"cannot open database {url!r}: {first_line(exc)}") from None
     if is_sqlite(url):
 
         @event.listens_for(engine, "connect")
@@ -266,7 +265,7 @@ def make_engine(url: str, *, reads: bool = False) -> Engine:
     return engine
 
 
-def _first_line(exc: BaseException) -> str:
+def first_line(exc: BaseException) -> str:
     text = str(exc).strip()
     return text.splitlines()[0] if text else type(exc).__name__
 
@@ -315,43 +314,3 @@ def setup_lock(url: str, engine: Engine) -> Iterator[None]:
         finally:
             conn.execute(sa.text("SELECT pg_advisory_unlock(72411)"))
             conn.commit()
-
-
-def init_db(url: str) -> Engine:
-    """Bring the database on ``url`` up to date: our migrations and Optuna's tables.
-
-    Safe to call from several processes at once (see ``setup_lock``); returns our engine.
-
-    Raises
-    ------
-    DatabaseError
-        The URL is unusable or the server cannot be reached.
-    """
-    from alembic import command
-
-    from api.migrations import alembic_config
-
-    url = check_url(url)
-    engine = make_engine(url)
-    try:
-        with setup_lock(url, engine):
-            if is_sqlite(url):
-                with engine.connect() as conn:
-                    # WAL is a property of the file: set once, every connection then uses it.
-                    conn.exec_driver_sql("PRAGMA journal_mode=WAL")
-            command.upgrade(alembic_config(url), "head")
-            import optuna
-
-            # Creating Optuna's tables here, once, rather than in each starting worker: two
-            # processes creating them together fail on Optuna's own alembic_version row.
-            storage = optuna.storages.RDBStorage(url, engine_kwargs=engine_options(url))
-            st.index_trials(storage.engine)
-            from api import summaries
-
-            # Studies counted before the summaries table existed get theirs, once.
-            summaries.backfill(engine, storage)
-    except DatabaseError:
-        raise
-    except Exception as exc:
-        raise DatabaseError(f"cannot set up database {url!r}: {_first_line(exc)}") from None
-    return engine

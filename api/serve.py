@@ -16,7 +16,8 @@ import sys
 import threading
 import time
 
-from api.db import check_url, init_db
+from api.db import check_url
+from api.migrate import init_db
 from api.settings import Settings
 
 log = logging.getLogger("sdre_tune.serve")

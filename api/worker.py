@@ -28,7 +28,8 @@ from sqlalchemy.engine import Connection
 from sqlalchemy.exc import DBAPIError, OperationalError
 
 from api import queue, summaries
-from api.db import check_url, file_lock, init_db, sqlite_path
+from api.db import check_url, file_lock, sqlite_path
+from api.migrate import init_db
 from api.settings import DEFAULT_LEASE
 from tuner import storage as st
 from tuner.objective import CandidateFailed

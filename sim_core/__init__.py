@@ -4,6 +4,7 @@ Knows numpy and SciPy (and PyYAML for the shared gains-file format); nothing of 
 HTTP or databases.
 """
 
+from sim_core.catalog import PAPER_GAINS, get_scenario, scenario_names
 from sim_core.controller import SDREController, SDREGains, saturate, tracking_gains
 from sim_core.errors import (
     EulerSingularityError,
@@ -18,7 +19,7 @@ from sim_core.gains import Gains, dump_gains, load_gains
 from sim_core.metrics import Metrics, compute_metrics
 from sim_core.result import SimulationResult
 from sim_core.riccati import care_residual, solve_care
-from sim_core.scenarios import PAPER_GAINS, Scenario, get_scenario, scenario_names
+from sim_core.scenarios import Scenario
 from sim_core.simulate import simulate
 from sim_core.vehicle import Vehicle, VehicleParams, load_params
 

@@ -17,7 +17,7 @@ import math
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from sim_core import realism
 from sim_core.errors import GainsError, ScenarioError
@@ -32,10 +32,8 @@ from sim_core.references import (
     Waypoint,
     parse_samples_csv,
 )
+from sim_core.scenarios import Scenario
 from sim_core.vehicle import VehicleParams, load_params
-
-if TYPE_CHECKING:
-    from sim_core.scenarios import Scenario
 
 #: Keys a mission may hold; anything else is a typo and refused.
 MISSION_KEYS = {
@@ -388,8 +386,6 @@ def scenario_from_mission(
     mission names (default: the mission's, else "proteo"); a Bryson baseline is computed for
     the vehicle flown. ``base_dir`` resolves a samples ``file``.
     """
-    from sim_core.scenarios import Scenario  # at run time: that module builds its cases here
-
     name = doc.get("name") if isinstance(doc, Mapping) else None
     where = where or (f"mission {name!r}" if isinstance(name, str) else "mission")
     r = _Reader(doc, where, MISSION_KEYS)

@@ -3,7 +3,7 @@
 An upload is checked completely before anything is written, so a bad file leaves nothing
 behind; the same content uploaded twice is one row (200 the second time, 201 the first).
 A study names an upload by hash or by name (the newest upload of that name); its documents
-are put into the study's spec when it is queued (``resolve_study``), so workers and the
+are put into the study's spec when it is queued (``api.uploads.resolve_study``), so workers and the
 export never need this table.
 """
 
@@ -20,7 +20,8 @@ from sqlalchemy.orm import Session
 from api.db import MissionRow, VehicleRow
 from api.deps import AUTH, Db
 from api.errors import InputError, NotFoundError
-from api.schemas import Library, MissionIn, MissionOut, StudyIn, VehicleIn, VehicleOut
+from api.schemas import Library, MissionIn, MissionOut, VehicleIn, VehicleOut
+from api.uploads import find_upload
 from sim_core import ModelInputError, ScenarioError
 from sim_core.errors import ParameterFileError
 from sim_core.mission import bundled_missions, read_mission_text, scenario_from_mission
@@ -30,7 +31,6 @@ from sim_core.vehicle import (
     vehicle_document,
 )
 from tuner.missions import check_mission_name, content_hash
-from tuner.study import StudySpec
 
 router = APIRouter(tags=["vehicles and missions"])
 
@@ -39,16 +39,6 @@ REF_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9._-]{0,99}$"
 Ref = Annotated[str, Path(pattern=REF_PATTERN, description="A content hash or a name.")]
 
 T = TypeVar("T", VehicleRow, MissionRow)
-
-
-def _find(s: Session, table: type[T], ref: str) -> T | None:
-    """An upload by hash, else the newest by name."""
-    row = s.get(table, ref)
-    if row is not None:
-        return row
-    return s.scalars(
-        sa.select(table).where(table.name == ref).order_by(table.created_at.desc()).limit(1)
-    ).first()
 
 
 def _store(
@@ -146,7 +136,7 @@ def get_vehicle(s: Db, ref: Ref) -> VehicleOut:
     """A vehicle by bundled name, upload hash or upload name, with its document."""
     if ref in bundled_parameter_sets():
         return _bundled_vehicle(ref, full=True)
-    row = _find(s, VehicleRow, ref)
+    row = find_upload(s, VehicleRow, ref)
     if row is None:
         raise NotFoundError(f"no vehicle {ref!r}")
     return _vehicle_out(row.name, row.hash, row.document, False, row.created_at, True)
@@ -175,7 +165,7 @@ def _mission_vehicle(s: Session, doc: dict[str, Any]) -> Any:
         return None
     if not isinstance(name, str):
         raise InputError("mission: vehicle must name a bundled or uploaded vehicle")
-    row = _find(s, VehicleRow, name)
+    row = find_upload(s, VehicleRow, name)
     if row is None:
         raise InputError(f"mission: no vehicle {name!r} (upload it first, POST /vehicles)")
     return params_from_document(row.document, row.name)
@@ -223,49 +213,7 @@ def list_missions(s: Db) -> Library:
 @router.get("/missions/{ref}", response_model=MissionOut)
 def get_mission(s: Db, ref: Ref) -> MissionOut:
     """An uploaded mission by hash or name, with its document."""
-    row = _find(s, MissionRow, ref)
+    row = find_upload(s, MissionRow, ref)
     if row is None:
         raise NotFoundError(f"no mission {ref!r}")
     return _mission_out(s, row, True)
-
-
-# ----------------------------------------------------------------------------- studies
-
-
-def resolve_mission_ref(s: Session, ref: str) -> dict[str, Any]:
-    """An uploaded mission's document, by hash or name (422 if there is none)."""
-    row = _find(s, MissionRow, ref)
-    if row is None:
-        raise InputError(f"mission: no uploaded mission {ref!r} (POST /missions first)")
-    return row.document
-
-
-def resolve_vehicle_ref(s: Session, ref: str) -> str | dict[str, Any]:
-    """A bundled vehicle's name as it is, else an upload's document (422 if there is none)."""
-    if ref in bundled_parameter_sets():
-        return ref
-    row = _find(s, VehicleRow, ref)
-    if row is None:
-        raise InputError(f"vehicle: no vehicle {ref!r} (POST /vehicles first)")
-    return row.document
-
-
-def resolve_study(s: Session, body: StudyIn) -> StudySpec:
-    """The study spec of a request: named uploads replaced by their documents, then checked
-    as any spec is (``StudySpec.parse``: one-line errors, 422)."""
-    data = body.model_dump(mode="json")
-    missions: list[dict[str, Any]] = []
-    for m in data.get("missions") or []:
-        missions.append(resolve_mission_ref(s, m) if isinstance(m, str) else m)
-    data["missions"] = missions
-    vehicle = data.get("vehicle")
-    if vehicle is None:
-        # Missions that fly an uploaded vehicle bring it along.
-        named = {m.get("vehicle") for m in missions} - {None, *bundled_parameter_sets()}
-        if len(named) > 1:
-            raise InputError("missions: they name different uploaded vehicles; give vehicle")
-        vehicle = next(iter(named), None)
-    if isinstance(vehicle, str):
-        vehicle = resolve_vehicle_ref(s, vehicle)
-    data["vehicle"] = vehicle
-    return StudySpec.parse(data)

@@ -11,7 +11,7 @@ from api.db import STATES, MissionRow, StudyRow, VehicleRow, WorkerRow, utcnow
 from api.deps import Ctx, Db
 from api.schemas import Health, Meta
 from sim_core import get_scenario, scenario_names
-from sim_core.scenarios import LEADING
+from sim_core.catalog import LEADING
 from sim_core.vehicle import bundled_parameter_sets
 from tuner.export import VERSION
 from tuner.samplers import sampler_names

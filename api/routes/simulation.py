@@ -11,8 +11,8 @@ from sqlalchemy.orm import Session
 from api.deps import AUTH, Db
 from api.errors import InputError
 from api.responses import finite
-from api.routes.library import resolve_mission_ref, resolve_vehicle_ref
 from api.schemas import MAX_SIMULATE_DURATION, SimulateIn
+from api.uploads import resolve_mission_ref, resolve_vehicle_ref
 from sim_core import Gains, simulate
 from tuner.missions import build_scenario
 from tuner.objective import downsample

@@ -12,8 +12,8 @@ from api.db import STATES, StudyRow
 from api.deps import AUTH, Ctx, Db, Limit, Offset, Study, loop_session
 from api.errors import InputError
 from api.responses import study_out
-from api.routes.library import resolve_study
 from api.schemas import StudyIn, StudyOut, StudyPage
+from api.uploads import resolve_study
 
 router = APIRouter(prefix="/studies", tags=["studies"])
 

@@ -11,7 +11,8 @@ from alembic import command
 from alembic.autogenerate import compare_metadata
 from alembic.runtime.migration import MigrationContext
 
-from api.db import Base, init_db, is_sqlite
+from api.db import Base, is_sqlite
+from api.migrate import init_db
 from api.migrations import VERSION_TABLE, alembic_config
 
 OURS = {"sdre_studies", "sdre_claims", "sdre_workers", "sdre_trial_summaries"}
@@ -59,7 +60,7 @@ def test_downgrade_leaves_optunas_tables(db_url: str) -> None:
 
 
 def test_processes_starting_together_on_a_new_database(db_url: str, tmp_path: Path) -> None:
-    code = "import sys; from api.db import init_db; init_db(sys.argv[1])"
+    code = "import sys; from api.migrate import init_db; init_db(sys.argv[1])"
     procs = [
         subprocess.Popen([sys.executable, "-c", code, db_url], stderr=subprocess.PIPE, text=True)
         for _ in range(4)

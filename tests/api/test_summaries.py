@@ -16,7 +16,8 @@ from fastapi.testclient import TestClient
 
 from api import summaries
 from api.app import create_app
-from api.db import StudyRow, TrialSummaryRow, init_db, make_engine, utcnow
+from api.db import StudyRow, TrialSummaryRow, make_engine, utcnow
+from api.migrate import init_db
 from api.schemas import SummaryOut
 from api.settings import Settings
 from tests.api.conftest import post_study, run_worker

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sim_core import EulerSingularityError, ParameterFileError, Vehicle, load_params
-from sim_core.scenarios import get_scenario
+from sim_core.catalog import get_scenario
 from sim_core.simulate import rk4_step
 from sim_core.vehicle import (
     PITCH_LIMIT,

@@ -73,7 +73,7 @@ def test_a_trial_is_found_by_number_through_our_index(tmp_path: Path) -> None:
     study and number; SQLite then finds a trial by number without scanning the study."""
     import sqlalchemy as sa
 
-    from api.db import init_db
+    from api.migrate import init_db
     from tuner.storage import TRIALS_NUMBER_INDEX
     from tuner.study import open_storage
 
