@@ -51,7 +51,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from sim_core import Gains, Vehicle, get_scenario, simulate  # noqa: E402
-from sim_core.engines.fast import run_fast  # noqa: E402
+from sim_core.engines.fast import Solver, run_fast  # noqa: E402
 from sim_core.realism import SENSOR_PRESETS  # noqa: E402
 from sim_core.simulate import evaluate_chunk, simulate_batch  # noqa: E402
 
@@ -114,7 +114,7 @@ def _levers(name: str) -> dict[str, float]:
     for label, kw in variants.items():
         times = []
         for _ in range(3):
-            r = run_fast(sc, sc.paper_gains, v, z, **kw)  # type: ignore[arg-type]
+            r = run_fast(sc, sc.paper_gains, v, z, solver=Solver(**kw))  # type: ignore[arg-type]
             times.append(r.elapsed_s)
         out[label] = 1e6 * statistics.median(times) / sc.n_steps
     return out

@@ -206,6 +206,13 @@ def measurement_errors(
     return np.asarray(w * s + b)
 
 
+def measured(x: Array, meas: Array | None, k: int) -> Array:
+    """What the sensors report at step k of the true state ``x``: ``x + meas[k]``, or ``x``
+    without sensor errors (``meas`` None). The engines' sensing: the reference loop's, the
+    fast engine's full solves; the compiled loops' is ``engines._stages.sense``."""
+    return x if meas is None else np.asarray(x + meas[k])
+
+
 def lag_coefficients(dt: float, lags: Sequence[float]) -> Array:
     """a = exp(-dt / T) per axis (0 where T = 0: no lag), (6,)."""
     return np.array([math.exp(-dt / T) if T > 0.0 else 0.0 for T in lags])

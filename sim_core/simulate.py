@@ -114,7 +114,7 @@ def _run_reference(
         if reason is None:
             try:
                 known = scenario.disturbance_at(t[k]) if scenario.disturbance_known else None
-                y = x[k] if meas is None else x[k] + meas[k]
+                y = realism.measured(x[k], meas, k)
                 tau_cmd[k] = controller.control(y, z[k], known)
             except (RiccatiError, EulerSingularityError) as exc:
                 reason = f"{type(exc).__name__}: {exc}"

@@ -1,5 +1,6 @@
-"""Compiled (numba) kernels of the fast engine: the model, the warm-started Riccati solve
-and the closed-loop RK4 loop, with no allocation per step.
+"""Compiled (numba) kernels of the fast engine: the model and the warm-started Riccati solve,
+with no allocation per step (the loop's stages are ``_stages``, the loops ``_loop`` and
+``_lanes``).
 
 The model here is the same as :mod:`sim_core.vehicle` written out for a diagonal inertia
 matrix; ``tests/sim_core/test_fast_engine.py`` checks it against the numpy model entry by
@@ -17,6 +18,7 @@ Schur-method solve whenever the warm start loses stability or stops converging.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import llvmlite.binding as llvm  # type: ignore[import-untyped]
 import numpy as np
@@ -636,48 +638,25 @@ CHORD_RHO = 0.1
 CHORD_PAUSE = 5
 
 
-@njit(cache=True)
-def riccati_step(
+@njit(cache=True, inline="always")
+def _warm_start(
     P: F,
     P_prev: F,
     P_prev2: F,
     hist: int,
-    A: F,
-    E: F,
     Aeta: F,
     G: F,
     qd: F,
-    tol: float,
-    max_iter: int,
     extrapolate: bool,
-    chord: bool,
-    have_schur: bool,
-    cstate: F,
     stats: I64,
     mats: F,
-    cols: F,
-    vecs: F,
-    work: F,
-    ints: I32,
-    chars: U8,
-) -> int:
-    """Warm-started solve of eq. (19) at the current A, E, updating P in place.
-
-    The start is the previous solution P or its linear or quadratic extrapolation from the
-    last ``hist`` (0-2) earlier solutions, whichever has the smallest residual. Returns 0
-    when the step must be handed back for a full solve; otherwise 1 if a Schur form of a
-    recent closed loop is kept in ``cols`` (for the next step's chord), else 2.
-
-    Each iteration solves the Newton correction (A - E P)^T D + D (A - E P) = -RES(P).
-    A full Newton-Kleinman iteration factors the current closed loop (dgees); a chord
-    iteration reuses the last factorization, which is cheap while the closed loop moves
-    slowly. ``cstate[0]`` counts the steps the chord stays paused after it contracted badly.
-    """
+) -> float:
+    """The start of a step's solve: P, or its linear or quadratic extrapolation from the last
+    ``hist`` (0-2) solutions, whichever has the smallest residual (its residual matrix in
+    ``mats[M_RES]``); the history shifts by one. Returns that start's relative residual."""
     n = 12
     RES, PA, PE = mats[M_RES], mats[M_PE], mats[M_R1]
     Acl, X, Pe = mats[M_ACL], mats[M_X], mats[M_T1]
-    Tf, Uf, Cf, Sf = cols[C_T], cols[C_U], cols[C_C], cols[C_TMP]
-    wr, wi = vecs[V_WR], vecs[V_WI]
     best = 0
     r0 = residual(P, Aeta, G, qd, RES, PA, PE)
     if extrapolate:
@@ -705,6 +684,41 @@ def riccati_step(
     if best > 0:
         stats[S_EXTRAPOLATED] += 1
     stats[S_STEPS] += 1
+    return r0
+
+
+@njit(cache=True)
+def riccati_step(
+    P: F,
+    P_prev: F,
+    P_prev2: F,
+    hist: int,
+    system: tuple[F, F, F, F],
+    qd: F,
+    solver: Any,
+    have_schur: bool,
+    cstate: F,
+    stats: I64,
+    ws: Any,
+) -> int:
+    """Warm-started solve of eq. (19) at ``system`` (A, E, A_eta, G), updating P in place,
+    from ``_warm_start``'s start (``solver``: a ``SolverRec``, ``ws`` a ``WorkRec``). Returns
+    0 when the step must be handed back for a full solve; otherwise 1 if a Schur form of a
+    recent closed loop is kept in ``ws.cols`` (for the next step's chord), else 2.
+
+    Each iteration solves the Newton correction (A - E P)^T D + D (A - E P) = -RES(P).
+    A full Newton-Kleinman iteration factors the current closed loop (dgees); a chord
+    iteration reuses the last factorization, which is cheap while the closed loop moves
+    slowly. ``cstate[0]`` counts the steps the chord stays paused after it contracted badly.
+    """
+    n = 12
+    A, E, Aeta, G = system
+    tol, max_iter, chord = solver.tol, solver.max_iter, solver.chord
+    mats, cols, vecs = ws.mats, ws.cols, ws.vecs
+    RES, PA, PE = mats[M_RES], mats[M_PE], mats[M_R1]
+    Acl, X = mats[M_ACL], mats[M_X]
+    Tf, Uf, Cf, Sf = cols[C_T], cols[C_U], cols[C_C], cols[C_TMP]
+    r0 = _warm_start(P, P_prev, P_prev2, hist, Aeta, G, qd, solver.extrapolate, stats, mats)
     if cstate[0] > 0:
         cstate[0] -= 1
     if r0 <= tol:
@@ -726,7 +740,7 @@ def riccati_step(
             for i in range(n):
                 for j in range(n):
                     Acl[i, j] = A[i, j] - Acl[i, j]
-            max_re = schur(Acl, Tf, Uf, wr, wi, work, ints, chars)
+            max_re = schur(Acl, Tf, Uf, vecs[V_WR], vecs[V_WI], ws.work, ws.ints, ws.chars)
             if not max_re < 0.0:
                 schur_ok = False
                 break  # the iterate does not stabilize: hand back
@@ -774,292 +788,3 @@ def riccati_step(
                 P[i, j] = P_prev[i, j]
         return 0
     return 1 if schur_ok else 2
-
-
-# ----------------------------------------------------------------------------- loop
-
-
-@njit(cache=True, inline="always")
-def _plant(
-    x: F,
-    tau: F,
-    df: F,
-    prm: F,
-    cur: F,
-    has_cur: bool,
-    xdot: F,
-    g6: F,
-    nu: F,
-    nc: F,
-    m6: F,
-    m3: F,
-) -> None:
-    """The plant's derivative: still water (the SDC form), or in a current."""
-    if has_cur:
-        derivative_current(x, tau, df, prm, cur, xdot, g6, nu, nc, m6, m3)
-    else:
-        derivative(x, tau, df, prm, xdot, g6, nu, m6, m3)
-
-
-@njit(cache=True, inline="always")
-def actuate(
-    tau_cmd: F,
-    tau: F,
-    k: int,
-    delay: int,
-    prm: F,
-    saturation: bool,
-    actuators: bool,
-    lag_a: F,
-    rate_on: bool,
-    rate: F,
-    dt: float,
-) -> None:
-    """tau[k]: the command of step k - ``delay`` (none before), saturated, through the lag
-    and the rate limit (``sim_core.realism``); shared by the scalar and the lanes' loops."""
-    for m in range(6):
-        u = tau_cmd[k - delay, m] if k >= delay else 0.0
-        lim = prm[P_TAUMAX + m]
-        if saturation:
-            u = min(max(u, -lim), lim)
-        if actuators:
-            prev = tau[k - 1, m] if k > 0 else 0.0
-            u = lag_a[m] * prev + (1.0 - lag_a[m]) * u
-            if rate_on:
-                step = rate[m] * dt
-                u = prev + min(max(u - prev, -step), step)
-        tau[k, m] = u
-
-
-@njit(cache=True, inline="always")
-def rk4_step(
-    xk: F,
-    tk: F,
-    df: F,
-    k: int,
-    dt: float,
-    prm_plant: F,
-    cur: F,
-    has_cur: bool,
-    coslim: float,
-    x_next: F,
-    vecs: F,
-    m6: F,
-    m3: F,
-) -> bool:
-    """One RK4 step of the plant with tau held, Delta_f at the stage times (the half-step
-    grid), into ``x_next``; False (x_next untouched) if a stage reaches the Euler singularity."""
-    n = 12
-    g6, nu, nc, xs = vecs[V_G6], vecs[V_NU], vecs[V_NC], vecs[V_XS]
-    k1, k2, k3, k4 = vecs[V_K1], vecs[V_K2], vecs[V_K3], vecs[V_K4]
-    _plant(xk, tk, df[2 * k], prm_plant, cur, has_cur, k1, g6, nu, nc, m6, m3)
-    for i in range(n):
-        xs[i] = xk[i] + 0.5 * dt * k1[i]
-    if not _ok_pitch(xs[8], coslim):
-        return False
-    _plant(xs, tk, df[2 * k + 1], prm_plant, cur, has_cur, k2, g6, nu, nc, m6, m3)
-    for i in range(n):
-        xs[i] = xk[i] + 0.5 * dt * k2[i]
-    if not _ok_pitch(xs[8], coslim):
-        return False
-    _plant(xs, tk, df[2 * k + 1], prm_plant, cur, has_cur, k3, g6, nu, nc, m6, m3)
-    for i in range(n):
-        xs[i] = xk[i] + dt * k3[i]
-    if not _ok_pitch(xs[8], coslim):
-        return False
-    _plant(xs, tk, df[2 * k + 2], prm_plant, cur, has_cur, k4, g6, nu, nc, m6, m3)
-    for i in range(n):
-        x_next[i] = xk[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-    return True
-
-
-# nogil: the GIL is released so a caller may run several loops on threads; the tuner and the
-# service run trials in processes. Each call has its own workspace.
-@njit(cache=True, nogil=True)
-def run(
-    k0: int,
-    k_stop: int,
-    fresh: bool,
-    n_steps: int,
-    dt: float,
-    x: F,
-    z: F,
-    df: F,
-    tau: F,
-    tau_cmd: F,
-    prm: F,
-    qd: F,
-    rd: F,
-    P: F,
-    P_prev: F,
-    hist: int,
-    saturation: bool,
-    dist_known: bool,
-    bound: float,
-    tol: float,
-    max_iter: int,
-    extrapolate: bool,
-    chord: bool,
-    stats: I64,
-    chord_state: F,
-    meas: F,
-    noisy: bool,
-    delay: int,
-    lag_a: F,
-    rate: F,
-    actuators: bool,
-    rate_on: bool,
-    prm_plant: F,
-    cur: F,
-    has_cur: bool,
-    mats: F,
-    cols: F,
-    vecs: F,
-    m6: F,
-    m3: F,
-    work: F,
-    ints: I32,
-    chars: U8,
-    piv: I64,
-) -> tuple[int, int]:
-    """Advance the closed loop from step k0; returns (code, k).
-
-    With ``fresh``, P already solves the Riccati equation at x[k0] (the caller's full
-    solve); otherwise P is the previous step's solution and step k0 is warm-started too. On
-    NEED_SOLVE the caller solves at x[k] and calls again with k0 = k. At step ``k_stop``
-    (when k_stop > k0) the kernel returns PAUSED before touching that step, so a caller can
-    look at the trajectory so far (a pruning checkpoint) and resume from k_stop.
-    ``df`` holds Delta_f on the half-step grid (2 n_steps + 1, 6).
-
-    The realistic loop (``sim_core.realism``): with ``noisy`` the controller sees
-    x[k] + meas[k]; the command of step k is applied from step k + ``delay``, saturated,
-    through the lag ``tau[k] = a tau[k-1] + (1 - a) s[k]`` and the rate limit (with
-    ``actuators``); the plant has the parameters ``prm_plant`` and, with ``has_cur``, moves
-    in the current ``cur``. All off, the loop is the ideal one, operation for operation.
-    """
-    n = 12
-    coslim = prm[P_COSLIM]
-    A, E, F, LU = mats[M_A], mats[M_E], mats[M_ACL], mats[M_LU]
-    PE = mats[M_R1]
-    g6, rhs, svec, v12 = vecs[V_G6], vecs[V_RHS], vecs[V_S], vecs[V_V12]
-    nu, tmp = vecs[V_NU], vecs[V_TMP]
-    Aeta, Bv, G = m6[W_AETA], m6[W_BV], m6[W_G]
-    P_prev2 = mats[M_PP2]
-    ym = vecs[V_YM]
-    for i in range(n):
-        for j in range(n):
-            A[i, j] = 0.0
-    for i in range(6):
-        A[2 * i, 2 * i + 1] = 1.0  # the kinematic rows never change
-    # The chord's state carries over a pause (``chord_state``: a Schur form in hand, steps it
-    # stays paused), so that a run paused at checkpoints is the uninterrupted run exactly;
-    # after a hand-back to the full solve it starts afresh.
-    have_schur = chord_state[0] > 0.5
-    cstate = chord_state[1:2]
-    for k in range(k0, n_steps + 1):
-        if k == k_stop and k != k0:
-            chord_state[0] = 1.0 if have_schur else 0.0
-            return PAUSED, k
-        xk = x[k]
-        for i in range(n):
-            if not math.isfinite(xk[i]):
-                return NONFINITE, k
-        err = 0.0
-        for i in range(3):
-            err = max(err, abs(z[k, 2 * i] - xk[2 * i]))
-        if err > bound:
-            return BOUND, k
-        if not _ok_pitch(xk[8], coslim):
-            return EULER, k
-        # What the controller sees: the measured state.
-        yk = xk
-        if noisy:
-            for i in range(n):
-                ym[i] = xk[i] + meas[k, i]
-            yk = ym
-            if not _ok_pitch(yk[8], coslim):
-                return EULER, k
-        model(yk, prm, Aeta, Bv, nu, m6, m3)
-        for i in range(6):
-            for j in range(6):
-                A[2 * i + 1, 2 * j + 1] = Aeta[i, j]
-        # E = B R^-1 B^T: non-zero only between velocity rows, B = B_v there.
-        for i in range(n):
-            for j in range(n):
-                E[i, j] = 0.0
-        for i in range(6):
-            for j in range(6):
-                s = 0.0
-                for m in range(6):
-                    s += Bv[i, m] * Bv[j, m] / rd[m]
-                G[i, j] = s
-                E[2 * i + 1, 2 * j + 1] = s
-        if not (fresh and k == k0):
-            status = riccati_step(
-                P,
-                P_prev,
-                P_prev2,
-                hist,
-                A,
-                E,
-                Aeta,
-                G,
-                qd,
-                tol,
-                max_iter,
-                extrapolate,
-                chord,
-                have_schur,
-                cstate,
-                stats,
-                mats,
-                cols,
-                vecs,
-                work,
-                ints,
-                chars,
-            )
-            if status == 0:
-                chord_state[0] = 0.0
-                chord_state[1] = 0.0
-                return NEED_SOLVE, k
-            have_schur = status == 1
-            hist = min(hist + 1, 2)
-        # Control, eqs. (20)-(22): s = (P E - A^T)^-1 (Q z - P B d6), u = -R^-1 B^T (P x - s)
-        restoring(yk[6::2], prm, g6)
-        for i in range(6):
-            tmp[i] = -g6[i] + (df[2 * k, i] if dist_known else 0.0)
-        for i in range(n):
-            v12[i] = 0.0
-        for i in range(6):
-            s = 0.0
-            for j in range(6):
-                s += Bv[i, j] * tmp[j]
-            v12[2 * i + 1] = s  # B d6
-        _matmul(P, E, PE)
-        for i in range(n):
-            s = 0.0
-            for j in range(n):
-                s += P[i, j] * v12[j]
-                F[i, j] = PE[i, j] - A[j, i]
-            rhs[i] = qd[i] * z[k, i] - s
-        if not lu_solve(F, rhs, LU, piv, svec):
-            return NEED_SOLVE, k
-        for i in range(n):
-            s = 0.0
-            for j in range(n):
-                s += P[i, j] * yk[j]
-            v12[i] = s - svec[i]
-        for m in range(6):
-            s = 0.0
-            for i in range(6):
-                s += Bv[i, m] * v12[2 * i + 1]
-            tau_cmd[k, m] = -s / rd[m]
-        actuate(tau_cmd, tau, k, delay, prm, saturation, actuators, lag_a, rate_on, rate, dt)
-        if k == n_steps:
-            break
-        if not rk4_step(
-            xk, tau[k], df, k, dt, prm_plant, cur, has_cur, coslim, x[k + 1], vecs, m6, m3
-        ):
-            return EULER, k + 1
-    return DONE, n_steps

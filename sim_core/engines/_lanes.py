@@ -21,12 +21,14 @@ and ``tau_cmd`` (L, n + 1, 6); ``meas`` (L, n + 1, 12) or (L, 1, 12) without noi
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 
 from sim_core.engines import _kernels as K  # noqa: N812  (as in sim_core.engines.fast)
-from sim_core.engines._kernels import I32, I64, U8, F
+from sim_core.engines._kernels import I64, U8, F
+from sim_core.engines._stages import actuate, check, control, plant, sdc, sense
 
 #: Lane state codes (``done``): running, or one of the scalar kernel's exit codes, or
 #: too stiff (more hard steps, full solves or Newton steps of the lane's own, than allowed).
@@ -318,58 +320,21 @@ def _mean_closed_loop(P: F, Aeta: F, G: F, use: U8, Acl: F) -> None:
 
 
 @njit(cache=True)
-def riccati_lanes(
-    P: F,
-    P_prev: F,
-    P_prev2: F,
-    hist: int,
-    Aeta: F,
-    G: F,
-    qd: F,
-    tol: float,
-    max_iter: int,
-    extrapolate: bool,
-    act: U8,
-    need: U8,
-    cstate: F,
-    stats: I64,
-    shared: I64,
-    hard: I64,
-    limit: int,
-    lm: F,
-    lv: F,
-    ls: F,
-    flags: U8,
-    mats: F,
-    cols: F,
-    vecs: F,
-    work: F,
-    ints: I32,
-    chars: U8,
-) -> bool:
-    """One step's Riccati solve for the lanes in ``act``; True when every one converged.
-
-    Warm start per lane as ``_kernels.riccati_step`` (the previous solution or its linear or
-    quadratic extrapolation, whichever has the smallest residual); then chord iterations of
-    all unconverged lanes on the shared Schur form, which is refactored, at the mean closed
-    loop of the unconverged lanes, whenever a lane contracts by less than ``CHORD_RHO`` or
-    the chord is paused. Lanes left unconverged get ``need`` set and their P restored to the
-    previous step's. ``cstate``: [a Schur form is in hand, steps the chord stays paused,
-    the count of its factored Sylvester blocks].
-    A lane that finishes with Newton steps of its own counts one ``hard`` step; past
-    ``limit`` (unless negative) it gets ``need`` 2 instead: too stiff.
-    """
+def _warm_start_lanes(
+    sol: tuple[F, F, F, I64], hist: int, Aeta: F, G: F, qd: F, extrapolate: bool, act: U8, lws: Any
+) -> None:
+    """Each active lane's start, as ``_kernels._warm_start``: P or its linear or quadratic
+    extrapolation, whichever has the smallest residual (into ``lv[LV_R0]``, the residual
+    matrices into ``lm[LM_RES]``); the lanes' histories shift by one."""
     n = 12
     L = LANES
-    RES, X, C, Z = lm[LM_RES], lm[LM_X], lm[LM_C], lm[LM_Z]
+    P, P_prev, P_prev2, stats = sol
+    lm, lv = lws.m, lws.v
+    RES, X = lm[LM_RES], lm[LM_X]
     PE, PA, Pe, R2 = lm[LM_PE], lm[LM_PA], lm[LM_T1], lm[LM_R2]
-    r0, r1, res, rnew = lv[LV_R0], lv[LV_R1], lv[LV_RES], lv[LV_NEW]
+    r0, r1 = lv[LV_R0], lv[LV_R1]
     acc = lv[LV_ACC : LV_ACC + 3]
-    conv, undo, best, own = flags[LF_CONV], flags[LF_UNDO], flags[LF_BEST], flags[LF_OWN]
-    Acl = mats[K.M_ACL]
-    Tf, Uf = cols[K.C_T], cols[K.C_U]
-    fac = ls[4 * L :]
-    wr, wi = vecs[K.V_WR], vecs[K.V_WI]
+    best = lws.flags[LF_BEST]
     residual_lanes(P, Aeta, G, qd, RES, PA, PE, acc, r0)
     for lane in range(L):
         best[lane] = 0
@@ -405,51 +370,56 @@ def riccati_lanes(
         stats[lane, K.S_STEPS] += 1
         if best[lane] > 0:
             stats[lane, K.S_EXTRAPOLATED] += 1
-    if cstate[1] > 0:
-        cstate[1] -= 1
-    left = 0
-    for lane in range(L):
-        need[lane] = 0
-        own[lane] = 0
-        res[lane] = r0[lane]
-        conv[lane] = 1 if (not act[lane]) or r0[lane] <= tol else 0
-        if act[lane] and conv[lane]:
-            stats[lane, K.S_ACCEPT_GUESS] += 1
-        if conv[lane]:
-            for i in range(n):
-                for j in range(n):
-                    RES[i, j, lane] = 0.0  # a converged lane's correction is exactly zero
-        else:
-            left += 1
-    if left == 0:
-        return True
+
+
+@njit(cache=True, inline="always")
+def _zero_lane(RES: F, lane: int) -> None:
+    for i in range(12):
+        for j in range(12):
+            RES[i, j, lane] = 0.0  # a converged lane's correction is exactly zero
+
+
+@njit(cache=True)
+def _chord_lanes(
+    sol: tuple[F, F, F, I64],
+    Aeta: F,
+    G: F,
+    qd: F,
+    solver: Any,
+    lanes: Any,
+    left: int,
+    lws: Any,
+    ws: Any,
+) -> int:
+    """Chord iterations of the unconverged lanes on the shared Schur form, refactored at the
+    mean closed loop of the unconverged lanes whenever a lane contracts by less than
+    ``CHORD_RHO`` or the chord is paused; returns the iterations run (``lv[LV_RES]``: each
+    lane's residual, ``flags[LF_CONV]``: the converged lanes)."""
+    n = 12
+    L = LANES
+    P, _, _, stats = sol
+    tol, max_iter = solver.tol, solver.max_iter
+    cstate, shared = lanes.cstate, lanes.shared
+    lm, lv, flags = lws.m, lws.v, lws.flags
+    RES, X, C, Z = lm[LM_RES], lm[LM_X], lm[LM_C], lm[LM_Z]
+    PE, PA = lm[LM_PE], lm[LM_PA]
+    res, rnew = lv[LV_RES], lv[LV_NEW]
+    acc = lv[LV_ACC : LV_ACC + 3]
+    conv, undo = flags[LF_CONV], flags[LF_UNDO]
+    Tf, Uf = ws.cols[K.C_T], ws.cols[K.C_U]
+    fac = lws.s[4 * L :]
     refresh = cstate[0] < 0.5 or cstate[1] > 0
     fresh = False  # the form in hand was factored in this step
     it = 0
     while it < max_iter and left > 0:
         it += 1
         if refresh:
-            for lane in range(L):
-                undo[lane] = 1 - conv[lane]  # (undo as scratch: the lanes of the mean)
-            _mean_closed_loop(P, Aeta, G, undo, Acl)
-            max_re = K.schur(Acl, Tf, Uf, wr, wi, work, ints, chars)
-            shared[0] += 1
-            for lane in range(L):
-                if not conv[lane]:
-                    stats[lane, K.S_SCHUR] += 1
-            if not max_re < 0.0:
-                cstate[0] = 0.0
+            if not _factor_mean(P, Aeta, G, conv, undo, stats, lanes, lws, ws):
                 break
-            nb = sylvester_factor(Tf, fac)
-            if nb < 0:
-                cstate[0] = 0.0
-                break
-            cstate[0] = 1.0
-            cstate[2] = nb
             refresh = False
             fresh = True
         shared[1] += 1
-        lyap_lanes(Tf, Uf, fac, int(cstate[2]), RES, X, C, Z, ls)
+        lyap_lanes(Tf, Uf, fac, int(cstate[2]), RES, X, C, Z, lws.s)
         for i in range(n):
             for j in range(n):
                 for lane in range(L):
@@ -483,18 +453,94 @@ def riccati_lanes(
             residual_lanes(P, Aeta, G, qd, RES, PA, PE, acc, rnew)
         for lane in range(L):
             if conv[lane]:
-                for i in range(n):
-                    for j in range(n):
-                        RES[i, j, lane] = 0.0
+                _zero_lane(RES, lane)
                 continue
             if undo[lane]:
                 res[lane] = rnew[lane]
             if res[lane] <= tol:
                 conv[lane] = 1
                 left -= 1
-                for i in range(n):
-                    for j in range(n):
-                        RES[i, j, lane] = 0.0
+                _zero_lane(RES, lane)
+    return it
+
+
+@njit(cache=True, inline="always")
+def _factor_mean(
+    P: F, Aeta: F, G: F, conv: U8, undo: U8, stats: I64, lanes: Any, lws: Any, ws: Any
+) -> bool:
+    """Factor the mean closed loop of the unconverged lanes (the shared Schur form and its
+    Sylvester blocks); False when it is not stable or cannot be factored."""
+    L = LANES
+    cstate = lanes.cstate
+    for lane in range(L):
+        undo[lane] = 1 - conv[lane]  # (undo as scratch: the lanes of the mean)
+    Acl = ws.mats[K.M_ACL]
+    Tf, Uf = ws.cols[K.C_T], ws.cols[K.C_U]
+    _mean_closed_loop(P, Aeta, G, undo, Acl)
+    max_re = K.schur(Acl, Tf, Uf, ws.vecs[K.V_WR], ws.vecs[K.V_WI], ws.work, ws.ints, ws.chars)
+    lanes.shared[0] += 1
+    for lane in range(L):
+        if not conv[lane]:
+            stats[lane, K.S_SCHUR] += 1
+    if not max_re < 0.0:
+        cstate[0] = 0.0
+        return False
+    nb = sylvester_factor(Tf, lws.s[4 * L :])
+    if nb < 0:
+        cstate[0] = 0.0
+        return False
+    cstate[0] = 1.0
+    cstate[2] = nb
+    return True
+
+
+@njit(cache=True)
+def riccati_lanes(
+    sol: tuple[F, F, F, I64],
+    hist: int,
+    Aeta: F,
+    G: F,
+    qd: F,
+    solver: Any,
+    lanes: Any,
+    act: U8,
+    lws: Any,
+    ws: Any,
+) -> bool:
+    """One step's Riccati solve for the lanes in ``act``; True when every one converged.
+
+    ``sol`` is (P, P_prev, P_prev2, stats); ``lanes`` a ``_records.LaneRec``. Warm start
+    per lane as the scalar kernel's (``_warm_start_lanes``); then chord iterations of all
+    unconverged lanes on the shared Schur form (``_chord_lanes``). Lanes left unconverged
+    finish with Newton steps of their own, or get ``need`` set and their P restored to the
+    previous step's. ``lanes.cstate``: [a Schur form is in hand, steps the chord stays
+    paused, the count of its factored Sylvester blocks]. A lane that finishes with Newton
+    steps of its own counts one ``hard`` step; past ``limit`` (unless negative) it gets
+    ``need`` 2 instead: too stiff.
+    """
+    L = LANES
+    stats = sol[3]
+    need, cstate = lanes.need, lanes.cstate
+    r0, res = lws.v[LV_R0], lws.v[LV_RES]
+    conv, own = lws.flags[LF_CONV], lws.flags[LF_OWN]
+    _warm_start_lanes(sol, hist, Aeta, G, qd, solver.extrapolate, act, lws)
+    if cstate[1] > 0:
+        cstate[1] -= 1
+    left = 0
+    for lane in range(L):
+        need[lane] = 0
+        own[lane] = 0
+        res[lane] = r0[lane]
+        conv[lane] = 1 if (not act[lane]) or r0[lane] <= solver.tol else 0
+        if act[lane] and conv[lane]:
+            stats[lane, K.S_ACCEPT_GUESS] += 1
+        if conv[lane]:
+            _zero_lane(lws.m[LM_RES], lane)
+        else:
+            left += 1
+    if left == 0:
+        return True
+    it = _chord_lanes(sol, Aeta, G, qd, solver, lanes, left, lws, ws)
     for lane in range(L):
         if act[lane] and stats[lane, K.S_MAX_ITERS] < it:
             stats[lane, K.S_MAX_ITERS] = it
@@ -504,9 +550,20 @@ def riccati_lanes(
             # own. (Leaving the shared iterations earlier, at a poor contraction, was
             # measured slower: lanes contract poorly now and then and recover.)
             own[lane] = 1
-            shared[2] += 1
+            lanes.shared[2] += 1
+    return _own_newton(sol, Aeta, G, qd, solver, lanes, own, ws)
+
+
+@njit(cache=True, inline="always")
+def _own_newton(
+    sol: tuple[F, F, F, I64], Aeta: F, G: F, qd: F, solver: Any, lanes: Any, own: U8, ws: Any
+) -> bool:
+    """The lanes in ``own`` finish with Newton steps of their own (``_newton_lane``), are
+    too stiff, or are handed back; True if none is handed back or too stiff."""
+    P, P_prev, _, stats = sol
+    need, hard, limit = lanes.need, lanes.hard, lanes.limit
     all_ok = True
-    for lane in range(L):
+    for lane in range(LANES):
         if not own[lane]:
             continue
         if limit >= 0 and hard[lane] > limit:
@@ -515,9 +572,7 @@ def riccati_lanes(
             all_ok = False
             need[lane] = 2
             continue
-        it_own = _newton_lane(
-            lane, P, Aeta, G, qd, tol, max_iter, stats, mats, cols, vecs, work, ints, chars
-        )
+        it_own = _newton_lane(lane, P, Aeta, G, qd, solver, stats, ws)
         if it_own >= 0:
             # One Newton step from the shared iterate: the lane was nearly solved, the
             # shared form only contracts slowly for a lane far from the group's mean (a
@@ -531,29 +586,14 @@ def riccati_lanes(
             continue
         all_ok = False
         need[lane] = 1
-        for i in range(n):
-            for j in range(n):
+        for i in range(12):
+            for j in range(12):
                 P[i, j, lane] = P_prev[i, j, lane]
     return all_ok
 
 
 @njit(cache=True)
-def _newton_lane(
-    lane: int,
-    P: F,
-    Aeta: F,
-    G: F,
-    qd: F,
-    tol: float,
-    max_iter: int,
-    stats: I64,
-    mats: F,
-    cols: F,
-    vecs: F,
-    work: F,
-    ints: I32,
-    chars: U8,
-) -> int:
+def _newton_lane(lane: int, P: F, Aeta: F, G: F, qd: F, solver: Any, stats: I64, ws: Any) -> int:
     """Newton-Kleinman iterations of one lane on its own closed loop, from its current P;
     returns how many it took, or -1 if they did not converge (P is then left as it was).
 
@@ -561,6 +601,8 @@ def _newton_lane(
     buffers (``cols[4]``, ``cols[5]``) so that the shared form stays in hand.
     """
     n = 12
+    tol, max_iter = solver.tol, solver.max_iter
+    mats, cols = ws.mats, ws.cols
     A, E, Acl, X = mats[K.M_A], mats[K.M_E], mats[K.M_ACL], mats[K.M_X]
     Pl, RES, PA, PE = mats[K.M_T1], mats[K.M_RES], mats[K.M_PE], mats[K.M_R1]
     Tf, Uf, Cf, Sf = cols[4], cols[5], cols[K.C_C], cols[K.C_TMP]
@@ -586,7 +628,7 @@ def _newton_lane(
         for i in range(n):
             for j in range(n):
                 Acl[i, j] = A[i, j] - Acl[i, j]
-        max_re = K.schur(Acl, Tf, Uf, vecs[K.V_WR], vecs[K.V_WI], work, ints, chars)
+        max_re = K.schur(Acl, Tf, Uf, ws.vecs[K.V_WR], ws.vecs[K.V_WI], ws.work, ws.ints, ws.chars)
         stats[lane, K.S_SCHUR] += 1
         if not max_re < 0.0:
             break
@@ -609,66 +651,108 @@ def _newton_lane(
     return it
 
 
+@njit(cache=True, inline="always")
+def _prepare_lane(
+    lane: int, k: int, veh: Any, law: Any, loop: Any, traj: Any, lanes: Any, lws: Any, ws: Any
+) -> bool:
+    """Lane ``lane`` at step k: its state checked (an ended lane records its code), sensed,
+    and its SDC model into the lanes' A_eta, B_v and G; False if it ended here."""
+    xk = traj.x[lane, k]
+    coslim = veh.prm[K.P_COSLIM]
+    code = check(xk, traj.z[k], loop.bound, coslim)
+    yk = xk
+    if code < 0:
+        yk = sense(xk, traj.meas[lane], k, loop.noisy, ws.vecs[K.V_YM])
+        if loop.noisy and not K._ok_pitch(yk[8], coslim):
+            code = K.EULER
+    if code >= 0:
+        lanes.done[lane] = code
+        lanes.end[lane] = k
+        return False
+    Aeta, Bv, G = ws.m6[K.W_AETA], ws.m6[K.W_BV], ws.m6[K.W_G]
+    sdc(yk, veh.prm, law.rd, Aeta, Bv, G, ws)
+    Aeta_l, Bv_l, G_l = lws.g6[0], lws.g6[1], lws.g6[2]
+    for i in range(6):
+        for j in range(6):
+            Aeta_l[i, j, lane] = Aeta[i, j]
+            Bv_l[i, j, lane] = Bv[i, j]
+            G_l[i, j, lane] = G[i, j]
+    return True
+
+
+@njit(cache=True, inline="always")
+def _advance_lane(
+    lane: int, k: int, P: F, veh: Any, law: Any, loop: Any, traj: Any, lws: Any, ws: Any
+) -> int:
+    """Lane ``lane``'s control, actuators and plant step at k, the scalar kernel's stages
+    on its own A, B_v and P; -1 when it flies on, else its exit code (DONE at the horizon,
+    EULER in a plant stage, NEED_SOLVE for a singular tracking system)."""
+    n = 12
+    A, Pl, Bv = ws.mats[K.M_A], ws.mats[K.M_X], ws.m6[K.W_BV]
+    Aeta_l, Bv_l, G_l = lws.g6[0], lws.g6[1], lws.g6[2]
+    G = ws.m6[K.W_G]
+    xk = traj.x[lane, k]
+    yk = sense(xk, traj.meas[lane], k, loop.noisy, ws.vecs[K.V_YM])
+    for i in range(6):
+        for j in range(6):
+            Bv[i, j] = Bv_l[i, j, lane]
+            G[i, j] = G_l[i, j, lane]
+            A[2 * i + 1, 2 * j + 1] = Aeta_l[i, j, lane]
+    for i in range(n):
+        for j in range(n):
+            Pl[i, j] = P[i, j, lane]
+    tau_cmd, tau = traj.tau_cmd[lane], traj.tau[lane]
+    if not control(Pl, A, Bv, G, yk, traj.z[k], traj.df[2 * k], law, veh.prm, tau_cmd[k], ws):
+        return K.NEED_SOLVE
+    actuate(tau_cmd, tau, k, loop, veh.prm)
+    if k == loop.n_steps:
+        return K.DONE
+    hc = veh.has_cur[lane] != 0
+    x_next = traj.x[lane, k + 1]
+    if not plant(
+        xk, tau[k], k, traj.df, loop.dt, veh.prm_plant[lane], veh.cur[lane], hc, x_next, ws
+    ):
+        return K.EULER
+    return -1
+
+
+@njit(cache=True, inline="always")
+def _hand_back(k: int, lanes: Any) -> bool:
+    """After a failed shared solve: lanes past their limit end too stiff; True if some are
+    to be handed back for a full solve (``skip`` then marks the lanes solved at k)."""
+    done, need, skip = lanes.done, lanes.need, lanes.skip
+    handed = False
+    for lane in range(LANES):
+        if need[lane] == 2:
+            done[lane] = TOO_STIFF
+            lanes.end[lane] = k
+            need[lane] = 0
+        elif need[lane]:
+            handed = True
+    if handed:
+        for lane in range(LANES):
+            skip[lane] = 1 if (done[lane] == RUNNING and not need[lane]) else 0
+    return handed
+
+
 @njit(cache=True, nogil=True)
 def run_lanes(
     k0: int,
     k_stop: int,
     halt: bool,
-    n_steps: int,
-    dt: float,
-    x: F,
-    z: F,
-    df: F,
-    tau: F,
-    tau_cmd: F,
-    prm: F,
-    qd: F,
-    rd: F,
-    P: F,
-    P_prev: F,
-    P_prev2: F,
-    saturation: bool,
-    dist_known: bool,
-    bound: float,
-    tol: float,
-    max_iter: int,
-    extrapolate: bool,
-    meas: F,
-    noisy: bool,
-    delay: int,
-    lag_a: F,
-    rate: F,
-    actuators: bool,
-    rate_on: bool,
-    prm_plant: F,
-    cur: F,
-    has_cur: U8,
-    done: I64,
-    end: I64,
-    skip: U8,
-    need: U8,
-    cstate: F,
-    stats: I64,
-    shared: I64,
-    hard: I64,
-    limit: int,
-    lm: F,
-    g6l: F,
-    lv: F,
-    ls: F,
-    flags: U8,
-    mats: F,
-    cols: F,
-    vecs: F,
-    m6: F,
-    m3: F,
-    work: F,
-    ints: I32,
-    chars: U8,
-    piv: I64,
+    veh: Any,
+    law: Any,
+    solver: Any,
+    loop: Any,
+    traj: Any,
+    sol: tuple[F, F, F, I64],
+    lanes: Any,
+    lws: Any,
+    ws: Any,
 ) -> tuple[int, int]:
     """Advance every running lane from step k0; returns (code, k).
 
+    ``sol`` is (P, P_prev, P_prev2, stats), the others ``_records``' (lane axes first).
     ``DONE`` when every lane has ended (``done[l]``: the scalar kernel's exit code, ``end[l]``
     the step it names, as the scalar kernel returns it). ``NEED_SOLVE`` when some lanes
     (``need``) need a full solve at step k: the caller solves them, sets ``skip`` for them
@@ -682,18 +766,11 @@ def run_lanes(
     (diverged, too stiff, a failed solve): a robust trial fails on any condition's failure,
     so its other conditions need not fly on.
     """
-    n = 12
     L = LANES
-    coslim = prm[K.P_COSLIM]
-    Aeta_l, Bv_l, G_l = g6l[0], g6l[1], g6l[2]
-    A, F_, LU = mats[K.M_A], mats[K.M_ACL], mats[K.M_LU]
-    Pl, PE = mats[K.M_X], mats[K.M_R1]
-    g6, rhs, svec, v12 = vecs[K.V_G6], vecs[K.V_RHS], vecs[K.V_S], vecs[K.V_V12]
-    nu, tmp = vecs[K.V_NU], vecs[K.V_TMP]
-    Aeta, Bv = m6[K.W_AETA], m6[K.W_BV]
-    ym = vecs[K.V_YM]
-    act = flags[LF_ACT]
-    for k in range(k0, n_steps + 1):
+    done, skip, need = lanes.done, lanes.skip, lanes.need
+    A = ws.mats[K.M_A]
+    act = lws.flags[LF_ACT]
+    for k in range(k0, loop.n_steps + 1):
         if k == k_stop and k != k0:
             return K.PAUSED, k
         if halt:
@@ -702,189 +779,36 @@ def run_lanes(
                     return HALTED, k
         running = 0
         for lane in range(L):
-            if done[lane] != RUNNING:
-                act[lane] = 0
-                continue
-            xk = x[lane, k]
-            code = -1
-            for i in range(n):
-                if not math.isfinite(xk[i]):
-                    code = K.NONFINITE
-            if code < 0:
-                err = 0.0
-                for i in range(3):
-                    err = max(err, abs(z[k, 2 * i] - xk[2 * i]))
-                if err > bound:
-                    code = K.BOUND
-                elif not K._ok_pitch(xk[8], coslim):
-                    code = K.EULER
-            yk = xk
-            if code < 0 and noisy:
-                for i in range(n):
-                    ym[i] = xk[i] + meas[lane, k, i]
-                yk = ym
-                if not K._ok_pitch(yk[8], coslim):
-                    code = K.EULER
-            if code >= 0:
-                done[lane] = code
-                end[lane] = k
-                act[lane] = 0
-                continue
-            K.model(yk, prm, Aeta, Bv, nu, m6, m3)
-            for i in range(6):
-                for j in range(6):
-                    Aeta_l[i, j, lane] = Aeta[i, j]
-                    Bv_l[i, j, lane] = Bv[i, j]
-            for i in range(6):
-                for j in range(6):
-                    s = 0.0
-                    for m in range(6):
-                        s += Bv[i, m] * Bv[j, m] / rd[m]
-                    G_l[i, j, lane] = s
-            act[lane] = 0 if (k == k0 and skip[lane]) else 1
-            running += 1
+            act[lane] = 0
+            if done[lane] == RUNNING and _prepare_lane(
+                lane, k, veh, law, loop, traj, lanes, lws, ws
+            ):
+                act[lane] = 0 if (k == k0 and skip[lane]) else 1
+                running += 1
         if running == 0:
             return K.DONE, k
-        ok = riccati_lanes(
-            P,
-            P_prev,
-            P_prev2,
-            min(max(k - 1, 0), 2),  # solutions behind this one (as the scalar kernel)
-            Aeta_l,
-            G_l,
-            qd,
-            tol,
-            max_iter,
-            extrapolate,
-            act,
-            need,
-            cstate,
-            stats,
-            shared,
-            hard,
-            limit,
-            lm,
-            lv,
-            ls,
-            flags,
-            mats,
-            cols,
-            vecs,
-            work,
-            ints,
-            chars,
-        )
-        if not ok:
-            handed = False
-            for lane in range(L):
-                if need[lane] == 2:
-                    done[lane] = TOO_STIFF
-                    end[lane] = k
-                    need[lane] = 0
-                elif need[lane]:
-                    handed = True
-            if handed:
-                for lane in range(L):
-                    skip[lane] = 1 if (done[lane] == RUNNING and not need[lane]) else 0
-                return K.NEED_SOLVE, k
+        hist = min(max(k - 1, 0), 2)  # solutions behind this one (as the scalar kernel)
+        solved = riccati_lanes(sol, hist, lws.g6[0], lws.g6[2], law.qd, solver, lanes, act, lws, ws)
+        if not solved and _hand_back(k, lanes):
+            return K.NEED_SOLVE, k
         for lane in range(L):
             skip[lane] = 0
-        for i in range(n):
-            for j in range(n):
+        for i in range(12):
+            for j in range(12):
                 A[i, j] = 0.0
         for i in range(6):
             A[2 * i, 2 * i + 1] = 1.0
         for lane in range(L):
             if done[lane] != RUNNING:
                 continue
-            xk = x[lane, k]
-            yk = xk
-            if noisy:
-                for i in range(n):
-                    ym[i] = xk[i] + meas[lane, k, i]
-                yk = ym
-            # This lane's A, B_v and P in the scalar kernel's scratch.
-            for i in range(6):
-                for j in range(6):
-                    Bv[i, j] = Bv_l[i, j, lane]
-                    A[2 * i + 1, 2 * j + 1] = Aeta_l[i, j, lane]
-            for i in range(n):
-                for j in range(n):
-                    Pl[i, j] = P[i, j, lane]
-            # Control, eqs. (20)-(22), as the scalar kernel.
-            K.restoring(yk[6::2], prm, g6)
-            for i in range(6):
-                tmp[i] = -g6[i] + (df[2 * k, i] if dist_known else 0.0)
-            for i in range(n):
-                v12[i] = 0.0
-            for i in range(6):
-                s = 0.0
-                for j in range(6):
-                    s += Bv[i, j] * tmp[j]
-                v12[2 * i + 1] = s
-            # P E: E is G among the rates only (its other entries are zero).
-            for i in range(n):
-                for j in range(6):
-                    s = 0.0
-                    for m in range(6):
-                        s += Pl[i, 2 * m + 1] * G_l[m, j, lane]
-                    PE[i, 2 * j] = 0.0
-                    PE[i, 2 * j + 1] = s
-            for i in range(n):
-                s = 0.0
-                for j in range(n):
-                    s += Pl[i, j] * v12[j]
-                    F_[i, j] = PE[i, j] - A[j, i]
-                rhs[i] = qd[i] * z[k, i] - s
-            if not K.lu_solve(F_, rhs, LU, piv, svec):
+            code = _advance_lane(lane, k, sol[0], veh, law, loop, traj, lws, ws)
+            if code == K.NEED_SOLVE:
                 # A singular tracking system: this lane's step needs a full solve.
                 for other in range(L):
                     skip[other] = 1 if (done[other] == RUNNING and other != lane) else 0
                     need[other] = 1 if other == lane else 0
                 return K.NEED_SOLVE, k
-            for i in range(n):
-                s = 0.0
-                for j in range(n):
-                    s += Pl[i, j] * yk[j]
-                v12[i] = s - svec[i]
-            for m in range(6):
-                s = 0.0
-                for i in range(6):
-                    s += Bv[i, m] * v12[2 * i + 1]
-                tau_cmd[lane, k, m] = -s / rd[m]
-            K.actuate(
-                tau_cmd[lane],
-                tau[lane],
-                k,
-                delay,
-                prm,
-                saturation,
-                actuators,
-                lag_a,
-                rate_on,
-                rate,
-                dt,
-            )
-            if k == n_steps:
-                done[lane] = K.DONE
-                end[lane] = n_steps
-                continue
-            hc = has_cur[lane] != 0
-            if not K.rk4_step(
-                xk,
-                tau[lane, k],
-                df,
-                k,
-                dt,
-                prm_plant[lane],
-                cur[lane],
-                hc,
-                coslim,
-                x[lane, k + 1],
-                vecs,
-                m6,
-                m3,
-            ):
-                done[lane] = K.EULER
-                end[lane] = k + 1
-    return K.DONE, n_steps
+            if code >= 0:
+                done[lane] = code
+                lanes.end[lane] = k if code == K.DONE else k + 1
+    return K.DONE, loop.n_steps

@@ -21,6 +21,18 @@ from numpy.typing import NDArray
 from sim_core import realism
 from sim_core.engines import EngineRun
 from sim_core.engines import _kernels as K  # noqa: N812  (K for kernels, as in the math)
+from sim_core.engines import _lanes as KL  # noqa: N812
+from sim_core.engines._loop import run as run_kernel
+from sim_core.engines._records import (
+    LaneRec,
+    LaneWorkRec,
+    LawRec,
+    LoopRec,
+    SolverRec,
+    TrajectoryRec,
+    VehicleRec,
+    WorkRec,
+)
 from sim_core.errors import EulerSingularityError, RiccatiError
 from sim_core.gains import Gains
 from sim_core.riccati import solve_care
@@ -36,6 +48,25 @@ DEFAULT_TOL = 1e-10
 
 #: Newton-Kleinman iterations per step before handing the step back for a full solve.
 DEFAULT_MAX_ITER = 8
+
+
+@dataclass(frozen=True)
+class Solver:
+    """How the fast engine solves each step's Riccati equation.
+
+    ``tol`` is the relative CARE residual a warm-started solution must reach, ``max_iter``
+    the Newton-Kleinman iterations per step before the step is handed back for a full
+    solve; ``extrapolate`` and ``chord`` switch the two warm-start refinements (for
+    benchmarks)."""
+
+    tol: float = DEFAULT_TOL
+    max_iter: int = DEFAULT_MAX_ITER
+    extrapolate: bool = True
+    chord: bool = True
+
+    def record(self) -> SolverRec:
+        """The kernels' record of these settings."""
+        return SolverRec(float(self.tol), int(self.max_iter), self.extrapolate, self.chord)
 
 
 @dataclass(frozen=True)
@@ -79,6 +110,21 @@ class FastStats:
     def to_dict(self) -> dict[str, int]:
         """Plain mapping for JSON."""
         return dict(self.__dict__)
+
+    @classmethod
+    def of(cls, s: NDArray[np.int64], full: int) -> FastStats:
+        """From a kernel's statistics row and the full solves counted in Python."""
+        return cls(
+            steps=int(s[K.S_STEPS]),
+            full_solves=full,
+            fallbacks=max(full - 1, 0),
+            accepted_guess=int(s[K.S_ACCEPT_GUESS]),
+            iterations=int(s[K.S_ITERS]),
+            max_iterations=int(s[K.S_MAX_ITERS]),
+            extrapolated=int(s[K.S_EXTRAPOLATED]),
+            schur_factorizations=int(s[K.S_SCHUR]),
+            chord_iterations=int(s[K.S_CHORD]),
+        )
 
 
 def vehicle_vector(vehicle: Vehicle) -> Array:
@@ -136,6 +182,29 @@ def _reason(code: int, x: Array, z: Array, bound: float) -> str:
     )
 
 
+def loop_record(scenario: Scenario, noisy: bool) -> LoopRec:
+    """The kernels' record of a scenario's loop: horizon, step, bound, sensing (``noisy``:
+    its sensor errors are not all zero), actuators."""
+    rate_on = scenario.thruster_rate_limit is not None
+    return LoopRec(
+        n_steps=scenario.n_steps,
+        dt=scenario.dt,
+        bound=float(scenario.divergence_bound),
+        noisy=noisy,
+        delay=scenario.delay_steps,
+        saturation=scenario.saturation,
+        actuators=scenario.has_actuator_dynamics,
+        lag_a=realism.lag_coefficients(scenario.dt, scenario.thruster_lag),
+        rate_on=rate_on,
+        rate=np.array(scenario.thruster_rate_limit) if rate_on else np.zeros(6),
+    )
+
+
+def law_record(gains: Gains, scenario: Scenario) -> LawRec:
+    """The kernels' record of the control law."""
+    return LawRec(np.array(gains.q), np.array(gains.r), scenario.disturbance_known)
+
+
 def run_fast(
     scenario: Scenario,
     gains: Gains,
@@ -143,10 +212,7 @@ def run_fast(
     z: Array,
     *,
     df: Array | None = None,
-    tol: float = DEFAULT_TOL,
-    max_iter: int = DEFAULT_MAX_ITER,
-    extrapolate: bool = True,
-    chord: bool = True,
+    solver: Solver = Solver(),  # frozen: one shared default is safe
     workspace: K.Workspace | None = None,
     checkpoints: Sequence[int] = (),
     on_checkpoint: Callable[[int, Array, Array], bool] | None = None,
@@ -154,147 +220,94 @@ def run_fast(
 ) -> EngineRun:
     """Run the closed loop in the kernel; same semantics as the reference engine's loop.
 
-    ``extrapolate`` and ``chord`` switch the two warm-start refinements (for benchmarks);
-    ``workspace`` lets a batch reuse one set of scratch arrays. At each step index in
-    ``checkpoints`` the loop pauses and calls ``on_checkpoint(k, x[:k+1], tau[:k])``; a False
-    answer stops the run there (``stopped``), for pruning a hopeless candidate early.
-    ``max_fallbacks`` (default: no limit) ends a run as diverged once more steps than that
-    needed a full solve: it happens when the closed loop moves so much within one 10 ms step
-    that each step's solution is far from the last, which is a sampled-data controller too
-    stiff for its control period. A tuner uses it to spend seconds, not minutes, on those.
+    ``solver`` sets the warm-started Riccati solve; ``workspace`` lets a batch reuse one
+    set of scratch arrays. At each step index in ``checkpoints`` the loop pauses and calls
+    ``on_checkpoint(k, x[:k+1], tau[:k])``; a False answer stops the run there
+    (``stopped``), for pruning a hopeless candidate early. ``max_fallbacks`` (default: no
+    limit) ends a run as diverged once more steps than that needed a full solve: it happens
+    when the closed loop moves so much within one 10 ms step that each step's solution is
+    far from the last, which is a sampled-data controller too stiff for its control period.
+    A tuner uses it to spend seconds, not minutes, on those.
     """
     n = scenario.n_steps
-    dt = scenario.dt
-    prm = vehicle_vector(vehicle)
-    qd = np.array(gains.q)
-    rd = np.array(gains.r)
-    Q, R = gains.Q, gains.R
-    if df is None:
-        df = disturbance_half_steps(scenario)
-    ws = (workspace if workspace is not None else K.Workspace()).arrays()
-    # The realistic loop (all off: the kernel's ideal loop).
     plant = scenario.plant_vehicle(vehicle)
-    prm_plant = prm if plant is vehicle else vehicle_vector(plant)
+    prm = vehicle_vector(vehicle)
+    veh = VehicleRec(
+        prm,
+        prm if plant is vehicle else vehicle_vector(plant),
+        np.array(scenario.current, dtype=np.float64),
+        scenario.has_current,
+    )
     meas = scenario.measurement_errors()
-    noisy = meas is not None
-    if meas is None:
-        meas = np.zeros((1, 12))
-    lag_a = realism.lag_coefficients(scenario.dt, scenario.thruster_lag)
-    rate_on = scenario.thruster_rate_limit is not None
-    rate = np.array(scenario.thruster_rate_limit) if rate_on else np.zeros(6)
-    cur = np.array(scenario.current, dtype=np.float64)
+    law, loop = law_record(gains, scenario), loop_record(scenario, meas is not None)
     x = np.empty((n + 1, 12))
-    tau = np.empty((n + 1, 6))
-    tau_cmd = np.empty((n + 1, 6))
     x[0] = scenario.initial_state()
-    P = np.zeros((12, 12))
-    P_prev = np.zeros((12, 12))
-    stats = np.zeros(K.N_STATS, dtype=np.int64)
-    full = 0
-    reason: str | None = None
-    last = n
-    start = time.perf_counter()
-    bound = scenario.divergence_bound
+    traj = TrajectoryRec(
+        x,
+        z,
+        disturbance_half_steps(scenario) if df is None else df,
+        np.empty((n + 1, 6)),
+        np.empty((n + 1, 6)),
+        np.zeros((1, 12)) if meas is None else meas,
+    )
+    # (P, P_prev, stats, the chord's state kept across the kernel's pauses)
+    sol = (np.zeros((12, 12)), np.zeros((12, 12)), np.zeros(K.N_STATS, dtype=np.int64), np.zeros(2))
+    ws = WorkRec(*(workspace if workspace is not None else K.Workspace()).arrays())
     stops = sorted({int(c) for c in checkpoints if 0 < int(c) <= n}) if checkpoints else []
-    stopped = False
+    start = time.perf_counter()
+    full, reason, last, stopped = 0, None, n, False
     k = 0
     solve_here = True  # the first step has no previous solution to start from
-    chord_state = np.zeros(2)  # the kernel's chord state, kept across its pauses
     while True:
         code: int | None = None
         if solve_here:
-            code = _divergence_code(x[k], z[k], bound)
+            code = _divergence_code(x[k], z[k], loop.bound)
             if code is None:
                 try:
-                    A, B = vehicle.sdc(x[k] + meas[k] if noisy else x[k])
-                    P[:] = solve_care(A, B, Q, R)
+                    A, B = vehicle.sdc(realism.measured(x[k], meas, k))
+                    sol[0][:] = solve_care(A, B, gains.Q, gains.R)
                 except (RiccatiError, EulerSingularityError) as exc:
                     reason, last = f"{type(exc).__name__}: {exc}", k - 1
                     break
                 full += 1
         if code is None:
             k_stop = next((c for c in stops if c > k), n + 1)
-            code, k = K.run(
-                k,
-                k_stop,
-                solve_here,
-                n,
-                dt,
-                x,
-                z,
-                df,
-                tau,
-                tau_cmd,
-                prm,
-                qd,
-                rd,
-                P,
-                P_prev,
-                min(k, 2),
-                scenario.saturation,
-                scenario.disturbance_known,
-                bound,
-                tol,
-                max_iter,
-                extrapolate,
-                chord,
-                stats,
-                chord_state,
-                meas,
-                noisy,
-                scenario.delay_steps,
-                lag_a,
-                rate,
-                scenario.has_actuator_dynamics,
-                rate_on,
-                prm_plant,
-                cur,
-                scenario.has_current,
-                *ws,
+            code, k = run_kernel(
+                k, k_stop, solve_here, min(k, 2), veh, law, solver.record(), loop, traj, sol, ws
             )
         if code == K.DONE:
             break
         if code == K.NEED_SOLVE:
             solve_here = True  # the kernel handed step k back
             if max_fallbacks is not None and full > max_fallbacks:
-                reason = (
-                    f"too stiff: {full} of {k} steps needed a full Riccati solve (the closed "
-                    "loop changes faster than the control period can follow)"
-                )
-                last = k - 1
+                reason, last = _too_stiff(full, k), k - 1
                 break
             continue
         if code == K.PAUSED:
             assert on_checkpoint is not None
-            if not on_checkpoint(k, x[: k + 1], tau[:k]):
+            if not on_checkpoint(k, x[: k + 1], traj.tau[:k]):
                 stopped, last = True, k - 1
                 break
             solve_here = False
             continue
-        reason, last = _reason(code, x[k], z[k], bound), k - 1
+        reason, last = _reason(code, x[k], z[k], loop.bound), k - 1
         break
-    elapsed = time.perf_counter() - start
-    s = stats
-    fs = FastStats(
-        steps=int(s[K.S_STEPS]),
-        full_solves=full,
-        fallbacks=max(full - 1, 0),
-        accepted_guess=int(s[K.S_ACCEPT_GUESS]),
-        iterations=int(s[K.S_ITERS]),
-        max_iterations=int(s[K.S_MAX_ITERS]),
-        extrapolated=int(s[K.S_EXTRAPOLATED]),
-        schur_factorizations=int(s[K.S_SCHUR]),
-        chord_iterations=int(s[K.S_CHORD]),
-    )
     return EngineRun(
         x=x,
-        tau=tau,
-        tau_cmd=tau_cmd,
+        tau=traj.tau,
+        tau_cmd=traj.tau_cmd,
         last=last,
         reason=reason,
-        elapsed_s=elapsed,
+        elapsed_s=time.perf_counter() - start,
         stopped=stopped,
-        stats=fs.to_dict(),
+        stats=FastStats.of(sol[2], full).to_dict(),
+    )
+
+
+def _too_stiff(full: int, k: int) -> str:
+    return (
+        f"too stiff: {full} of {k} steps needed a full Riccati solve (the closed "
+        "loop changes faster than the control period can follow)"
     )
 
 
@@ -315,6 +328,173 @@ _SHARED = (
 )
 
 
+def _check_lanes(scenarios: Sequence[Scenario]) -> list[Array | None]:
+    """The lanes' sensor errors, after checking that the lanes may fly in lockstep."""
+    first = scenarios[0]
+    for sc in scenarios[1:]:
+        for attr in _SHARED:
+            if getattr(sc, attr) != getattr(first, attr):
+                raise ValueError(f"lockstep lanes must share {attr}")
+    meas_list = [sc.measurement_errors() for sc in scenarios]
+    if any((m is not None) != (meas_list[0] is not None) for m in meas_list):
+        raise ValueError("lockstep lanes must all have sensor noise or none")
+    return meas_list
+
+
+@dataclass
+class _Group:
+    """One lockstep group's records and arrays, and what Python keeps of its lanes."""
+
+    scenarios: list[Scenario]
+    used: int
+    veh: VehicleRec
+    law: LawRec
+    loop: LoopRec
+    traj: TrajectoryRec
+    sol: tuple[Array, Array, Array, NDArray[np.int64]]
+    lanes: LaneRec
+    full: NDArray[np.int64]
+    reasons: list[str | None]
+
+    @classmethod
+    def make(
+        cls,
+        scenarios: list[Scenario],
+        used: int,
+        gains: Gains,
+        vehicle: Vehicle,
+        z: Array,
+        df: Array | None,
+        max_fallbacks: int | None,
+    ) -> _Group:
+        """The group's records for ``scenarios`` (padded to LANES; the first ``used`` real)."""
+        meas_list = _check_lanes(scenarios)
+        first, L = scenarios[0], len(scenarios)
+        n = first.n_steps
+        noisy = meas_list[0] is not None
+        meas = (
+            np.ascontiguousarray(np.stack([m for m in meas_list if m is not None]))
+            if noisy
+            else np.zeros((L, 1, 12))
+        )
+        veh = VehicleRec(
+            vehicle_vector(vehicle),
+            np.stack([vehicle_vector(sc.plant_vehicle(vehicle)) for sc in scenarios]),
+            np.array([sc.current for sc in scenarios], dtype=np.float64).reshape(L, 3),
+            np.array([sc.has_current for sc in scenarios], dtype=np.uint8),
+        )
+        x = np.empty((L, n + 1, 12))
+        for lane, sc in enumerate(scenarios):
+            x[lane, 0] = sc.initial_state()
+        traj = TrajectoryRec(
+            x,
+            z,
+            disturbance_half_steps(first) if df is None else df,
+            np.empty((L, n + 1, 6)),
+            np.empty((L, n + 1, 6)),
+            meas,
+        )
+        done = np.full(L, KL.RUNNING, dtype=np.int64)
+        done[used:] = K.DONE
+        lanes = LaneRec(
+            done=done,
+            end=np.zeros(L, dtype=np.int64),
+            skip=np.zeros(L, dtype=np.uint8),
+            need=np.ones(L, dtype=np.uint8),  # every lane starts with a full solve
+            cstate=np.zeros(3),
+            shared=np.zeros(3, dtype=np.int64),  # Schur forms, group iterations, own Newton
+            hard=np.zeros(L, dtype=np.int64),  # full solves and steps solved alone
+            limit=-1 if max_fallbacks is None else max_fallbacks,
+        )
+        P = [np.zeros((12, 12, L)) for _ in range(3)]
+        sol = (P[0], P[1], P[2], np.zeros((L, K.N_STATS), dtype=np.int64))
+        return cls(
+            scenarios,
+            used,
+            veh,
+            law_record(gains, first),
+            loop_record(first, noisy),
+            traj,
+            sol,
+            lanes,
+            np.zeros(L, dtype=np.int64),
+            [None] * L,
+        )
+
+    def solve_handed_back(self, k: int, gains: Gains, vehicle: Vehicle) -> None:
+        """A full solve at x[k] of every lane the kernel handed back (all at the start)."""
+        lanes, x, z = self.lanes, self.traj.x, self.traj.z
+        done = lanes.done
+        for lane in (int(i) for i in np.flatnonzero(lanes.need)):
+            if done[lane] != KL.RUNNING:
+                continue
+            if lanes.limit >= 0 and lanes.hard[lane] > lanes.limit:
+                done[lane], lanes.end[lane] = KL.TOO_STIFF, k
+                continue
+            code = _divergence_code(x[lane, k], z[k], self.loop.bound)
+            if code is not None:
+                done[lane], lanes.end[lane] = code, k
+                continue
+            try:
+                y = realism.measured(
+                    x[lane, k], self.traj.meas[lane] if self.loop.noisy else None, k
+                )
+                A, B = vehicle.sdc(y)
+                self.sol[0][:, :, lane] = solve_care(A, B, gains.Q, gains.R)
+            except (RiccatiError, EulerSingularityError) as exc:
+                self.reasons[lane] = f"{type(exc).__name__}: {exc}"
+                done[lane], lanes.end[lane] = K.NEED_SOLVE, k
+                continue
+            self.full[lane] += 1
+            lanes.hard[lane] += 1
+            lanes.skip[lane] = 1
+        lanes.need[:] = 0
+
+    def lane_run(self, lane: int, k_now: int | None, stopped: bool, elapsed: float) -> EngineRun:
+        """Lane ``lane``'s run: final, or as it stands at a pause at step ``k_now``."""
+        n, lanes, x, z = self.loop.n_steps, self.lanes, self.traj.x, self.traj.z
+        c, e = int(lanes.done[lane]), int(lanes.end[lane])
+        halted = False
+        if c == KL.RUNNING:  # paused, or stopped there: its steps so far
+            assert k_now is not None
+            reason, last, halted = None, k_now - 1, stopped
+        elif c == K.DONE:
+            reason, last = None, n
+        elif c == KL.TOO_STIFF:
+            reason = (
+                f"too stiff: {lanes.hard[lane]} of {e} steps needed a full Riccati solve or "
+                "Newton steps of their own (the closed loop changes faster than the control "
+                "period can follow)"
+            )
+            last = e - 1
+        elif self.reasons[lane] is not None:
+            reason, last = self.reasons[lane], e - 1
+        else:
+            reason, last = _reason(c, x[lane, min(e, n)], z[min(e, n)], self.loop.bound), e - 1
+        sh = lanes.shared
+        return EngineRun(
+            x=x[lane],
+            tau=self.traj.tau[lane],
+            tau_cmd=self.traj.tau_cmd[lane],
+            last=last,
+            reason=reason,
+            elapsed_s=elapsed / self.used,
+            stopped=halted,
+            stats=FastStats.of(self.sol[3][lane], int(self.full[lane])).to_dict()
+            | {
+                "group_lanes": self.used,
+                "group_schur_factorizations": int(sh[0]),
+                "group_iterations": int(sh[1]),
+                "group_own_newton": int(sh[2]),
+            },
+        )
+
+    def lane_runs(self, k_now: int | None, stopped: bool, start: float) -> list[EngineRun]:
+        """Every real lane's run (``lane_run``)."""
+        elapsed = time.perf_counter() - start
+        return [self.lane_run(lane, k_now, stopped, elapsed) for lane in range(self.used)]
+
+
 def run_fast_lanes(
     scenarios: Sequence[Scenario],
     gains: Gains,
@@ -322,8 +502,7 @@ def run_fast_lanes(
     z: Array,
     *,
     df: Array | None = None,
-    tol: float = DEFAULT_TOL,
-    max_iter: int = DEFAULT_MAX_ITER,
+    solver: Solver = Solver(),  # frozen: one shared default is safe
     max_fallbacks: int | None = None,
     checkpoints: Sequence[int] = (),
     on_checkpoint: Callable[[int, list[EngineRun]], bool] | None = None,
@@ -349,8 +528,6 @@ def run_fast_lanes(
     (diverged, too stiff, a failed solve): its running lanes get ``stopped``, as a robust
     trial fails on any condition's failure.
     """
-    from sim_core.engines import _lanes as KL  # noqa: N812
-
     if not scenarios:
         return []
     if len(scenarios) > KL.LANES:  # groups of LANES, one after the other
@@ -363,8 +540,7 @@ def run_fast_lanes(
                 vehicle,
                 z,
                 df=df,
-                tol=tol,
-                max_iter=max_iter,
+                solver=solver,
                 max_fallbacks=max_fallbacks,
                 checkpoints=checkpoints,
                 on_checkpoint=on_checkpoint,
@@ -373,191 +549,32 @@ def run_fast_lanes(
         ]
     used = len(scenarios)
     # Padding: lanes beyond the conditions given are ended before they start.
-    scenarios = list(scenarios) + [scenarios[0]] * (KL.LANES - used)
-    first = scenarios[0]
-    for sc in scenarios[1:]:
-        for attr in _SHARED:
-            if getattr(sc, attr) != getattr(first, attr):
-                raise ValueError(f"lockstep lanes must share {attr}")
-    L = len(scenarios)
-    n = first.n_steps
-    dt = first.dt
-    prm = vehicle_vector(vehicle)
-    qd = np.array(gains.q)
-    rd = np.array(gains.r)
-    Q, R = gains.Q, gains.R
-    if df is None:
-        df = disturbance_half_steps(first)
-    meas_list = [sc.measurement_errors() for sc in scenarios]
-    noisy = meas_list[0] is not None
-    if any((m is not None) != noisy for m in meas_list):
-        raise ValueError("lockstep lanes must all have sensor noise or none")
-    meas = (
-        np.ascontiguousarray(np.stack([m for m in meas_list if m is not None]))
-        if noisy
-        else np.zeros((L, 1, 12))
-    )
-    prm_plant = np.stack([vehicle_vector(sc.plant_vehicle(vehicle)) for sc in scenarios])
-    cur = np.array([sc.current for sc in scenarios], dtype=np.float64).reshape(L, 3)
-    has_cur = np.array([sc.has_current for sc in scenarios], dtype=np.uint8)
-    lag_a = realism.lag_coefficients(dt, first.thruster_lag)
-    rate_on = first.thruster_rate_limit is not None
-    rate = np.array(first.thruster_rate_limit) if rate_on else np.zeros(6)
-    x = np.empty((L, n + 1, 12))
-    tau = np.empty((L, n + 1, 6))
-    tau_cmd = np.empty((L, n + 1, 6))
-    for lane, sc in enumerate(scenarios):
-        x[lane, 0] = sc.initial_state()
-    P = np.zeros((12, 12, L))
-    P_prev = np.zeros((12, 12, L))
-    P_prev2 = np.zeros((12, 12, L))
-    done = np.full(L, KL.RUNNING, dtype=np.int64)
-    done[used:] = K.DONE
-    end = np.zeros(L, dtype=np.int64)
-    skip = np.zeros(L, dtype=np.uint8)
-    need = np.ones(L, dtype=np.uint8)  # every lane starts with a full solve
-    cstate = np.zeros(3)
-    stats = np.zeros((L, K.N_STATS), dtype=np.int64)
-    shared = np.zeros(3, dtype=np.int64)  # Schur forms, group iterations, own Newton
-    full = np.zeros(L, dtype=np.int64)
-    hard = np.zeros(L, dtype=np.int64)  # full solves and steps a lane Newton-solved alone
-    limit = -1 if max_fallbacks is None else max_fallbacks
-    reasons: list[str | None] = [None] * L
-    ws = KL.LaneWorkspace()
-    bound = first.divergence_bound
-
-    def lane_run(lane: int, k_now: int | None, stopped: bool, elapsed: float) -> EngineRun:
-        """Lane ``lane``'s run: final, or as it stands at a pause at step ``k_now``."""
-        s = stats[lane]
-        fs = FastStats(
-            steps=int(s[K.S_STEPS]),
-            full_solves=int(full[lane]),
-            fallbacks=max(int(full[lane]) - 1, 0),
-            accepted_guess=int(s[K.S_ACCEPT_GUESS]),
-            iterations=int(s[K.S_ITERS]),
-            max_iterations=int(s[K.S_MAX_ITERS]),
-            extrapolated=int(s[K.S_EXTRAPOLATED]),
-            schur_factorizations=int(s[K.S_SCHUR]),
-            chord_iterations=int(s[K.S_CHORD]),
-        )
-        c, e = int(done[lane]), int(end[lane])
-        halted = False
-        if c == KL.RUNNING:  # paused, or stopped there: its steps so far
-            assert k_now is not None
-            reason, last, halted = None, k_now - 1, stopped
-        elif c == K.DONE:
-            reason, last = None, n
-        elif c == KL.TOO_STIFF:
-            reason, last = (
-                (
-                    f"too stiff: {hard[lane]} of {e} steps needed a full Riccati solve or Newton "
-                    "steps of their own (the closed loop changes faster than the control period "
-                    "can follow)"
-                ),
-                e - 1,
-            )
-        elif reasons[lane] is not None:
-            reason, last = reasons[lane], e - 1
-        else:
-            reason, last = _reason(c, x[lane, min(e, n)], z[min(e, n)], bound), e - 1
-        return EngineRun(
-            x=x[lane],
-            tau=tau[lane],
-            tau_cmd=tau_cmd[lane],
-            last=last,
-            reason=reason,
-            elapsed_s=elapsed / used,
-            stopped=halted,
-            stats=fs.to_dict()
-            | {
-                "group_lanes": used,
-                "group_schur_factorizations": int(shared[0]),
-                "group_iterations": int(shared[1]),
-                "group_own_newton": int(shared[2]),
-            },
-        )
-
-    def lane_runs(k_now: int | None, stopped: bool) -> list[EngineRun]:
-        """Every lane's run (``lane_run``)."""
-        elapsed = time.perf_counter() - start
-        return [lane_run(lane, k_now, stopped, elapsed) for lane in range(used)]
-
+    padded = list(scenarios) + [scenarios[0]] * (KL.LANES - used)
+    g = _Group.make(padded, used, gains, vehicle, z, df, max_fallbacks)
+    lws = KL.LaneWorkspace()
+    lrec = LaneWorkRec(lws.m, lws.g6, lws.v, lws.s, lws.flags)
+    ws = WorkRec(*lws.scalar.arrays())
+    n = g.loop.n_steps
     stops = sorted({int(c) for c in checkpoints if 0 < int(c) <= n}) if on_checkpoint else []
     stopped_at: int | None = None
     start = time.perf_counter()
     k = 0
     while True:
-        # The lanes the kernel handed back (all of them at the start): a full solve at x[k].
-        for lane in (int(i) for i in np.flatnonzero(need)):
-            if done[lane] != KL.RUNNING:
-                continue
-            if limit >= 0 and hard[lane] > limit:
-                done[lane], end[lane] = KL.TOO_STIFF, k
-                continue
-            code = _divergence_code(x[lane, k], z[k], bound)
-            if code is not None:
-                done[lane], end[lane] = code, k
-                continue
-            try:
-                y = x[lane, k] + meas[lane, k] if noisy else x[lane, k]
-                A, B = vehicle.sdc(y)
-                P[:, :, lane] = solve_care(A, B, Q, R)
-            except (RiccatiError, EulerSingularityError) as exc:
-                reasons[lane] = f"{type(exc).__name__}: {exc}"
-                done[lane], end[lane] = K.NEED_SOLVE, k
-                continue
-            full[lane] += 1
-            hard[lane] += 1
-            skip[lane] = 1
-        need[:] = 0
+        g.solve_handed_back(k, gains, vehicle)
+        k_stop = next((c for c in stops if c > k), n + 1)
         code, k = KL.run_lanes(
             k,
-            next((c for c in stops if c > k), n + 1),
+            k_stop,
             halt_on_failure,
-            n,
-            dt,
-            x,
-            z,
-            df,
-            tau,
-            tau_cmd,
-            prm,
-            qd,
-            rd,
-            P,
-            P_prev,
-            P_prev2,
-            first.saturation,
-            first.disturbance_known,
-            bound,
-            tol,
-            max_iter,
-            True,
-            meas,
-            noisy,
-            first.delay_steps,
-            lag_a,
-            rate,
-            first.has_actuator_dynamics,
-            rate_on,
-            prm_plant,
-            cur,
-            has_cur,
-            done,
-            end,
-            skip,
-            need,
-            cstate,
-            stats,
-            shared,
-            hard,
-            limit,
-            ws.m,
-            ws.g6,
-            ws.v,
-            ws.s,
-            ws.flags,
-            *ws.scalar.arrays(),
+            g.veh,
+            g.law,
+            solver.record(),
+            g.loop,
+            g.traj,
+            g.sol,
+            g.lanes,
+            lrec,
+            ws,
         )
         if code == K.DONE:
             break
@@ -566,8 +583,7 @@ def run_fast_lanes(
             break
         if code == K.PAUSED:
             assert on_checkpoint is not None
-            if not on_checkpoint(k, lane_runs(k, False)):
+            if not on_checkpoint(k, g.lane_runs(k, False, start)):
                 stopped_at = k
                 break
-
-    return lane_runs(stopped_at, stopped_at is not None)
+    return g.lane_runs(stopped_at, stopped_at is not None, start)

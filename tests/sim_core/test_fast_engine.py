@@ -22,7 +22,7 @@ from sim_core import (
     solve_care,
 )
 from sim_core.engines import _kernels as kern
-from sim_core.engines.fast import run_fast, vehicle_vector
+from sim_core.engines.fast import Solver, run_fast, vehicle_vector
 from sim_core.riccati import care_residual
 from sim_core.scenarios import Scenario
 from sim_core.simulate import simulate_batch
@@ -163,10 +163,7 @@ def test_forced_fallback_still_matches(vehicle: Vehicle) -> None:
         sc.paper_gains,
         vehicle,
         sc.reference_trajectory(t),
-        tol=1e-13,
-        max_iter=1,
-        chord=False,
-        extrapolate=False,
+        solver=Solver(tol=1e-13, max_iter=1, chord=False, extrapolate=False),
     )
     assert run.reason is None
     assert run.stats is not None and run.stats["fallbacks"] > sc.n_steps // 2
@@ -182,7 +179,9 @@ def test_each_warm_start_lever_keeps_the_trajectory(
     t = np.arange(sc.n_steps + 1) * sc.dt
     z = sc.reference_trajectory(t)
     base = run_fast(sc, sc.paper_gains, vehicle, z)
-    other = run_fast(sc, sc.paper_gains, vehicle, z, chord=chord, extrapolate=extrapolate)
+    other = run_fast(
+        sc, sc.paper_gains, vehicle, z, solver=Solver(chord=chord, extrapolate=extrapolate)
+    )
     assert np.max(np.abs(base.x - other.x)) <= STATE_TOL
 
 

@@ -1,0 +1,54 @@
+"""The records the compiled loops take: named tuples, whose fields numba reads as a struct's,
+so that a loop takes a few of them instead of dozens of arrays and flags (``_stages``).
+
+In the lanes loop the per-condition fields carry a leading lane axis
+(``VehicleRec.prm_plant`` (L, N_PRM), ``cur`` (L, 3), ``has_cur`` (L,) uint8;
+``TrajectoryRec.x`` (L, n + 1, 12), ``tau`` and ``tau_cmd`` (L, n + 1, 6), ``meas``
+(L, n + 1, 12) or (L, 1, 12) without noise).
+"""
+
+from __future__ import annotations
+
+from collections import namedtuple
+
+#: The controller's model ``prm`` and the plant's (``prm_plant``: a mismatched vehicle), the
+#: water current ``cur`` and whether there is one (``has_cur``).
+VehicleRec = namedtuple("VehicleRec", ["prm", "prm_plant", "cur", "has_cur"])
+#: The control law: Q and R diagonals, and whether the disturbance is known to it.
+LawRec = namedtuple("LawRec", ["qd", "rd", "dist_known"])
+#: The warm-started Riccati solve's settings.
+SolverRec = namedtuple("SolverRec", ["tol", "max_iter", "extrapolate", "chord"])
+#: The loop: horizon, step, divergence bound, sensing, and the actuators (delay in steps,
+#: saturation, the lag's coefficients, the rate limit).
+LoopRec = namedtuple(
+    "LoopRec",
+    [
+        "n_steps",
+        "dt",
+        "bound",
+        "noisy",
+        "delay",
+        "saturation",
+        "actuators",
+        "lag_a",
+        "rate_on",
+        "rate",
+    ],
+)
+#: The run's arrays: state, reference, Delta_f on the half-step grid, applied and commanded
+#: forces, sensor errors.
+TrajectoryRec = namedtuple("TrajectoryRec", ["x", "z", "df", "tau", "tau_cmd", "meas"])
+#: The scalar kernels' scratch arrays (``_kernels.Workspace.arrays()``).
+WorkRec = namedtuple(
+    "WorkRec", ["mats", "cols", "vecs", "m6", "m3", "work", "ints", "chars", "piv"]
+)
+#: The lanes loop's per-lane state: each lane's exit code (``_lanes.RUNNING`` while it
+#: flies) and the step it names, the lanes solved at k0 (``skip``) and those to hand back
+#: (``need``), the shared chord's state, the group's counters, each lane's hard steps and
+#: their limit (negative: none).
+LaneRec = namedtuple(
+    "LaneRec", ["done", "end", "skip", "need", "cstate", "shared", "hard", "limit"]
+)
+#: The lanes kernels' scratch arrays (``_lanes.LaneWorkspace``): matrices, the lanes' A_eta,
+#: B_v and G, vectors, the Sylvester buffer, flags.
+LaneWorkRec = namedtuple("LaneWorkRec", ["m", "g6", "v", "s", "flags"])

@@ -1,0 +1,203 @@
+"""The stages of one step of the compiled closed loop, each written once, and the records the
+loops take.
+
+A step is: check the state (divergence, the Euler singularity) -> sense (what the sensors
+report of the true state) -> estimate (the state the controller is given) -> control (the
+SDRE model at that state, the Riccati solve, eqs. (20)-(22)) -> actuate (delay, saturation,
+thruster lag, rate limit) -> plant (RK4 on the plant's vehicle in its current). The scalar
+loop (``_loop.run``) and the lockstep loop of several conditions (``_lanes.run_lanes``) call
+the same stage functions; they differ only in how the Riccati equation is solved (one lane,
+or all lanes on a shared Schur form).
+
+The loops take a few records (``_records``) instead of dozens of arrays and flags.
+"""
+
+from __future__ import annotations
+
+import math
+
+from numba import njit
+
+from sim_core.engines._kernels import (
+    BOUND,
+    EULER,
+    M_ACL,
+    M_LU,
+    M_R1,
+    NONFINITE,
+    P_COSLIM,
+    P_TAUMAX,
+    V_G6,
+    V_K1,
+    V_K2,
+    V_K3,
+    V_K4,
+    V_NC,
+    V_NU,
+    V_RHS,
+    V_S,
+    V_TMP,
+    V_V12,
+    V_XS,
+    F,
+    _ok_pitch,
+    derivative,
+    derivative_current,
+    lu_solve,
+    model,
+    restoring,
+)
+from sim_core.engines._records import LawRec, LoopRec, WorkRec
+
+
+@njit(cache=True, inline="always")
+def check(xk: F, zk: F, bound: float, coslim: float) -> int:
+    """-1 when the loop may go on from state ``xk``, else the exit code that ends it: a
+    non-finite state, a position error beyond ``bound``, a pitch at the Euler singularity."""
+    for i in range(12):
+        if not math.isfinite(xk[i]):
+            return NONFINITE
+    err = 0.0
+    for i in range(3):
+        err = max(err, abs(zk[2 * i] - xk[2 * i]))
+    if err > bound:
+        return BOUND
+    if not _ok_pitch(xk[8], coslim):
+        return EULER
+    return -1
+
+
+@njit(cache=True, inline="always")
+def sense(xk: F, meas: F, k: int, noisy: bool, out: F) -> F:
+    """What the sensors report at step k of the true state ``xk``: ``xk + meas[k]`` (into
+    ``out``) with sensor noise, else ``xk`` itself (``meas`` then has one row, unread)."""
+    if not noisy:
+        return xk
+    for i in range(12):
+        out[i] = xk[i] + meas[k, i]
+    return out
+
+
+@njit(cache=True, inline="always")
+def sdc(yk: F, prm: F, rd: F, Aeta: F, Bv: F, G: F, ws: WorkRec) -> None:
+    """The SDC model at ``yk``: A_eta and B_v (the rate rows of A and B), and
+    G = B_v R^-1 B_v^T (E = B R^-1 B^T among the rates; its other entries are zero)."""
+    model(yk, prm, Aeta, Bv, ws.vecs[V_NU], ws.m6, ws.m3)
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for m in range(6):
+                s += Bv[i, m] * Bv[j, m] / rd[m]
+            G[i, j] = s
+
+
+@njit(cache=True, inline="always")
+def control(
+    P: F, A: F, Bv: F, G: F, yk: F, zk: F, dfk: F, law: LawRec, prm: F, out: F, ws: WorkRec
+) -> bool:
+    """The SDRE law with its compensator, eqs. (20)-(22), into ``out`` (6):
+    s = (P E - A^T)^-1 (Q z - P B d6), u = -R^-1 B^T (P y - s), with d6 the restoring forces
+    (and the disturbance, when known). False if the tracking system is singular (the step
+    then needs a full Riccati solve)."""
+    n = 12
+    g6, rhs, svec, v12 = ws.vecs[V_G6], ws.vecs[V_RHS], ws.vecs[V_S], ws.vecs[V_V12]
+    tmp = ws.vecs[V_TMP]
+    PE, F_, LU = ws.mats[M_R1], ws.mats[M_ACL], ws.mats[M_LU]
+    restoring(yk[6::2], prm, g6)
+    for i in range(6):
+        tmp[i] = -g6[i] + (dfk[i] if law.dist_known else 0.0)
+    for i in range(n):
+        v12[i] = 0.0
+    for i in range(6):
+        s = 0.0
+        for j in range(6):
+            s += Bv[i, j] * tmp[j]
+        v12[2 * i + 1] = s  # B d6
+    # P E: E is G among the rates only.
+    for i in range(n):
+        for j in range(6):
+            s = 0.0
+            for m in range(6):
+                s += P[i, 2 * m + 1] * G[m, j]
+            PE[i, 2 * j] = 0.0
+            PE[i, 2 * j + 1] = s
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += P[i, j] * v12[j]
+            F_[i, j] = PE[i, j] - A[j, i]
+        rhs[i] = law.qd[i] * zk[i] - s
+    if not lu_solve(F_, rhs, LU, ws.piv, svec):
+        return False
+    for i in range(n):
+        s = 0.0
+        for j in range(n):
+            s += P[i, j] * yk[j]
+        v12[i] = s - svec[i]
+    for m in range(6):
+        s = 0.0
+        for i in range(6):
+            s += Bv[i, m] * v12[2 * i + 1]
+        out[m] = -s / law.rd[m]
+    return True
+
+
+@njit(cache=True, inline="always")
+def actuate(tau_cmd: F, tau: F, k: int, loop: LoopRec, prm: F) -> None:
+    """tau[k]: the command of step k - ``delay`` (none before), saturated, through the lag
+    and the rate limit (``sim_core.realism``)."""
+    for m in range(6):
+        u = tau_cmd[k - loop.delay, m] if k >= loop.delay else 0.0
+        lim = prm[P_TAUMAX + m]
+        if loop.saturation:
+            u = min(max(u, -lim), lim)
+        if loop.actuators:
+            prev = tau[k - 1, m] if k > 0 else 0.0
+            u = loop.lag_a[m] * prev + (1.0 - loop.lag_a[m]) * u
+            if loop.rate_on:
+                step = loop.rate[m] * loop.dt
+                u = prev + min(max(u - prev, -step), step)
+        tau[k, m] = u
+
+
+@njit(cache=True, inline="always")
+def _plant(x: F, tau: F, df: F, prm: F, cur: F, has_cur: bool, xdot: F, ws: WorkRec) -> None:
+    """The plant's derivative: still water (the SDC form), or in a current."""
+    g6, nu, nc = ws.vecs[V_G6], ws.vecs[V_NU], ws.vecs[V_NC]
+    if has_cur:
+        derivative_current(x, tau, df, prm, cur, xdot, g6, nu, nc, ws.m6, ws.m3)
+    else:
+        derivative(x, tau, df, prm, xdot, g6, nu, ws.m6, ws.m3)
+
+
+@njit(cache=True, inline="always")
+def plant(
+    xk: F, tk: F, k: int, df: F, dt: float, prm: F, cur: F, has_cur: bool, x_next: F, ws: WorkRec
+) -> bool:
+    """One RK4 step of the plant (parameters ``prm``) with tau held and Delta_f at the stage
+    times (the half-step grid), into ``x_next``; False (x_next untouched) if a stage reaches
+    the Euler singularity."""
+    n = 12
+    coslim = prm[P_COSLIM]
+    vecs = ws.vecs
+    xs = vecs[V_XS]
+    k1, k2, k3, k4 = vecs[V_K1], vecs[V_K2], vecs[V_K3], vecs[V_K4]
+    _plant(xk, tk, df[2 * k], prm, cur, has_cur, k1, ws)
+    for i in range(n):
+        xs[i] = xk[i] + 0.5 * dt * k1[i]
+    if not _ok_pitch(xs[8], coslim):
+        return False
+    _plant(xs, tk, df[2 * k + 1], prm, cur, has_cur, k2, ws)
+    for i in range(n):
+        xs[i] = xk[i] + 0.5 * dt * k2[i]
+    if not _ok_pitch(xs[8], coslim):
+        return False
+    _plant(xs, tk, df[2 * k + 1], prm, cur, has_cur, k3, ws)
+    for i in range(n):
+        xs[i] = xk[i] + dt * k3[i]
+    if not _ok_pitch(xs[8], coslim):
+        return False
+    _plant(xs, tk, df[2 * k + 2], prm, cur, has_cur, k4, ws)
+    for i in range(n):
+        x_next[i] = xk[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+    return True
