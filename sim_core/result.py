@@ -53,6 +53,9 @@ class SimulationResult:
         The fast engine's Riccati statistics (warm starts, iterations, fall-backs).
     stopped : bool
         The caller stopped the run at a checkpoint (pruning); the trajectory is partial.
+    x_est : ndarray or None
+        (n+1, 12) The estimate the controller was given at each step (the estimate stage's:
+        ``sim_core.estimators``).
     """
 
     scenario: Scenario
@@ -70,6 +73,7 @@ class SimulationResult:
     engine: str
     engine_stats: dict[str, int] | None = None
     stopped: bool = False
+    x_est: Array | None = None
 
     def summary(self) -> dict[str, Any]:
         """The JSON object of ``sdre-tune simulate --json``."""

@@ -28,6 +28,7 @@ from sim_core import realism
 from sim_core.controller import SDREController, saturate
 from sim_core.engines import ENGINES, EngineRun
 from sim_core.errors import EulerSingularityError, ModelInputError, RiccatiError
+from sim_core.estimators import IDENTITY, Estimator
 from sim_core.gains import Gains
 from sim_core.metrics import compute_metrics
 from sim_core.result import SimulationResult
@@ -78,10 +79,12 @@ def _run_reference(
     z: Array,
     stops: Sequence[int] = (),
     on_checkpoint: Checkpoint | None = None,
+    estimator: Estimator | None = None,
 ) -> EngineRun:
     """The reference loop: SciPy's full Riccati solve at every step.
 
-    The controller (model ``vehicle``) sees the measured state; the command it computes at
+    The controller (model ``vehicle``) is given the estimate stage's estimate (``estimator``,
+    default: the measured state) from the measured state; the command it computes at
     step k reaches the thrusters at step k + d, saturated, and the thrusters' lag and rate
     limit give the applied tau; the plant (``scenario.plant_vehicle``) moves in the current.
     """
@@ -101,6 +104,9 @@ def _run_reference(
     tau = np.empty((n + 1, 6))
     tau_cmd = np.empty((n + 1, 6))
     x[0] = scenario.initial_state()
+    x_est = np.empty((n + 1, 12))
+    stage = estimator or IDENTITY
+    memory, settings = stage.initial_state(), stage.params_array()
     reason: str | None = None
     last = n
     stop_at = set(stops)
@@ -115,7 +121,8 @@ def _run_reference(
             try:
                 known = scenario.disturbance_at(t[k]) if scenario.disturbance_known else None
                 y = realism.measured(x[k], meas, k)
-                tau_cmd[k] = controller.control(y, z[k], known)
+                stage.step(k, dt, y, tau_cmd, memory, settings, x_est[k])
+                tau_cmd[k] = controller.control(x_est[k], z[k], known)
             except (RiccatiError, EulerSingularityError) as exc:
                 reason = f"{type(exc).__name__}: {exc}"
         if reason is not None:
@@ -138,7 +145,8 @@ def _run_reference(
                 reason = f"{type(exc).__name__}: {exc}"
                 last = k
                 break
-    return EngineRun(x, tau, tau_cmd, last, reason, time.perf_counter() - start, stopped)
+    elapsed = time.perf_counter() - start
+    return EngineRun(x, tau, tau_cmd, last, reason, elapsed, stopped, x_est=x_est)
 
 
 def _check_engine(engine: str) -> None:
@@ -155,6 +163,7 @@ def simulate(
     checkpoints: Sequence[float] = (),
     on_checkpoint: Callable[[float, Array, Array], bool] | None = None,
     max_fallbacks: int | None = None,
+    estimator: Estimator | None = None,
 ) -> SimulationResult:
     """Run one scenario in closed loop with the SDRE controller.
 
@@ -174,6 +183,9 @@ def simulate(
     max_fallbacks : int, optional
         Fast engine only: end the run as diverged ("too stiff") once more steps than this
         needed a full Riccati solve. None (the default) never does, so both engines agree.
+    estimator : Estimator, optional
+        The estimate stage between the sensors and the controller
+        (``sim_core.estimators``); by default the controller is given what they report.
 
     Returns
     -------
@@ -196,7 +208,7 @@ def simulate(
             return callback(float(t[k]), x_so_far, tau_so_far)
 
     if engine == "reference":
-        run = _run_reference(scenario, gains, vehicle, z, stops, hook)
+        run = _run_reference(scenario, gains, vehicle, z, stops, hook, estimator)
     else:
         from sim_core.engines.fast import run_fast  # numba only when the fast engine runs
 
@@ -205,6 +217,7 @@ def simulate(
             gains,
             vehicle,
             z,
+            estimator=estimator,
             checkpoints=stops,
             on_checkpoint=hook,
             max_fallbacks=max_fallbacks,
@@ -241,7 +254,8 @@ def _assemble(
     )
     # Views, not copies: a batch's candidates share one t and z, and no array is doubled.
     arrays = [a[keep] for a in (t, run.x, z, run.tau, run.tau_cmd)]
-    for a in arrays:
+    x_est = run.x_est[keep] if run.x_est is not None else None
+    for a in [*arrays, *([x_est] if x_est is not None else [])]:
         a.flags.writeable = False
     return SimulationResult(
         scenario=scenario,
@@ -259,6 +273,7 @@ def _assemble(
         engine=engine,
         engine_stats=run.stats,
         stopped=run.stopped,
+        x_est=x_est,
     )
 
 
@@ -297,6 +312,7 @@ def simulate_conditions(
     checkpoints: Sequence[float] = (),
     on_checkpoint: Callable[[float, list[SimulationResult]], bool] | None = None,
     halt_on_failure: bool = False,
+    estimator: Estimator | None = None,
 ) -> list[SimulationResult]:
     """One candidate under several conditions of one scenario; results in their order.
 
@@ -345,7 +361,7 @@ def simulate_conditions(
     if engine == "reference":
         out: list[SimulationResult] = []
         for v in variants:
-            run = _run_reference(v, gains, vehicle, z)
+            run = _run_reference(v, gains, vehicle, z, estimator=estimator)
             out.append(_assemble(v, gains, vehicle, t, z, run, engine))
         if on_checkpoint is None or not stops:
             return out
@@ -361,6 +377,7 @@ def simulate_conditions(
             gains,
             vehicle,
             z,
+            estimator=estimator,
             max_fallbacks=max_fallbacks,
             checkpoints=stops,
             on_checkpoint=hook(group) if on_checkpoint is not None else None,

@@ -35,6 +35,9 @@ class EngineRun:
         Stopped at a checkpoint by the caller (pruning), not a divergence.
     stats : dict or None
         The fast engine's solver counters (``FastStats``); None for the reference engine.
+    x_est : ndarray or None
+        The estimate the controller was given at every step (n+1, 12) (the estimate stage's,
+        ``sim_core.estimators``); rows after ``last`` are not valid.
     """
 
     x: NDArray[np.float64]
@@ -45,3 +48,4 @@ class EngineRun:
     elapsed_s: float
     stopped: bool = False
     stats: dict[str, int] | None = None
+    x_est: NDArray[np.float64] | None = None

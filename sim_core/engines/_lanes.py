@@ -28,7 +28,7 @@ from numba import njit
 
 from sim_core.engines import _kernels as K  # noqa: N812  (as in sim_core.engines.fast)
 from sim_core.engines._kernels import I64, U8, F
-from sim_core.engines._stages import actuate, check, control, plant, sdc, sense
+from sim_core.engines._stages import actuate, check, control, estimate, plant, sdc, sense
 
 #: Lane state codes (``done``): running, or one of the scalar kernel's exit codes, or
 #: too stiff (more hard steps, full solves or Newton steps of the lane's own, than allowed).
@@ -653,17 +653,30 @@ def _newton_lane(lane: int, P: F, Aeta: F, G: F, qd: F, solver: Any, stats: I64,
 
 @njit(cache=True, inline="always")
 def _prepare_lane(
-    lane: int, k: int, veh: Any, law: Any, loop: Any, traj: Any, lanes: Any, lws: Any, ws: Any
+    lane: int,
+    k: int,
+    veh: Any,
+    law: Any,
+    loop: Any,
+    traj: Any,
+    est: Any,
+    lanes: Any,
+    lws: Any,
+    ws: Any,
 ) -> bool:
     """Lane ``lane`` at step k: its state checked (an ended lane records its code), sensed,
-    and its SDC model into the lanes' A_eta, B_v and G; False if it ended here."""
+    estimated (into ``x_est``), and its SDC model at the estimate into the lanes' A_eta, B_v
+    and G; False if it ended here."""
     xk = traj.x[lane, k]
     coslim = veh.prm[K.P_COSLIM]
     code = check(xk, traj.z[k], loop.bound, coslim)
     yk = xk
     if code < 0:
         yk = sense(xk, traj.meas[lane], k, loop.noisy, ws.vecs[K.V_YM])
-        if loop.noisy and not K._ok_pitch(yk[8], coslim):
+        done = est.done[lane : lane + 1]
+        out = traj.x_est[lane, k]
+        yk = estimate(est, k, loop.dt, yk, traj.tau_cmd[lane], est.state[lane], done, out)
+        if not K._ok_pitch(yk[8], coslim):
             code = K.EULER
     if code >= 0:
         lanes.done[lane] = code
@@ -692,7 +705,7 @@ def _advance_lane(
     Aeta_l, Bv_l, G_l = lws.g6[0], lws.g6[1], lws.g6[2]
     G = ws.m6[K.W_G]
     xk = traj.x[lane, k]
-    yk = sense(xk, traj.meas[lane], k, loop.noisy, ws.vecs[K.V_YM])
+    yk = traj.x_est[lane, k]  # the estimate ``_prepare_lane`` made
     for i in range(6):
         for j in range(6):
             Bv[i, j] = Bv_l[i, j, lane]
@@ -746,13 +759,14 @@ def run_lanes(
     loop: Any,
     traj: Any,
     sol: tuple[F, F, F, I64],
+    est: Any,
     lanes: Any,
-    lws: Any,
-    ws: Any,
+    wss: tuple[Any, Any],
 ) -> tuple[int, int]:
     """Advance every running lane from step k0; returns (code, k).
 
-    ``sol`` is (P, P_prev, P_prev2, stats), the others ``_records``' (lane axes first).
+    ``sol`` is (P, P_prev, P_prev2, stats), ``wss`` the lanes' and the scalar kernel's
+    workspaces, the others ``_records``' (lane axes first).
     ``DONE`` when every lane has ended (``done[l]``: the scalar kernel's exit code, ``end[l]``
     the step it names, as the scalar kernel returns it). ``NEED_SOLVE`` when some lanes
     (``need``) need a full solve at step k: the caller solves them, sets ``skip`` for them
@@ -767,6 +781,7 @@ def run_lanes(
     so its other conditions need not fly on.
     """
     L = LANES
+    lws, ws = wss
     done, skip, need = lanes.done, lanes.skip, lanes.need
     A = ws.mats[K.M_A]
     act = lws.flags[LF_ACT]
@@ -781,7 +796,7 @@ def run_lanes(
         for lane in range(L):
             act[lane] = 0
             if done[lane] == RUNNING and _prepare_lane(
-                lane, k, veh, law, loop, traj, lanes, lws, ws
+                lane, k, veh, law, loop, traj, est, lanes, lws, ws
             ):
                 act[lane] = 0 if (k == k0 and skip[lane]) else 1
                 running += 1

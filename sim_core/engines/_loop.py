@@ -24,6 +24,7 @@ from sim_core.engines._kernels import (
     riccati_step,
 )
 from sim_core.engines._records import (
+    EstimatorRec,
     LawRec,
     LoopRec,
     SolverRec,
@@ -35,6 +36,7 @@ from sim_core.engines._stages import (
     actuate,
     check,
     control,
+    estimate,
     plant,
     sdc,
     sense,
@@ -64,12 +66,14 @@ def run(
     loop: LoopRec,
     traj: TrajectoryRec,
     sol: tuple[F, F, I64, F],
+    est: EstimatorRec,
     ws: WorkRec,
 ) -> tuple[int, int]:
     """Advance the closed loop from step k0; returns (code, k).
 
-    ``sol`` is (P, P_prev, stats, chord_state). With ``fresh``, P already solves the
-    Riccati equation at step k0 (the caller's full solve); otherwise P is the previous
+    ``sol`` is (P, P_prev, stats, chord_state), ``est`` the estimate stage. With
+    ``fresh``, P already solves the Riccati equation at step k0 (the caller's full solve),
+    and the step's estimate is in ``traj.x_est``; otherwise P is the previous
     step's solution and step k0 is warm-started too (``hist``: earlier solutions behind it,
     0-2). On NEED_SOLVE the caller solves at x[k] and calls again with k0 = k. At step
     ``k_stop`` (when k_stop > k0) the kernel returns PAUSED before touching that step, so a
@@ -103,7 +107,8 @@ def run(
         if code >= 0:
             return code, k
         yk = sense(xk, traj.meas, k, loop.noisy, ws.vecs[V_YM])
-        if loop.noisy and not _ok_pitch(yk[8], coslim):
+        yk = estimate(est, k, loop.dt, yk, traj.tau_cmd, est.state, est.done, traj.x_est[k])
+        if not _ok_pitch(yk[8], coslim):
             return EULER, k
         sdc(yk, veh.prm, law.rd, Aeta, Bv, G, ws)
         _into_system(Aeta, G, A, E)

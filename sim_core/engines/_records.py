@@ -36,8 +36,12 @@ LoopRec = namedtuple(
     ],
 )
 #: The run's arrays: state, reference, Delta_f on the half-step grid, applied and commanded
-#: forces, sensor errors.
-TrajectoryRec = namedtuple("TrajectoryRec", ["x", "z", "df", "tau", "tau_cmd", "meas"])
+#: forces, sensor errors, the estimates the controller was given.
+TrajectoryRec = namedtuple("TrajectoryRec", ["x", "z", "df", "tau", "tau_cmd", "meas", "x_est"])
+#: The estimate stage (``sim_core.estimators``): its compiled function, its memory and
+#: settings, and the last step it has estimated (-1 before the first), so that a step the
+#: loop re-enters after a hand-back or a pause is estimated once.
+EstimatorRec = namedtuple("EstimatorRec", ["fn", "state", "params", "done"])
 #: The scalar kernels' scratch arrays (``_kernels.Workspace.arrays()``).
 WorkRec = namedtuple(
     "WorkRec", ["mats", "cols", "vecs", "m6", "m3", "work", "ints", "chars", "piv"]

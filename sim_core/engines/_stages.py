@@ -21,6 +21,7 @@ from numba import njit
 from sim_core.engines._kernels import (
     BOUND,
     EULER,
+    I64,
     M_ACL,
     M_LU,
     M_R1,
@@ -47,7 +48,7 @@ from sim_core.engines._kernels import (
     model,
     restoring,
 )
-from sim_core.engines._records import LawRec, LoopRec, WorkRec
+from sim_core.engines._records import EstimatorRec, LawRec, LoopRec, WorkRec
 
 
 @njit(cache=True, inline="always")
@@ -75,6 +76,17 @@ def sense(xk: F, meas: F, k: int, noisy: bool, out: F) -> F:
         return xk
     for i in range(12):
         out[i] = xk[i] + meas[k, i]
+    return out
+
+
+@njit(cache=True, inline="always")
+def estimate(est: EstimatorRec, k: int, dt: float, y: F, cmd: F, state: F, done: I64, out: F) -> F:
+    """The estimate of step k (into ``out``), by the estimate stage ``est.fn`` from the
+    sensors' report ``y`` and the commands so far, unless step k was estimated already
+    (``done[0]``: the last step estimated)."""
+    if k > done[0]:
+        est.fn(k, dt, y, cmd, state, est.params, out)
+        done[0] = k
     return out
 
 

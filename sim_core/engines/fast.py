@@ -24,6 +24,7 @@ from sim_core.engines import _kernels as K  # noqa: N812  (K for kernels, as in 
 from sim_core.engines import _lanes as KL  # noqa: N812
 from sim_core.engines._loop import run as run_kernel
 from sim_core.engines._records import (
+    EstimatorRec,
     LaneRec,
     LaneWorkRec,
     LawRec,
@@ -34,6 +35,7 @@ from sim_core.engines._records import (
     WorkRec,
 )
 from sim_core.errors import EulerSingularityError, RiccatiError
+from sim_core.estimators import IDENTITY, Estimator
 from sim_core.gains import Gains
 from sim_core.riccati import solve_care
 from sim_core.scenarios import DISTURBANCE_AMPLITUDE, DISTURBANCE_FREQUENCY, Scenario
@@ -205,12 +207,32 @@ def law_record(gains: Gains, scenario: Scenario) -> LawRec:
     return LawRec(np.array(gains.q), np.array(gains.r), scenario.disturbance_known)
 
 
+def estimator_record(stage: Estimator, lanes: int | None = None) -> EstimatorRec:
+    """The loops' record of an estimate stage, at its start (no step estimated)."""
+    done = np.full(1 if lanes is None else lanes, -1, dtype=np.int64)
+    return EstimatorRec(stage.compiled(), stage.initial_state(lanes), stage.params_array(), done)
+
+
+def _estimated(
+    stage: Estimator, k: int, dt: float, y: Array, cmd: Array, mem: tuple[Array, Array, Array]
+) -> Array:
+    """The estimate of step k for a full solve in Python (``mem``: the stage's state, its
+    done mark and the estimate's row): the loop's, or, when no loop has made it yet (the
+    first step), made here by the stage's Python function, once."""
+    state, done, out = mem
+    if done[0] < k:
+        stage.step(k, dt, y, cmd, state, stage.params_array(), out)
+        done[0] = k
+    return out
+
+
 def run_fast(
     scenario: Scenario,
     gains: Gains,
     vehicle: Vehicle,
     z: Array,
     *,
+    estimator: Estimator | None = None,
     df: Array | None = None,
     solver: Solver = Solver(),  # frozen: one shared default is safe
     workspace: K.Workspace | None = None,
@@ -220,7 +242,8 @@ def run_fast(
 ) -> EngineRun:
     """Run the closed loop in the kernel; same semantics as the reference engine's loop.
 
-    ``solver`` sets the warm-started Riccati solve; ``workspace`` lets a batch reuse one
+    ``estimator`` is the estimate stage (default: the controller is given what the sensors
+    report). ``solver`` sets the warm-started Riccati solve; ``workspace`` lets a batch reuse one
     set of scratch arrays. At each step index in ``checkpoints`` the loop pauses and calls
     ``on_checkpoint(k, x[:k+1], tau[:k])``; a False answer stops the run there
     (``stopped``), for pruning a hopeless candidate early. ``max_fallbacks`` (default: no
@@ -249,7 +272,10 @@ def run_fast(
         np.empty((n + 1, 6)),
         np.empty((n + 1, 6)),
         np.zeros((1, 12)) if meas is None else meas,
+        np.empty((n + 1, 12)),
     )
+    stage = estimator or IDENTITY
+    est = estimator_record(stage)
     # (P, P_prev, stats, the chord's state kept across the kernel's pauses)
     sol = (np.zeros((12, 12)), np.zeros((12, 12)), np.zeros(K.N_STATS, dtype=np.int64), np.zeros(2))
     ws = WorkRec(*(workspace if workspace is not None else K.Workspace()).arrays())
@@ -264,7 +290,9 @@ def run_fast(
             code = _divergence_code(x[k], z[k], loop.bound)
             if code is None:
                 try:
-                    A, B = vehicle.sdc(realism.measured(x[k], meas, k))
+                    y = realism.measured(x[k], meas, k)
+                    mem = (est.state, est.done, traj.x_est[k])
+                    A, B = vehicle.sdc(_estimated(stage, k, loop.dt, y, traj.tau_cmd, mem))
                     sol[0][:] = solve_care(A, B, gains.Q, gains.R)
                 except (RiccatiError, EulerSingularityError) as exc:
                     reason, last = f"{type(exc).__name__}: {exc}", k - 1
@@ -273,7 +301,18 @@ def run_fast(
         if code is None:
             k_stop = next((c for c in stops if c > k), n + 1)
             code, k = run_kernel(
-                k, k_stop, solve_here, min(k, 2), veh, law, solver.record(), loop, traj, sol, ws
+                k,
+                k_stop,
+                solve_here,
+                min(k, 2),
+                veh,
+                law,
+                solver.record(),
+                loop,
+                traj,
+                sol,
+                est,
+                ws,
             )
         if code == K.DONE:
             break
@@ -301,6 +340,7 @@ def run_fast(
         elapsed_s=time.perf_counter() - start,
         stopped=stopped,
         stats=FastStats.of(sol[2], full).to_dict(),
+        x_est=traj.x_est,
     )
 
 
@@ -353,6 +393,8 @@ class _Group:
     traj: TrajectoryRec
     sol: tuple[Array, Array, Array, NDArray[np.int64]]
     lanes: LaneRec
+    stage: Estimator
+    est: EstimatorRec
     full: NDArray[np.int64]
     reasons: list[str | None]
 
@@ -366,6 +408,7 @@ class _Group:
         z: Array,
         df: Array | None,
         max_fallbacks: int | None,
+        stage: Estimator,
     ) -> _Group:
         """The group's records for ``scenarios`` (padded to LANES; the first ``used`` real)."""
         meas_list = _check_lanes(scenarios)
@@ -393,6 +436,7 @@ class _Group:
             np.empty((L, n + 1, 6)),
             np.empty((L, n + 1, 6)),
             meas,
+            np.empty((L, n + 1, 12)),
         )
         done = np.full(L, KL.RUNNING, dtype=np.int64)
         done[used:] = K.DONE
@@ -417,6 +461,8 @@ class _Group:
             traj,
             sol,
             lanes,
+            stage,
+            estimator_record(stage, L),
             np.zeros(L, dtype=np.int64),
             [None] * L,
         )
@@ -436,9 +482,10 @@ class _Group:
                 done[lane], lanes.end[lane] = code, k
                 continue
             try:
-                y = realism.measured(
-                    x[lane, k], self.traj.meas[lane] if self.loop.noisy else None, k
-                )
+                tr, est = self.traj, self.est
+                y = realism.measured(x[lane, k], tr.meas[lane] if self.loop.noisy else None, k)
+                mem = (est.state[lane], est.done[lane : lane + 1], tr.x_est[lane, k])
+                y = _estimated(self.stage, k, self.loop.dt, y, tr.tau_cmd[lane], mem)
                 A, B = vehicle.sdc(y)
                 self.sol[0][:, :, lane] = solve_care(A, B, gains.Q, gains.R)
             except (RiccatiError, EulerSingularityError) as exc:
@@ -480,6 +527,7 @@ class _Group:
             reason=reason,
             elapsed_s=elapsed / self.used,
             stopped=halted,
+            x_est=self.traj.x_est[lane],
             stats=FastStats.of(self.sol[3][lane], int(self.full[lane])).to_dict()
             | {
                 "group_lanes": self.used,
@@ -501,6 +549,7 @@ def run_fast_lanes(
     vehicle: Vehicle,
     z: Array,
     *,
+    estimator: Estimator | None = None,
     df: Array | None = None,
     solver: Solver = Solver(),  # frozen: one shared default is safe
     max_fallbacks: int | None = None,
@@ -539,6 +588,7 @@ def run_fast_lanes(
                 gains,
                 vehicle,
                 z,
+                estimator=estimator,
                 df=df,
                 solver=solver,
                 max_fallbacks=max_fallbacks,
@@ -550,7 +600,7 @@ def run_fast_lanes(
     used = len(scenarios)
     # Padding: lanes beyond the conditions given are ended before they start.
     padded = list(scenarios) + [scenarios[0]] * (KL.LANES - used)
-    g = _Group.make(padded, used, gains, vehicle, z, df, max_fallbacks)
+    g = _Group.make(padded, used, gains, vehicle, z, df, max_fallbacks, estimator or IDENTITY)
     lws = KL.LaneWorkspace()
     lrec = LaneWorkRec(lws.m, lws.g6, lws.v, lws.s, lws.flags)
     ws = WorkRec(*lws.scalar.arrays())
@@ -572,9 +622,9 @@ def run_fast_lanes(
             g.loop,
             g.traj,
             g.sol,
+            g.est,
             g.lanes,
-            lrec,
-            ws,
+            (lrec, ws),
         )
         if code == K.DONE:
             break
