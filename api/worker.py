@@ -196,39 +196,7 @@ class Worker:
             # Popped from the enqueued trials (not created), or Optuna's own storage.
             self._retry(lambda: queue.set_trial(self.db, c.id, trial.number))
         t0 = time.perf_counter()
-        value: float | tuple[float, ...] | None = None
-        state = TrialState.COMPLETE
-        outage = False
-        try:
-            value = tuning.objective_fn(trial)
-        except optuna.TrialPruned:
-            state = TrialState.PRUNED
-        except CandidateFailed:
-            state = TrialState.FAIL  # the reason is on the trial already
-        except DB_ERRORS as exc:
-            # The database went away while the trial wrote to it: not the candidate's fault.
-            # The trial is recorded as failed once the database is back, and its slot is
-            # given back so that the budget is still run in full.
-            state, outage = TrialState.FAIL, True
-            log.warning(
-                "study %s trial %d: database unavailable (%s); the slot is given back",
-                c.study_id,
-                trial.number,
-                _line(exc),
-            )
-        except Exception as exc:
-            # Anything else is still a recorded outcome of this trial, never a dead worker.
-            state = TrialState.FAIL
-            reason = f"internal error: {type(exc).__name__}: {_line(exc)}"
-            log.error(
-                "study %s trial %d: %s\n%s",
-                c.study_id,
-                trial.number,
-                reason,
-                traceback.format_exc(),
-            )
-            with contextlib.suppress(Exception):
-                trial.set_user_attr(st.FAILURE, reason)
+        value, state, outage = self._evaluate(c, tuning, trial)
         # The objective's own time (its draws, closed-loop runs and metrics): the rest of a
         # trial's cycle is the service's bookkeeping (benchmarks/study_scale.py reads both).
         evaluated = time.perf_counter() - t0
@@ -276,6 +244,46 @@ class Worker:
             1e3 * evaluated,
             "" if counted else " (lease had expired: not counted)",
         )
+
+    def _evaluate(
+        self, c: queue.Claim, tuning: Tuning, trial: optuna.Trial
+    ) -> tuple[float | tuple[float, ...] | None, TrialState, bool]:
+        """Run the objective on ``trial``: its value, its state, and whether the database
+        went away meanwhile (an outage, not the candidate's fault). Never raises."""
+        value: float | tuple[float, ...] | None = None
+        state = TrialState.COMPLETE
+        outage = False
+        try:
+            value = tuning.objective_fn(trial)
+        except optuna.TrialPruned:
+            state = TrialState.PRUNED
+        except CandidateFailed:
+            state = TrialState.FAIL  # the reason is on the trial already
+        except DB_ERRORS as exc:
+            # The database went away while the trial wrote to it: not the candidate's fault.
+            # The trial is recorded as failed once the database is back, and its slot is
+            # given back so that the budget is still run in full.
+            state, outage = TrialState.FAIL, True
+            log.warning(
+                "study %s trial %d: database unavailable (%s); the slot is given back",
+                c.study_id,
+                trial.number,
+                _line(exc),
+            )
+        except Exception as exc:
+            # Anything else is still a recorded outcome of this trial, never a dead worker.
+            state = TrialState.FAIL
+            reason = f"internal error: {type(exc).__name__}: {_line(exc)}"
+            log.error(
+                "study %s trial %d: %s\n%s",
+                c.study_id,
+                trial.number,
+                reason,
+                traceback.format_exc(),
+            )
+            with contextlib.suppress(Exception):
+                trial.set_user_attr(st.FAILURE, reason)
+        return value, state, outage
 
     def _tell(
         self,

@@ -185,94 +185,105 @@ def _read_reference(doc: Any, where: str, base_dir: Path | None) -> Reference:
         )
     w = f"{where}: reference ({kind})"
     if kind == "setpoint":
-        r = _Reader(doc, w, {"kind", "waypoints"})
-        raw = r.doc.get("waypoints")
-        if not isinstance(raw, list) or not raw:
-            raise ScenarioError(f"{w}: waypoints must be a non-empty list")
-        wps: list[Waypoint] = []
-        for i, item in enumerate(raw):
-            wr = _Reader(
-                item, f"{w}: waypoint {i + 1}", {"position", "time", "speed", "dwell", "yaw_deg"}
-            )
-            x, y, z = wr.numbers("position", 3)
-            pos = (x, y, z)
-            if wr.has("time") and wr.has("speed"):
-                raise ScenarioError(f"{wr.where}: give time or speed, not both")
-            if i == 0:
-                if wr.has("speed"):
-                    raise ScenarioError(f"{wr.where}: the first waypoint takes a time, not a speed")
-                arrive = wr.number("time", 0.0)
-            elif wr.has("speed"):
-                speed = wr.number("speed")
-                if not speed > 0:
-                    raise ScenarioError(f"{wr.where}: speed must be positive")
-                dist = math.dist(pos, wps[-1].position)
-                if dist == 0.0:
-                    raise ScenarioError(f"{wr.where}: same place as the last waypoint: give a time")
-                arrive = wps[-1].depart + dist / speed
-            else:
-                arrive = wr.number("time")
-            wps.append(
-                Waypoint(
-                    pos, arrive, wr.number("dwell", 0.0), math.radians(wr.number("yaw_deg", 0.0))
-                )
-            )
-        return Setpoint(tuple(wps))
+        return _read_setpoint(doc, w)
     if kind == "helix":
-        r = _Reader(
-            doc, w, {"kind", "radius", "period", "climb", "centre", "phase_deg", "direction"}
-        )
-        period = r.number("period")
-        if not period > 0:
-            raise ScenarioError(f"{w}: period must be positive, got {period:g}")
-        return Helix(
-            radius=r.number("radius"),
-            omega=2.0 * math.pi / period,
-            climb=r.number("climb", 0.0),
-            centre=r.numbers("centre", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
-            phase=math.radians(r.number("phase_deg", 0.0)),
-            direction=1 if r.choice("direction", ("ccw", "cw"), "ccw") == "ccw" else -1,
-        )
+        return _read_helix(doc, w)
     if kind == "lawnmower":
-        r = _Reader(
-            doc,
-            w,
-            {
-                "kind",
-                "legs",
-                "length",
-                "spacing",
-                "speed",
-                "depth",
-                "altitude",
-                "seabed",
-                "turn_radius",
-                "origin",
-                "bearing_deg",
-                "side",
-            },
+        return _read_lawnmower(doc, w)
+    return _read_samples(doc, w, base_dir)
+
+
+def _read_setpoint(doc: Any, w: str) -> Setpoint:
+    r = _Reader(doc, w, {"kind", "waypoints"})
+    raw = r.doc.get("waypoints")
+    if not isinstance(raw, list) or not raw:
+        raise ScenarioError(f"{w}: waypoints must be a non-empty list")
+    wps: list[Waypoint] = []
+    for i, item in enumerate(raw):
+        wr = _Reader(
+            item, f"{w}: waypoint {i + 1}", {"position", "time", "speed", "dwell", "yaw_deg"}
         )
-        if r.has("depth") == r.has("altitude"):
-            raise ScenarioError(f"{w}: give depth, or altitude with seabed (one of the two)")
-        if r.has("altitude"):
-            altitude, seabed = r.number("altitude"), r.number("seabed")
-            if not 0 < altitude <= seabed:
-                raise ScenarioError(f"{w}: altitude must be positive and at most the seabed depth")
-            depth = seabed - altitude  # a flat seabed: constant altitude is constant depth
+        x, y, z = wr.numbers("position", 3)
+        pos = (x, y, z)
+        if wr.has("time") and wr.has("speed"):
+            raise ScenarioError(f"{wr.where}: give time or speed, not both")
+        if i == 0:
+            if wr.has("speed"):
+                raise ScenarioError(f"{wr.where}: the first waypoint takes a time, not a speed")
+            arrive = wr.number("time", 0.0)
+        elif wr.has("speed"):
+            speed = wr.number("speed")
+            if not speed > 0:
+                raise ScenarioError(f"{wr.where}: speed must be positive")
+            dist = math.dist(pos, wps[-1].position)
+            if dist == 0.0:
+                raise ScenarioError(f"{wr.where}: same place as the last waypoint: give a time")
+            arrive = wps[-1].depart + dist / speed
         else:
-            depth = r.number("depth")
-        spacing = r.number("spacing")
-        return Lawnmower(
-            legs=r.integer("legs"),
-            length=r.number("length"),
-            spacing=spacing,
-            speed=r.number("speed"),
-            depth=depth,
-            turn_radius=r.number("turn_radius", spacing / 2.0),
-            origin=r.numbers("origin", 2, (0.0, 0.0)),  # type: ignore[arg-type]
-            bearing=math.radians(r.number("bearing_deg", 0.0)),
-            side=1 if r.choice("side", ("right", "left"), "right") == "right" else -1,
+            arrive = wr.number("time")
+        wps.append(
+            Waypoint(pos, arrive, wr.number("dwell", 0.0), math.radians(wr.number("yaw_deg", 0.0)))
         )
+    return Setpoint(tuple(wps))
+
+
+def _read_helix(doc: Any, w: str) -> Helix:
+    r = _Reader(doc, w, {"kind", "radius", "period", "climb", "centre", "phase_deg", "direction"})
+    period = r.number("period")
+    if not period > 0:
+        raise ScenarioError(f"{w}: period must be positive, got {period:g}")
+    return Helix(
+        radius=r.number("radius"),
+        omega=2.0 * math.pi / period,
+        climb=r.number("climb", 0.0),
+        centre=r.numbers("centre", 3, (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+        phase=math.radians(r.number("phase_deg", 0.0)),
+        direction=1 if r.choice("direction", ("ccw", "cw"), "ccw") == "ccw" else -1,
+    )
+
+
+_LAWNMOWER_KEYS = {
+    "kind",
+    "legs",
+    "length",
+    "spacing",
+    "speed",
+    "depth",
+    "altitude",
+    "seabed",
+    "turn_radius",
+    "origin",
+    "bearing_deg",
+    "side",
+}
+
+
+def _read_lawnmower(doc: Any, w: str) -> Lawnmower:
+    r = _Reader(doc, w, _LAWNMOWER_KEYS)
+    if r.has("depth") == r.has("altitude"):
+        raise ScenarioError(f"{w}: give depth, or altitude with seabed (one of the two)")
+    if r.has("altitude"):
+        altitude, seabed = r.number("altitude"), r.number("seabed")
+        if not 0 < altitude <= seabed:
+            raise ScenarioError(f"{w}: altitude must be positive and at most the seabed depth")
+        depth = seabed - altitude  # a flat seabed: constant altitude is constant depth
+    else:
+        depth = r.number("depth")
+    spacing = r.number("spacing")
+    return Lawnmower(
+        legs=r.integer("legs"),
+        length=r.number("length"),
+        spacing=spacing,
+        speed=r.number("speed"),
+        depth=depth,
+        turn_radius=r.number("turn_radius", spacing / 2.0),
+        origin=r.numbers("origin", 2, (0.0, 0.0)),  # type: ignore[arg-type]
+        bearing=math.radians(r.number("bearing_deg", 0.0)),
+        side=1 if r.choice("side", ("right", "left"), "right") == "right" else -1,
+    )
+
+
+def _read_samples(doc: Any, w: str, base_dir: Path | None) -> Reference:
     r = _Reader(doc, w, {"kind", "csv", "file"})
     if r.has("csv") == r.has("file"):
         raise ScenarioError(f"{w}: give csv (the text) or file (a path), one of the two")

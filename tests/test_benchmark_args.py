@@ -21,12 +21,21 @@ ROOT = Path(__file__).resolve().parents[1]
     ],
 )
 def test_trial_overhead_rejects_bad_arguments(args: list[str], message: str) -> None:
-    r = subprocess.run(
-        [sys.executable, "-m", "benchmarks.trial_overhead", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
+    _refused([sys.executable, "-m", "benchmarks.trial_overhead", *args], message)
+
+
+def _refused(command: list[str], message: str) -> None:
+    r = subprocess.run(command, cwd=ROOT, capture_output=True, text=True, timeout=120)
     assert r.returncode == 2
     assert message in r.stderr and "Traceback" not in r.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--a", "/nonexistent", "--b", "."], "/nonexistent is not a checkout of sdre-tune"),
+        (["--a", ".", "--b", ".", "--rounds", "0"], "--rounds and --repeats must be at least 1"),
+    ],
+)
+def test_engine_ab_rejects_bad_arguments(args: list[str], message: str) -> None:
+    _refused([sys.executable, "benchmarks/engine_ab.py", *args], message)

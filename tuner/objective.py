@@ -455,6 +455,57 @@ class SdreObjective:
             )
         return self._partial_base[key]
 
+    def _fly_group(
+        self,
+        gains: Gains,
+        si: int,
+        part: list[int],
+        report: Callable[[float, int], bool] | None,
+        ev: Evaluation,
+    ) -> list[SimulationResult] | None:
+        """One lockstep group of scenario ``si``'s conditions ``part``, paused once for the
+        pruner; None when the trial ends on it (``ev.failure`` or ``ev.pruned`` set)."""
+        sc = self.scenarios[si]
+        vehicle = self._vehicles[sc.vehicle]
+        k, n_sc = len(self.conditions), len(self.scenarios)
+        t_check = round(CONDITION_CHECKPOINT * sc.duration / sc.dt) * sc.dt
+        state = {"pruned": False}
+
+        def checkpoint(t: float, runs: list[SimulationResult]) -> bool:
+            if report is None or any(r.diverged for r in runs):
+                return False  # (never paused without a pruner)
+            for ci, res in zip(part, runs, strict=True):
+                value = self.scalar(
+                    self.normalize(partial_terms(res, vehicle), self._paper_so_far(si, ci, res))
+                )
+                if report(value, (n_sc + si) * k + ci):
+                    state["pruned"] = True
+                    return False
+            return True
+
+        runs = simulate_conditions(
+            [self.variants[si][ci] for ci in part],
+            gains,
+            max_fallbacks=MAX_FALLBACKS,
+            vehicle=vehicle,
+            engine=self.engine,
+            checkpoints=(t_check,) if report is not None else (),
+            on_checkpoint=checkpoint if report is not None else None,
+            halt_on_failure=True,
+        )
+        ev.condition_runs += sum((r.t.shape[0] - 1) / max(sc.n_steps, 1) for r in runs)
+        failed = next(((ci, r) for ci, r in zip(part, runs, strict=False) if r.diverged), None)
+        if failed is not None:
+            ci, res = failed
+            ev.failure = (
+                f"{sc.name}, condition {ci}: diverged at t = {res.t_diverged} s: {res.reason}"
+            )
+            return None
+        if state["pruned"]:
+            ev.pruned = True
+            return None
+        return runs
+
     def _evaluate_conditions(
         self,
         gains: Gains,
@@ -482,55 +533,10 @@ class SdreObjective:
             norms: dict[int, dict[str, float]] = {}
             figs: dict[int, dict[str, float]] = {}
             results: dict[int, SimulationResult] = {}
-            t_check = round(CONDITION_CHECKPOINT * sc.duration / sc.dt) * sc.dt
             for g0 in range(0, k, self.group):
                 part = seq[g0 : g0 + self.group]
-                state = {"pruned": False}
-
-                def checkpoint(
-                    t: float,
-                    runs: list[SimulationResult],
-                    part: list[int] = part,
-                    si: int = si,
-                    vehicle: Vehicle = vehicle,
-                    state: dict[str, bool] = state,
-                ) -> bool:
-                    if report is None or any(r.diverged for r in runs):
-                        return False  # (never paused without a pruner)
-                    for ci, res in zip(part, runs, strict=True):
-                        value = self.scalar(
-                            self.normalize(
-                                partial_terms(res, vehicle), self._paper_so_far(si, ci, res)
-                            )
-                        )
-                        if report(value, (n_sc + si) * k + ci):
-                            state["pruned"] = True
-                            return False
-                    return True
-
-                runs = simulate_conditions(
-                    [self.variants[si][ci] for ci in part],
-                    gains,
-                    max_fallbacks=MAX_FALLBACKS,
-                    vehicle=vehicle,
-                    engine=self.engine,
-                    checkpoints=(t_check,) if report is not None else (),
-                    on_checkpoint=checkpoint if report is not None else None,
-                    halt_on_failure=True,
-                )
-                ev.condition_runs += sum((r.t.shape[0] - 1) / max(sc.n_steps, 1) for r in runs)
-                failed = next(
-                    ((ci, r) for ci, r in zip(part, runs, strict=False) if r.diverged), None
-                )
-                if failed is not None:
-                    ci, res = failed
-                    ev.failure = (
-                        f"{sc.name}, condition {ci}: diverged at t = {res.t_diverged} s: "
-                        f"{res.reason}"
-                    )
-                    return ev
-                if state["pruned"]:
-                    ev.pruned = True
+                runs = self._fly_group(gains, si, part, report, ev)
+                if runs is None:
                     return ev
                 # Once the last group has flown there is no work left to save: its values
                 # are reported for the record, and the candidate is not pruned on them.

@@ -226,6 +226,34 @@ def _estimated(
     return out
 
 
+def _scalar_records(
+    scenario: Scenario, vehicle: Vehicle, z: Array, df: Array | None
+) -> tuple[VehicleRec, LoopRec, TrajectoryRec]:
+    """The scalar loop's records of one run (its trajectory arrays allocated, x[0] set)."""
+    n = scenario.n_steps
+    plant = scenario.plant_vehicle(vehicle)
+    prm = vehicle_vector(vehicle)
+    veh = VehicleRec(
+        prm,
+        prm if plant is vehicle else vehicle_vector(plant),
+        np.array(scenario.current, dtype=np.float64),
+        scenario.has_current,
+    )
+    meas = scenario.measurement_errors()
+    x = np.empty((n + 1, 12))
+    x[0] = scenario.initial_state()
+    traj = TrajectoryRec(
+        x,
+        z,
+        disturbance_half_steps(scenario) if df is None else df,
+        np.empty((n + 1, 6)),
+        np.empty((n + 1, 6)),
+        np.zeros((1, 12)) if meas is None else meas,
+        np.empty((n + 1, 12)),
+    )
+    return veh, loop_record(scenario, meas is not None), traj
+
+
 def run_fast(
     scenario: Scenario,
     gains: Gains,
@@ -243,8 +271,8 @@ def run_fast(
     """Run the closed loop in the kernel; same semantics as the reference engine's loop.
 
     ``estimator`` is the estimate stage (default: the controller is given what the sensors
-    report). ``solver`` sets the warm-started Riccati solve; ``workspace`` lets a batch reuse one
-    set of scratch arrays. At each step index in ``checkpoints`` the loop pauses and calls
+    report). ``solver`` sets the warm-started Riccati solve; ``workspace`` lets a batch
+    reuse one set of scratch arrays. At each step index in ``checkpoints`` the loop pauses and calls
     ``on_checkpoint(k, x[:k+1], tau[:k])``; a False answer stops the run there
     (``stopped``), for pruning a hopeless candidate early. ``max_fallbacks`` (default: no
     limit) ends a run as diverged once more steps than that needed a full solve: it happens
@@ -253,27 +281,10 @@ def run_fast(
     A tuner uses it to spend seconds, not minutes, on those.
     """
     n = scenario.n_steps
-    plant = scenario.plant_vehicle(vehicle)
-    prm = vehicle_vector(vehicle)
-    veh = VehicleRec(
-        prm,
-        prm if plant is vehicle else vehicle_vector(plant),
-        np.array(scenario.current, dtype=np.float64),
-        scenario.has_current,
-    )
-    meas = scenario.measurement_errors()
-    law, loop = law_record(gains, scenario), loop_record(scenario, meas is not None)
-    x = np.empty((n + 1, 12))
-    x[0] = scenario.initial_state()
-    traj = TrajectoryRec(
-        x,
-        z,
-        disturbance_half_steps(scenario) if df is None else df,
-        np.empty((n + 1, 6)),
-        np.empty((n + 1, 6)),
-        np.zeros((1, 12)) if meas is None else meas,
-        np.empty((n + 1, 12)),
-    )
+    veh, loop, traj = _scalar_records(scenario, vehicle, z, df)
+    meas = traj.meas if loop.noisy else None
+    law = law_record(gains, scenario)
+    x = traj.x
     stage = estimator or IDENTITY
     est = estimator_record(stage)
     # (P, P_prev, stats, the chord's state kept across the kernel's pauses)

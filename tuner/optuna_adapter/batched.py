@@ -395,73 +395,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                 ).rowcount
                 if changed != 1:
                     raise _NotRunningError
-                if held.params:
-                    conn.execute(
-                        _PARAMS,
-                        [
-                            {
-                                "trial_id": trial_id,
-                                "param_name": name,
-                                "param_value": value,
-                                "distribution_json": distributions.distribution_to_json(dist),
-                            }
-                            for name, (value, dist) in held.params.items()
-                        ],
-                    )
-                # What the trial had before it was held (an enqueued trial's attributes) is
-                # known from then: nothing else writes a held trial (the reaper's failing it
-                # is caught by the guarded state change above).
-                user, system, steps = held.stored
-                for attrs, (update, insert), before in (
-                    (held.user_attrs, _USER_ATTRS, user),
-                    (held.system_attrs, _SYSTEM_ATTRS, system),
-                ):
-                    if attrs:
-                        # Attributes set before the trial was held (an enqueued trial's) are
-                        # updated, the rest inserted.
-                        _upsert(
-                            conn,
-                            update,
-                            insert,
-                            trial_id,
-                            "key",
-                            {k: {"value_json": json.dumps(v)} for k, v in attrs.items()},
-                            before,
-                        )
-                if held.intermediate:
-                    stored = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr
-                    _upsert(
-                        conn,
-                        *_STEPS,
-                        trial_id,
-                        "step",
-                        {
-                            step: dict(
-                                zip(
-                                    ("intermediate_value", "intermediate_value_type"),
-                                    stored(v),
-                                    strict=True,
-                                )
-                            )
-                            for step, v in held.intermediate.items()
-                        },
-                        steps,
-                    )
-                if values is not None:
-                    # Inserted: a running trial has none (Optuna writes values only with a
-                    # finished state, and the guarded change above saw it running).
-                    rows = []
-                    for objective, v in enumerate(values):
-                        value, kind = models.TrialValueModel.value_to_stored_repr(v)
-                        rows.append(
-                            {
-                                "trial_id": trial_id,
-                                "objective": objective,
-                                "value": value,
-                                "value_type": kind,
-                            }
-                        )
-                    conn.execute(_VALUES, rows)
+                _write_held(conn, trial_id, held, values)
                 if held.on_finish is not None:
                     held.on_finish(conn, state)
         except _NotRunningError:
@@ -728,6 +662,80 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         if held is not None and param_name in held.params:
             return held.params[param_name][0]
         return super().get_trial_param(trial_id, param_name)
+
+
+def _write_held(
+    conn: sa.Connection, trial_id: int, held: _Held, values: Sequence[float] | None
+) -> None:
+    """A held trial's parameters, attributes, checkpoints and values, in the transaction that
+    finishes it (``BatchedRDBStorage.set_trial_state_values``)."""
+    if held.params:
+        conn.execute(
+            _PARAMS,
+            [
+                {
+                    "trial_id": trial_id,
+                    "param_name": name,
+                    "param_value": value,
+                    "distribution_json": distributions.distribution_to_json(dist),
+                }
+                for name, (value, dist) in held.params.items()
+            ],
+        )
+    # What the trial had before it was held (an enqueued trial's attributes) is
+    # known from then: nothing else writes a held trial (the reaper's failing it
+    # is caught by the guarded state change above).
+    user, system, steps = held.stored
+    for attrs, (update, insert), before in (
+        (held.user_attrs, _USER_ATTRS, user),
+        (held.system_attrs, _SYSTEM_ATTRS, system),
+    ):
+        if attrs:
+            # Attributes set before the trial was held (an enqueued trial's) are
+            # updated, the rest inserted.
+            _upsert(
+                conn,
+                update,
+                insert,
+                trial_id,
+                "key",
+                {k: {"value_json": json.dumps(v)} for k, v in attrs.items()},
+                before,
+            )
+    if held.intermediate:
+        stored = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr
+        _upsert(
+            conn,
+            *_STEPS,
+            trial_id,
+            "step",
+            {
+                step: dict(
+                    zip(
+                        ("intermediate_value", "intermediate_value_type"),
+                        stored(v),
+                        strict=True,
+                    )
+                )
+                for step, v in held.intermediate.items()
+            },
+            steps,
+        )
+    if values is not None:
+        # Inserted: a running trial has none (Optuna writes values only with a
+        # finished state, and the guarded change above saw it running).
+        rows = []
+        for objective, v in enumerate(values):
+            value, kind = models.TrialValueModel.value_to_stored_repr(v)
+            rows.append(
+                {
+                    "trial_id": trial_id,
+                    "objective": objective,
+                    "value": value,
+                    "value_type": kind,
+                }
+            )
+        conn.execute(_VALUES, rows)
 
 
 def _copied(trial: FrozenTrial) -> FrozenTrial:
