@@ -26,6 +26,12 @@ from numba import njit, types
 from numba.extending import get_cython_function_address
 from numpy.typing import NDArray
 
+from sim_core.engines._cache import use_source_keyed_cache
+
+# Before any function here or in the engine's other modules (which import this one first) is
+# decorated: numba picks a function's cache folder then.
+use_source_keyed_cache()
+
 F = NDArray[np.float64]
 I32 = NDArray[np.int32]
 I64 = NDArray[np.int64]
