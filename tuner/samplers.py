@@ -1,4 +1,5 @@
-"""Our two samplers (genetic, hill climbing) and the factory of all the tuner's samplers.
+"""Our samplers (genetic, hill climbing, Sobol' QMC), the per-trial seeding of Optuna's
+(``TrialSeeded``) and the factory of all the tuner's samplers.
 
 Both work in Optuna's transformed search space: every parameter mapped to [0, 1], log-scaled
 ones (all of the tuner's weights) in log space, integers and steps rounded back, categorical
@@ -32,10 +33,6 @@ SAMPLERS = ("tpe", "cmaes", "gp", "nsga2", "qmc", "random", "ga", "hill")
 #: Samplers that cannot handle more than one objective.
 SINGLE_OBJECTIVE_ONLY = ("cmaes", "ga", "hill")
 
-
-#: Samplers whose draws depend on (seed, trial number) by their own design; every other one
-#: is wrapped in ``TrialSeeded`` by ``make_sampler``, which gives it the same property.
-PER_TRIAL_SEEDED = frozenset({"ga", "hill", "qmc"})
 
 #: How many trials' samplers ``TrialSeeded`` keeps (a process runs one trial at a time; a
 #: few more cover ``study.optimize``'s ask of the next trial before the last one's tell).
@@ -490,7 +487,10 @@ class SobolSampler(BaseSampler):
 def make_sampler(
     name: str, *, seed: int | None = None, n_objectives: int = 1, population_size: int | None = None
 ) -> BaseSampler:
-    """A sampler by name; raises SamplerError for unknown names or impossible combinations."""
+    """A sampler by name; raises SamplerError for unknown names or impossible combinations.
+
+    Every sampler draws a trial's candidate from (``seed``, the trial number) and the stored
+    history: ours (ga, hill, qmc) by design, Optuna's through ``TrialSeeded``."""
     if name not in SAMPLERS:
         raise SamplerError(f"unknown sampler {name!r} (known: {', '.join(SAMPLERS)})")
     if n_objectives > 1 and name in SINGLE_OBJECTIVE_ONLY:
