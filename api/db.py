@@ -160,7 +160,8 @@ class TrialSummaryRow(Base):
     #: On the Pareto front now (multi-objective studies).
     front: Mapped[bool] = mapped_column(sa.Boolean, default=False)
     level: Mapped[int] = mapped_column(sa.SmallInteger)
-    #: The 18 diagonal weights (Q then R), for the parallel coordinates.
+    #: The candidate's values (the 18 weights Q then R, then any extra group's entries, in
+    #: ``tuner.candidate.entry_names`` order), for the parallel coordinates.
     weights: Mapped[list[float] | None] = mapped_column(sa.JSON, nullable=True)
     finished_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
 

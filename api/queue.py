@@ -44,6 +44,7 @@ from api.db import (
     WorkerRow,
     utcnow,
 )
+from api.specs import spec_of
 from tuner import storage as st
 from tuner.study import StudySpec, create_study, enqueue_paper, prepare
 
@@ -464,7 +465,7 @@ def reap(engine: Engine, storage: optuna.storages.BaseStorage, lease: float) -> 
         n += 1
         log.warning("study %s: claim %s expired (trial %s); slot returned", sid, cid, number)
         if number is not None:
-            _fail_lost_trial(storage, name, number, lease)
+            _fail_lost_trial(engine, storage, name, number, lease)
     # Running trials that no active claim knows: a worker died between ask() and recording
     # the trial, or ask() created the trial and then failed (a database outage). Studies
     # touched recently only: an orphan appears while its study is being worked on.
@@ -520,11 +521,15 @@ def _sweep_orphans(
         # Optuna stores naive local times; astimezone() reads a naive time as local.
         start = t.datetime_start.astimezone(dt.UTC) if t.datetime_start else None
         if t.number not in known and start is not None and start < cutoff:
-            _fail_lost_trial(storage, study_name, t.number, lease)
+            _fail_lost_trial(engine, storage, study_name, t.number, lease)
 
 
 def _fail_lost_trial(
-    storage: optuna.storages.BaseStorage, study_name: str, number: int, lease: float
+    engine: Engine,
+    storage: optuna.storages.BaseStorage,
+    study_name: str,
+    number: int,
+    lease: float,
 ) -> None:
     try:
         study_id = storage.get_study_id_from_name(study_name)
@@ -541,5 +546,7 @@ def _fail_lost_trial(
     storage.set_trial_state_values(trial_id, TrialState.FAIL)
     if st.is_paper(trial):
         study = optuna.load_study(study_name=study_name, storage=storage)
-        spec = StudySpec.parse(st.stored_spec(storage.get_study_user_attrs(study_id)))
-        enqueue_paper(study, prepare(spec))
+        with Session(engine) as s:
+            stored = s.scalar(sa.select(StudyRow.spec).where(StudyRow.name == study_name))
+        if stored is not None:  # (a study the service did not make has no paper to redo)
+            enqueue_paper(study, prepare(spec_of(stored)))

@@ -16,12 +16,13 @@ from optuna.trial import FrozenTrial
 
 from api.db import StudyRow, utcnow
 from api.schemas import BestOut, StudyOut, TrialOut
+from api.specs import spec_of
 from sim_core import Gains, ModelInputError, SDREController, Vehicle
 from sim_core.errors import RiccatiError
 from sim_core.metrics import json_safe as finite  # re-exported: the routes answer with it
 from tuner import storage as st
+from tuner.candidate import GAIN_ENTRIES, CandidateError, entry_names
 from tuner.missions import flown_vehicle_label, mission_label, vehicle_label
-from tuner.study import StudySpec
 
 __all__ = ["best_out", "finite", "study_out", "trajectory_csv", "trial_out"]
 
@@ -44,6 +45,15 @@ def public_spec(spec: dict[str, Any]) -> dict[str, Any]:
     if isinstance(out.get("vehicle"), dict):
         out["vehicle"] = vehicle_label(out["vehicle"])
     return out
+
+
+def _entries(spec: dict[str, Any]) -> list[str]:
+    """The study's candidate entries; a group no longer registered (its plugin not loaded in
+    this process) shows as the gains alone rather than failing the read."""
+    try:
+        return entry_names(spec.get("groups") or ())
+    except CandidateError:
+        return list(GAIN_ENTRIES)
 
 
 def study_out(row: StudyRow, optuna_study_id: int | None) -> StudyOut:
@@ -87,6 +97,7 @@ def study_out(row: StudyRow, optuna_study_id: int | None) -> StudyOut:
         spec=public_spec(spec),
         **labels(spec),
         optuna_study_id=optuna_study_id,
+        entries=_entries(spec),
     )
 
 
@@ -102,6 +113,7 @@ def trial_out(t: FrozenTrial) -> TrialOut:
         values=finite(list(t.values)) if t.values is not None else None,
         Q=ua.get(st.Q),
         R=ua.get(st.R),
+        groups=st.trial_groups(ua),
         params={k: float(v) for k, v in t.params.items()},
         metrics=finite(ua.get(st.METRICS)),
         normalized=finite(ua.get(st.NORMALIZED)),
@@ -135,6 +147,7 @@ def best_out(
         values=[float(v) for v in ft.values],
         Q=list(gains.q),
         R=list(gains.r),
+        groups=st.trial_groups(ft.user_attrs),
         metrics=finite(ft.user_attrs.get(st.METRICS)),
         paper_values=list(paper.values) if paper is not None and paper.values else None,
         K=K,
@@ -160,7 +173,7 @@ def _feedback_at_start(
     scenario and solving its Riccati equation was most of that request's time, for an answer
     that only the spec (as JSON) and the gains decide."""
     raw = json.loads(spec)
-    sc = StudySpec.parse(raw).build_scenario(raw["scenarios"][0])
+    sc = spec_of(raw).build_scenario(raw["scenarios"][0])
     x_ref = tuple(float(v) for v in sc.reference_trajectory(np.zeros(1))[0])
     try:
         ctrl = SDREController(Vehicle.load(sc.vehicle), gains)

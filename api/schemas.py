@@ -10,7 +10,7 @@ import datetime as dt
 import math
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 
 from sim_core.gains import Q_NAMES, R_NAMES
 from tuner.loop import LoopSpec
@@ -68,25 +68,42 @@ class StudyOut(BaseModel):
     optuna_study_id: int | None = Field(
         default=None, description="Its id in optuna-dashboard (/dashboard/studies/{id})."
     )
+    entries: list[str] = Field(
+        default=[],
+        description="The candidate's entries in the order of a summary line's ``weights``: "
+        "the 18 gains, then ``<group>.<entry>`` of each group the study tunes.",
+    )
 
 
-class StudyIn(StudySpec):
+def _study_in_fields() -> dict[str, Any]:
+    """The REST input's fields: the spec's (types, defaults and descriptions, so the OpenAPI
+    schema shows every setting), with missions and a vehicle that may name uploads."""
+    fields: dict[str, Any] = {n: (f.annotation, f) for n, f in StudySpec.model_fields.items()}
+    fields["missions"] = (
+        list[dict[str, Any] | str],
+        Field(default=[], description="Mission documents, or the hash or name of an uploaded one."),
+    )
+    fields["vehicle"] = (
+        str | dict[str, Any] | None,
+        Field(
+            default=None,
+            description="A bundled vehicle's name, an uploaded one's hash or name, or a document.",
+        ),
+    )
+    return fields
+
+
+# Made from StudySpec's fields, not a subclass of it: the input is checked for its shape
+# here, and as a study only once, by StudySpec.parse after its named uploads are resolved
+# (api.uploads.resolve_study), where a bad value becomes one line and a 422.
+_StudyInBase = create_model(
+    "_StudyInBase", __config__=ConfigDict(extra="forbid"), **_study_in_fields()
+)
+
+
+class StudyIn(_StudyInBase):  # type: ignore[misc,valid-type]
     """``POST /studies``: a study spec whose missions and vehicle may also name uploaded
     files (by hash or name, see ``/missions`` and ``/vehicles``) instead of carrying them."""
-
-    missions: list[dict[str, Any] | str] = Field(  # type: ignore[assignment]
-        default=[],
-        description="Mission documents, or the hash or name of an uploaded mission.",
-    )
-    vehicle: str | dict[str, Any] | None = Field(
-        default=None,
-        description="A bundled vehicle's name, an uploaded one's hash or name, or a document.",
-    )
-
-    @model_validator(mode="after")
-    def _scenarios(self) -> StudyIn:
-        # Checked by StudySpec once the named files are resolved (api.routes.library).
-        return self
 
 
 class Label(BaseModel):
@@ -159,6 +176,9 @@ class TrialOut(BaseModel):
     values: list[float] | None
     Q: list[float] | None
     R: list[float] | None
+    groups: dict[str, dict[str, float]] = Field(
+        default_factory=dict, description="The extra parameter groups' values (see /meta)."
+    )
     params: dict[str, float]
     metrics: dict[str, Any] | None
     normalized: dict[str, Any] | None
@@ -213,6 +233,10 @@ class BestOut(BaseModel):
     values: list[float]
     Q: list[float] = Field(description="The 12 diagonal entries of Q.")
     R: list[float] = Field(description="The 6 diagonal entries of R.")
+    groups: dict[str, dict[str, float]] = Field(
+        default_factory=dict,
+        description="The extra parameter groups' values, by group then entry (see /meta).",
+    )
     metrics: dict[str, Any] | None
     paper_values: list[float] | None
     K: list[list[float]] | None = Field(
@@ -243,7 +267,10 @@ class SummaryPoint(BaseModel):
         default=False, description="A new best when it finished (or it joined the front)."
     )
     front: bool = Field(default=False, description="On the Pareto front now (two objectives).")
-    weights: list[float] | None = Field(default=None, description="Q then R (lines only).")
+    weights: list[float] | None = Field(
+        default=None,
+        description="Every candidate value in the study's `entries` order (lines only).",
+    )
 
 
 class SampleInfo(BaseModel):
@@ -353,3 +380,8 @@ class Meta(BaseModel):
     pruners: list[str]
     token_required: bool
     max_trials: int
+    groups: list[dict[str, Any]] = Field(
+        default=[],
+        description="The candidate's parameter groups: the gains, then every group a study "
+        "may add (``groups`` in its spec), each with its entries' unit, help, bounds, default.",
+    )

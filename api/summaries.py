@@ -133,11 +133,9 @@ def record(
 
 
 def weights_of(attrs: dict[str, Any]) -> list[float] | None:
-    """A trial's 18 weights (Q then R) from its user attributes, if it has them."""
-    q, r = attrs.get(st.Q), attrs.get(st.R)
-    if q is None or r is None:
-        return None
-    return [float(v) for v in [*q, *r]]
+    """A trial's candidate values (the 18 weights, then any extra group's entries, in
+    ``tuner.candidate.entry_names`` order) from its user attributes, if it has them."""
+    return st.trial_values(attrs)
 
 
 # -- reads -------------------------------------------------------------------------------

@@ -31,11 +31,12 @@ from api import queue, summaries
 from api.db import check_url, file_lock, sqlite_path
 from api.migrate import init_db
 from api.settings import DEFAULT_LEASE
+from api.specs import spec_of
 from tuner import storage as st
 from tuner.objective import CandidateFailed
 from tuner.optuna_adapter import trial_id
 from tuner.optuna_adapter.batched import BatchedRDBStorage, forget, release
-from tuner.study import StudySpec, TunerError, Tuning, open_tuning
+from tuner.study import TunerError, Tuning, open_tuning
 
 log = logging.getLogger("sdre_tune.worker")
 
@@ -166,7 +167,7 @@ class Worker:
         t = self._tunings.get(c.study_id)
         if t is None:
             t = open_tuning(
-                StudySpec.parse(c.spec),
+                spec_of(c.spec),
                 self.url,
                 engine=self.sim_engine,
                 storage=self.storage,

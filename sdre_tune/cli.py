@@ -23,18 +23,18 @@ from sdre_tune.mission_options import mission_options, spec_fields
 from sdre_tune.robust_options import conditions_from_options, robust_options
 from sdre_tune.service_cli import register as register_service_commands
 from sim_core import (
-    Gains,
     ModelInputError,
     Scenario,
     SimulationResult,
     Vehicle,
     get_scenario,
-    load_gains,
     scenario_names,
     simulate,
 )
 from sim_core.engines import ENGINES
+from sim_core.loop_settings import LOOP, LOOP_SETTINGS, describe
 from sim_core.vehicle import AXES
+from tuner.candidate import Candidate, CandidateError, load_candidate, with_defaults
 from tuner.samplers import SamplerError
 from tuner.space import SearchSpaceError
 from tuner.study import TunerError
@@ -46,11 +46,11 @@ EXIT_USAGE = 2
 EXIT_INTERNAL = 3
 
 
-def _resolve_gains(spec: str, scenario: Scenario) -> Gains:
+def _resolve_gains(spec: str, scenario: Scenario) -> Candidate:
     # "paper" and "baseline" both name the scenario's baseline (the paper's for its cases).
     if spec in ("paper", "baseline"):
-        return scenario.paper_gains
-    return load_gains(spec)
+        return Candidate(scenario.paper_gains)
+    return load_candidate(spec)
 
 
 def _parse_window(value: str | None) -> tuple[float, float] | None:
@@ -121,32 +121,17 @@ def _loop_overrides(
     return out
 
 
-#: The realistic-loop options of ``simulate`` (``sim_core.realism``).
-_loop_options = [
-    click.option(
-        "--sensors",
-        type=click.Choice(["none", "typical"]),
-        default=None,
-        help="Sensor preset: typical = a USBL/DVL navigation solution, depth sensor, AHRS.",
-    ),
-    click.option(
-        "--sensor-noise",
-        metavar="pos=S,vel=S,ang=S,rate=S",
-        help="One-sigma white noise on the measured state (m, m/s, rad, rad/s).",
-    ),
-    click.option("--sensor-bias", metavar="pos=B,...", help="Constant bias per group."),
-    click.option("--noise-seed", type=int, default=None, help="Seed of the sensor noise."),
-    click.option("--delay", type=float, metavar="S", help="Control delay, a multiple of dt."),
-    click.option("--thruster-lag", metavar="T[,T x5]", help="Thruster time constant(s), s."),
-    click.option(
-        "--thruster-rate-limit", metavar="R[,R x5]", help="Largest change of tau per second."
-    ),
-    click.option("--plant", metavar="NAME|FILE.toml", help="The plant, when it is not the model."),
-    click.option(
-        "--perturb", metavar="NAME=F,...", help="Multiply the plant's coefficients, e.g. Y_v=0.7."
-    ),
-    click.option("--current", metavar="VX,VY,VZ", help="Water current in the Earth frame, m/s."),
-]
+def _loop_option(name: str) -> Any:
+    """``simulate``'s option for a loop setting, from its description (sim_core.loop_settings)."""
+    s = LOOP[name]
+    if s.shape == "choice":
+        return click.option(s.option, type=click.Choice(list(s.choices)), help=describe(name))
+    kind = {"integer": int, "number": float}.get(s.shape, str)
+    return click.option(s.option, type=kind, metavar=s.metavar or None, help=describe(name))
+
+
+#: The realistic-loop options of ``simulate``: one per loop setting.
+_loop_options = [_loop_option(s.name) for s in LOOP_SETTINGS]
 
 
 def _with_loop_options(f: Any) -> Any:
@@ -309,9 +294,10 @@ def simulate_cmd(
         window=_parse_window(window),
         **_loop_overrides(**loop),
     )
-    gains = _resolve_gains(gains_spec, scenario)
+    cand = _resolve_gains(gains_spec, scenario)
     model = Vehicle.load(scenario.vehicle)
-    result = simulate(scenario, gains, vehicle=model, engine=engine)
+    # A gains file's parameter groups change the loop it flies (tuner.candidate).
+    result = simulate(cand.adjust(scenario), cand.gains, vehicle=model, engine=engine)
     if save_path:
         result.save(save_path)
     if plot_dir:
@@ -573,6 +559,13 @@ def reproduce_cmd(vehicle: str, duration: float | None, engine: str, as_json: bo
     show_default=True,
     help="Pruner for hopeless candidates (scalar objective; wilcoxon: over conditions).",
 )
+@click.option(
+    "--group",
+    "groups",
+    multiple=True,
+    metavar="NAME",
+    help="Also tune this parameter group with the gains (see 'sdre-tune groups'); repeatable.",
+)
 @click.option("--duration", type=float, metavar="S", help="Override the scenarios' horizon.")
 @robust_options
 @click.option(
@@ -593,6 +586,30 @@ def tune_cmd(jobs: int, **options: Any) -> None:
     fields = spec_fields(options, names)
     progress = not options.pop("no_progress")
     run_tune_command(jobs=jobs, progress=progress, **fields, **options)
+
+
+@cli.command("groups")
+@click.option("--json", "as_json", is_flag=True, help="Print the groups as JSON.")
+def groups_cmd(as_json: bool) -> None:
+    """List the parameter groups a study can tune with the gains (``--group NAME``)."""
+    from tuner.candidate import gains_json, get_group, group_names
+
+    groups = [gains_json(), *(get_group(n).to_json() for n in group_names())]
+    if as_json:
+        click.echo(json.dumps(groups, indent=2))
+        return
+    for g in groups:
+        click.echo(f"{g['name']}: {g['title']}")
+        for e in g["entries"]:
+            rng = (
+                ""
+                if e["low"] is None
+                else f" [{e['low']:g}, {e['high']:g}], default {e['default']:g}"
+            )
+            click.echo(
+                f"  {e['name'] if g['name'] == 'gains' else g['name'] + '.' + e['name']}"
+                f" ({e['unit']}){rng}: {e['help']}"
+            )
 
 
 @cli.command("certify")
@@ -642,7 +659,7 @@ def certify_cmd(
     from tuner.certify import CertifyError, certify, parse_spec
     from tuner.conditions import ConditionsSpec, spec_from_options
 
-    gains = load_gains(gains_file)
+    gains = load_candidate(gains_file)
     sc = _scenario_or_mission(scenario_name, mission_file, vehicle)
     if duration:
         sc = sc.with_overrides(duration=duration)
@@ -660,7 +677,10 @@ def certify_cmd(
         seed = int(prov["seed"]) + 1 if isinstance(prov.get("seed"), int) else 1
     try:
         cert = certify(
-            {_baseline_label(sc): sc.paper_gains, Path(gains_file).name: gains},
+            {
+                _baseline_label(sc): with_defaults(sc.paper_gains, gains.groups),
+                Path(gains_file).name: gains,
+            },
             sc,
             n=n,
             seed=seed,
@@ -738,6 +758,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (
         ModelInputError,
         TunerError,
+        CandidateError,
         SearchSpaceError,
         SamplerError,
         ClientError,

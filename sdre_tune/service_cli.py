@@ -253,6 +253,9 @@ def show_cmd(study_id: int, url: str | None, as_json: bool) -> None:
     default="median",
     show_default=True,
 )
+@click.option(
+    "--group", "groups", multiple=True, metavar="NAME", help="Also tune this parameter group."
+)
 @robust_options
 @_url_option
 @_json_option
@@ -266,6 +269,7 @@ def create_cmd(
     duration: float | None,
     space_file: str | None,
     pruner: str,
+    groups: tuple[str, ...],
     url: str | None,
     as_json: bool,
     **robust: Any,
@@ -291,6 +295,8 @@ def create_cmd(
         body["duration"] = duration
     if space_file:
         body["space"] = read_space_file(space_file)
+    if groups:
+        body["groups"] = list(groups)
     # Checked here first, as the service will: a bad value (NaN from a YAML file, say) is a
     # one-line error before anything is sent; what is sent is the validated spec.
     spec = StudySpec.parse(body)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,7 @@ from tuner import (
     open_tuning,
     run_tuning,
 )
+from tuner import storage as st
 from tuner.space import read_space_file
 
 
@@ -51,6 +53,7 @@ def run_tune_command(
     export_file: str | None,
     progress: bool,
     conditions: dict[str, Any] | None = None,
+    groups: Sequence[str] = (),
 ) -> None:
     """Validate, open (or resume), run, summarize and optionally export."""
     name = (
@@ -71,6 +74,7 @@ def run_tune_command(
             "pruner": pruner,
             "duration": duration,
             "conditions": conditions,
+            "groups": list(groups),
         }
     )
     # Failed and pruned trials are recorded in the study and summarized below; Optuna's own
@@ -147,6 +151,8 @@ def _summary(tuning: Any, seconds: float, url: str) -> str:
             )
         lines.append("    Q = [" + ", ".join(f"{v:.4g}" for v in b.user_attrs["Q"]) + "]")
         lines.append("    R = [" + ", ".join(f"{v:.4g}" for v in b.user_attrs["R"]) + "]")
+        for group, values in st.trial_groups(b.user_attrs).items():
+            lines.append(f"    {group}: " + ", ".join(f"{k} = {v:.4g}" for k, v in values.items()))
     elif best:
         lines.append(f"  Pareto front: {len(best)} trials (error, energy relative to the paper):")
         for b in sorted(best, key=lambda t: t.values[0])[:10]:

@@ -23,6 +23,7 @@ from sim_core import realism
 from sim_core.errors import GainsError, ScenarioError
 from sim_core.files import parse_yaml, read_text
 from sim_core.gains import Gains
+from sim_core.loop_settings import LOOP_SETTINGS
 from sim_core.references import (
     KINDS,
     Helix,
@@ -33,7 +34,7 @@ from sim_core.references import (
     parse_samples_csv,
 )
 from sim_core.scenarios import Scenario
-from sim_core.vehicle import VehicleParams, load_params
+from sim_core.vehicle import VehicleParams, bundled_parameter_sets, load_params
 
 #: Keys a mission may hold; anything else is a typo and refused.
 MISSION_KEYS = {
@@ -54,17 +55,8 @@ MISSION_KEYS = {
     "loop",
     "baseline",
 }
-LOOP_KEYS = {
-    "sensors",
-    "sensor_noise",
-    "sensor_bias",
-    "noise_seed",
-    "delay",
-    "thruster_lag",
-    "thruster_rate_limit",
-    "perturb",
-    "current",
-}
+#: A mission's ``loop:`` keys: the loop settings (``sim_core.loop_settings``).
+LOOP_KEYS = {s.name for s in LOOP_SETTINGS}
 #: Bryson's rule defaults: the largest acceptable error of each state group.
 BRYSON_DEFAULTS = {"position": 0.1, "velocity": 0.2, "angle_deg": 10.0, "rate_deg": 10.0}
 MAX_MISSION_BYTES = 4 * 1024 * 1024
@@ -377,6 +369,9 @@ def _loop(doc: Any, where: str, vehicle: VehicleParams) -> dict[str, Any]:
             if isinstance(lim, list)
             else r.number("thruster_rate_limit")
         )
+    if r.has("plant"):
+        # A bundled parameter set only: an uploaded mission must not name the server's files.
+        out["plant"] = r.choice("plant", tuple(bundled_parameter_sets()), "")
     if r.has("perturb"):
         out["perturb"] = r.doc["perturb"]
     if r.has("current"):

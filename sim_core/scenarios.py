@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 from sim_core import realism
 from sim_core.errors import ScenarioError
 from sim_core.gains import Gains
+from sim_core.loop_settings import LOOP
 from sim_core.references import Helix, Lawnmower, Reference, Samples, Setpoint
 from sim_core.vehicle import Vehicle, VehicleParams, load_params
 
@@ -195,16 +196,17 @@ class Scenario:
                 raise bad(f"{label} must be finite, got {list(vec)}")
         if any(v < 0.0 for v in self.sensor_noise):
             raise bad(f"sensor_noise sigmas must be >= 0, got {list(self.sensor_noise)}")
-        if not (isinstance(self.noise_seed, int) and 0 <= self.noise_seed < 2**63):
+        # Bounds and messages from the loop settings' table (sim_core.loop_settings).
+        if not isinstance(self.noise_seed, int) or isinstance(self.noise_seed, bool):
             raise bad(f"noise_seed must be an integer >= 0, got {self.noise_seed!r}")
-        if not (math.isfinite(self.delay) and 0.0 <= self.delay <= 1.0):
-            raise bad(f"delay must be between 0 and 1 s, got {self.delay}")
+        for name in ("noise_seed", "delay", "thruster_lag", "current"):
+            why = LOOP[name].check(getattr(self, name), name)
+            if why is not None:
+                raise bad(why)
         if abs(self.delay / self.dt - round(self.delay / self.dt)) > 1e-6:
             raise bad(f"delay must be a multiple of dt = {self.dt:g} s, got {self.delay:g}")
         if len(self.thruster_lag) != 6:
             raise bad(f"thruster_lag needs 1 or 6 numbers, got {len(self.thruster_lag)}")
-        if not all(math.isfinite(v) and 0.0 <= v <= 10.0 for v in self.thruster_lag):
-            raise bad(f"thruster_lag must be between 0 and 10 s, got {list(self.thruster_lag)}")
         if self.thruster_rate_limit is not None:
             rate = self.thruster_rate_limit
             if len(rate) != 6:
@@ -215,10 +217,8 @@ class Scenario:
             realism.check_perturb(self.perturb)
         except ScenarioError as exc:
             raise bad(str(exc)) from None
-        if len(self.current) != 3 or not all(math.isfinite(v) for v in self.current):
-            raise bad(f"current needs 3 finite numbers (m/s), got {list(self.current)}")
-        if any(abs(v) > 5.0 for v in self.current):
-            raise bad(f"current must be within 5 m/s per axis, got {list(self.current)}")
+        if len(self.current) != 3:
+            raise bad(f"current needs 3 numbers (m/s), got {list(self.current)}")
 
     @property
     def reference(self) -> str:

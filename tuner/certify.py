@@ -31,6 +31,7 @@ from scipy import stats
 
 from sim_core import Gains, Scenario
 from sim_core.simulate import simulate_conditions
+from tuner.candidate import Candidate, as_candidate
 from tuner.conditions import Condition, ConditionsSpec, draw
 
 #: What a spec may name: metric -> how it is read off a run's summary.
@@ -115,17 +116,20 @@ def figures(summary: dict[str, Any]) -> dict[str, float]:
     }
 
 
-def _run(scenario: Scenario, gains: Gains, conds: Sequence[Condition]) -> list[dict[str, Any]]:
+def _run(
+    scenario: Scenario, gains: Gains | Candidate, conds: Sequence[Condition]
+) -> list[dict[str, Any]]:
     # The fast engine's lockstep lanes: the conditions share the gains and the reference.
     # One group at a time, so that only a group's trajectories are held (about 1 MB each).
     from sim_core.engines._lanes import LANES
 
+    cand = as_candidate(gains)
     out: list[dict[str, Any]] = []
     for i in range(0, len(conds), LANES):
-        part = [scenario.with_overrides(**c.overrides()) for c in conds[i : i + LANES]]
+        part = [cand.adjust(scenario.with_overrides(**c.overrides())) for c in conds[i : i + LANES]]
         out += [
             {"diverged": r.diverged, **figures(r.summary())}
-            for r in simulate_conditions(part, gains)
+            for r in simulate_conditions(part, cand.gains)
         ]
     return out
 
@@ -142,7 +146,7 @@ class Certification:
 
 
 def certify(
-    gains: dict[str, Gains],
+    gains: dict[str, Gains | Candidate],
     scenario: Scenario,
     *,
     n: int = 1000,

@@ -1,8 +1,9 @@
 """Export tuned gains to the YAML gains file, with provenance.
 
 The file is the one ``sdre-tune simulate --gains FILE`` reads: ``Q`` and ``R`` at the top,
-and a ``provenance`` block (study, trial, sampler, seed, scenarios, values, metrics,
-sdre-tune version, time) that readers ignore.
+then one mapping per extra parameter group the study tuned (``tuner.candidate``; e.g.
+``lag: {tau: 0.12}``), and a ``provenance`` block (study, trial, sampler, seed, scenarios,
+values, metrics, sdre-tune version, time) that readers ignore.
 """
 
 from __future__ import annotations
@@ -35,15 +36,20 @@ def provenance(
     the caller has it (else it is looked up among all the study's trials)."""
     if paper is None:
         paper = st.paper_trial(study.get_trials(deepcopy=False))
-    return provenance_of(study.study_name, study.user_attrs, trial, paper)
+    spec = json.loads(study.user_attrs.get(st.STUDY_SPEC, "{}"))
+    return provenance_of(study.study_name, spec, study.user_attrs, trial, paper)
 
 
 def provenance_of(
-    study_name: str, attrs: Mapping[str, Any], trial: FrozenTrial, paper: FrozenTrial | None
+    study_name: str,
+    spec: dict[str, Any],
+    attrs: Mapping[str, Any],
+    trial: FrozenTrial,
+    paper: FrozenTrial | None,
 ) -> dict[str, Any]:
-    """``provenance`` from the study's name and user attributes, for a caller that has read
-    them (the API, without loading the Optuna study)."""
-    spec = json.loads(attrs.get(st.STUDY_SPEC, "{}"))
+    """``provenance`` from the study's name, spec and user attributes (its certifications),
+    for a caller that has read them (the API: its stored spec, without loading the Optuna
+    study)."""
     return {
         "study": study_name,
         "trial": trial.number,
@@ -80,4 +86,7 @@ def export_yaml(
         if not best:
             raise ValueError(f"study {study.study_name!r} has no completed trial yet")
         trial = best[0]
-    return dump_gains(st.trial_gains(trial), {"provenance": provenance(study, trial, paper)})
+    cand = st.trial_candidate(trial)
+    return dump_gains(
+        cand.gains, {**cand.groups_json(), "provenance": provenance(study, trial, paper)}
+    )

@@ -15,6 +15,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sim_core import ScenarioError
+from sim_core.loop_settings import LOOP, describe
 from sim_core.realism import SENSOR_GROUPS, SENSOR_PRESETS
 from sim_core.vehicle import bundled_parameter_sets
 from tuner.validation import one_line
@@ -44,26 +45,31 @@ class LoopSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    sensors: Literal["none", "typical"] | None = None
-    sensor_noise: SensorGroups | None = None
-    sensor_bias: SensorGroups | None = None
-    noise_seed: int | None = Field(default=None, ge=0, le=2**32 - 1)
-    delay: float | None = Field(default=None, description="Control delay, s (a multiple of dt).")
-    thruster_lag: list[float] | None = Field(
-        default=None, description="First-order lag time constant, s: one value or six."
+    # Each field's meaning, unit and bounds: sim_core.loop_settings (checked by a test).
+    sensors: Literal["none", "typical"] | None = Field(
+        default=None, description=describe("sensors")
     )
+    sensor_noise: SensorGroups | None = Field(default=None, description=describe("sensor_noise"))
+    sensor_bias: SensorGroups | None = Field(default=None, description=describe("sensor_bias"))
+    noise_seed: int | None = Field(
+        default=None,
+        ge=LOOP["noise_seed"].low,
+        le=LOOP["noise_seed"].high,
+        description=describe("noise_seed"),
+    )
+    delay: float | None = Field(
+        default=None,
+        ge=LOOP["delay"].low,
+        le=LOOP["delay"].high,
+        description=describe("delay"),
+    )
+    thruster_lag: list[float] | None = Field(default=None, description=describe("thruster_lag"))
     thruster_rate_limit: list[float] | None = Field(
-        default=None, description="Largest change of the applied tau per second: one or six."
+        default=None, description=describe("thruster_rate_limit")
     )
-    plant: str | None = Field(
-        default=None, description="A bundled parameter set for the plant (the model stays)."
-    )
-    perturb: dict[str, float] | None = Field(
-        default=None, description="Multipliers of the plant's coefficients, by file name."
-    )
-    current: list[float] | None = Field(
-        default=None, description="Constant water current (vx, vy, vz) in the Earth frame, m/s."
-    )
+    plant: str | None = Field(default=None, description=describe("plant"))
+    perturb: dict[str, float] | None = Field(default=None, description=describe("perturb"))
+    current: list[float] | None = Field(default=None, description=describe("current"))
 
     @field_validator("thruster_lag", "thruster_rate_limit", mode="before")
     @classmethod

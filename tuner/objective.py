@@ -37,6 +37,7 @@ from pydantic import BaseModel, ConfigDict, field_validator, model_validator
 from sim_core import Gains, Scenario, SimulationResult, Vehicle, simulate
 from sim_core.metrics import compute_metrics
 from sim_core.simulate import simulate_conditions, truncated
+from tuner.candidate import Candidate, as_candidate
 from tuner.conditions import Condition, aggregate
 
 #: Floors of the paper's errors used for normalization, m and rad.
@@ -364,19 +365,24 @@ class SdreObjective:
 
     def evaluate(
         self,
-        gains: Gains,
+        candidate: Gains | Candidate,
         report: Callable[[float, int], bool] | None = None,
         order: Sequence[int] | None = None,
     ) -> Evaluation:
-        """Simulate ``gains`` on every scenario (and condition) and score it.
+        """Simulate ``candidate`` on every scenario (and condition) and score it.
+
+        A candidate's extra groups change the scenarios it flies (``Candidate.adjust``); the
+        normalizers stay the paper's gains on the scenarios as they are.
 
         ``report(value, step)`` is called with intermediate values (scalar objective only);
         returning True prunes the candidate (the evaluation stops, ``pruned`` is set). With
         conditions, each condition's value is one step (step = scenario * K + condition),
         evaluated in ``order`` (a permutation of the conditions; default as drawn).
         """
+        cand = as_candidate(candidate)
         if self.conditions:
-            return self._evaluate_conditions(gains, report, order)
+            return self._evaluate_conditions(cand, report, order)
+        gains = cand.gains
         ev = Evaluation(values=None)
         done: list[float] = []
         for si, (sc, base) in enumerate(zip(self.scenarios, self.baselines, strict=True)):
@@ -403,7 +409,7 @@ class SdreObjective:
                 return True
 
             res = simulate(
-                sc,
+                cand.adjust(sc),
                 gains,
                 max_fallbacks=MAX_FALLBACKS,
                 vehicle=self._vehicles[sc.vehicle],
@@ -457,7 +463,7 @@ class SdreObjective:
 
     def _fly_group(
         self,
-        gains: Gains,
+        cand: Candidate,
         si: int,
         part: list[int],
         report: Callable[[float, int], bool] | None,
@@ -484,8 +490,8 @@ class SdreObjective:
             return True
 
         runs = simulate_conditions(
-            [self.variants[si][ci] for ci in part],
-            gains,
+            [cand.adjust(self.variants[si][ci]) for ci in part],
+            cand.gains,
             max_fallbacks=MAX_FALLBACKS,
             vehicle=vehicle,
             engine=self.engine,
@@ -508,7 +514,7 @@ class SdreObjective:
 
     def _evaluate_conditions(
         self,
-        gains: Gains,
+        cand: Candidate,
         report: Callable[[float, int], bool] | None,
         order: Sequence[int] | None,
     ) -> Evaluation:
@@ -535,7 +541,7 @@ class SdreObjective:
             results: dict[int, SimulationResult] = {}
             for g0 in range(0, k, self.group):
                 part = seq[g0 : g0 + self.group]
-                runs = self._fly_group(gains, si, part, report, ev)
+                runs = self._fly_group(cand, si, part, report, ev)
                 if runs is None:
                     return ev
                 # Once the last group has flown there is no work left to save: its values

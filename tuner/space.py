@@ -15,13 +15,15 @@ A space is described by a small mapping, from YAML or from the API's JSON::
     scale: [0.01, 100]              # optional overall Q multiplier
 
 Entry names are ``q_<state>`` (``q_x``, ``q_xdot``, ..., ``q_psidot``) and ``r_<force>``
-(``r_X``, ..., ``r_N``).
+(``r_X``, ..., ``r_N``). A study that tunes extra parameter groups (``tuner.candidate``) gets
+one parameter ``<group>.<entry>`` per entry, within the entry's bounds; ``bounds`` and
+``fixed`` may name those too (``bounds: {lag.tau: [0.05, 0.2]}``), ``tied`` only gains.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,11 +34,11 @@ from optuna.trial import BaseTrial
 from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
 
 from sim_core import Gains
-from sim_core.gains import Q_NAMES, R_NAMES
+from tuner.candidate import GAIN_ENTRIES, Candidate, Group
 from tuner.validation import one_line
 
 #: The 18 entry names, in the order Q (state order) then R (tau order).
-ENTRY_NAMES: tuple[str, ...] = tuple(f"q_{n}" for n in Q_NAMES) + tuple(f"r_{n}" for n in R_NAMES)
+ENTRY_NAMES: tuple[str, ...] = GAIN_ENTRIES
 
 #: Name of the overall Q scale parameter.
 SCALE_PARAM = "q_scale"
@@ -114,11 +116,12 @@ class Parameter:
     low: float
     high: float
     entries: tuple[str, ...]
+    log: bool = True
 
     @property
     def distribution(self) -> FloatDistribution:
-        """Log-uniform distribution over [low, high]."""
-        return FloatDistribution(self.low, self.high, log=True)
+        """Log-uniform (or uniform) distribution over [low, high]."""
+        return FloatDistribution(self.low, self.high, log=self.log)
 
 
 def _ordered_pair(label: str, pair: tuple[float, float]) -> tuple[float, float]:
@@ -131,11 +134,74 @@ def _ordered_pair(label: str, pair: tuple[float, float]) -> tuple[float, float]:
     return (float(low), float(high))
 
 
+def _as_spec(spec: SearchSpaceSpec | Mapping[str, Any] | None) -> SearchSpaceSpec:
+    if spec is None:
+        return SearchSpaceSpec()
+    if isinstance(spec, SearchSpaceSpec):
+        return spec
+    if not isinstance(spec, Mapping):
+        raise SearchSpaceError("search space must be a mapping")
+    try:
+        return SearchSpaceSpec.model_validate(dict(spec))
+    except ValidationError as exc:
+        raise SearchSpaceError(f"search space: {one_line(exc, 'search space')}") from None
+
+
+def _ties(
+    spec: SearchSpaceSpec, fixed: Mapping[str, float], check: Callable[[str, str], None]
+) -> dict[str, str]:
+    """entry -> the entry whose parameter sets it, from ``spec.tied``."""
+    ties: dict[str, str] = {}
+    for group in spec.tied:
+        if len(group) < 2:
+            raise SearchSpaceError(f"a tie needs at least two entries, got {group}")
+        for name in group:
+            check(name, "tied")
+            if name not in ENTRY_NAMES:
+                raise SearchSpaceError(f"only gains can be tied, not {name!r}")
+            if name in fixed:
+                raise SearchSpaceError(f"{name} is both fixed and tied")
+            if name in ties:
+                raise SearchSpaceError(f"{name} appears in more than one tie")
+        kinds = {name[0] for name in group}
+        if len(kinds) > 1:
+            raise SearchSpaceError(f"a tie mixes Q and R entries: {group}")
+        for name in group:
+            ties[name] = group[0]
+    return ties
+
+
+def _gain_parameters(
+    base: Gains, spec: SearchSpaceSpec, fixed: Mapping[str, float], ties: Mapping[str, str]
+) -> list[Parameter]:
+    """The gains' free parameters: one per untied entry or tie, bounds from the spec or
+    around ``base``."""
+    base_values = dict(zip(ENTRY_NAMES, (*base.q, *base.r), strict=True))
+    params = []
+    for name in ENTRY_NAMES:
+        if name in fixed or (name in ties and ties[name] != name):
+            continue
+        members = tuple(n for n in ENTRY_NAMES if ties.get(n, n) == name and n not in fixed)
+        if name in spec.bounds:
+            low, high = _ordered_pair(name, spec.bounds[name])
+        else:
+            ref = base_values[name]
+            low, high = ref / spec.factor, ref * spec.factor
+        for other in members[1:]:
+            if other in spec.bounds:
+                raise SearchSpaceError(
+                    f"bounds of {other} are set by its tie; give them for {name} instead"
+                )
+        params.append(Parameter(name, low, high, members))
+    return params
+
+
 @dataclass(frozen=True)
 class SearchSpace:
     """A validated search space anchored on a set of reference (paper) weights.
 
-    Build one with :meth:`build`; it maps Optuna parameters to :class:`sim_core.Gains`.
+    Build one with :meth:`build`; it maps Optuna parameters to a
+    :class:`tuner.candidate.Candidate` (the gains, and the extra groups' values).
     """
 
     base: Gains
@@ -143,12 +209,18 @@ class SearchSpace:
     fixed: Mapping[str, float]
     ties: Mapping[str, str]  # entry -> the parameter that sets it
     spec: SearchSpaceSpec
+    #: The extra parameter groups searched with the gains, in order.
+    groups: tuple[Group, ...] = ()
 
     @classmethod
     def build(
-        cls, base: Gains, spec: SearchSpaceSpec | Mapping[str, Any] | None = None
+        cls,
+        base: Gains,
+        spec: SearchSpaceSpec | Mapping[str, Any] | None = None,
+        groups: tuple[Group, ...] = (),
     ) -> SearchSpace:
-        """Validate ``spec`` against the 18 entries and anchor it on ``base``.
+        """Validate ``spec`` against the 18 entries (and ``groups``' entries) and anchor it
+        on ``base``.
 
         Raises
         ------
@@ -156,67 +228,40 @@ class SearchSpace:
             Unknown entry names, empty or inverted bounds, a tie naming a missing entry, an
             entry both fixed and tied, a fixed value that is not a positive number.
         """
-        if spec is None:
-            spec = SearchSpaceSpec()
-        elif not isinstance(spec, SearchSpaceSpec):
-            if not isinstance(spec, Mapping):
-                raise SearchSpaceError("search space must be a mapping")
-            try:
-                spec = SearchSpaceSpec.model_validate(dict(spec))
-            except ValidationError as exc:
-                raise SearchSpaceError(f"search space: {one_line(exc, 'search space')}") from None
-        known = set(ENTRY_NAMES)
+        spec = _as_spec(spec)
+        extra = {f"{g.name}.{e.name}": e for g in groups for e in g.entries}
+        known = set(ENTRY_NAMES) | set(extra)
 
         def check(name: str, where: str) -> None:
             if name not in known:
+                more = "".join(f", {g.name}.*" for g in groups)
                 raise SearchSpaceError(
                     f"{where} names unknown entry {name!r} (entries: q_x, q_xdot, ..., "
-                    "q_psidot, r_X, ..., r_N)"
+                    f"q_psidot, r_X, ..., r_N{more})"
                 )
 
-        base_values = dict(zip(ENTRY_NAMES, (*base.q, *base.r), strict=True))
         for name in spec.bounds:
             check(name, "bounds")
         fixed: dict[str, float] = {}
         for name, value in spec.fixed.items():
             check(name, "fixed")
             fixed[name] = float(value)  # positive and finite: the model's validator
-        ties: dict[str, str] = {}
-        for group in spec.tied:
-            if len(group) < 2:
-                raise SearchSpaceError(f"a tie needs at least two entries, got {group}")
-            for name in group:
-                check(name, "tied")
-                if name in fixed:
-                    raise SearchSpaceError(f"{name} is both fixed and tied")
-                if name in ties:
-                    raise SearchSpaceError(f"{name} appears in more than one tie")
-            kinds = {name[0] for name in group}
-            if len(kinds) > 1:
-                raise SearchSpaceError(f"a tie mixes Q and R entries: {group}")
-            for name in group:
-                ties[name] = group[0]
-        params = []
-        for name in ENTRY_NAMES:
-            if name in fixed or (name in ties and ties[name] != name):
-                continue
-            members = tuple(n for n in ENTRY_NAMES if ties.get(n, n) == name and n not in fixed)
-            if name in spec.bounds:
-                low, high = _ordered_pair(name, spec.bounds[name])
-            else:
-                ref = base_values[name]
-                low, high = ref / spec.factor, ref * spec.factor
-            for other in members[1:]:
-                if other in spec.bounds:
+        ties = _ties(spec, fixed, check)
+        params = _gain_parameters(base, spec, fixed, ties)
+        for name, e in extra.items():
+            if name in fixed:
+                if not e.low <= fixed[name] <= e.high:
                     raise SearchSpaceError(
-                        f"bounds of {other} are set by its tie; give them for {name} instead"
+                        f"fixed value of {name} is outside its range [{e.low:g}, {e.high:g}]"
                     )
-            params.append(Parameter(name, low, high, members))
+                continue
+            low, high = _ordered_pair(name, spec.bounds.get(name, (e.low, e.high)))
+            params.append(Parameter(name, low, high, (name,), log=e.log))
         if spec.scale is not None:
             params.append(Parameter(SCALE_PARAM, *_ordered_pair("scale", spec.scale), ()))
         if not params:
             raise SearchSpaceError("the search space has no free entry (all fixed)")
-        return cls(base=base, parameters=tuple(params), fixed=fixed, ties=ties, spec=spec)
+        return cls(base, tuple(params), fixed, ties, spec, tuple(groups))
 
     @classmethod
     def from_yaml(cls, base: Gains, path: str | Path) -> SearchSpace:
@@ -232,12 +277,23 @@ class SearchSpace:
         """Optuna distributions of the free parameters."""
         return {p.name: p.distribution for p in self.parameters}
 
-    def suggest(self, trial: BaseTrial) -> Gains:
-        """Ask the trial for every free parameter and return the weights they make."""
+    def suggest(self, trial: BaseTrial) -> Candidate:
+        """Ask the trial for every free parameter and return the candidate they make."""
         values = {
-            p.name: trial.suggest_float(p.name, p.low, p.high, log=True) for p in self.parameters
+            p.name: trial.suggest_float(p.name, p.low, p.high, log=p.log) for p in self.parameters
         }
-        return self.to_gains(values)
+        return self.to_candidate(values)
+
+    def to_candidate(self, values: Mapping[str, float]) -> Candidate:
+        """The candidate of parameter values (fixed entries and defaults filled in)."""
+        groups = {}
+        for g in self.groups:
+            vals = {}
+            for e in g.entries:
+                key = f"{g.name}.{e.name}"
+                vals[e.name] = float(self.fixed.get(key, values.get(key, e.default)))
+            groups[g.name] = vals
+        return Candidate(self.to_gains(values), groups)
 
     def to_gains(self, values: Mapping[str, float]) -> Gains:
         """Weights from parameter values (fixed entries and ties applied, scale on Q)."""
@@ -257,9 +313,11 @@ class SearchSpace:
         """Parameter values that reproduce ``gains`` as closely as the space allows.
 
         Used to enqueue the paper's weights: each parameter takes its first entry's value
-        (clipped into its bounds); the scale, if any, is 1 (or its nearest bound).
+        (clipped into its bounds); the scale, if any, is 1 (or its nearest bound); an extra
+        group's entry takes its default.
         """
         values = dict(zip(ENTRY_NAMES, (*gains.q, *gains.r), strict=True))
+        values |= {f"{g.name}.{e.name}": e.default for g in self.groups for e in g.entries}
         out = {}
         for p in self.parameters:
             v = 1.0 if p.name == SCALE_PARAM else values[p.entries[0]]

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import sqlite3
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping
 from typing import Any, cast
 
 import optuna
@@ -19,6 +19,7 @@ from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy.engine import make_url
 
 from sim_core import Gains
+from tuner.candidate import Candidate
 from tuner.optuna_adapter import backend_of, models
 
 #: The default storage of the tuner and the service: a SQLite file in the working directory.
@@ -33,6 +34,9 @@ FAILURE = "failure"
 LOST = "lost"
 #: The diagonal weights the trial evaluated (lists of 12 and 6 floats).
 Q, R = "Q", "R"
+#: The extra parameter groups' values ({group: {entry: value}}, ``tuner.candidate``); absent
+#: when the study tunes the gains alone.
+GROUPS = "groups"
 #: Compact per-scenario metrics and the objective's normalized terms.
 METRICS = "metrics"
 #: A robust trial's condition runs flown, in whole horizons (pruned and failed ones too).
@@ -374,6 +378,29 @@ def certification_key(number: int) -> str:
 def trial_gains(trial: FrozenTrial) -> Gains:
     """The weights a trial evaluated."""
     return Gains(tuple(trial.user_attrs[Q]), tuple(trial.user_attrs[R]))
+
+
+def trial_candidate(trial: FrozenTrial) -> Candidate:
+    """What a trial flew: its weights and its extra groups' values."""
+    return Candidate(trial_gains(trial), trial_groups(trial.user_attrs))
+
+
+def trial_groups(attrs: Mapping[str, Any]) -> dict[str, dict[str, float]]:
+    """The extra groups' values in a trial's user attributes ({} for gains alone)."""
+    groups = attrs.get(GROUPS)
+    return dict(groups) if isinstance(groups, dict) else {}
+
+
+def trial_values(attrs: Mapping[str, Any]) -> list[float] | None:
+    """Every candidate value of a trial in ``tuner.candidate.entry_names`` order (the gains,
+    then each extra group's entries), if it has its gains."""
+    q, r = attrs.get(Q), attrs.get(R)
+    if q is None or r is None:
+        return None
+    out = [float(x) for x in (*q, *r)]
+    for values in trial_groups(attrs).values():
+        out.extend(float(v) for v in values.values())
+    return out
 
 
 def stored_spec(attrs: dict[str, Any]) -> dict[str, Any]:

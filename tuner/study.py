@@ -37,6 +37,7 @@ from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, mo
 
 from sim_core import ModelInputError, Scenario
 from tuner import storage as st
+from tuner.candidate import CandidateError, groups_of
 from tuner.conditions import Condition, ConditionsSpec
 from tuner.conditions import draw as draw_conditions
 from tuner.loop import LoopSpec
@@ -84,6 +85,8 @@ class StudySpec(BaseModel):
     loop: LoopSpec | None = None
     #: Robust tuning: evaluate every candidate under K conditions drawn once from the seed.
     conditions: ConditionsSpec | None = None
+    #: Parameter groups tuned with the gains (``tuner.candidate``), in order.
+    groups: list[str] = []
 
     @field_validator("name")
     @classmethod
@@ -124,6 +127,17 @@ class StudySpec(BaseModel):
         """The study's scenarios, in order, with its duration and loop settings applied."""
         overrides = scenario_overrides(self.duration, self.loop)
         return [self.build_scenario(n, **overrides) for n in self.scenarios]
+
+    @field_validator("groups")
+    @classmethod
+    def _groups(cls, v: list[str]) -> list[str]:
+        if len(set(v)) != len(v):
+            raise ValueError("a group is named twice")
+        try:
+            groups_of(v)
+        except CandidateError as exc:
+            raise ValueError(str(exc)) from None
+        return v
 
     @field_validator("sampler")
     @classmethod
@@ -232,9 +246,11 @@ class Tuning:
         hold_trial(self.study, trial)  # its writes go to the database with its final state
         # Read once, before the trial's own attributes (``user_attrs`` deep-copies them all).
         paper = bool(trial.user_attrs.get(st.PAPER))
-        gains = self.space.suggest(trial)
-        trial.set_user_attr(st.Q, list(gains.q))
-        trial.set_user_attr(st.R, list(gains.r))
+        candidate = self.space.suggest(trial)
+        trial.set_user_attr(st.Q, list(candidate.gains.q))
+        trial.set_user_attr(st.R, list(candidate.gains.r))
+        if candidate.groups:
+            trial.set_user_attr(st.GROUPS, candidate.groups_json())
         prune = self.n_objectives == 1 and self.spec.pruner != "none"
 
         def report(value: float, step: int) -> bool:
@@ -249,7 +265,7 @@ class Tuning:
                     len(self.objective.conditions)
                 )
             )
-        ev = self.objective.evaluate(gains, report if prune else None, order)
+        ev = self.objective.evaluate(candidate, report if prune else None, order)
         if self.objective.conditions:
             trial.set_user_attr(st.CONDITION_RUNS, round(ev.condition_runs, 3))
         if ev.pruned:
@@ -333,14 +349,14 @@ def prepare(spec: StudySpec) -> Prepared:
     """
     try:
         scenarios = spec.build_scenarios()
-        space = SearchSpace.build(scenarios[0].paper_gains, spec.space)
+        space = SearchSpace.build(scenarios[0].paper_gains, spec.space, groups_of(spec.groups))
         sampler = make_sampler(
             spec.sampler,
             seed=spec.seed,
             n_objectives=spec.objective.n_objectives,
             population_size=spec.population_size,
         )
-    except (ModelInputError, SearchSpaceError, SamplerError) as exc:
+    except (ModelInputError, SearchSpaceError, SamplerError, CandidateError) as exc:
         raise TunerError(str(exc)) from None
     conds = None
     if spec.conditions is not None:

@@ -2,8 +2,17 @@
 "use strict";
 
 const STUDY_ID = Number(window.location.pathname.split("/").filter(Boolean)[1]);
-const ENTRIES = ["q_x", "q_xdot", "q_y", "q_ydot", "q_z", "q_zdot", "q_phi", "q_phidot", "q_theta",
-  "q_thetadot", "q_psi", "q_psidot", "r_X", "r_Y", "r_Z", "r_K", "r_M", "r_N"];
+// The candidate's entries come with the study (`entries`: the 18 gains, then
+// "<group>.<entry>" of each parameter group it tunes), in the order of a line's `weights`.
+function entries() { return (study && study.entries) || []; }
+// A trial's value of entry i: the gains from Q and R, a group's entry from `groups`.
+function entryValue(t, i) {
+  if (!t || !t.Q) return null;
+  if (i < 12) return t.Q[i];
+  if (i < 18) return t.R[i - 12];
+  const [g, e] = entries()[i].split(".");
+  return t.groups && t.groups[g] ? t.groups[g][e] : null;
+}
 const AXES = ["x", "y", "z", "phi", "theta", "psi"];
 // Above this many trials the page warns about optuna-dashboard's size (its study request
 // measured 649 MB at 100,000 trials, 6.5 kB a trial: README, Studies of 100,000 trials).
@@ -130,9 +139,10 @@ function weightsPlot() {
   const done = [...byNumber.values()].filter((t) => ran(t) && t.weights);
   if (!done.length) return;
   const vals = done.map((t) => t.values[0]);
-  const dims = ENTRIES.map((name, i) => ({
+  // log10 of the gains (they span decades); a group's entries as they are (any sign).
+  const dims = entries().map((name, i) => ({
     label: name,
-    values: done.map((t) => Math.log10(t.weights[i])),
+    values: done.map((t) => (i < 18 ? Math.log10(t.weights[i]) : t.weights[i])),
   }));
   // log10 of the objective: one poor trial would otherwise wash every other colour out.
   const logVals = vals.map((v) => Math.log10(Math.max(v, 1e-12)));
@@ -181,9 +191,9 @@ function gainsTable(best) {
   const paper = S.paper && S.paper.Q ? S.paper : null;
   const head = el("tr", {}, el("th", { text: "entry" }), el("th", { class: "num", text: "best (trial " + best.trial + ")" }),
     el("th", { class: "num", text: baseName() }));
-  const rows = ENTRIES.map((name, i) => {
-    const v = i < 12 ? best.Q[i] : best.R[i - 12];
-    const p = paper ? (i < 12 ? paper.Q[i] : paper.R[i - 12]) : null;
+  const rows = entries().map((name, i) => {
+    const v = entryValue(best, i);
+    const p = paper ? entryValue(paper, i) : null;
     return el("tr", {}, el("td", { text: name }), el("td", { class: "num", text: fmt(v, 4) }),
       el("td", { class: "num", text: fmt(p, 4) }));
   });

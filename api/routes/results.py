@@ -25,14 +25,15 @@ from api.schemas import (
     TrialOut,
     TrialPage,
 )
+from api.specs import spec_of
 from sim_core import dump_gains, simulate
 from tuner import storage as st
+from tuner.candidate import with_defaults
 from tuner.certify import CertifyError, certify, check_spec
 from tuner.conditions import ConditionsSpec
 from tuner.export import provenance_of
 from tuner.objective import downsample
 from tuner.optuna_adapter import trial_id
-from tuner.study import StudySpec
 
 router = APIRouter(prefix="/studies/{study_id}", tags=["results"])
 
@@ -293,8 +294,9 @@ async def export(row: Study, ctx: Ctx, trial: TrialQuery = None) -> Response:
     with ctx.reads.connect() as conn:
         ft = choose_trial(ctx, row, trial, conn, ctx.reads)
     attrs = ctx.study_attrs(row, ctx.reads)
-    prov = provenance_of(row.name, attrs, ft, paper_trial(ctx, row, ctx.reads))
-    text = dump_gains(st.trial_gains(ft), {"provenance": prov})
+    prov = provenance_of(row.name, row.spec, attrs, ft, paper_trial(ctx, row, ctx.reads))
+    cand = st.trial_candidate(ft)
+    text = dump_gains(cand.gains, {**cand.groups_json(), "provenance": prov})
     return Response(
         text,
         media_type="application/yaml",
@@ -315,7 +317,7 @@ def certify_trial(row: Study, ctx: Ctx, number: int, body: CertifyIn) -> JSONRes
     ``-real`` scenarios); ``sdre-tune certify`` runs any number, on several processes.
     """
     ft = ctx.completed_trial(row, number)
-    spec = StudySpec.parse(row.spec)
+    spec = spec_of(row.spec)
     held_out = body.seed if body.seed is not None else (spec.seed or 0) + 1
     if spec.conditions is not None and spec.seed is not None and held_out == spec.seed:
         raise InputError(f"seed {held_out} is the study's own: held-out conditions need another")
@@ -325,7 +327,10 @@ def certify_trial(row: Study, ctx: Ctx, number: int, body: CertifyIn) -> JSONRes
         raise InputError(str(exc)) from None
     sc = spec.build_scenarios()[0]
     cert = certify(
-        {"paper": sc.paper_gains, f"trial {number}": st.trial_gains(ft)},
+        {
+            "paper": with_defaults(sc.paper_gains, spec.groups),
+            f"trial {number}": st.trial_candidate(ft),
+        },
         sc,
         n=body.conditions,
         seed=held_out,
@@ -352,6 +357,8 @@ def certification(row: Study, ctx: Ctx, number: int) -> JSONResponse:
 
 def _simulate_trial(spec: dict[str, Any], ft: FrozenTrial) -> dict[str, Any]:
     """A trial's run on each of its study's scenarios, sampled at 2 Hz."""
-    study = StudySpec.parse(spec)
-    gains = st.trial_gains(ft)
-    return {sc.name: downsample(simulate(sc, gains)) for sc in study.build_scenarios()}
+    study = spec_of(spec)
+    cand = st.trial_candidate(ft)
+    return {
+        sc.name: downsample(simulate(cand.adjust(sc), cand.gains)) for sc in study.build_scenarios()
+    }

@@ -13,6 +13,7 @@ from api.schemas import Health, Meta
 from sim_core import get_scenario, scenario_names
 from sim_core.catalog import LEADING
 from sim_core.vehicle import bundled_parameter_sets
+from tuner.candidate import gains_json, get_group, group_names
 from tuner.export import VERSION
 from tuner.samplers import sampler_names
 from tuner.study import MAX_TRIALS
@@ -43,7 +44,8 @@ router.add_api_route("/healthz", healthz, methods=["GET"], response_model=Health
 
 @router.get("/meta", response_model=Meta)
 def meta(s: Db, ctx: Ctx) -> Meta:
-    """What a study can name: scenarios (with descriptions), samplers, objectives."""
+    """What a study can name: scenarios (with descriptions), samplers, objectives, and the
+    parameter groups of a candidate."""
     # The realistic-loop cases first: the dashboard's form starts from the first one.
     names = [*LEADING, *(n for n in scenario_names() if n not in LEADING)]
     uploads = s.scalars(sa.select(MissionRow).order_by(MissionRow.created_at.desc())).all()
@@ -60,4 +62,5 @@ def meta(s: Db, ctx: Ctx) -> Meta:
         pruners=["median", "halving", "none"],
         token_required=ctx.settings.token is not None,
         max_trials=MAX_TRIALS,
+        groups=[gains_json(), *(get_group(n).to_json() for n in group_names())],
     )

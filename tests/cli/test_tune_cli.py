@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
+import yaml
 
 from tests.cli.conftest import assert_one_line_error, run_cli
 
@@ -98,3 +100,85 @@ def test_tune_bad_space_file(tmp_path: Path, space: str, needle: str) -> None:
         f"sqlite:///{tmp_path / 'x.db'}",
     )
     assert_one_line_error(p, needle)
+
+
+PLUGIN = """
+from tuner.candidate import Entry, Group, register
+
+register(Group("clilag", "Thruster lag", (Entry("tau", "s", "lag", 0.02, 0.4, 0.1),),
+               apply=lambda sc, v: sc.with_overrides(thruster_lag=[v["tau"]])))
+"""
+
+
+def test_tune_a_plugin_group_export_and_fly_it_again(tmp_path: Path) -> None:
+    (tmp_path / "clilag_plugin.py").write_text(PLUGIN)
+    env = {"SDRE_TUNE_PLUGINS": "clilag_plugin", "PYTHONPATH": str(tmp_path)}
+    listed = run_cli("groups", "--json", env=env)
+    assert listed.returncode == 0, listed.stderr
+    names = [g["name"] for g in json.loads(listed.stdout)]
+    assert names == ["gains", "clilag"]
+    out = tmp_path / "best.yaml"
+    p = run_cli(
+        "tune",
+        "--scenario",
+        "station",
+        "--sampler",
+        "random",
+        "--seed",
+        "1",
+        "--trials",
+        "4",
+        "--duration",
+        "3",
+        "--group",
+        "clilag",
+        "--storage",
+        f"sqlite:///{tmp_path / 's.db'}",
+        "--export",
+        str(out),
+        "--no-progress",
+        env=env,
+    )
+    assert p.returncode == 0, p.stderr
+    assert "clilag: tau = " in p.stdout
+    tau = yaml_load(out)["clilag"]["tau"]
+    assert 0.02 <= tau <= 0.4
+    # The exported file flies the lag it was tuned with: without its group section, the
+    # same gains fly the scenario's own loop (no lag) and track differently.
+    doc = yaml_load(out)
+    bare = tmp_path / "bare.yaml"
+    bare.write_text(yaml.safe_dump({"Q": doc["Q"], "R": doc["R"]}))
+    iae = []
+    for f in (out, bare):
+        sim = run_cli(
+            "simulate",
+            "--scenario",
+            "station",
+            "--gains",
+            str(f),
+            "--duration",
+            "3",
+            "--json",
+            env=env,
+        )
+        assert sim.returncode == 0, sim.stderr
+        iae.append(json.loads(sim.stdout)["iae_position"])
+    assert iae[0] != iae[1]
+    unknown = run_cli(
+        "tune",
+        "--scenario",
+        "station",
+        "--group",
+        "nope",
+        "--trials",
+        "1",
+        "--storage",
+        f"sqlite:///{tmp_path / 't.db'}",
+    )
+    assert_one_line_error(unknown, "unknown parameter group 'nope'")
+
+
+def yaml_load(path: Path) -> dict[str, Any]:
+    doc = yaml.safe_load(path.read_text())
+    assert isinstance(doc, dict)
+    return doc

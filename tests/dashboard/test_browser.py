@@ -8,8 +8,6 @@ tests fail, rather than skip, when it is missing, unless ``SDRE_TUNE_SKIP_BROWSE
 from __future__ import annotations
 
 import itertools
-import os
-import shutil
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,22 +15,10 @@ from typing import Any
 
 import pytest
 import yaml
-from playwright.sync_api import Browser, ConsoleMessage, Page, Route, sync_playwright
+from playwright.sync_api import Page, Route
 
-from sdre_tune.local import CHROMIUM, CHROMIUM_ARGS, LocalService, start_service
-
-if os.environ.get("SDRE_TUNE_SKIP_BROWSER") == "1":
-    pytest.skip("SDRE_TUNE_SKIP_BROWSER=1", allow_module_level=True)
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    if not (Path(CHROMIUM).exists() or shutil.which(CHROMIUM)):
-        pytest.fail(f"no Chromium at {CHROMIUM}: install Debian's chromium (./test.sh does)")
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=CHROMIUM, args=list(CHROMIUM_ARGS), headless=True)
-        yield b
-        b.close()
+from sdre_tune.local import LocalService, start_service
+from tests.dashboard.conftest import Console, plot_points, wait_study
 
 
 @pytest.fixture(scope="module")
@@ -100,51 +86,6 @@ def _survey(name: str = "rov-survey-mission", duration: float = 12.0) -> dict[st
     doc: dict[str, Any] = yaml.safe_load((ROOT / "examples" / "bluerov2-survey.yaml").read_text())
     doc.update(name=name, duration=duration)
     return doc
-
-
-class Console:
-    """Collects console errors and uncaught page errors."""
-
-    def __init__(self, page: Page) -> None:
-        self.errors: list[str] = []
-        page.on("console", self._console)
-        page.on("pageerror", lambda exc: self.errors.append(f"pageerror: {exc}"))
-
-    def _console(self, msg: ConsoleMessage) -> None:
-        if msg.type == "error":
-            self.errors.append(f"{msg.text} at {msg.location}")
-
-
-@pytest.fixture
-def page(browser: Browser) -> Iterator[tuple[Page, Console]]:
-    context = browser.new_context(viewport={"width": 1400, "height": 900}, accept_downloads=True)
-    p = context.new_page()
-    console = Console(p)
-    yield p, console
-    context.close()
-    assert console.errors == [], console.errors
-
-
-def wait_study(
-    server: LocalService, name: str, state: str = "completed", timeout: float = 120
-) -> dict[str, Any]:
-    deadline = time.monotonic() + timeout
-    while True:
-        items = server.get("/api/v1/studies", params={"limit": 100}).json()["items"]
-        s = next(i for i in items if i["name"] == name)
-        if s["state"] == state:
-            return s  # type: ignore[no-any-return]
-        assert time.monotonic() < deadline, s
-        time.sleep(0.3)
-
-
-def plot_points(p: Page, plot_id: str) -> list[int]:
-    """Points per trace of a rendered Plotly chart (the chart's own data, not the markup)."""
-    return p.evaluate(  # type: ignore[no-any-return]
-        """(id) => { const d = document.getElementById(id).data || [];
-            return d.map(t => (t.x || (t.dimensions ? t.dimensions[0].values : [])).length); }""",
-        plot_id,
-    )
 
 
 def test_studies_list_advances_live(live: LocalService, page: tuple[Page, Console]) -> None:

@@ -236,8 +236,8 @@ def test_the_real_scenarios_are_their_bases_in_the_real_loop() -> None:
         ({"thruster_rate_limit": 0.0}, "positive and finite"),
         ({"perturb": {"X_foo": 1.1}}, "unknown coefficient 'X_foo'"),
         ({"perturb": {"X_u": -1.0}}, "finite and positive"),
-        ({"current": (math.inf, 0.0, 0.0)}, "current needs 3 finite numbers"),
-        ({"current": (9.0, 0.0, 0.0)}, "within 5 m/s"),
+        ({"current": (math.inf, 0.0, 0.0)}, "current must be between"),
+        ({"current": (9.0, 0.0, 0.0)}, "between -5 and 5 m/s"),
     ],
 )
 def test_bad_loop_settings_are_one_line_errors(overrides: dict, needle: str) -> None:  # type: ignore[type-arg]

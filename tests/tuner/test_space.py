@@ -46,7 +46,7 @@ def test_suggest_through_optuna() -> None:
     space = SearchSpace.build(BASE, {"tied": [["r_X", "r_Y", "r_Z"]]})
     study = optuna.create_study(sampler=optuna.samplers.RandomSampler(seed=0))
     trial = study.ask(space.distributions)
-    g = space.suggest(trial)
+    g = space.suggest(trial).gains
     assert g.r[0] == g.r[1] == g.r[2]
 
 

@@ -1,0 +1,196 @@
+"""The realistic loop's settings, described once: name, unit, default, bounds, help.
+
+Every place that takes a loop setting is built from this table or checked against it by
+``tests/sim_core/test_loop_settings.py``: the ``Scenario`` fields and their bounds
+(``sim_core.scenarios``), a mission file's ``loop:`` keys (``sim_core.mission``), the
+``simulate`` command's options (``sdre_tune.cli``), the REST model of a study's or a run's
+``loop`` (``tuner.loop.LoopSpec``) and the table in ``docs/missions.md`` (:func:`markdown`).
+Adding a setting is a row here, a ``Scenario`` field of the same name, and its stage.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Literal
+
+#: How a setting's value is written: one number, an integer, one or six (per axis), three
+#: (a vector), four sensor groups (pos, vel, ang, rate), a name, a preset among ``choices``,
+#: a mapping of names to numbers.
+Shape = Literal["number", "integer", "axes", "vector3", "groups", "name", "choice", "mapping"]
+
+
+@dataclass(frozen=True)
+class LoopSetting:
+    """One setting of the realistic loop (all are off at their default)."""
+
+    name: str
+    unit: str
+    shape: Shape
+    default: Any
+    help: str
+    low: float | None = None
+    high: float | None = None
+    choices: tuple[str, ...] = ()
+    #: How the CLI writes it (``--name-with-dashes METAVAR``).
+    metavar: str = ""
+    #: ``low`` itself is out of bounds (a rate limit of 0 would hold the command forever).
+    above_low: bool = False
+
+    @property
+    def option(self) -> str:
+        """The command-line option."""
+        return "--" + self.name.replace("_", "-")
+
+    def bounds_text(self) -> str:
+        """``low .. high`` (or what the bounds say), for help and the docs' table."""
+        if self.low is None and self.high is None:
+            return ""
+        if self.high is None:
+            return f"{'>' if self.above_low else '>='} {_num(self.low)}"
+        if self.low is None:
+            return f"<= {_num(self.high)}"
+        return f"{_num(self.low)} .. {_num(self.high)}"
+
+    def check(self, values: tuple[float, ...] | float, where: str) -> str | None:
+        """Why ``values`` is out of this setting's bounds (None when in them)."""
+        vals = values if isinstance(values, tuple) else (values,)
+        lo = -math.inf if self.low is None else self.low
+        hi = math.inf if self.high is None else self.high
+        if all(
+            math.isfinite(v) and lo <= v <= hi and not (self.above_low and v == lo) for v in vals
+        ):
+            return None
+        shown = list(vals) if isinstance(values, tuple) else values
+        unit = f" {self.unit}" if self.unit and self.unit != "-" else ""
+        if self.low is not None and self.high is not None:
+            return f"{where} must be between {self.low:g} and {self.high:g}{unit}, got {shown}"
+        return f"{where} must be {self.bounds_text()}{unit} and finite, got {shown}"
+
+
+def _num(x: float | None) -> str:
+    # Integers as integers (a seed's bound is 4294967295, not 4.29497e+09).
+    return str(int(x)) if x is not None and float(x).is_integer() else f"{x:g}"
+
+
+SENSOR_UNITS = "m, m/s, rad, rad/s"
+
+#: Every setting, in the order the docs and the CLI list them.
+LOOP_SETTINGS: tuple[LoopSetting, ...] = (
+    LoopSetting(
+        "sensors",
+        "-",
+        "choice",
+        None,
+        "Sensor preset: none, or typical (a USBL/DVL navigation solution, a depth sensor, an "
+        "AHRS; sim_core.realism.SENSOR_PRESETS); sets sensor_noise",
+        choices=("none", "typical"),
+    ),
+    LoopSetting(
+        "sensor_noise",
+        SENSOR_UNITS,
+        "groups",
+        (0.0, 0.0, 0.0, 0.0),
+        "One-sigma white noise on the measured state, per group (pos, vel, ang, rate)",
+        low=0.0,
+        metavar="pos=S,vel=S,ang=S,rate=S",
+    ),
+    LoopSetting(
+        "sensor_bias",
+        SENSOR_UNITS,
+        "groups",
+        (0.0, 0.0, 0.0, 0.0),
+        "Constant bias of the measured state, per group (pos, vel, ang, rate)",
+        metavar="pos=B,...",
+    ),
+    LoopSetting(
+        "noise_seed",
+        "-",
+        "integer",
+        0,
+        "Seed of the sensor noise (the same seed gives the same run on both engines)",
+        low=0,
+        high=2**32 - 1,
+        metavar="N",
+    ),
+    LoopSetting(
+        "delay", "s", "number", 0.0, "Control delay, a multiple of dt", 0.0, 1.0, metavar="S"
+    ),
+    LoopSetting(
+        "thruster_lag",
+        "s",
+        "axes",
+        (0.0,) * 6,
+        "First-order thruster lag time constant: one value for every axis or six",
+        0.0,
+        10.0,
+        metavar="T[,T x5]",
+    ),
+    LoopSetting(
+        "thruster_rate_limit",
+        "N/s, N m/s",
+        "axes",
+        None,
+        "Largest change of the applied force and moment per second: one value or six",
+        low=0.0,
+        above_low=True,
+        metavar="R[,R x5]",
+    ),
+    LoopSetting(
+        "plant",
+        "-",
+        "name",
+        None,
+        "The plant's parameter set when it is not the controller's model (a bundled name; "
+        "the CLI also takes a TOML file)",
+        metavar="NAME|FILE.toml",
+    ),
+    LoopSetting(
+        "perturb",
+        "x",
+        "mapping",
+        (),
+        "Multipliers of the plant's coefficients, by the vehicle file's names",
+        metavar="NAME=F,...",
+    ),
+    LoopSetting(
+        "current",
+        "m/s",
+        "vector3",
+        (0.0, 0.0, 0.0),
+        "Constant water current (vx, vy, vz) in the Earth frame, unknown to the controller",
+        -5.0,
+        5.0,
+        metavar="VX,VY,VZ",
+    ),
+)
+
+#: The settings by name.
+LOOP: dict[str, LoopSetting] = {s.name: s for s in LOOP_SETTINGS}
+
+
+def describe(name: str) -> str:
+    """A setting's help with its unit and bounds (the REST model's and the CLI's text)."""
+    s = LOOP[name]
+    extra = ", ".join(x for x in (s.unit if s.unit != "-" else "", s.bounds_text()) if x)
+    return f"{s.help} ({extra})." if extra else f"{s.help}."
+
+
+def markdown() -> str:
+    """The settings as the Markdown table of ``docs/missions.md`` (checked by a test)."""
+    rows = [
+        "| setting | unit | default | bounds | CLI | meaning |",
+        "| --- | --- | --- | --- | --- | --- |",
+    ]
+    for s in LOOP_SETTINGS:
+        if s.shape == "integer":
+            default = str(s.default)
+        elif s.default is None or s.default == ():
+            default = "none"
+        else:
+            default = "0"
+        rows.append(
+            f"| `{s.name}` | {s.unit} | {default} | {s.bounds_text() or '-'} | "
+            f"`{s.option}` | {s.help} |"
+        )
+    return "\n".join(rows)
