@@ -122,7 +122,7 @@ def _levers(name: str) -> dict[str, float]:
 
 #: The realistic loop at its fullest: every effect of ``sim_core.realism`` at once.
 ALL_EFFECTS: dict[str, Any] = {
-    "sensor_noise": SENSOR_PRESETS["typical"],
+    "sensor_noise": SENSOR_PRESETS["raw"],
     "noise_seed": 1,
     "delay": 0.02,
     "thruster_lag": 0.1,

@@ -45,13 +45,13 @@ ISSUE_NOISE = (0.01, 0.01, math.radians(0.5), math.radians(0.5))
 EFFECTS: dict[str, dict[str, Any]] = {
     "nothing (the ideal loop)": {},
     "white noise 1 cm, 1 cm/s, 0.5 deg, 0.5 deg/s": {"sensor_noise": ISSUE_NOISE},
-    "typical sensors (sim_core.realism)": {"sensor_noise": SENSOR_PRESETS["typical"]},
+    "typical sensors (sim_core.realism)": {"sensor_noise": SENSOR_PRESETS["raw"]},
     "30 ms control delay": {"delay": 0.03},
     "0.1 s thruster lag": {"thruster_lag": 0.1},
     "model mismatch (worst of 8 plants)": {"plants": 8},
     "0.2 m/s current (x)": {"current": (0.2, 0.0, 0.0)},
     "all together: typical sensors, 20 ms, 0.1 s lag, a perturbed plant, 0.2 m/s": {
-        "sensor_noise": SENSOR_PRESETS["typical"],
+        "sensor_noise": SENSOR_PRESETS["raw"],
         "delay": 0.02,
         "thruster_lag": 0.1,
         "perturb": {"X_udot": 1.2, "Y_vdot": 0.8, "Y_v": 0.7, "Z_w": 1.3, "buoyancy": 1.01},

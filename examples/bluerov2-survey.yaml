@@ -20,7 +20,7 @@ heading: path
 start: path
 saturation: true
 loop:
-  sensors: typical
+  sensors: raw
   delay: 0.02
   thruster_lag: 0.1
 # No baseline gains are published for this vehicle: Bryson's rule on the thruster limits and

@@ -78,25 +78,17 @@ def _numbers(value: str | None, option: str, counts: tuple[int, ...]) -> list[fl
     return out
 
 
-def _loop_overrides(
-    *,
-    sensors: str | None,
-    sensor_noise: str | None,
-    sensor_bias: str | None,
-    noise_seed: int | None,
-    delay: float | None,
-    thruster_lag: str | None,
-    thruster_rate_limit: str | None,
-    plant: str | None,
-    perturb: str | None,
-    current: str | None,
-) -> dict[str, Any]:
+def _loop_overrides(**opts: Any) -> dict[str, Any]:
     """Scenario overrides of the realistic-loop options (the same rules as the REST API's
-    ``loop``; a plant may also be a TOML file here)."""
+    ``loop``; a plant and the sensors may also be TOML files here)."""
     from sim_core.realism import parse_groups, parse_perturb
+    from sim_core.sensors import load_suite
     from tuner.loop import LoopSpec
 
-    spec: dict[str, Any] = {"sensors": sensors, "noise_seed": noise_seed, "delay": delay}
+    sensors, plant = opts.pop("sensors"), opts.pop("plant")
+    sensor_noise, sensor_bias = opts.pop("sensor_noise"), opts.pop("sensor_bias")
+    suite_file = sensors if sensors is not None and sensors.endswith(".toml") else None
+    spec: dict[str, Any] = {"sensors": None if suite_file else sensors}
     if sensor_noise is not None:
         spec["sensor_noise"] = dict(
             zip(("pos", "vel", "ang", "rate"), parse_groups(sensor_noise), strict=True)
@@ -110,20 +102,29 @@ def _loop_overrides(
                 ("pos", "vel", "ang", "rate"), parse_groups(sensor_bias, "sensor bias"), strict=True
             )
         )
-    spec["thruster_lag"] = _numbers(thruster_lag, "--thruster-lag", (1, 6))
-    spec["thruster_rate_limit"] = _numbers(thruster_rate_limit, "--thruster-rate-limit", (1, 6))
-    spec["current"] = _numbers(current, "--current", (3,))
+    spec["thruster_lag"] = _numbers(opts.pop("thruster_lag"), "--thruster-lag", (1, 6))
+    rate = opts.pop("thruster_rate_limit")
+    spec["thruster_rate_limit"] = _numbers(rate, "--thruster-rate-limit", (1, 6))
+    spec["current"] = _numbers(opts.pop("current"), "--current", (3,))
+    perturb = opts.pop("perturb")
     if perturb is not None:
         spec["perturb"] = parse_perturb(perturb)
+    spec.update(opts)  # the settings of one number or one name, as they are
     out = LoopSpec.parse({k: v for k, v in spec.items() if v is not None}).overrides()
     if plant is not None:
         out["plant"] = plant  # a bundled name or a TOML file (checked when loaded)
+    if suite_file is not None:
+        load_suite(suite_file)  # a bad file is one line here
+        out["sensor_suite"] = suite_file
     return out
 
 
 def _loop_option(name: str) -> Any:
     """``simulate``'s option for a loop setting, from its description (sim_core.loop_settings)."""
     s = LOOP[name]
+    if name == "sensors":  # a preset or a suite's TOML file
+        metavar = "|".join(s.choices) + "|FILE.toml"
+        return click.option(s.option, metavar=metavar, help=describe(name))
     if s.shape == "choice":
         return click.option(s.option, type=click.Choice(list(s.choices)), help=describe(name))
     kind = {"integer": int, "number": float}.get(s.shape, str)

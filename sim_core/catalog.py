@@ -25,7 +25,7 @@ _ORDER = (
 )
 
 #: The scenarios a user should start from (the dashboard's form and ``/meta`` list them first).
-LEADING = ("spiral-path-real", "station-real")
+LEADING = ("spiral-path-nav", "station-nav", "spiral-path-real", "station-real")
 
 
 def _names() -> list[str]:

@@ -82,9 +82,11 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         "-",
         "choice",
         None,
-        "Sensor preset: none, or typical (a USBL/DVL navigation solution, a depth sensor, an "
-        "AHRS; sim_core.realism.SENSOR_PRESETS); sets sensor_noise",
-        choices=("none", "typical"),
+        "Sensors: none; raw (white noise on the 12-state at every step, "
+        "sim_core.realism.SENSOR_PRESETS, which sets sensor_noise); typical (a USBL, depth "
+        "sensor, DVL and AHRS at their own rates, sim_core.sensors; the CLI also takes a "
+        "FILE.toml)",
+        choices=("none", "raw", "typical"),
     ),
     LoopSetting(
         "sensor_noise",
@@ -163,6 +165,63 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         5.0,
         metavar="VX,VY,VZ",
     ),
+    LoopSetting(
+        "estimator",
+        "-",
+        "choice",
+        "none",
+        "Navigation filter between the sensors and the controller: none (the samples, held "
+        "between arrivals) or ekf (sim_core.navigation)",
+        choices=("none", "ekf"),
+    ),
+    LoopSetting(
+        "filter_q_lin",
+        "(m/s^2)^2/Hz",
+        "number",
+        0.01,
+        "The filter's process noise: white acceleration of x, y, z",
+        1e-8,
+        1e4,
+        metavar="Q",
+    ),
+    LoopSetting(
+        "filter_q_ang",
+        "(rad/s^2)^2/Hz",
+        "number",
+        0.01,
+        "The filter's process noise: white angular acceleration",
+        1e-8,
+        1e4,
+        metavar="Q",
+    ),
+    LoopSetting(
+        "filter_r_scale",
+        "x",
+        "number",
+        1.0,
+        "Scale of the filter's measurement variances (the sensors' sigmas squared)",
+        1e-4,
+        1e4,
+        metavar="F",
+    ),
+    LoopSetting(
+        "command",
+        "-",
+        "choice",
+        "plain",
+        "The command sent: plain (the law's) or lead (u + T du/dt against the thruster lag)",
+        choices=("plain", "lead"),
+    ),
+    LoopSetting(
+        "lead_time",
+        "s",
+        "number",
+        None,
+        "T of the lead (default: each axis's thruster lag)",
+        0.0,
+        10.0,
+        metavar="T",
+    ),
 )
 
 #: The settings by name.
@@ -183,7 +242,7 @@ def markdown() -> str:
         "| --- | --- | --- | --- | --- | --- |",
     ]
     for s in LOOP_SETTINGS:
-        if s.shape == "integer":
+        if s.shape == "integer" or (isinstance(s.default, str | float) and s.default):
             default = str(s.default)
         elif s.default is None or s.default == ():
             default = "none"

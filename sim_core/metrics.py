@@ -47,6 +47,12 @@ class Metrics:
         on (N/s, N m/s). Chattering between the thruster limits shows here.
     tau_applied_variation : tuple of 6 floats
         The same of the applied tau (after the delay and the thrusters' lag).
+    saturated_axes : tuple of 6 floats
+        Per axis, the fraction of steps whose command exceeded that axis's limit.
+    estimation_error : dict or None
+        What the controller was given against the true state over the window, per group
+        (pos m, vel m/s, ang rad, rate rad/s): ``{"rms": ..., "max": ...}``; None when it
+        was given the true state.
     """
 
     window: tuple[float, float]
@@ -59,6 +65,8 @@ class Metrics:
     saturated_fraction: float
     tau_variation: tuple[float, ...] = (0.0,) * 6
     tau_applied_variation: tuple[float, ...] = (0.0,) * 6
+    saturated_axes: tuple[float, ...] = (0.0,) * 6
+    estimation_error: dict[str, dict[str, float]] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python form for JSON, with NaN turned into None."""
@@ -96,6 +104,7 @@ def compute_metrics(
     tau_max: Array,
     size: tuple[float, float, float],
     saturation: bool = True,
+    x_est: Array | None = None,
 ) -> Metrics:
     """Metrics of a run from its sampled trajectory.
 
@@ -118,6 +127,8 @@ def compute_metrics(
         Vehicle length, width, height in m.
     saturation : bool
         Whether the sent command is clipped to ``tau_max`` (for ``tau_variation``).
+    x_est : (N+1, 12) ndarray, optional
+        What the controller was given (for ``estimation_error``).
     """
     e = tracking_error(x, z)
     # A half-step tolerance so that a window edge on the grid includes that sample.
@@ -134,8 +145,10 @@ def compute_metrics(
     iae_axes = np.sum(np.abs(e[held, :3]), axis=0) * dt
     energy = float(np.sum(tau[held] ** 2) * dt)
     peak = np.max(np.abs(tau), axis=0) if tau.size else np.zeros(6)
-    over = np.any(np.abs(tau_cmd[held]) > tau_max, axis=1)
+    over_axes = np.abs(tau_cmd[held]) > tau_max
+    over = np.any(over_axes, axis=1)
     sat_frac = float(np.mean(over)) if over.size else 0.0
+    sat_axes = tuple(float(v) for v in np.mean(over_axes, axis=0)) if over.size else (0.0,) * 6
     sent = np.clip(tau_cmd, -tau_max, tau_max) if saturation else tau_cmd
     span = float(t[-1] - t[0]) if t.size > 1 else 0.0
     variation = _variation(sent, span)
@@ -151,7 +164,30 @@ def compute_metrics(
         saturated_fraction=sat_frac,
         tau_variation=variation,
         tau_applied_variation=applied_variation,
+        saturated_axes=sat_axes,
+        estimation_error=_estimation_error(x, x_est, in_win if reached else None),
     )
+
+
+#: The state entries of each sensor group (x = [x, xdot, y, ydot, ..., psidot]).
+_GROUPS = {"pos": [0, 2, 4], "vel": [1, 3, 5], "ang": [6, 8, 10], "rate": [7, 9, 11]}
+
+
+def _estimation_error(
+    x: Array, x_est: Array | None, in_win: NDArray[np.bool_] | None
+) -> dict[str, dict[str, float]] | None:
+    """RMS and max of x_est - x per group over the window (None without an estimate, or
+    one equal to the state)."""
+    if x_est is None or in_win is None or not np.any(in_win):
+        return None
+    d = x_est[in_win] - x[in_win]
+    if not np.any(d):
+        return None
+    out = {}
+    for g, idx in _GROUPS.items():
+        e = np.abs(d[:, idx])
+        out[g] = {"rms": float(np.sqrt(np.mean(e**2))), "max": float(np.max(e))}
+    return out
 
 
 def _variation(tau: Array, span: float) -> tuple[float, ...]:

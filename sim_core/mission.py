@@ -19,11 +19,11 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from sim_core import realism
+from sim_core import realism, sensors
 from sim_core.errors import GainsError, ScenarioError
 from sim_core.files import parse_yaml, read_text
 from sim_core.gains import Gains
-from sim_core.loop_settings import LOOP_SETTINGS
+from sim_core.loop_settings import LOOP, LOOP_SETTINGS
 from sim_core.references import (
     KINDS,
     Helix,
@@ -333,8 +333,21 @@ def _loop(doc: Any, where: str, vehicle: VehicleParams) -> dict[str, Any]:
     if r.has("sensors") and r.has("sensor_noise"):
         raise ScenarioError(f"{r.where}: give sensors (a preset) or sensor_noise, not both")
     if r.has("sensors"):
-        preset = r.choice("sensors", tuple(realism.SENSOR_PRESETS), "typical")
-        out["sensor_noise"] = realism.SENSOR_PRESETS[preset]
+        preset = r.choice("sensors", LOOP["sensors"].choices, "raw")
+        if preset in sensors.SUITES:
+            out["sensor_suite"] = preset
+        else:
+            out["sensor_noise"] = realism.SENSOR_PRESETS[preset]
+    # The settings of one number or one name, read by their shape in the table.
+    for s in LOOP_SETTINGS:
+        if s.name == "sensors" or not r.has(s.name):
+            continue
+        if s.shape == "number":
+            out[s.name] = r.number(s.name)
+        elif s.shape == "integer":
+            out[s.name] = r.integer(s.name)
+        elif s.shape == "choice":
+            out[s.name] = r.choice(s.name, s.choices, str(s.default))
     for key in ("sensor_noise", "sensor_bias"):
         if not r.has(key):
             continue
@@ -346,10 +359,6 @@ def _loop(doc: Any, where: str, vehicle: VehicleParams) -> dict[str, Any]:
             out[key] = tuple(g.number(k, 0.0) for k in realism.SENSOR_GROUPS)
         else:
             out[key] = r.numbers(key, 4)
-    if r.has("noise_seed"):
-        out["noise_seed"] = r.integer("noise_seed")
-    if r.has("delay"):
-        out["delay"] = r.number("delay")
     if r.has("thruster_lag"):
         lag = r.doc["thruster_lag"]
         if lag == "vehicle":

@@ -57,7 +57,9 @@ Array = NDArray[np.float64]
 SENSOR_GROUPS = ("pos", "vel", "ang", "rate")
 _GROUP_INDEX = {"pos": (0, 2, 4), "vel": (1, 3, 5), "ang": (6, 8, 10), "rate": (7, 9, 11)}
 
-#: One-sigma white noise of a navigation suite such a vehicle carries (m, m/s, rad, rad/s).
+#: ``raw``: one-sigma white noise on the 12-state at every step (m, m/s, rad, rad/s), the
+#: figures of a navigation suite such a vehicle carries (its sensors at their own rates are
+#: ``sim_core.sensors``' ``typical``; these were called ``typical`` before it existed).
 #: - position: a USBL fix stays under 0.1 % of the slant range (Drms; "How accurate is
 #:   USBL?", vivu.tv), 2 cm at a 20 m slant range; DVL-aided navigation smooths between fixes.
 #:   The depth sensor is better (TE MS5837-30BA, Blue Robotics' Bar30: 2 mm depth resolution),
@@ -72,7 +74,7 @@ _GROUP_INDEX = {"pos": (0, 2, 4), "vel": (1, 3, 5), "ang": (6, 8, 10), "rate": (
 #:   100 Hz, 0.007 sqrt(50) = 0.05 deg/s.
 SENSOR_PRESETS: dict[str, tuple[float, float, float, float]] = {
     "none": (0.0, 0.0, 0.0, 0.0),
-    "typical": (0.02, 0.005, math.radians(0.2), math.radians(0.007 * math.sqrt(50.0))),
+    "raw": (0.02, 0.005, math.radians(0.2), math.radians(0.007 * math.sqrt(50.0))),
 }
 
 #: Vehicle coefficients ``perturb`` may scale, by their names in the vehicle file.
@@ -211,6 +213,25 @@ def measured(x: Array, meas: Array | None, k: int) -> Array:
     without sensor errors (``meas`` None). The engines' sensing: the reference loop's, the
     fast engine's full solves; the compiled loops' is ``engines._stages.sense``."""
     return x if meas is None else np.asarray(x + meas[k])
+
+
+def group_sigmas(sigma: Sequence[float]) -> Array:
+    """The four groups' sigmas spread over the 12-state's entries (never below 1e-6), (12,)."""
+    out = np.empty(12)
+    for g, name in enumerate(SENSOR_GROUPS):
+        out[list(_GROUP_INDEX[name])] = max(float(sigma[g]), 1e-6)
+    return out
+
+
+def led(tau_cmd: Array, lead: Array) -> Array:
+    """The command sent when it leads the thrusters' lag: c[k] + (T/dt) (c[k] - c[k-1]) per
+    axis (``lead``: T/dt, (6,)), the arithmetic of the engines' actuate stage; ``tau_cmd``
+    itself for the plain command (all zeros)."""
+    if not np.any(lead != 0.0) or tau_cmd.shape[0] < 2:
+        return tau_cmd
+    out = tau_cmd.copy()
+    out[1:] += lead * (tau_cmd[1:] - tau_cmd[:-1])
+    return out
 
 
 def lag_coefficients(dt: float, lags: Sequence[float]) -> Array:

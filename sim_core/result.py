@@ -37,7 +37,8 @@ class SimulationResult:
     tau : (N+1, 6) ndarray
         Applied (saturated if enabled) control, held over [t_k, t_k+1).
     tau_cmd : (N+1, 6) ndarray
-        Control the SDRE law commanded before saturation.
+        The command sent before saturation: the SDRE law's, with its lead when the loop's
+        command leads the thrusters' lag (``Scenario.command``).
     metrics : Metrics
     diverged : bool
     reason : str or None
@@ -95,6 +96,8 @@ class SimulationResult:
             "saturated_fraction": m["saturated_fraction"],
             "tau_variation": m["tau_variation"],
             "tau_applied_variation": m["tau_applied_variation"],
+            "saturated_axes": m["saturated_axes"],
+            "estimation_error": m["estimation_error"],
             "loop": self.scenario.loop_summary(),
             "diverged": self.diverged,
             "stopped": self.stopped,

@@ -18,8 +18,9 @@ from typing import Any, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from sim_core import realism
+from sim_core import realism, sensors
 from sim_core.errors import ScenarioError
+from sim_core.estimators import IDENTITY, Estimator
 from sim_core.gains import Gains
 from sim_core.loop_settings import LOOP
 from sim_core.references import Helix, Lawnmower, Reference, Samples, Setpoint
@@ -91,6 +92,19 @@ class Scenario:
         Multipliers of named coefficients of the plant (the vehicle file's names).
     current : (vx, vy, vz)
         Constant water current in the Earth frame, m/s, unknown to the controller.
+    sensor_suite : str or None
+        Multi-rate sensors (``sim_core.sensors``: a suite's name or a TOML file) instead of
+        the raw noise on the 12-state (``sensor_noise``, ``sensor_bias``), which is then unused.
+    estimator : {"none", "ekf"}
+        The navigation filter between the sensors and the controller (``sim_core.navigation``);
+        none: the controller is given the samples (held between arrivals).
+    filter_q_lin, filter_q_ang, filter_r_scale : float
+        The filter's process noise ((m/s^2)^2/Hz, (rad/s^2)^2/Hz) and the scale of its
+        measurement variances.
+    command : {"plain", "lead"}
+        The law's command, or with a lead u + T du/dt against the thrusters' lag.
+    lead_time : float or None
+        T of the lead, s (None: each axis's thruster lag).
     """
 
     name: str
@@ -116,6 +130,13 @@ class Scenario:
     plant: str | None = None
     perturb: tuple[tuple[str, float], ...] = ()
     current: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    sensor_suite: str | None = None
+    estimator: str = "none"
+    filter_q_lin: float = 0.01
+    filter_q_ang: float = 0.01
+    filter_r_scale: float = 1.0
+    command: str = "plain"
+    lead_time: float | None = None
     description: str = field(default="", compare=False)
     #: Where the baseline gains come from: "given" (the mission's, the paper's) or "bryson".
     baseline: str = field(default="given", compare=False)
@@ -219,6 +240,24 @@ class Scenario:
             raise bad(str(exc)) from None
         if len(self.current) != 3:
             raise bad(f"current needs 3 numbers (m/s), got {list(self.current)}")
+        self._validate_navigation(bad)
+
+    def _validate_navigation(self, bad: Any) -> None:
+        """The sensors, the filter and the command, against the loop settings' table."""
+        for name in ("estimator", "command"):
+            if getattr(self, name) not in LOOP[name].choices:
+                known = ", ".join(LOOP[name].choices)
+                raise bad(f"{name} must be one of {known}, got {getattr(self, name)!r}")
+        for name in ("filter_q_lin", "filter_q_ang", "filter_r_scale", "lead_time"):
+            v = getattr(self, name)
+            why = None if v is None else LOOP[name].check(float(v), name)
+            if why is not None:
+                raise bad(why)
+        if self.sensor_suite is not None:
+            try:
+                sensors.load_suite(self.sensor_suite)
+            except ScenarioError as exc:
+                raise bad(str(exc)) from None
 
     @property
     def reference(self) -> str:
@@ -242,8 +281,10 @@ class Scenario:
 
     @property
     def has_sensor_error(self) -> bool:
-        """True when the controller sees a noisy or biased state."""
-        return any(v != 0.0 for v in (*self.sensor_noise, *self.sensor_bias))
+        """True when the controller sees a noisy or biased state (or multi-rate samples)."""
+        return self.sensor_suite is not None or any(
+            v != 0.0 for v in (*self.sensor_noise, *self.sensor_bias)
+        )
 
     @property
     def has_actuator_dynamics(self) -> bool:
@@ -265,6 +306,9 @@ class Scenario:
             or self.plant is not None
             or bool(self.perturb)
             or self.has_current
+            or self.sensor_suite is not None
+            or self.estimator != "none"
+            or self.command != "plain"
         )
 
     def loop_summary(self) -> dict[str, Any]:
@@ -281,15 +325,83 @@ class Scenario:
             "plant": self.plant,
             "perturb": dict(self.perturb),
             "current": list(self.current),
+            "sensors": self.sensor_suite or "raw",
+            "estimator": self.estimator,
+            "filter": {
+                "q_lin": self.filter_q_lin,
+                "q_ang": self.filter_q_ang,
+                "r_scale": self.filter_r_scale,
+            },
+            "command": self.command,
+            "lead_time": self.lead_time,
         }
 
     def measurement_errors(self) -> Array | None:
-        """What the sensors add to the state at each step, (n_steps + 1, 12); None if nothing."""
+        """What the sensors add to the state at each step, (n_steps + 1, 12), NaN where a
+        multi-rate suite has no sample; None if nothing."""
+        if self.sensor_suite is not None:
+            t = np.arange(self.n_steps + 1, dtype=np.float64) * self.dt
+            ref = self.reference_trajectory(t)[:, 0:6:2]
+            suite = sensors.load_suite(self.sensor_suite)
+            return sensors.suite_errors(suite, self.dt, self.n_steps, ref, self.noise_seed)
         if not self.has_sensor_error:
             return None
         return realism.measurement_errors(
             self.n_steps, self.sensor_noise, self.sensor_bias, self.noise_seed
         )
+
+    def sensor_latency_steps(self) -> NDArray[np.int64]:
+        """Each state entry's sensor latency in steps (zeros without a suite), (12,)."""
+        if self.sensor_suite is None:
+            return np.zeros(12, dtype=np.int64)
+        return sensors.load_suite(self.sensor_suite).latency_steps(self.dt)
+
+    def measured(self, x: Array, k: int, meas: Array | None) -> Array:
+        """What the sensors report at step k of the trajectory ``x`` (``meas``: this
+        scenario's ``measurement_errors``): the Python side of ``engines._stages.sense``."""
+        if meas is None:
+            return np.asarray(x[k])
+        if self.sensor_suite is None:
+            return realism.measured(x[k], meas, k)
+        return sensors.measured(x, k, meas, self.sensor_latency_steps(), True)
+
+    def lead_steps(self) -> Array:
+        """T / dt of the command's lead per axis (zeros for the plain command), (6,)."""
+        if self.command != "lead":
+            return np.zeros(6)
+        lead = self.thruster_lag if self.lead_time is None else (self.lead_time,) * 6
+        return np.array(lead, dtype=np.float64) / self.dt
+
+    def estimator_stage(self, vehicle: Vehicle | None = None) -> Estimator:
+        """The estimate stage this scenario's loop flies (``sim_core.estimators``); an EKF
+        predicts with ``vehicle`` (the controller's model) and the commands sent."""
+        if self.estimator == "ekf":
+            from sim_core.engines.fast import vehicle_vector
+            from sim_core.navigation import ekf_stage
+
+            model = None
+            if vehicle is not None:
+                lag = realism.lag_coefficients(self.dt, self.thruster_lag)
+                model = (vehicle_vector(vehicle), self.saturation, lag, self.lead_steps())
+
+            if self.sensor_suite is not None:
+                sig = sensors.load_suite(self.sensor_suite).sigmas()
+            else:
+                sig = realism.group_sigmas(self.sensor_noise)
+            return ekf_stage(
+                sig,
+                self.delay_steps,
+                self.filter_q_lin,
+                self.filter_q_ang,
+                self.filter_r_scale,
+                self.sensor_latency_steps(),
+                model,
+            )
+        if self.sensor_suite is not None:
+            from sim_core.navigation import hold_stage
+
+            return hold_stage()
+        return IDENTITY
 
     def plant_vehicle(self, model: Vehicle) -> Vehicle:
         """The plant: ``model`` itself, unless the scenario names another parameter set or

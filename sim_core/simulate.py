@@ -28,7 +28,7 @@ from sim_core import realism
 from sim_core.controller import SDREController, saturate
 from sim_core.engines import ENGINES, EngineRun
 from sim_core.errors import EulerSingularityError, ModelInputError, RiccatiError
-from sim_core.estimators import IDENTITY, Estimator
+from sim_core.estimators import Estimator
 from sim_core.gains import Gains
 from sim_core.metrics import compute_metrics
 from sim_core.result import SimulationResult
@@ -105,8 +105,9 @@ def _run_reference(
     tau_cmd = np.empty((n + 1, 6))
     x[0] = scenario.initial_state()
     x_est = np.empty((n + 1, 12))
-    stage = estimator or IDENTITY
+    stage = estimator or scenario.estimator_stage(vehicle)
     memory, settings = stage.initial_state(), stage.params_array()
+    lead = scenario.lead_steps()
     reason: str | None = None
     last = n
     stop_at = set(stops)
@@ -120,7 +121,7 @@ def _run_reference(
         if reason is None:
             try:
                 known = scenario.disturbance_at(t[k]) if scenario.disturbance_known else None
-                y = realism.measured(x[k], meas, k)
+                y = scenario.measured(x, k, meas)
                 stage.step(k, dt, y, tau_cmd, memory, settings, x_est[k])
                 tau_cmd[k] = controller.control(x_est[k], z[k], known)
             except (RiccatiError, EulerSingularityError) as exc:
@@ -130,6 +131,8 @@ def _run_reference(
             break
         if k >= delay:
             cmd = tau_cmd[k - delay]
+            if k - delay >= 1 and lead.any():
+                cmd = cmd + lead * (tau_cmd[k - delay] - tau_cmd[k - delay - 1])  # u + T du/dt
             sent = saturate(cmd, vehicle.tau_max) if scenario.saturation else cmd
         else:
             sent = np.zeros(6)  # the first command has not arrived yet
@@ -240,21 +243,24 @@ def _assemble(
     last = run.last
     t_div = float(t[last + 1]) if diverged and last + 1 <= n else None
     keep = slice(0, max(last + 1, 0))
+    # The command sent: the law's, with its lead when the command has one.
+    sent = realism.led(run.tau_cmd[keep], scenario.lead_steps())
+    x_est = run.x_est[keep] if run.x_est is not None else None
     metrics = compute_metrics(
         t[keep],
         run.x[keep],
         z[keep],
         run.tau[keep],
-        run.tau_cmd[keep],
+        sent,
         dt=scenario.dt,
         window=scenario.steady_window,
         tau_max=vehicle.tau_max,
         size=vehicle.params.size,
         saturation=scenario.saturation,
+        x_est=x_est,
     )
     # Views, not copies: a batch's candidates share one t and z, and no array is doubled.
-    arrays = [a[keep] for a in (t, run.x, z, run.tau, run.tau_cmd)]
-    x_est = run.x_est[keep] if run.x_est is not None else None
+    arrays = [a[keep] for a in (t, run.x, z, run.tau)] + [sent]
     for a in [*arrays, *([x_est] if x_est is not None else [])]:
         a.flags.writeable = False
     return SimulationResult(

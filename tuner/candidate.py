@@ -44,6 +44,8 @@ GAINS = "gains"
 GAIN_ENTRIES: tuple[str, ...] = tuple(f"q_{n}" for n in Q_NAMES) + tuple(f"r_{n}" for n in R_NAMES)
 #: Environment variable naming plugin modules that register groups.
 PLUGINS_ENV = "SDRE_TUNE_PLUGINS"
+#: The project's own groups (the navigation filter's, the command's), loaded with the plugins.
+BUILTIN = ("tuner.groups",)
 
 _NAME = re.compile(r"^[a-z][a-z0-9_]{0,39}$")
 
@@ -152,7 +154,8 @@ def load_plugins() -> None:
     CandidateError
         A module that cannot be imported (its error in one line).
     """
-    for path in (p.strip() for p in os.environ.get(PLUGINS_ENV, "").split(",")):
+    paths = [*BUILTIN, *os.environ.get(PLUGINS_ENV, "").split(",")]
+    for path in (p.strip() for p in paths):
         if not path or path in _LOADED:
             continue
         try:

@@ -17,6 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 from sim_core import ScenarioError
 from sim_core.loop_settings import LOOP, describe
 from sim_core.realism import SENSOR_GROUPS, SENSOR_PRESETS
+from sim_core.sensors import SUITES
 from sim_core.vehicle import bundled_parameter_sets
 from tuner.validation import one_line
 
@@ -46,7 +47,7 @@ class LoopSpec(BaseModel):
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     # Each field's meaning, unit and bounds: sim_core.loop_settings (checked by a test).
-    sensors: Literal["none", "typical"] | None = Field(
+    sensors: Literal["none", "raw", "typical"] | None = Field(
         default=None, description=describe("sensors")
     )
     sensor_noise: SensorGroups | None = Field(default=None, description=describe("sensor_noise"))
@@ -70,6 +71,34 @@ class LoopSpec(BaseModel):
     plant: str | None = Field(default=None, description=describe("plant"))
     perturb: dict[str, float] | None = Field(default=None, description=describe("perturb"))
     current: list[float] | None = Field(default=None, description=describe("current"))
+    estimator: Literal["none", "ekf"] | None = Field(
+        default=None, description=describe("estimator")
+    )
+    filter_q_lin: float | None = Field(
+        default=None,
+        ge=LOOP["filter_q_lin"].low,
+        le=LOOP["filter_q_lin"].high,
+        description=describe("filter_q_lin"),
+    )
+    filter_q_ang: float | None = Field(
+        default=None,
+        ge=LOOP["filter_q_ang"].low,
+        le=LOOP["filter_q_ang"].high,
+        description=describe("filter_q_ang"),
+    )
+    filter_r_scale: float | None = Field(
+        default=None,
+        ge=LOOP["filter_r_scale"].low,
+        le=LOOP["filter_r_scale"].high,
+        description=describe("filter_r_scale"),
+    )
+    command: Literal["plain", "lead"] | None = Field(default=None, description=describe("command"))
+    lead_time: float | None = Field(
+        default=None,
+        ge=LOOP["lead_time"].low,
+        le=LOOP["lead_time"].high,
+        description=describe("lead_time"),
+    )
 
     @field_validator("thruster_lag", "thruster_rate_limit", mode="before")
     @classmethod
@@ -99,7 +128,9 @@ class LoopSpec(BaseModel):
         """The ``Scenario`` fields this spec sets."""
         out: dict[str, Any] = {}
         noise: tuple[float, ...] | None = None
-        if self.sensors is not None:
+        if self.sensors in SUITES:
+            out["sensor_suite"] = self.sensors
+        elif self.sensors is not None:
             noise = SENSOR_PRESETS[self.sensors]
         if self.sensor_noise is not None:
             base = dict(zip(SENSOR_GROUPS, noise or (0.0,) * 4, strict=True))
@@ -109,7 +140,19 @@ class LoopSpec(BaseModel):
             out["sensor_noise"] = noise
         if self.sensor_bias is not None:
             out["sensor_bias"] = self.sensor_bias.as_tuple()
-        for name in ("noise_seed", "delay", "thruster_lag", "thruster_rate_limit", "plant"):
+        for name in (
+            "noise_seed",
+            "delay",
+            "thruster_lag",
+            "thruster_rate_limit",
+            "plant",
+            "estimator",
+            "filter_q_lin",
+            "filter_q_ang",
+            "filter_r_scale",
+            "command",
+            "lead_time",
+        ):
             value = getattr(self, name)
             if value is not None:
                 out[name] = value

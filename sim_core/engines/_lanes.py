@@ -672,7 +672,7 @@ def _prepare_lane(
     code = check(xk, traj.z[k], loop.bound, coslim)
     yk = xk
     if code < 0:
-        yk = sense(xk, traj.meas[lane], k, loop.noisy, ws.vecs[K.V_YM])
+        yk = sense(traj.x[lane], k, traj.meas[lane], loop, ws.vecs[K.V_YM])
         done = est.done[lane : lane + 1]
         out = traj.x_est[lane, k]
         yk = estimate(est, k, loop.dt, yk, traj.tau_cmd[lane], est.state[lane], done, out)

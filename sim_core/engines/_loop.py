@@ -106,7 +106,7 @@ def run(
         code = check(xk, z[k], loop.bound, coslim)
         if code >= 0:
             return code, k
-        yk = sense(xk, traj.meas, k, loop.noisy, ws.vecs[V_YM])
+        yk = sense(x, k, traj.meas, loop, ws.vecs[V_YM])
         yk = estimate(est, k, loop.dt, yk, traj.tau_cmd, est.state, est.done, traj.x_est[k])
         if not _ok_pitch(yk[8], coslim):
             return EULER, k

@@ -18,8 +18,9 @@ VehicleRec = namedtuple("VehicleRec", ["prm", "prm_plant", "cur", "has_cur"])
 LawRec = namedtuple("LawRec", ["qd", "rd", "dist_known"])
 #: The warm-started Riccati solve's settings.
 SolverRec = namedtuple("SolverRec", ["tol", "max_iter", "extrapolate", "chord"])
-#: The loop: horizon, step, divergence bound, sensing, and the actuators (delay in steps,
-#: saturation, the lag's coefficients, the rate limit).
+#: The loop: horizon, step, divergence bound, sensing (errors at all; a multi-rate suite and
+#: each entry's latency in steps), the actuators (delay in steps, saturation, the lag's
+#: coefficients, the rate limit) and the command's lead (T / dt per axis).
 LoopRec = namedtuple(
     "LoopRec",
     [
@@ -27,12 +28,16 @@ LoopRec = namedtuple(
         "dt",
         "bound",
         "noisy",
+        "suite",
+        "lat",
         "delay",
         "saturation",
         "actuators",
         "lag_a",
         "rate_on",
         "rate",
+        "lead_on",
+        "lead",
     ],
 )
 #: The run's arrays: state, reference, Delta_f on the half-step grid, applied and commanded

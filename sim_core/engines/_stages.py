@@ -16,8 +16,10 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
+from sim_core.engines._frames import body_velocity
 from sim_core.engines._kernels import (
     BOUND,
     EULER,
@@ -69,13 +71,27 @@ def check(xk: F, zk: F, bound: float, coslim: float) -> int:
 
 
 @njit(cache=True, inline="always")
-def sense(xk: F, meas: F, k: int, noisy: bool, out: F) -> F:
-    """What the sensors report at step k of the true state ``xk``: ``xk + meas[k]`` (into
-    ``out``) with sensor noise, else ``xk`` itself (``meas`` then has one row, unread)."""
-    if not noisy:
+def sense(x: F, k: int, meas: F, loop: LoopRec, out: F) -> F:
+    """What the sensors report at step k of the true trajectory ``x`` (into ``out``):
+    without sensor errors the state ``x[k]`` itself (``meas`` then has one row, unread); raw
+    sensors ``x[k] + meas[k]``; a multi-rate suite (``sim_core.sensors``) each entry of the
+    state ``loop.lat`` steps old plus its noise (NaN: no sample this step), the DVL's
+    velocity in the body frame."""
+    xk: F = x[k]
+    if not loop.noisy:
         return xk
+    if not loop.suite:
+        for i in range(12):
+            out[i] = xk[i] + meas[k, i]
+        return out
     for i in range(12):
-        out[i] = xk[i] + meas[k, i]
+        j = max(k - loop.lat[i], 0)
+        out[i] = x[j, i] + meas[k, i]
+    v = np.empty(3)
+    body_velocity(x[max(k - loop.lat[1], 0)], v)
+    out[1] = v[0] + meas[k, 1]
+    out[3] = v[1] + meas[k, 3]
+    out[5] = v[2] + meas[k, 5]
     return out
 
 
@@ -156,10 +172,15 @@ def control(
 
 @njit(cache=True, inline="always")
 def actuate(tau_cmd: F, tau: F, k: int, loop: LoopRec, prm: F) -> None:
-    """tau[k]: the command of step k - ``delay`` (none before), saturated, through the lag
-    and the rate limit (``sim_core.realism``)."""
+    """tau[k]: the command of step k - ``delay`` (none before), with its lead when the
+    command compensates the lag, saturated, through the lag and the rate limit
+    (``sim_core.realism``)."""
+    kd = k - loop.delay
     for m in range(6):
-        u = tau_cmd[k - loop.delay, m] if k >= loop.delay else 0.0
+        u = tau_cmd[kd, m] if kd >= 0 else 0.0
+        if loop.lead_on and kd >= 1:
+            # The lead u + T du/dt (T = loop.lead * dt) against the thrusters' lag.
+            u += loop.lead[m] * (tau_cmd[kd, m] - tau_cmd[kd - 1, m])
         lim = prm[P_TAUMAX + m]
         if loop.saturation:
             u = min(max(u, -lim), lim)

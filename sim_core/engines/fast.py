@@ -35,7 +35,7 @@ from sim_core.engines._records import (
     WorkRec,
 )
 from sim_core.errors import EulerSingularityError, RiccatiError
-from sim_core.estimators import IDENTITY, Estimator
+from sim_core.estimators import Estimator
 from sim_core.gains import Gains
 from sim_core.riccati import solve_care
 from sim_core.scenarios import DISTURBANCE_AMPLITUDE, DISTURBANCE_FREQUENCY, Scenario
@@ -188,17 +188,22 @@ def loop_record(scenario: Scenario, noisy: bool) -> LoopRec:
     """The kernels' record of a scenario's loop: horizon, step, bound, sensing (``noisy``:
     its sensor errors are not all zero), actuators."""
     rate_on = scenario.thruster_rate_limit is not None
+    lat, lead = scenario.sensor_latency_steps(), scenario.lead_steps()
     return LoopRec(
         n_steps=scenario.n_steps,
         dt=scenario.dt,
         bound=float(scenario.divergence_bound),
         noisy=noisy,
+        suite=scenario.sensor_suite is not None,
+        lat=lat,
         delay=scenario.delay_steps,
         saturation=scenario.saturation,
         actuators=scenario.has_actuator_dynamics,
         lag_a=realism.lag_coefficients(scenario.dt, scenario.thruster_lag),
         rate_on=rate_on,
         rate=np.array(scenario.thruster_rate_limit) if rate_on else np.zeros(6),
+        lead_on=bool(np.any(lead != 0.0)),
+        lead=lead,
     )
 
 
@@ -285,7 +290,7 @@ def run_fast(
     meas = traj.meas if loop.noisy else None
     law = law_record(gains, scenario)
     x = traj.x
-    stage = estimator or IDENTITY
+    stage = estimator or scenario.estimator_stage(vehicle)
     est = estimator_record(stage)
     # (P, P_prev, stats, the chord's state kept across the kernel's pauses)
     sol = (np.zeros((12, 12)), np.zeros((12, 12)), np.zeros(K.N_STATS, dtype=np.int64), np.zeros(2))
@@ -301,7 +306,7 @@ def run_fast(
             code = _divergence_code(x[k], z[k], loop.bound)
             if code is None:
                 try:
-                    y = realism.measured(x[k], meas, k)
+                    y = scenario.measured(x, k, meas)
                     mem = (est.state, est.done, traj.x_est[k])
                     A, B = vehicle.sdc(_estimated(stage, k, loop.dt, y, traj.tau_cmd, mem))
                     sol[0][:] = solve_care(A, B, gains.Q, gains.R)
@@ -376,6 +381,13 @@ _SHARED = (
     "divergence_bound",
     "vehicle",
     "start",
+    "sensor_suite",
+    "estimator",
+    "filter_q_lin",
+    "filter_q_ang",
+    "filter_r_scale",
+    "command",
+    "lead_time",
 )
 
 
@@ -494,7 +506,8 @@ class _Group:
                 continue
             try:
                 tr, est = self.traj, self.est
-                y = realism.measured(x[lane, k], tr.meas[lane] if self.loop.noisy else None, k)
+                meas = tr.meas[lane] if self.loop.noisy else None
+                y = self.scenarios[0].measured(x[lane], k, meas)
                 mem = (est.state[lane], est.done[lane : lane + 1], tr.x_est[lane, k])
                 y = _estimated(self.stage, k, self.loop.dt, y, tr.tau_cmd[lane], mem)
                 A, B = vehicle.sdc(y)
@@ -611,7 +624,8 @@ def run_fast_lanes(
     used = len(scenarios)
     # Padding: lanes beyond the conditions given are ended before they start.
     padded = list(scenarios) + [scenarios[0]] * (KL.LANES - used)
-    g = _Group.make(padded, used, gains, vehicle, z, df, max_fallbacks, estimator or IDENTITY)
+    stage = estimator or padded[0].estimator_stage(vehicle)
+    g = _Group.make(padded, used, gains, vehicle, z, df, max_fallbacks, stage)
     lws = KL.LaneWorkspace()
     lrec = LaneWorkRec(lws.m, lws.g6, lws.v, lws.s, lws.flags)
     ws = WorkRec(*lws.scalar.arrays())

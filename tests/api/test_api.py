@@ -173,7 +173,7 @@ def test_simulate(client: TestClient) -> None:
 
 
 def test_simulate_in_the_real_loop(client: TestClient) -> None:
-    loop = {"sensors": "typical", "delay": 0.02, "thruster_lag": 0.1, "current": [0.1, 0, 0]}
+    loop = {"sensors": "raw", "delay": 0.02, "thruster_lag": 0.1, "current": [0.1, 0, 0]}
     r = client.post(f"{V1}/simulate", json={"scenario": "station", "duration": 3, "loop": loop})
     assert r.status_code == 200, r.text
     body = r.json()
@@ -209,8 +209,8 @@ def test_a_non_finite_loop_value_is_422(client: TestClient) -> None:
 
 
 def test_a_study_in_the_real_loop(client: TestClient, db_url: str) -> None:
-    s = post_study(client, "real", loop={"sensors": "typical", "delay": 0.02}, n_trials=3)
-    assert s["spec"]["loop"]["sensors"] == "typical"
+    s = post_study(client, "real", loop={"sensors": "raw", "delay": 0.02}, n_trials=3)
+    assert s["spec"]["loop"]["sensors"] == "raw"
     run_worker(db_url)
     trials = client.get(f"{V1}/studies/{s['id']}/trials").json()["items"]
     done = [t for t in trials if t["state"] == "complete"]

@@ -191,7 +191,7 @@ def test_simulate_in_the_real_loop() -> None:
     args = ("simulate", "--scenario", "station-dist", "--duration", "3", "--json")
     loop = (
         "--sensors",
-        "typical",
+        "raw",
         "--sensor-noise",
         "pos=0.05",
         "--noise-seed",

@@ -116,7 +116,7 @@ def test_tune_a_plugin_group_export_and_fly_it_again(tmp_path: Path) -> None:
     listed = run_cli("groups", "--json", env=env)
     assert listed.returncode == 0, listed.stderr
     names = [g["name"] for g in json.loads(listed.stdout)]
-    assert names == ["gains", "clilag"]
+    assert names == ["gains", "filter", "command", "clilag"]
     out = tmp_path / "best.yaml"
     p = run_cli(
         "tune",

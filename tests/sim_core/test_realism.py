@@ -87,7 +87,7 @@ def test_lag_and_rate_limit_follow_their_definitions(engine: str) -> None:
     prev = np.vstack([np.zeros(6), res.tau[:-1]])
     np.testing.assert_allclose(res.tau, a * prev + (1 - a) * sent, rtol=1e-12, atol=1e-9)
     # Smoother: with a chattering (noisy) command, the applied force varies far less.
-    noisy = simulate(sc.with_overrides(sensor_noise=SENSOR_PRESETS["typical"]), engine=engine)
+    noisy = simulate(sc.with_overrides(sensor_noise=SENSOR_PRESETS["raw"]), engine=engine)
     m = noisy.metrics
     for applied, command in zip(m.tau_applied_variation[:3], m.tau_variation[:3], strict=True):
         assert applied < 0.5 * command
@@ -210,7 +210,7 @@ def test_tau_variation_is_the_total_variation_per_second() -> None:
 def test_the_real_scenarios_are_their_bases_in_the_real_loop() -> None:
     for real, base in (("spiral-path-real", "spiral-path"), ("station-real", "station-dist")):
         r, b = get_scenario(real), get_scenario(base)
-        assert r.sensor_noise == SENSOR_PRESETS["typical"]
+        assert r.sensor_noise == SENSOR_PRESETS["raw"]
         assert r.delay == 0.02 and r.thruster_lag == (0.1,) * 6
         assert r.realistic and not b.realistic
         plain = r.with_overrides(
@@ -248,10 +248,10 @@ def test_bad_loop_settings_are_one_line_errors(overrides: dict, needle: str) -> 
 
 def test_loop_spec_sets_only_what_it_names() -> None:
     spec = LoopSpec.parse(
-        {"sensors": "typical", "sensor_noise": {"pos": 0.05}, "current": [0.1, 0, 0]}
+        {"sensors": "raw", "sensor_noise": {"pos": 0.05}, "current": [0.1, 0, 0]}
     )
     o = spec.overrides()
-    assert o["sensor_noise"] == (0.05, *SENSOR_PRESETS["typical"][1:])
+    assert o["sensor_noise"] == (0.05, *SENSOR_PRESETS["raw"][1:])
     assert o["current"] == (0.1, 0, 0) and "delay" not in o and "thruster_lag" not in o
     real = get_scenario("spiral-path-real", **LoopSpec.parse({"current": [0.1, 0, 0]}).overrides())
     assert real.delay == 0.02 and real.current == (0.1, 0.0, 0.0)

@@ -1,7 +1,7 @@
-# spiral-path in the loop a real vehicle sees: typical sensors (sim_core.realism), a 20 ms
+# spiral-path in the loop a real vehicle sees: raw sensor noise (sim_core.realism), a 20 ms
 # control delay (a two-step sample-compute-send chain) and a 0.1 s thruster lag.
 name: spiral-path-real
-description: "spiral-path in the loop a real vehicle sees: typical sensors, 20 ms delay, 0.1 s thruster lag"
+description: "spiral-path in the loop a real vehicle sees: raw sensor noise, 20 ms delay, 0.1 s thruster lag"
 vehicle: proteo
 reference:
   kind: helix
@@ -13,7 +13,7 @@ start: path
 saturation: true
 disturbance: true
 loop:
-  sensors: typical
+  sensors: raw
   delay: 0.02
   thruster_lag: 0.1
 baseline:

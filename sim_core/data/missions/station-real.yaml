@@ -1,6 +1,6 @@
 # station-dist in the loop a real vehicle sees (as spiral-path-real).
 name: station-real
-description: "station-dist in the loop a real vehicle sees: typical sensors, 20 ms delay, 0.1 s thruster lag"
+description: "station-dist in the loop a real vehicle sees: raw sensor noise, 20 ms delay, 0.1 s thruster lag"
 vehicle: proteo
 reference:
   kind: setpoint
@@ -10,7 +10,7 @@ duration: 60.0
 saturation: true
 disturbance: true
 loop:
-  sensors: typical
+  sensors: raw
   delay: 0.02
   thruster_lag: 0.1
 baseline:
