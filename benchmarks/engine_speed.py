@@ -24,6 +24,8 @@ What it measures:
   effect of the realistic loop on (typical sensors, 20 ms delay, 0.1 s thruster lag, a rate
   limit, a perturbed plant, a current) over the same run with all of them off; ``realism``
   holds each effect alone, the iterations per step, and the engines' agreement (20 s);
+- ``nav_cost_ratio``: the same with the controller a real vehicle runs (multi-rate
+  sensors instead of raw noise, the EKF, the lead command) over the ideal run;
 - ``conditions_cost_ratio``: the time of one robust trial (the paper's gains on K = 16
   conditions of ``spiral-path-real``, no pruning) over one nominal run of that scenario.
 """
@@ -130,6 +132,14 @@ ALL_EFFECTS: dict[str, Any] = {
     "perturb": {"X_udot": 1.2, "Y_vdot": 0.8, "Y_v": 0.7, "Z_ww": 1.3, "buoyancy": 1.01},
     "current": (0.2, -0.1, 0.05),
 }
+#: The controller a real vehicle runs, on top of every other effect: the multi-rate suite
+#: instead of raw noise, the EKF, the lead command (``sim_core.sensors``, ``navigation``).
+NAV_EFFECTS: dict[str, Any] = {
+    **{k: v for k, v in ALL_EFFECTS.items() if k != "sensor_noise"},
+    "sensor_suite": "typical",
+    "estimator": "ekf",
+    "command": "lead",
+}
 #: Each effect alone (the keys of ALL_EFFECTS it sets).
 EFFECTS = {
     "sensors": ("sensor_noise", "noise_seed"),
@@ -157,8 +167,13 @@ def _realism(repeats: int) -> dict[str, Any]:
             "iterations_per_step": (stats or {}).get("iterations", 0) / off.n_steps,
         }
     t_on, stats_on = timed(off.with_overrides(**ALL_EFFECTS))
+    t_nav, stats_nav = timed(off.with_overrides(**NAV_EFFECTS))
     short = off.with_overrides(duration=20.0, **ALL_EFFECTS)
     agree = float(np.max(np.abs(simulate(short).x - simulate(short, engine="reference").x)))
+    short_nav = off.with_overrides(duration=20.0, **NAV_EFFECTS)
+    agree_nav = float(
+        np.max(np.abs(simulate(short_nav).x - simulate(short_nav, engine="reference").x))
+    )
     # Why the ratio stays above 1.3 with noise on: each extra iteration is one Lyapunov
     # solve and one residual, and the 1.3 budget per step is smaller than one of them.
     costs = _kernel_costs()
@@ -179,6 +194,10 @@ def _realism(repeats: int) -> dict[str, Any]:
     }
     return {
         "realism_cost_ratio": t_on / t_off,
+        "nav_cost_ratio": t_nav / t_off,
+        "nav_s_per_run": t_nav,
+        "nav_iterations_per_step": (stats_nav or {}).get("iterations", 0) / off.n_steps,
+        "max_state_diff_nav_20s": agree_nav,
         "cost_floor": floor,
         "ideal_s_per_run": t_off,
         "all_effects_s_per_run": t_on,
@@ -379,6 +398,7 @@ def main() -> None:
         "peak_rss_mb": rss["rss_mb"],
         "benchmark_process_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "realism_cost_ratio": realism["realism_cost_ratio"],
+        "nav_cost_ratio": realism["nav_cost_ratio"],
         "realism": realism,
         "conditions_cost_ratio": robust["conditions_cost_ratio"],
         "conditions": robust,
@@ -425,6 +445,12 @@ def main() -> None:
     )
     for label, e in realism["each_effect"].items():
         print(f"  {label:30} x{e['ratio']:.2f}  ({e['iterations_per_step']:.2f} iterations/step)")
+    print(
+        f"  the controller a real vehicle runs (typical multi-rate sensors, EKF, lead, and the "
+        f"rest): {realism['nav_s_per_run']:.3f} s, nav_cost_ratio {realism['nav_cost_ratio']:.2f} "
+        f"({realism['nav_iterations_per_step']:.2f} iterations/step); engines agree to "
+        f"{realism['max_state_diff_nav_20s']:.1e}"
+    )
     fl = realism["cost_floor"]
     print(
         f"  per step: ideal {fl['ideal_us_per_step']:.1f} us, every effect "

@@ -188,9 +188,14 @@ def test_simulate_in_the_real_loop(client: TestClient) -> None:
         ({"delay": 0.015}, "multiple of dt"),
         ({"thruster_lag": -1}, "thruster_lag must be between"),
         ({"perturb": {"X_foo": 1.2}}, "unknown coefficient"),
-        ({"current": [1, 2]}, "current needs 3 finite numbers"),
+        ({"current": [1, 2]}, "current needs 3 numbers"),
         ({"plant": "../../etc/passwd"}, "unknown parameter set"),
         ({"sensors": "perfect"}, "sensors"),
+        ({"sensors": "typical.toml"}, "sensors"),  # files are the CLI's, not the server's
+        ({"estimator": "kalman"}, "estimator"),
+        ({"command": "smith"}, "command"),
+        ({"filter_q_lin": -1.0}, "filter_q_lin"),
+        ({"lead_time": 20.0}, "lead_time"),
     ],
 )
 def test_bad_loops_are_422(client: TestClient, loop: dict, needle: str) -> None:  # type: ignore[type-arg]

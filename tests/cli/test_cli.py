@@ -214,3 +214,33 @@ def test_simulate_in_the_real_loop() -> None:
     assert sum(b["tau_variation"]) > 1.5 * sum(a["tau_variation"])  # the noise chatters
     human = run_cli("simulate", "--scenario", "spiral-path-real", "--duration", "2")
     assert "loop: sensor noise" in human.stdout and "delay 0.02 s" in human.stdout
+
+
+def test_simulate_the_controller_a_real_vehicle_runs(tmp_path: Path) -> None:
+    args = ("simulate", "--scenario", "spiral-path", "--duration", "3", "--json")
+    nav = run_cli(*args, "--sensors", "typical", "--estimator", "ekf", "--command", "lead")
+    assert nav.returncode == 0, nav.stderr
+    s = json.loads(nav.stdout)
+    assert s["loop"]["sensors"] == "typical" and s["loop"]["estimator"] == "ekf"
+    assert s["loop"]["command"] == "lead" and s["estimation_error"]["pos"]["rms"] > 0
+    suite = tmp_path / "slow.toml"
+    suite.write_text("[usbl]\nrate = 0.5\n")
+    from_file = run_cli(*args, "--sensors", str(suite), "--estimator", "ekf")
+    assert from_file.returncode == 0, from_file.stderr
+    assert json.loads(from_file.stdout)["loop"]["sensors"] == str(suite)
+
+
+@pytest.mark.parametrize(
+    ("extra", "needle"),
+    [
+        (("--estimator", "kalman"), "'kalman' is not one of"),
+        (("--command", "smith"), "'smith' is not one of"),
+        (("--sensors", "nope.toml"), "no such sensors file"),
+        (("--sensors", "perfect"), "sensors"),
+        (("--filter-q-lin", "-1"), "filter_q_lin"),
+        (("--lead-time", "-0.1"), "lead_time"),
+    ],
+)
+def test_bad_navigation_options_are_one_line(extra: tuple[str, ...], needle: str) -> None:
+    proc = run_cli("simulate", "--scenario", "station", "--duration", "1", *extra)
+    assert_one_line_error(proc, needle)

@@ -59,7 +59,9 @@ def _max_diff(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.max(np.abs(a[:m] - b[:m])))
 
 
-@pytest.mark.parametrize("name", ["spiral-path-real", "station-real", "spiral-path-nav", "station-nav"])
+@pytest.mark.parametrize(
+    "name", ["spiral-path-real", "station-real", "spiral-path-nav", "station-nav"]
+)
 def test_each_lane_is_its_condition_s_run(name: str) -> None:
     variants = _variants(name, 5, duration=8.0)  # fewer than a group: padded lanes
     gains = variants[0].paper_gains

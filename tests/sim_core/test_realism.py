@@ -247,9 +247,7 @@ def test_bad_loop_settings_are_one_line_errors(overrides: dict, needle: str) -> 
 
 
 def test_loop_spec_sets_only_what_it_names() -> None:
-    spec = LoopSpec.parse(
-        {"sensors": "raw", "sensor_noise": {"pos": 0.05}, "current": [0.1, 0, 0]}
-    )
+    spec = LoopSpec.parse({"sensors": "raw", "sensor_noise": {"pos": 0.05}, "current": [0.1, 0, 0]})
     o = spec.overrides()
     assert o["sensor_noise"] == (0.05, *SENSOR_PRESETS["raw"][1:])
     assert o["current"] == (0.1, 0, 0) and "delay" not in o and "thruster_lag" not in o
