@@ -49,7 +49,7 @@ N_STATE = 163
 #: Settings: q_lin, q_ang, prediction steps, r_scale, the 12 entries' sigmas and their
 #: sensors' latencies in steps; then what it knows of the loop for its prediction: whether it
 #: uses the model, the delay in steps, saturation, the lag's coefficients (6), the lead's
-#: T / dt (6), and the controller's model (``engines.fast.vehicle_vector``).
+#: T / dt (6), and the controller's model (``engines._packing.vehicle_vector``).
 Q_LIN, Q_ANG, PRED, R_SCALE, SIG0, LAT0 = 0, 1, 2, 3, 4, 16
 MODEL, DELAY, SAT, LAG0, LEAD0, PRM0 = 28, 29, 30, 31, 37, 43
 VEL = (1, 3, 5)
@@ -258,7 +258,7 @@ def ekf_stage(
 ) -> Estimator:
     """The filter for a suite of these ``sigmas`` (12) and sample ``latency`` (steps, 12),
     predicting ``pred_steps`` (the control delay) ahead. ``model``: the controller's model
-    (``engines.fast.vehicle_vector``), saturation, the lag's coefficients and the lead's
+    (``engines._packing.vehicle_vector``), saturation, the lag's coefficients and the lead's
     T / dt, for a prediction by the commands sent (None: constant velocity)."""
     lat = np.zeros(12) if latency is None else np.asarray(latency, dtype=np.float64)
     if model is None:

@@ -376,7 +376,7 @@ class Scenario:
         """The estimate stage this scenario's loop flies (``sim_core.estimators``); an EKF
         predicts with ``vehicle`` (the controller's model) and the commands sent."""
         if self.estimator == "ekf":
-            from sim_core.engines.fast import vehicle_vector
+            from sim_core.engines._packing import vehicle_vector
             from sim_core.navigation import ekf_stage
 
             model = None

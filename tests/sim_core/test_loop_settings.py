@@ -15,6 +15,7 @@ from sim_core.loop_settings import LOOP, LOOP_SETTINGS, describe, markdown
 from sim_core.mission import LOOP_KEYS
 from sim_core.realism import SENSOR_PRESETS
 from sim_core.scenarios import Scenario
+from sim_core.sensors import SUITES
 from tuner.loop import LoopSpec
 
 NAMES = [s.name for s in LOOP_SETTINGS]
@@ -35,7 +36,7 @@ def test_the_rest_model_has_the_settings_with_their_help_and_bounds() -> None:
         number = next(a for a in schema[name]["anyOf"] if a.get("type") != "null")
         assert (number["minimum"], number["maximum"]) == (LOOP[name].low, LOOP[name].high)
     sensors = next(a for a in schema["sensors"]["anyOf"] if a.get("type") != "null")
-    assert tuple(sensors["enum"]) == LOOP["sensors"].choices == tuple(SENSOR_PRESETS)
+    assert tuple(sensors["enum"]) == LOOP["sensors"].choices == (*SENSOR_PRESETS, *SUITES)
 
 
 def test_the_cli_has_an_option_per_setting_with_its_help() -> None:
