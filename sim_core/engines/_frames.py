@@ -9,6 +9,11 @@ import numpy as np
 from numba import njit
 from numpy.typing import NDArray
 
+from sim_core.engines._cache import use_source_keyed_cache
+
+# Before the first decoration here: this module may be imported before _kernels (a filter's).
+use_source_keyed_cache()
+
 F = NDArray[np.float64]
 
 

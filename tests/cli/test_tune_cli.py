@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -112,7 +113,8 @@ register(Group("clilag", "Thruster lag", (Entry("tau", "s", "lag", 0.02, 0.4, 0.
 
 def test_tune_a_plugin_group_export_and_fly_it_again(tmp_path: Path) -> None:
     (tmp_path / "clilag_plugin.py").write_text(PLUGIN)
-    env = {"SDRE_TUNE_PLUGINS": "clilag_plugin", "PYTHONPATH": str(tmp_path)}
+    path = os.pathsep.join(p for p in (str(tmp_path), os.environ.get("PYTHONPATH")) if p)
+    env = {"SDRE_TUNE_PLUGINS": "clilag_plugin", "PYTHONPATH": path}
     listed = run_cli("groups", "--json", env=env)
     assert listed.returncode == 0, listed.stderr
     names = [g["name"] for g in json.loads(listed.stdout)]

@@ -266,9 +266,12 @@ def test_bundled_missions_are_the_named_scenarios() -> None:
             "spiral-path",
             "spiral-path-real",
             "station-real",
+            "spiral-path-nav",
+            "station-nav",
         ]
     )
     assert get_scenario("spiral-path-real").delay == 0.02
+    assert get_scenario("spiral-path-nav").estimator == "ekf"
 
 
 def test_bryson_baseline() -> None:

@@ -18,6 +18,8 @@ def test_the_four_paper_cases() -> None:
         "spiral-path",
         "spiral-path-real",
         "station-real",
+        "spiral-path-nav",
+        "station-nav",
     ]
     st, sd = get_scenario("station"), get_scenario("station-dist")
     sp, spd = get_scenario("spiral"), get_scenario("spiral-dist")
