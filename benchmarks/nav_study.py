@@ -1,0 +1,205 @@
+"""The controller a real vehicle runs, tuned robustly: Q, R, the filter and the command together.
+
+Starts ``sdre-tune serve`` (2 workers, a fresh SQLite file) unless ``--url`` names one, runs
+a robust study on ``--scenario`` (default ``spiral-path-nav``: K conditions, CVaR, Wilcoxon
+pruning) tuning the gains with the ``filter`` and ``command`` parameter groups, then a
+nominal study (one condition, median pruner) given as many trials as the robust study flew
+condition runs (so both flew the same number of closed loops), and certifies on the same
+held-out conditions (seed 1001): the paper's gains in the raw loop (``--raw-scenario``,
+default the ``-real`` twin), the paper's gains in this loop (filter and command at their
+defaults), the nominal and the robust study's best. Prints the checks of the issue that asked
+for it, and exports the robust best as ``--export`` (YAML: Q, R, filter:, command:).
+
+    python benchmarks/nav_study.py --json > docs/nav-study-spiral-path-nav/study.json
+    python benchmarks/nav_study.py --trials 40 --k 4 --certify 50   # a quick look
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+# Run as ``python benchmarks/nav_study.py`` from the checkout: its root holds ``benchmarks``.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.robust_study import _study, _trials
+from sdre_tune.local import start_service
+from sim_core import Gains, get_scenario
+from tuner.candidate import Candidate, with_defaults
+from tuner.certify import certify
+
+GROUPS = ["filter", "command"]
+
+
+def _best(base: str, sid: int) -> Candidate:
+    b = httpx.get(f"{base}/api/v1/studies/{sid}/best", timeout=60).json()
+    return Candidate(Gains(tuple(b["Q"]), tuple(b["R"])), b.get("groups") or {})
+
+
+def _summary(s: dict[str, Any], tr: dict[str, Any]) -> dict[str, Any]:
+    keep = ("name", "state", "n_done", "n_complete", "n_pruned", "n_failed", "elapsed_s")
+    return {k: s[k] for k in keep} | {
+        "best_value": s["best_value"],
+        "paper_value": s["paper_value"],
+        "condition_runs": tr["condition_runs"],
+        "trial_seconds": tr["by_kind"],
+    }
+
+
+def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
+    """Both studies, the certifications and the checks."""
+    objective: dict[str, Any] = {"weights": {"variation": args.variation_weight}}
+    if args.failure_value is not None:
+        objective["failure_value"] = args.failure_value
+    common = {
+        "scenarios": [args.scenario],
+        "sampler": args.sampler,
+        "seed": args.seed,
+        "objective": objective,
+        "groups": GROUPS,
+        "space": json.loads(args.space),
+    }
+    robust = {
+        "name": f"nav-robust-{args.sampler}",
+        **common,
+        "n_trials": args.trials,
+        "pruner": args.pruner,
+        "conditions": {"k": args.k, "aggregate": "cvar", "alpha": 0.2},
+    }
+    out: dict[str, Any] = {"studies": {}, "args": vars(args)}
+    t0 = time.perf_counter()
+    print("robust study ...", file=sys.stderr)
+    s = _study(base, robust, args.reuse)
+    tr = _trials(base, s["id"])
+    out["studies"]["robust"] = _summary(s, tr) | {"wall_s": time.perf_counter() - t0}
+    runs = max(1, round(tr["condition_runs"]))
+    nominal = {"name": f"nav-nominal-{args.sampler}", **common, "n_trials": runs}
+    nominal["pruner"] = "median"
+    print(
+        f"nominal study of {runs} trials (the robust study's condition runs) ...", file=sys.stderr
+    )
+    t1 = time.perf_counter()
+    n = _study(base, nominal, args.reuse)
+    out["studies"]["nominal"] = _summary(n, _trials(base, n["id"])) | {
+        "wall_s": time.perf_counter() - t1
+    }
+    if args.export:
+        text = httpx.get(f"{base}/api/v1/studies/{s['id']}/export.yaml", timeout=60).text
+        Path(args.export).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.export).write_text(text)
+    sc = get_scenario(args.scenario)
+    raw = get_scenario(args.raw_scenario or args.scenario.replace("-nav", "-real"))
+    spec = {"position": args.position_limit, "yaw": args.yaw_limit}
+    print(f"certifying on {args.certify} held-out conditions ...", file=sys.stderr)
+    t2 = time.perf_counter()
+    cert_raw = certify(
+        {"paper-raw": raw.paper_gains},
+        raw,
+        n=args.certify,
+        seed=1001,
+        spec=spec,
+        processes=args.jobs,
+    ).to_json()
+    cert = certify(
+        {
+            "paper": with_defaults(sc.paper_gains, GROUPS),
+            "nominal-tuned": _best(base, n["id"]),
+            "robust-tuned": _best(base, s["id"]),
+        },
+        sc,
+        n=args.certify,
+        seed=1001,
+        spec=spec,
+        processes=args.jobs,
+    ).to_json()
+    out["certification_s"] = time.perf_counter() - t2
+    out["certification_raw"] = cert_raw
+    out["certification"] = cert
+    g = {**cert["gains"], **cert_raw["gains"]}
+
+    def m(label: str, metric: str, q: str) -> float:
+        return float(g[label]["metrics"][metric][q])
+
+    out["checks"] = {
+        "robust_p99_position_over_paper_raw (<= 0.25)": m("robust-tuned", "position", "p99")
+        / m("paper-raw", "position", "p99"),
+        "robust_p99_position_over_paper_here (<= 0.3)": m("robust-tuned", "position", "p99")
+        / m("paper", "position", "p99"),
+        "robust_p99_yaw_over_paper_raw (<= 0.35)": m("robust-tuned", "yaw", "p99")
+        / m("paper-raw", "yaw", "p99"),
+        "robust_median_variation_over_paper_raw (<= 1)": m("robust-tuned", "variation", "median")
+        / m("paper-raw", "variation", "median"),
+        "robust_median_applied_variation_over_paper_raw (<= 1.5)": m(
+            "robust-tuned", "applied_variation", "median"
+        )
+        / m("paper-raw", "applied_variation", "median"),
+        "robust_beats_nominal_p99_position": m("robust-tuned", "position", "p99")
+        < m("nominal-tuned", "position", "p99"),
+    }
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--url", default=None, help="a running service (default: start one)")
+    ap.add_argument("--reuse", action="store_true", help="wait for studies of the same name")
+    ap.add_argument("--scenario", default="spiral-path-nav")
+    ap.add_argument("--raw-scenario", default=None, help="the paper's loop (default: -real)")
+    ap.add_argument("--sampler", default="tpe")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--trials", type=int, default=300)
+    ap.add_argument("--k", type=int, default=16)
+    ap.add_argument("--pruner", default="wilcoxon", help="of the robust study")
+    ap.add_argument("--space", default="{}", help="the search space, JSON (tuner.space)")
+    ap.add_argument("--variation-weight", type=float, default=0.5)
+    ap.add_argument("--failure-value", type=float, default=1000.0)
+    ap.add_argument("--certify", type=int, default=1000, help="held-out conditions")
+    ap.add_argument("--position-limit", type=float, default=0.05)
+    ap.add_argument("--yaw-limit", type=float, default=0.05)
+    ap.add_argument("--jobs", type=int, default=2, help="processes of the certification")
+    ap.add_argument("--export", default=None, help="write the robust best here (YAML)")
+    ap.add_argument("--json", action="store_true")
+    args = ap.parse_args()
+    if args.url:
+        out = run(args, args.url.rstrip("/"))
+    else:
+        with tempfile.TemporaryDirectory() as tmp:
+            server = start_service(f"sqlite:///{Path(tmp) / 'nav.db'}", Path(tmp), workers=2)
+            try:
+                out = run(args, server.url)
+            finally:
+                server.stop(60)
+    out["machine"] = {
+        "cpu": platform.processor() or platform.machine(),
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+    }
+    if args.json:
+        print(json.dumps(out, indent=2))
+        return
+    for label, s in out["studies"].items():
+        print(
+            f"{label}: {s['name']} {s['state']} in {s['elapsed_s']:.0f} s: {s['n_done']} trials "
+            f"({s['n_complete']} complete, {s['n_pruned']} pruned, {s['n_failed']} failed); "
+            f"best {s['best_value']:.4g}, paper {s['paper_value']:.4g}; "
+            f"{s['condition_runs']:.0f} condition runs"
+        )
+    from sdre_tune.cli import certification_text
+
+    print(certification_text(out["certification_raw"]))
+    print(certification_text(out["certification"]))
+    for k, v in out["checks"].items():
+        print(f"{k}: {v if isinstance(v, bool) else format(v, '.3f')}")
+
+
+if __name__ == "__main__":
+    main()
