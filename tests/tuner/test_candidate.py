@@ -194,3 +194,18 @@ def test_gains_alone_are_a_candidate_with_no_group() -> None:
     c = cd.as_candidate(Gains(BASE.q, BASE.r))
     assert c.groups == {} and c.values() == [*BASE.q, *BASE.r]
     assert cd.entry_names() == list(cd.GAIN_ENTRIES)
+
+
+def test_the_exported_robust_nav_set_flies_its_filter_and_command() -> None:
+    # The export of benchmarks/nav_study.py (README): read back as simulate --gains reads it,
+    # its filter and command sections change the loop, and it tracks far better than the
+    # paper's gains in that loop (the same deterministic run, seed and all).
+    root = Path(__file__).parents[2]
+    cand = cd.load_candidate(str(root / "docs" / "tuned" / "spiral-path-nav-robust.yaml"))
+    assert set(cand.groups) == {"filter", "command"}
+    sc = get_scenario("spiral-path-nav")
+    assert cand.adjust(sc).filter_r_scale == cand.groups["filter"]["r_scale"]
+    tuned = simulate(cand.adjust(sc), cand.gains).summary()["max_error"]
+    paper = simulate(sc).summary()["max_error"]
+    pos = [max(e[k] for k in "xyz") for e in (tuned, paper)]
+    assert pos[0] < 0.6 * pos[1], pos
