@@ -15,7 +15,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sim_core import ScenarioError
-from sim_core.loop_settings import LOOP, describe
+from sim_core.loop_settings import LOOP, LOOP_SETTINGS, describe
 from sim_core.realism import SENSOR_GROUPS, SENSOR_PRESETS
 from sim_core.sensors import SUITES
 from sim_core.vehicle import bundled_parameter_sets
@@ -140,22 +140,14 @@ class LoopSpec(BaseModel):
             out["sensor_noise"] = noise
         if self.sensor_bias is not None:
             out["sensor_bias"] = self.sensor_bias.as_tuple()
-        for name in (
-            "noise_seed",
-            "delay",
-            "thruster_lag",
-            "thruster_rate_limit",
-            "plant",
-            "estimator",
-            "filter_q_lin",
-            "filter_q_ang",
-            "filter_r_scale",
-            "command",
-            "lead_time",
-        ):
-            value = getattr(self, name)
+        # The settings of one value or a list, as they are (the table's other rows need the
+        # handling above and below).
+        for setting in LOOP_SETTINGS:
+            if setting.name in ("sensors", "sensor_noise", "sensor_bias", "perturb", "current"):
+                continue
+            value = getattr(self, setting.name)
             if value is not None:
-                out[name] = value
+                out[setting.name] = value
         if self.perturb is not None:
             out["perturb"] = dict(self.perturb)
         if self.current is not None:
