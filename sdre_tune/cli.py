@@ -142,7 +142,8 @@ def _with_loop_options(f: Any) -> Any:
 
 
 def _scenario_from_options(base: Scenario, **opts: Any) -> Scenario:
-    overrides = {k: v for k, v in opts.items() if v is not None}
+    # None is "not given", except for the suite, where it is "no suite" (a preset replaces it).
+    overrides = {k: v for k, v in opts.items() if v is not None or k == "sensor_suite"}
     return base.with_overrides(**overrides) if overrides else base
 
 
@@ -284,6 +285,7 @@ def simulate_cmd(
     if no_saturation and force_saturation:
         raise click.UsageError("--no-saturation and --saturation exclude each other")
     saturation = False if no_saturation else (True if force_saturation else None)
+    loop_overrides = _loop_overrides(**loop)
     scenario = _scenario_from_options(
         _scenario_or_mission(scenario_name, mission_file, vehicle),
         duration=duration,
@@ -293,12 +295,15 @@ def simulate_cmd(
         start=start,
         heading=heading,
         window=_parse_window(window),
-        **_loop_overrides(**loop),
+        **loop_overrides,
     )
     cand = _resolve_gains(gains_spec, scenario)
     model = Vehicle.load(scenario.vehicle)
-    # A gains file's parameter groups change the loop it flies (tuner.candidate).
-    result = simulate(cand.adjust(scenario), cand.gains, vehicle=model, engine=engine)
+    # A gains file's parameter groups change the loop it flies (tuner.candidate); an option
+    # given on the command line still wins (``--estimator none`` with a file that has a
+    # ``filter:`` section flies no filter).
+    scenario = _scenario_from_options(cand.adjust(scenario), **loop_overrides)
+    result = simulate(scenario, cand.gains, vehicle=model, engine=engine)
     if save_path:
         result.save(save_path)
     if plot_dir:
@@ -351,7 +356,13 @@ def _human_summary(res: SimulationResult, gains_spec: str) -> str:
 def _loop_line(sc: Scenario) -> str:
     """The realistic-loop settings of a scenario, in one line."""
     parts = []
-    if sc.has_sensor_error:
+    if sc.sensor_suite is not None:
+        parts.append(f"sensors {sc.sensor_suite}, seed {sc.noise_seed}")
+    if sc.estimator != "none":
+        parts.append(f"estimator {sc.estimator}")
+    if sc.command != "plain":
+        parts.append(f"command {sc.command}")
+    if sc.sensor_suite is None and sc.has_sensor_error:
         noise = ", ".join(f"{v:.3g}" for v in sc.sensor_noise)
         parts.append(f"sensor noise (pos, vel, ang, rate) {noise}, seed {sc.noise_seed}")
         if any(sc.sensor_bias):

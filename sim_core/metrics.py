@@ -105,6 +105,7 @@ def compute_metrics(
     size: tuple[float, float, float],
     saturation: bool = True,
     x_est: Array | None = None,
+    ahead: int = 0,
 ) -> Metrics:
     """Metrics of a run from its sampled trajectory.
 
@@ -129,6 +130,9 @@ def compute_metrics(
         Whether the sent command is clipped to ``tau_max`` (for ``tau_variation``).
     x_est : (N+1, 12) ndarray, optional
         What the controller was given (for ``estimation_error``).
+    ahead : int
+        Steps ahead ``x_est[k]`` was predicted to (the filter's prediction over the delay):
+        it is compared with ``x[k + ahead]``.
     """
     e = tracking_error(x, z)
     # A half-step tolerance so that a window edge on the grid includes that sample.
@@ -165,7 +169,7 @@ def compute_metrics(
         tau_variation=variation,
         tau_applied_variation=applied_variation,
         saturated_axes=sat_axes,
-        estimation_error=_estimation_error(x, x_est, in_win if reached else None),
+        estimation_error=_estimation_error(x, x_est, in_win if reached else None, ahead),
     )
 
 
@@ -174,13 +178,17 @@ _GROUPS = {"pos": [0, 2, 4], "vel": [1, 3, 5], "ang": [6, 8, 10], "rate": [7, 9,
 
 
 def _estimation_error(
-    x: Array, x_est: Array | None, in_win: NDArray[np.bool_] | None
+    x: Array, x_est: Array | None, in_win: NDArray[np.bool_] | None, ahead: int = 0
 ) -> dict[str, dict[str, float]] | None:
-    """RMS and max of x_est - x per group over the window (None without an estimate, or
-    one equal to the state)."""
-    if x_est is None or in_win is None or not np.any(in_win):
+    """RMS and max of x_est[k] - x[k + ahead] per group over the window (None without an
+    estimate, or one equal to the state); the last ``ahead`` steps have nothing to compare."""
+    if x_est is None or in_win is None:
         return None
-    d = x_est[in_win] - x[in_win]
+    n = x.shape[0] - ahead
+    win = in_win[:n]
+    if n <= 0 or not np.any(win):
+        return None
+    d = x_est[:n][win] - x[ahead:][win]
     if not np.any(d):
         return None
     out = {}

@@ -49,9 +49,11 @@ N_STATE = 163
 #: Settings: q_lin, q_ang, prediction steps, r_scale, the 12 entries' sigmas and their
 #: sensors' latencies in steps; then what it knows of the loop for its prediction: whether it
 #: uses the model, the delay in steps, saturation, the lag's coefficients (6), the lead's
-#: T / dt (6), and the controller's model (``engines._packing.vehicle_vector``).
+#: T / dt (6); whether the velocities sampled are a DVL's in the body frame (1) or the
+#: 12-state's own Earth-frame rates (0: the ``raw`` preset); and the controller's model
+#: (``engines._packing.vehicle_vector``).
 Q_LIN, Q_ANG, PRED, R_SCALE, SIG0, LAT0 = 0, 1, 2, 3, 4, 16
-MODEL, DELAY, SAT, LAG0, LEAD0, PRM0 = 28, 29, 30, 31, 37, 43
+MODEL, DELAY, SAT, LAG0, LEAD0, BODY_VEL, PRM0 = 28, 29, 30, 31, 37, 43, 44
 VEL = (1, 3, 5)
 
 
@@ -82,11 +84,12 @@ def _start(y: Array, state: Array, params: Array) -> None:
     velocity turned into the Earth frame; the covariance their variances."""
     for i in range(12):
         state[S0 + i] = y[i] if math.isfinite(y[i]) else 0.0
-    vb = np.empty(3)
-    ve = np.empty(3)
-    vb[0], vb[1], vb[2] = state[1], state[3], state[5]
-    earth_velocity(state[6], state[8], state[10], vb, ve)
-    state[1], state[3], state[5] = ve[0], ve[1], ve[2]
+    if params[BODY_VEL] != 0.0:
+        vb = np.empty(3)
+        ve = np.empty(3)
+        vb[0], vb[1], vb[2] = state[1], state[3], state[5]
+        earth_velocity(state[6], state[8], state[10], vb, ve)
+        state[1], state[3], state[5] = ve[0], ve[1], ve[2]
     for i in range(144):
         state[P0 + i] = 0.0
     for i in range(12):
@@ -214,7 +217,8 @@ def ekf(k: int, dt: float, y: Array, cmd: Array, state: Array, params: Array, ou
         H = np.zeros(12)
         PH = np.empty(12)
         for i in range(12):
-            if i == 1 or i == 3 or i == 5 or not math.isfinite(y[i]):
+            body = params[BODY_VEL] != 0.0 and (i == 1 or i == 3 or i == 5)
+            if body or not math.isfinite(y[i]):
                 continue
             for j in range(12):
                 H[j] = 0.0
@@ -229,7 +233,7 @@ def ekf(k: int, dt: float, y: Array, cmd: Array, state: Array, params: Array, ou
                 pred -= back * state[S0 + i + 1]
             sig = params[SIG0 + i]
             _update(state, H, y[i] - pred, sig * sig * params[R_SCALE], PH)
-        if math.isfinite(y[1]):
+        if params[BODY_VEL] != 0.0 and math.isfinite(y[1]):
             _dvl(y, state, params, H, PH)
     d = params[PRED] * dt
     for a in range(6):
@@ -255,11 +259,14 @@ def ekf_stage(
     r_scale: float,
     latency: NDArray[np.int64] | None = None,
     model: tuple[Array, bool, Array, Array] | None = None,
+    body_velocity: bool = True,
 ) -> Estimator:
     """The filter for a suite of these ``sigmas`` (12) and sample ``latency`` (steps, 12),
     predicting ``pred_steps`` (the control delay) ahead. ``model``: the controller's model
     (``engines._packing.vehicle_vector``), saturation, the lag's coefficients and the lead's
-    T / dt, for a prediction by the commands sent (None: constant velocity)."""
+    T / dt, for a prediction by the commands sent (None: constant velocity).
+    ``body_velocity``: the velocities are a DVL's, in the body frame (False: the ``raw``
+    preset's noisy Earth-frame rates of the 12-state, fused as they are)."""
     lat = np.zeros(12) if latency is None else np.asarray(latency, dtype=np.float64)
     if model is None:
         loop = np.zeros(15)
@@ -275,6 +282,7 @@ def ekf_stage(
         *(float(s) for s in sigmas),
         *(float(v) for v in lat),
         *(float(v) for v in loop),
+        1.0 if body_velocity else 0.0,
         *(float(v) for v in prm),
     )
     return Estimator(ekf, N_STATE, params, "ekf")

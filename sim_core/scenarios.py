@@ -280,6 +280,13 @@ class Scenario:
         return round(self.delay / self.dt)
 
     @property
+    def ahead_steps(self) -> int:
+        """Steps the controller looks ahead: a filter gives the estimate predicted over the
+        control delay (the step its command will act at), so the law is given the reference
+        of that step too; 0 without a filter."""
+        return self.delay_steps if self.estimator == "ekf" else 0
+
+    @property
     def has_sensor_error(self) -> bool:
         """True when the controller sees a noisy or biased state (or multi-rate samples)."""
         return self.sensor_suite is not None or any(
@@ -390,12 +397,13 @@ class Scenario:
                 sig = realism.group_sigmas(self.sensor_noise)
             return ekf_stage(
                 sig,
-                self.delay_steps,
+                self.ahead_steps,
                 self.filter_q_lin,
                 self.filter_q_ang,
                 self.filter_r_scale,
                 self.sensor_latency_steps(),
                 model,
+                body_velocity=self.sensor_suite is not None,
             )
         if self.sensor_suite is not None:
             from sim_core.navigation import hold_stage

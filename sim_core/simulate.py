@@ -108,6 +108,7 @@ def _run_reference(
     stage = estimator or scenario.estimator_stage(vehicle)
     memory, settings = stage.initial_state(), stage.params_array()
     lead = scenario.lead_steps()
+    ahead = scenario.ahead_steps
     reason: str | None = None
     last = n
     stop_at = set(stops)
@@ -123,7 +124,8 @@ def _run_reference(
                 known = scenario.disturbance_at(t[k]) if scenario.disturbance_known else None
                 y = scenario.measured(x, k, meas)
                 stage.step(k, dt, y, tau_cmd, memory, settings, x_est[k])
-                tau_cmd[k] = controller.control(x_est[k], z[k], known)
+                # The estimate is predicted ``ahead`` steps (over the delay): so is the reference.
+                tau_cmd[k] = controller.control(x_est[k], z[min(k + ahead, n)], known)
             except (RiccatiError, EulerSingularityError) as exc:
                 reason = f"{type(exc).__name__}: {exc}"
         if reason is not None:
@@ -258,6 +260,7 @@ def _assemble(
         size=vehicle.params.size,
         saturation=scenario.saturation,
         x_est=x_est,
+        ahead=scenario.ahead_steps,
     )
     # Views, not copies: a batch's candidates share one t and z, and no array is doubled.
     arrays = [a[keep] for a in (t, run.x, z, run.tau)] + [sent]

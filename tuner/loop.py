@@ -132,6 +132,9 @@ class LoopSpec(BaseModel):
             out["sensor_suite"] = self.sensors
         elif self.sensors is not None:
             noise = SENSOR_PRESETS[self.sensors]
+            # A preset replaces a scenario's multi-rate suite (``raw`` on spiral-path-nav
+            # is the white-noise loop, not the suite with extra noise).
+            out["sensor_suite"] = None
         if self.sensor_noise is not None:
             base = dict(zip(SENSOR_GROUPS, noise or (0.0,) * 4, strict=True))
             base.update(self.sensor_noise.model_dump(exclude_unset=True))

@@ -715,7 +715,8 @@ def _advance_lane(
         for j in range(n):
             Pl[i, j] = P[i, j, lane]
     tau_cmd, tau = traj.tau_cmd[lane], traj.tau[lane]
-    if not control(Pl, A, Bv, G, yk, traj.z[k], traj.df[2 * k], law, veh.prm, tau_cmd[k], ws):
+    zk = traj.z[min(k + loop.ahead, loop.n_steps)]  # as the scalar loop (_loop.run)
+    if not control(Pl, A, Bv, G, yk, zk, traj.df[2 * k], law, veh.prm, tau_cmd[k], ws):
         return K.NEED_SOLVE
     actuate(tau_cmd, tau, k, loop, veh.prm)
     if k == loop.n_steps:

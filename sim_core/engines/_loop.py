@@ -123,7 +123,8 @@ def run(
                 return NEED_SOLVE, k
             have_schur = status == 1
             hist = min(hist + 1, 2)
-        if not control(P, A, Bv, G, yk, z[k], df[2 * k], law, veh.prm, traj.tau_cmd[k], ws):
+        zk = z[min(k + loop.ahead, loop.n_steps)]  # the step the estimate was predicted to
+        if not control(P, A, Bv, G, yk, zk, df[2 * k], law, veh.prm, traj.tau_cmd[k], ws):
             return NEED_SOLVE, k
         actuate(traj.tau_cmd, traj.tau, k, loop, veh.prm)
         if k == loop.n_steps:

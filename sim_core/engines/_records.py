@@ -20,7 +20,8 @@ LawRec = namedtuple("LawRec", ["qd", "rd", "dist_known"])
 SolverRec = namedtuple("SolverRec", ["tol", "max_iter", "extrapolate", "chord"])
 #: The loop: horizon, step, divergence bound, sensing (errors at all; a multi-rate suite and
 #: each entry's latency in steps), the actuators (delay in steps, saturation, the lag's
-#: coefficients, the rate limit) and the command's lead (T / dt per axis).
+#: coefficients, the rate limit), the command's lead (T / dt per axis) and the steps the
+#: law looks ahead in the reference (``Scenario.ahead_steps``).
 LoopRec = namedtuple(
     "LoopRec",
     [
@@ -38,6 +39,7 @@ LoopRec = namedtuple(
         "rate",
         "lead_on",
         "lead",
+        "ahead",
     ],
 )
 #: The run's arrays: state, reference, Delta_f on the half-step grid, applied and commanded

@@ -188,6 +188,7 @@ def loop_record(scenario: Scenario, noisy: bool) -> LoopRec:
         rate=np.array(scenario.thruster_rate_limit) if rate_on else np.zeros(6),
         lead_on=bool(np.any(lead != 0.0)),
         lead=lead,
+        ahead=scenario.ahead_steps,
     )
 
 

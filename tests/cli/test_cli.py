@@ -230,6 +230,23 @@ def test_simulate_the_controller_a_real_vehicle_runs(tmp_path: Path) -> None:
     assert json.loads(from_file.stdout)["loop"]["sensors"] == str(suite)
 
 
+def test_loop_options_win_over_the_scenario_and_the_gains_file() -> None:
+    # spiral-path-nav flies the typical suite, and the exported set's ``filter:`` section
+    # switches the EKF on: an option given on the command line still says what is flown.
+    tuned = str(Path(__file__).resolve().parents[2] / "docs/tuned/spiral-path-nav-robust.yaml")
+    args = ("simulate", "--scenario", "spiral-path-nav", "--duration", "3", "--gains", tuned)
+    perfect = run_cli(*args, "--sensors", "none", "--estimator", "none", "--json")
+    assert perfect.returncode == 0, perfect.stderr
+    s = json.loads(perfect.stdout)
+    assert s["loop"]["estimator"] == "none" and s["loop"]["sensors"] == "raw"
+    assert s["loop"]["sensor_noise"] == {"pos": 0.0, "vel": 0.0, "ang": 0.0, "rate": 0.0}
+    assert s["estimation_error"] is None  # the controller was given the true state
+    raw = run_cli(*args, "--sensors", "raw")
+    assert raw.returncode == 0, raw.stderr
+    assert "loop: estimator ekf; command lead; sensor noise" in raw.stdout, raw.stdout
+    assert "sensors typical" not in raw.stdout
+
+
 @pytest.mark.parametrize(
     ("extra", "needle"),
     [

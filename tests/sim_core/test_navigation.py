@@ -187,11 +187,13 @@ def test_the_filter_gives_the_controller_a_smoother_state_than_raw_sensors() -> 
     ).summary()
     # Its fixes are 1 Hz and its DVL 10 Hz against raw's 100 Hz (the same sigmas), yet the
     # position and attitude it gives the controller are closer to the truth, its velocity
-    # about as close, and the command chatters far less.
+    # about as close (the DVL's 10 Hz samples, barely smoothed: 5.8 against raw's 5.0 mm/s
+    # when each estimate is compared with the state it was predicted to), and the command
+    # chatters far less.
     ee, raw_ee = nav["estimation_error"], raw["estimation_error"]
     assert ee["pos"]["rms"] < 0.75 * raw_ee["pos"]["rms"]
     assert ee["ang"]["rms"] < 0.5 * raw_ee["ang"]["rms"]
-    assert ee["vel"]["rms"] < 1.1 * raw_ee["vel"]["rms"]
+    assert ee["vel"]["rms"] < 1.25 * raw_ee["vel"]["rms"]
     assert sum(nav["tau_variation"]) < 0.5 * sum(raw["tau_variation"])
     assert nav["saturated_fraction"] < 0.5 * raw["saturated_fraction"]
 
@@ -238,3 +240,70 @@ def test_a_sensors_file_changes_only_what_it_names(tmp_path: Path) -> None:
     suite = load_suite(str(f))
     assert suite.usbl_rate == 0.5 and suite.dvl_rate == TYPICAL.dvl_rate
     assert math.isclose(suite.sigmas()[0], TYPICAL.usbl_sigma_min)
+
+
+def _along_track(res: Any, t0: float) -> float:
+    """Mean of the position error along the reference's velocity after t0 (m; negative: the
+    vehicle lags behind)."""
+    w = res.t >= t0
+    e = res.x[w][:, 0:6:2] - res.z[w][:, 0:6:2]
+    v = res.z[w][:, 1:6:2]
+    return float(np.mean(np.sum(e * v, axis=1) / np.linalg.norm(v, axis=1)))
+
+
+def test_the_law_is_given_the_reference_of_the_step_its_estimate_was_predicted_to(
+    tmp_path: Path,
+) -> None:
+    # A suite that reports everything at every step with next to no noise: the filter's
+    # estimate predicted over a 0.1 s delay is then the state 10 steps on, and the law must
+    # compare it with the reference 10 steps on. Without that look-ahead the vehicle lags
+    # v * delay (5 cm on the spiral) further behind than the loop with no delay at all.
+    suite = tmp_path / "clean.toml"
+    suite.write_text(
+        "[usbl]\nrate = 100.0\nsigma_min = 0.0001\nsigma_range = 0.0\nlatency = 0.0\n"
+        "dropout = 0.0\n[depth]\nrate = 100.0\nsigma = 0.0001\n[dvl]\nrate = 100.0\n"
+        "sigma = 0.0001\ndropout = 0.0\n[ahrs]\nsigma_angle = 0.0001\nsigma_rate = 0.0001\n",
+        encoding="utf-8",
+    )
+    q = [950e6, 1e6, 950e6, 1e6, 120e6, 90e6, 9e6, 1e6, 9e6, 1e6, 40e6, 9e6]
+    for i in (0, 2, 4):
+        q[i] *= 100.0  # stiff, so that the delay's lag shows beside the law's own
+    from sim_core import Gains
+
+    gains = Gains(q=tuple(q), r=(1.0, 1.0, 1.0, 100.0, 100.0, 10.0))
+    base = get_scenario("spiral-path-nav").with_overrides(
+        sensor_suite=str(suite),
+        delay=0.1,
+        command="plain",
+        thruster_lag=(0.0,) * 6,
+        duration=30.0,
+    )
+    assert base.ahead_steps == 10
+    filtered = simulate(base, gains)
+    undelayed = simulate(base.with_overrides(sensor_suite=None, estimator="none", delay=0.0), gains)
+    speed = float(np.median(np.linalg.norm(filtered.z[:, 1:6:2], axis=1)))
+    assert not filtered.diverged and not undelayed.diverged
+    gap = abs(_along_track(filtered, 15.0) - _along_track(undelayed, 15.0))
+    assert gap < 0.2 * speed * 0.1, (gap, speed)
+    # The estimate is compared with the state it was predicted to: next to no error.
+    est = filtered.summary()["estimation_error"]
+    assert est["pos"]["max"] < 0.1 * speed * 0.1, est
+
+
+def test_the_ekf_on_raw_sensors_fuses_the_earth_frame_rates_as_they_are() -> None:
+    # ``raw`` reports the 12-state's own (Earth-frame) rates with white noise, not a DVL's
+    # body-frame velocity: the filter fuses them as they are, so it tracks as the loop
+    # without a filter does and its velocity estimate is better than the samples.
+    from sim_core.realism import SENSOR_PRESETS
+
+    nav = get_scenario("spiral-path-nav").with_overrides(
+        sensor_suite=None, sensor_noise=SENSOR_PRESETS["raw"], duration=30.0
+    )
+    assert nav.estimator == "ekf"
+    filtered = simulate(nav, nav.paper_gains)
+    unfiltered = simulate(nav.with_overrides(estimator="none"), nav.paper_gains)
+    pos = lambda r: max(r.summary()["max_error"][a] for a in "xyz")  # noqa: E731
+    assert not filtered.diverged
+    assert pos(filtered) < 1.5 * pos(unfiltered), (pos(filtered), pos(unfiltered))
+    vel_sigma = SENSOR_PRESETS["raw"][1]
+    assert filtered.summary()["estimation_error"]["vel"]["rms"] < vel_sigma

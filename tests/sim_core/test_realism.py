@@ -258,6 +258,18 @@ def test_loop_spec_sets_only_what_it_names() -> None:
         LoopSpec.parse({"plant": "/etc/passwd"})
 
 
+def test_a_noise_preset_replaces_a_scenario_s_sensor_suite() -> None:
+    # ``raw`` on spiral-path-nav is the white-noise loop, not the typical suite left on.
+    nav = get_scenario("spiral-path-nav")
+    assert nav.sensor_suite == "typical"
+    raw = nav.with_overrides(**LoopSpec.parse({"sensors": "raw"}).overrides())
+    assert raw.sensor_suite is None and raw.sensor_noise == SENSOR_PRESETS["raw"]
+    none = nav.with_overrides(**LoopSpec.parse({"sensors": "none"}).overrides())
+    assert none.sensor_suite is None and not none.has_sensor_error
+    kept = nav.with_overrides(**LoopSpec.parse({"delay": 0.04}).overrides())
+    assert kept.sensor_suite == "typical"  # a spec that does not name the sensors keeps them
+
+
 def test_lag_coefficients() -> None:
     a = lag_coefficients(0.01, (0.0, 0.1, 1.0, 0.0, 0.0, 0.0))
     assert (
