@@ -26,15 +26,13 @@ from api.errors import install_handlers
 from api.migrate import init_db
 from api.routes import ROUTERS
 from api.routes.service import healthz
-from api.schemas import Health, Problem
+from api.schemas import PREFIX, Health, Problem
 from api.settings import Settings
 from tuner.export import VERSION
 from tuner.storage import engine_options
 
 #: Largest request body accepted, bytes (a study spec is well under 10 KiB).
 MAX_BODY = 256 * 1024
-
-PREFIX = "/api/v1"
 
 
 class ServerTiming:

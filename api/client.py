@@ -14,7 +14,13 @@ from api.settings import Settings
 
 
 class ClientError(Exception):
-    """A request failed; the message is one line."""
+    """A request failed; the message is one line. ``status``: the HTTP status (None when
+    the service was not reached); ``retry_after``: its ``Retry-After`` seconds, if any."""
+
+    def __init__(self, message: str, status: int | None = None, retry_after: float | None = None):
+        super().__init__(message)
+        self.status = status
+        self.retry_after = retry_after
 
 
 class Client:
@@ -43,7 +49,12 @@ class Client:
                 detail = r.json().get("detail", r.text)
             except ValueError:
                 detail = r.text.strip() or r.reason_phrase
-            raise ClientError(f"the service answered {r.status_code}: {detail}")
+            after = r.headers.get("retry-after")
+            raise ClientError(
+                f"the service answered {r.status_code}: {detail}",
+                r.status_code,
+                float(after) if after and after.isdigit() else None,
+            )
         return r
 
     def json(self, method: str, path: str, **kwargs: Any) -> Any:

@@ -43,6 +43,14 @@ ACTIVE_STATES = (QUEUED, RUNNING)
 #: budget; ``lost`` when its worker stopped renewing it (the slot goes back to the budget).
 CLAIM_ACTIVE, CLAIM_DONE, CLAIM_LOST = "active", "done", "lost"
 
+#: Job kinds (``api.jobs``): one closed-loop run, a certification on held-out conditions.
+JOB_SIMULATE, JOB_CERTIFY = "simulate", "certify"
+JOB_KINDS = (JOB_SIMULATE, JOB_CERTIFY)
+
+#: Chunk states: ``queued`` (any worker may take it), ``claimed`` (a worker holds its lease),
+#: ``done`` (its result is stored).
+CHUNK_QUEUED, CHUNK_CLAIMED, CHUNK_DONE = "queued", "claimed", "done"
+
 
 class DatabaseError(ValueError):
     """The database URL is unusable; the message says why in one line."""
@@ -177,6 +185,64 @@ class WorkerRow(Base):
     started_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     heartbeat_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
     trials_done: Mapped[int] = mapped_column(sa.Integer, default=0)
+
+
+class JobRow(Base):
+    """Long work off the request path: a simulation or a certification, run by the workers.
+
+    A job is split into chunks (``JobChunkRow``; a simulation is one, a certification one per
+    range of conditions) that any worker may take; ``chunks_done`` counts those whose result
+    is stored, and the worker that stores the last one assembles the result. States as a
+    study's: ``queued -> running -> completed | failed | cancelled``.
+    """
+
+    __tablename__ = "sdre_jobs"
+    __table_args__ = (sa.Index("ix_sdre_jobs_state_priority", "state", "priority", "id"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True, autoincrement=True)
+    kind: Mapped[str] = mapped_column(sa.String(16))
+    state: Mapped[str] = mapped_column(sa.String(16), default=QUEUED)
+    #: Higher first among queued jobs (then the oldest).
+    priority: Mapped[int] = mapped_column(sa.Integer, default=0)
+    #: Who asked (a fingerprint of the bearer token, "" without one): the per-token bound.
+    owner: Mapped[str] = mapped_column(sa.String(32), default="", index=True)
+    #: What to run, resolved at submission (uploads inlined, seeds drawn): workers read only it.
+    spec: Mapped[dict[str, Any]] = mapped_column(sa.JSON)
+    n_chunks: Mapped[int] = mapped_column(sa.Integer)
+    chunks_done: Mapped[int] = mapped_column(sa.Integer, default=0)
+    #: Units of work in all and done (conditions of a certification; 1 for a simulation).
+    total: Mapped[int] = mapped_column(sa.Integer)
+    done: Mapped[int] = mapped_column(sa.Integer, default=0)
+    result: Mapped[dict[str, Any] | None] = mapped_column(sa.JSON, nullable=True)
+    error: Mapped[str | None] = mapped_column(sa.Text, nullable=True)
+    created_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+    started_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    finished_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    updated_at: Mapped[dt.datetime] = mapped_column(UTCDateTime, default=utcnow)
+
+
+class JobChunkRow(Base):
+    """One piece of a job a worker takes: conditions ``lo:hi`` of a certification (0:1 of
+    a simulation), with its lease; the result once done."""
+
+    __tablename__ = "sdre_job_chunks"
+    __table_args__ = (
+        sa.Index("ix_sdre_job_chunks_job", "job_id", "index", unique=True),
+        sa.Index("ix_sdre_job_chunks_state_heartbeat", "state", "heartbeat_at"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True, autoincrement=True)
+    job_id: Mapped[int] = mapped_column(sa.ForeignKey("sdre_jobs.id", ondelete="CASCADE"))
+    index: Mapped[int] = mapped_column(sa.Integer)
+    lo: Mapped[int] = mapped_column(sa.Integer)
+    hi: Mapped[int] = mapped_column(sa.Integer)
+    state: Mapped[str] = mapped_column(sa.String(16), default=CHUNK_QUEUED)
+    worker: Mapped[str | None] = mapped_column(sa.String(100), nullable=True)
+    #: Times it was taken (a chunk lost with its worker is taken again).
+    attempts: Mapped[int] = mapped_column(sa.Integer, default=0)
+    claimed_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    heartbeat_at: Mapped[dt.datetime | None] = mapped_column(UTCDateTime, nullable=True)
+    result: Mapped[Any | None] = mapped_column(sa.JSON, nullable=True)
 
 
 class _Document:

@@ -219,6 +219,20 @@ class Context:
     finished_trials: Kept[int, TrialOut] = field(default_factory=finished_trials)
     frozen_trials: Kept[tuple[int | None, int], FrozenTrial] = field(default_factory=frozen_trials)
     summaries: Summaries = field(default_factory=Summaries)
+    #: Inline simulations in flight (``Settings.inline_runs``): a run that finds none free
+    #: becomes a job instead of waiting.
+    inline: threading.BoundedSemaphore | None = None
+
+    def take_inline(self) -> bool:
+        """Take an inline slot if one is free at once (give it back with ``give_inline``)."""
+        if self.inline is None:
+            self.inline = threading.BoundedSemaphore(max(self.settings.inline_runs, 1))
+        return self.settings.inline_runs > 0 and self.inline.acquire(blocking=False)
+
+    def give_inline(self) -> None:
+        """Give back a slot ``take_inline`` took."""
+        assert self.inline is not None
+        self.inline.release()
 
     def optuna_id(self, name: str) -> int | None:
         """The Optuna study id of a study name (ids never change, so they are cached)."""

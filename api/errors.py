@@ -1,7 +1,8 @@
 """The API's error types and the handlers that turn every error into a JSON answer.
 
 The queue's ``NotFoundError`` (404) and ``ConflictError`` (409: a study that has ended, a
-trial that has not completed, a name that is taken), ``InputError`` (422) and the tuner's and
+trial that has not completed, a name that is taken), the jobs' ``QueueFullError`` (429 with
+``Retry-After``), ``InputError`` (422) and the tuner's and
 the model's input errors (422). Routes raise these and never catch them: the handlers that
 ``install_handlers`` registers give the status code and the one-line ``{"detail": ...}``
 body. An unexpected error is a 500 with a generic message (logged, never a traceback in the
@@ -20,6 +21,7 @@ from fastapi.responses import JSONResponse
 from sqlalchemy.exc import OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from api.jobs import QueueFullError
 from api.queue import ConflictError, NotFoundError
 from sim_core import ModelInputError
 from tuner.study import TunerError
@@ -45,6 +47,15 @@ def install_handlers(app: FastAPI) -> None:
     """Register the JSON error handlers on ``app``."""
     app.add_exception_handler(NotFoundError, _detail(404))
     app.add_exception_handler(ConflictError, _detail(409))
+
+    @app.exception_handler(QueueFullError)
+    async def _full(_r: Request, exc: QueueFullError) -> JSONResponse:
+        return JSONResponse(
+            {"detail": str(exc), "retry_after": exc.retry_after},
+            status_code=429,
+            headers={"Retry-After": str(exc.retry_after)},
+        )
+
     # The tuner's and the model's input errors: a study or a run that cannot be made.
     for exc_type in (InputError, TunerError, ModelInputError):
         app.add_exception_handler(exc_type, _detail(422))

@@ -15,7 +15,7 @@ import numpy as np
 from optuna.trial import FrozenTrial
 
 from api.db import StudyRow, utcnow
-from api.schemas import BestOut, StudyOut, TrialOut
+from api.schemas import PREFIX, BestOut, JobOut, JobProgress, StudyOut, TrialOut
 from api.specs import spec_of
 from sim_core import Gains, ModelInputError, SDREController, Vehicle
 from sim_core.errors import RiccatiError
@@ -193,3 +193,28 @@ def trajectory_csv(data: dict[str, Any]) -> str:
         for i, t in enumerate(tr["t"]):
             w.writerow([name, t, *tr["eta"][i], *tr["eta_ref"][i], *tr["tau"][i]])
     return buf.getvalue()
+
+
+def job_out(row: Any, *, with_result: bool = True) -> JobOut:
+    """A job row as the API shows it (``with_result``: its result too, when it has one)."""
+    target = (row.spec or {}).get("target")
+    return JobOut(
+        id=row.id,
+        kind=row.kind,
+        state=row.state,
+        priority=row.priority,
+        url=f"{PREFIX}/jobs/{row.id}",
+        progress=JobProgress(
+            done=row.done,
+            total=row.total,
+            fraction=row.done / row.total if row.total else 0.0,
+            chunks_done=row.chunks_done,
+            chunks=row.n_chunks,
+        ),
+        target={"study": target["study"], "trial": target["trial"]} if target else None,
+        result=row.result if with_result else None,
+        error=row.error,
+        created_at=row.created_at,
+        started_at=row.started_at,
+        finished_at=row.finished_at,
+    )

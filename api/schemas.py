@@ -13,6 +13,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, create_model, field_validator
 
 from sim_core.gains import Q_NAMES, R_NAMES
+from tuner.conditions import ConditionsSpec
 from tuner.loop import LoopSpec
 from tuner.study import StudySpec
 
@@ -21,6 +22,9 @@ MAX_FILE_CHARS = 200_000
 
 #: Longest horizon ``POST /simulate`` runs (s): a request must not hold a core for minutes.
 MAX_SIMULATE_DURATION = 120.0
+
+#: Where the REST API is mounted.
+PREFIX = "/api/v1"
 
 #: Largest page of a list.
 MAX_PAGE = 500
@@ -204,7 +208,9 @@ class TrialPage(BaseModel):
 
 
 #: Largest certification the API runs inside a request (larger ones: ``sdre-tune certify``).
-MAX_CERTIFY_CONDITIONS = 200
+#: Most held-out conditions one certification job may ask for (a job: the workers run it, in
+#: chunks; 10,000 conditions of a pair of gain sets is about an hour of 2 cores).
+MAX_CERTIFY_CONDITIONS = 10_000
 
 
 class CertifyIn(BaseModel):
@@ -329,6 +335,9 @@ class SimulateIn(BaseModel):
         default=None,
         description="The realistic loop: sensors, delay, thruster lag, plant, current.",
     )
+    job: bool = Field(
+        default=False, description="Queue it as a job even when it could be answered at once."
+    )
 
     @field_validator("Q")
     @classmethod
@@ -385,3 +394,96 @@ class Meta(BaseModel):
         description="The candidate's parameter groups: the gains, then every group a study "
         "may add (``groups`` in its spec), each with its entries' unit, help, bounds, default.",
     )
+
+
+class JobProgress(BaseModel):
+    """How far a job is: units done of all (conditions of a certification; 1 for a run)."""
+
+    done: int
+    total: int
+    fraction: float
+    chunks_done: int
+    chunks: int
+
+
+class JobOut(BaseModel):
+    """A job: a simulation or a certification the workers run (``api.jobs``)."""
+
+    id: int
+    kind: Literal["simulate", "certify"]
+    state: Literal["queued", "running", "completed", "failed", "cancelled"]
+    priority: int = Field(description="Higher first among queued jobs (then the oldest).")
+    url: str = Field(description="Where to poll it.")
+    progress: JobProgress
+    target: dict[str, Any] | None = Field(
+        default=None, description="The study and trial a certification is stored with."
+    )
+    result: dict[str, Any] | None = Field(
+        default=None,
+        description="When completed: what POST /simulate answers, or the certification report.",
+    )
+    error: str | None = None
+    created_at: dt.datetime
+    started_at: dt.datetime | None = None
+    finished_at: dt.datetime | None = None
+
+
+class JobPage(BaseModel):
+    """One page of jobs, newest first (results left out: GET the job)."""
+
+    items: list[JobOut]
+    total: int
+    offset: int
+    limit: int
+
+
+class CertifyRunIn(BaseModel):
+    """Certify given gains (with their groups' values) beside the scenario's baseline on
+    held-out conditions: ``sdre-tune certify --server``."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    scenario: str | None = Field(
+        default=None, pattern=r"^[a-z0-9-]{1,40}$", description="A named scenario (or mission)."
+    )
+    mission: str | None = Field(
+        default=None, max_length=100, description="An uploaded mission's hash or name."
+    )
+    vehicle: str | None = Field(
+        default=None,
+        max_length=100,
+        description="The vehicle flown: bundled name, or an upload's hash or name.",
+    )
+    Q: list[float] = Field(description="12 positive numbers.")
+    R: list[float] = Field(description="6 positive numbers.")
+    groups: dict[str, dict[str, float]] = Field(
+        default_factory=dict, description="Extra parameter groups' values (see /meta)."
+    )
+    label: str = Field(default="tuned", pattern=r"^[A-Za-z0-9 ._()-]{1,60}$")
+    duration: float | None = Field(default=None, description="Seconds, 1 to 120.")
+    loop: LoopSpec | None = None
+    conditions: int = Field(default=100, ge=1, le=MAX_CERTIFY_CONDITIONS)
+    seed: int = Field(default=1, ge=0, le=2**32 - 1, description="Seed of the held-out draw.")
+    spec: dict[str, float] = Field(
+        default_factory=dict, description='Limits, e.g. {"position": 0.03, "yaw": 0.03}.'
+    )
+    conditions_spec: ConditionsSpec | None = Field(
+        default=None, description="How conditions are drawn (default: the robust defaults)."
+    )
+
+    @field_validator("Q")
+    @classmethod
+    def _q(cls, v: list[float]) -> list[float]:
+        return list(_weights(v, len(Q_NAMES), "Q") or ())
+
+    @field_validator("R")
+    @classmethod
+    def _r(cls, v: list[float]) -> list[float]:
+        return list(_weights(v, len(R_NAMES), "R") or ())
+
+    @field_validator("duration")
+    @classmethod
+    def _duration(cls, v: float | None) -> float | None:
+        if v is not None and not (math.isfinite(v) and 1.0 <= v <= MAX_SIMULATE_DURATION):
+            raise ValueError(f"must be between 1 and {MAX_SIMULATE_DURATION:g} s")
+        return v

@@ -40,7 +40,17 @@ ENV = {
     "worker_nice": "SDRE_TUNE_WORKER_NICE",
     "worker_idle": "SDRE_TUNE_WORKER_IDLE",
     "summary_max_age": "SDRE_TUNE_SUMMARY_MAX_AGE",
+    "max_jobs": "SDRE_TUNE_MAX_JOBS",
+    "max_jobs_per_token": "SDRE_TUNE_MAX_JOBS_PER_TOKEN",
+    "inline_runs": "SDRE_TUNE_INLINE_RUNS",
 }
+
+#: Defaults and accepted ranges of the job bounds (see ``Settings.max_jobs``).
+DEFAULT_MAX_JOBS = 32
+DEFAULT_MAX_JOBS_PER_TOKEN = 16
+DEFAULT_INLINE_RUNS = 2
+JOB_BOUND_RANGE = (1, 100_000)
+INLINE_RUNS_RANGE = (0, 64)
 
 #: Default niceness of a worker process (see ``Settings.worker_nice``).
 DEFAULT_WORKER_NICE = 10
@@ -99,6 +109,19 @@ class Settings:
         ms of the event loop each at 1,000-30,000 trials, and 50 pages asked more than the
         loop had. An answer is consistent as of its ``seq``, and a page's next poll (``since``
         that ``seq``) brings what came after, so a page is at most this much older.
+    max_jobs : int
+        Jobs (simulations, certifications) that may wait or run at once, over all clients
+        (``SDRE_TUNE_MAX_JOBS``, 1 to 100000; default 32); past it a new one is answered 429
+        with ``Retry-After``. Why a bound: each job holds the workers' time, and a client
+        told "later" at once can tell that from a lost request.
+    max_jobs_per_token : int
+        The same per bearer token (``SDRE_TUNE_MAX_JOBS_PER_TOKEN``; default 16): one
+        client's burst leaves room for the others. Without a token set, every client is the
+        same one and this bound is the smaller of the two.
+    inline_runs : int
+        Short fast-engine simulations the API answers itself, at once
+        (``SDRE_TUNE_INLINE_RUNS``, 0 to 64; default 2; 0: every simulation is a job). Past
+        it, or over the inline budget (``api.jobs.INLINE_MAX_STEPS``), a simulation is a job.
     """
 
     db_url: str = DEFAULT_STORAGE
@@ -109,6 +132,9 @@ class Settings:
     worker_nice: int = DEFAULT_WORKER_NICE
     worker_idle: bool = True
     summary_max_age: float = DEFAULT_SUMMARY_MAX_AGE
+    max_jobs: int = DEFAULT_MAX_JOBS
+    max_jobs_per_token: int = DEFAULT_MAX_JOBS_PER_TOKEN
+    inline_runs: int = DEFAULT_INLINE_RUNS
 
     def __post_init__(self) -> None:
         _check_lease(self.lease, "lease")
@@ -123,6 +149,14 @@ class Settings:
         if not 0 <= self.worker_nice <= 19:
             raise SettingsError(f"worker niceness must be 0 to 19, got {self.worker_nice}")
         _check_max_age(self.summary_max_age, "summary max age")
+        for name, (low, high) in (
+            ("max_jobs", JOB_BOUND_RANGE),
+            ("max_jobs_per_token", JOB_BOUND_RANGE),
+            ("inline_runs", INLINE_RUNS_RANGE),
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and low <= v <= high):
+                raise SettingsError(f"{name.replace('_', ' ')} must be {low} to {high}, got {v!r}")
 
     @classmethod
     def from_env(cls, environ: Mapping[str, str] | None = None, **overrides: Any) -> Settings:
@@ -175,6 +209,17 @@ class Settings:
                     f"{var}={raw['summary_max_age']!r}: not a number; give seconds from 0 to 60"
                 ) from None
             values["summary_max_age"] = _check_max_age(age, f"{var}={raw['summary_max_age']!r}")
+        for name, (low, high) in (
+            ("max_jobs", JOB_BOUND_RANGE),
+            ("max_jobs_per_token", JOB_BOUND_RANGE),
+            ("inline_runs", INLINE_RUNS_RANGE),
+        ):
+            if raw[name]:
+                if not raw[name].isdigit() or not low <= int(raw[name]) <= high:
+                    raise SettingsError(
+                        f"{ENV[name]}={raw[name]!r}: must be an integer from {low} to {high}"
+                    )
+                values[name] = int(raw[name])
         values.update({k: v for k, v in overrides.items() if v is not None})
         return cls(**values)
 

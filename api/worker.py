@@ -1,10 +1,14 @@
-"""A worker process: claim a trial slot, run one trial, count it, repeat.
+"""A worker process: claim a trial slot or a job's chunk, run it, count it, repeat.
 
 A worker needs nothing but the database URL, so ``sdre-tune worker --db URL`` can run on any
 machine that reaches the database. It keeps one ``Tuning`` (objective with the paper's
 baseline runs, search space, sampler) per study it has worked on, asks Optuna for a trial,
 evaluates it, tells the result and counts it in the queue. A background thread renews the
 leases of its claims; database errors (a restarting PostgreSQL) are retried, not fatal.
+
+Jobs (``api.jobs``: simulations and certifications) are taken in chunks beside the trials,
+alternately: after a trial a queued chunk first, after a chunk a trial first (the rule and
+why: ``api.jobs``).
 """
 
 from __future__ import annotations
@@ -27,8 +31,8 @@ from optuna.trial import TrialState
 from sqlalchemy.engine import Connection
 from sqlalchemy.exc import DBAPIError, OperationalError
 
-from api import queue, summaries
-from api.db import check_url, file_lock, sqlite_path
+from api import job_work, jobs, queue, summaries
+from api.db import check_url, file_lock, sqlite_path, utcnow
 from api.migrate import init_db
 from api.settings import DEFAULT_LEASE
 from api.specs import spec_of
@@ -92,7 +96,10 @@ class Worker:
         self._stop = threading.Event()
         self._last_reap = 0.0
         self.trials_run = 0
+        self.chunks_run = 0
         self.parent_pid = parent_pid
+        # Which kind of work to look for first: alternates (api.jobs, "Which work").
+        self._jobs_first = True
 
     # -- control -------------------------------------------------------------------------
     def stop(self) -> None:
@@ -139,28 +146,104 @@ class Worker:
                     break
                 try:
                     self._maybe_reap()
-                    c = queue.claim(self.db, self.id)
+                    work = self._next_work()
                 except DB_ERRORS as exc:
                     log.warning(
                         "worker %s: database unavailable (%s); retrying", self.id, _line(exc)
                     )
                     self._stop.wait(min(5.0, self.poll * 2))
                     continue
-                if c is None:
-                    # Idle means no study is active at all: a running study whose slots are
-                    # all claimed may still lose one to a dead worker, to be run again here.
+                if work is None:
+                    # Idle means no study or job is active at all: a running one whose work
+                    # is all claimed may still lose a piece to a dead worker, to be run here.
                     if exit_when_idle and not self._retry(
-                        lambda: queue.has_active_studies(self.db)
+                        lambda: queue.has_active_studies(self.db) or jobs.has_active_jobs(self.db)
                     ):
                         break
                     self._stop.wait(self.poll)
                     continue
-                self._run_claim(c)
+                if isinstance(work, jobs.ChunkClaim):
+                    self._jobs_first = False
+                    self._run_chunk(work)
+                else:
+                    self._jobs_first = True
+                    self._run_claim(work)
         finally:
             self._stop.set()
             with contextlib.suppress(Exception):
                 queue.unregister_worker(self.db, self.id)
         return self.trials_run
+
+    def _next_work(self) -> queue.Claim | jobs.ChunkClaim | None:
+        """A job's chunk or a trial slot, the kind not taken last time first."""
+        takers: list[Callable[[], queue.Claim | jobs.ChunkClaim | None]] = [
+            lambda: jobs.claim_chunk(self.db, self.id),
+            lambda: queue.claim(self.db, self.id),
+        ]
+        if not self._jobs_first:
+            takers.reverse()
+        for take in takers:
+            work = take()
+            if work is not None:
+                return work
+        return None
+
+    # -- one chunk of a job --------------------------------------------------------------
+    def _run_chunk(self, c: jobs.ChunkClaim) -> None:
+        t0 = time.perf_counter()
+        try:
+            result, units = job_work.run_chunk(c.kind, c.spec, c.lo, c.hi)
+        except DB_ERRORS as exc:
+            # Not the job's fault: its chunk's lease runs out and another worker takes it.
+            log.warning("job %s chunk %d: database unavailable (%s)", c.job_id, c.index, _line(exc))
+            return
+        except Exception as exc:
+            # A job that cannot run (a spec that no longer resolves, a bug): recorded, and the
+            # worker goes on. A diverging run is not this: it is in the result.
+            message = f"{type(exc).__name__}: {_line(exc)}"
+            log.error("job %s chunk %d: %s\n%s", c.job_id, c.index, message, traceback.format_exc())
+            self._retry(lambda: jobs.fail(self.db, c.job_id, message))
+            return
+        last = self._retry(lambda: jobs.store_chunk(self.db, c, self.id, result, units))
+        self.chunks_run += 1
+        log.info(
+            "job %s chunk %d (%d:%d): done in %.2f s%s",
+            c.job_id,
+            c.index,
+            c.lo,
+            c.hi,
+            time.perf_counter() - t0,
+            ", the last: assembling" if last else "",
+        )
+        if last:
+            self._assemble(c.job_id)
+
+    def _assemble(self, job_id: int) -> None:
+        """Make and record a job's result from its chunks (this worker stored the last)."""
+        from sqlalchemy.orm import Session
+
+        with Session(self.db, expire_on_commit=False) as s:
+            row = jobs.get(s, job_id)
+            kind, spec, started = row.kind, row.spec, row.started_at
+        try:
+            parts = self._retry(lambda: jobs.chunk_results(self.db, job_id))
+            seconds = (utcnow() - started).total_seconds() if started else 0.0
+            result = job_work.assemble(kind, spec, parts, seconds)
+            target = spec.get("target")
+            if target is not None:
+                # Stored with the trial, where the study page, /best and the export read it.
+                sid = self._retry(lambda: self.storage.get_study_id_from_name(target["name"]))
+                key = st.certification_key(int(target["trial"]))
+                report = {k: v for k, v in result.items() if k not in ("study", "trial")}
+                self._retry(lambda: self.storage.set_study_user_attr(sid, key, report))
+        except DB_ERRORS:
+            raise
+        except Exception as exc:
+            message = f"{type(exc).__name__}: {_line(exc)}"
+            log.error("job %s: cannot assemble: %s\n%s", job_id, message, traceback.format_exc())
+            self._retry(lambda: jobs.fail(self.db, job_id, message))
+            return
+        self._retry(lambda: jobs.complete(self.db, job_id, result))
 
     # -- one trial -----------------------------------------------------------------------
     def _tuning(self, c: queue.Claim) -> Tuning:
@@ -343,6 +426,7 @@ class Worker:
             self._check_parent()
             try:
                 queue.heartbeat(self.db, self.id, self.trials_run)
+                jobs.renew(self.db, self.id)
             except Exception as exc:  # the next beat retries; the lease covers a few misses
                 log.warning("worker %s: heartbeat failed: %s", self.id, _line(exc))
 
@@ -359,6 +443,9 @@ class Worker:
             return
         self._last_reap = now
         queue.reap(self.db, self.storage, self.lease)
+        _, orphans = jobs.reap(self.db, self.lease)
+        for job_id in orphans:  # every chunk stored, its assembler gone
+            self._assemble(job_id)
 
     def _retry(self, fn: Callable[[], T], *, attempts: int = 60) -> T:
         """Call ``fn``, retrying database outages with back-off (about 2 minutes in all)."""

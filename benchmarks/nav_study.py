@@ -193,7 +193,7 @@ def main() -> None:
             f"best {s['best_value']:.4g}, paper {s['paper_value']:.4g}; "
             f"{s['condition_runs']:.0f} condition runs"
         )
-    from sdre_tune.cli import certification_text
+    from sdre_tune.reports import certification_text
 
     print(certification_text(out["certification_raw"]))
     print(certification_text(out["certification"]))

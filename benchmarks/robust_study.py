@@ -228,7 +228,7 @@ def main() -> None:
             + ", ".join(f"{k} {v['n']} trials {v['seconds']:.0f} s" for k, v in by.items())
             + "".join(f"\n    failed: {n} x {why}" for why, n in by["failed"]["reasons"].items())
         )
-    from sdre_tune.cli import certification_text
+    from sdre_tune.reports import certification_text
 
     print(certification_text(out["certification"]))
     for k, v in out["checks"].items():

@@ -20,6 +20,7 @@ from api.client import ClientError
 from api.db import DatabaseError
 from api.settings import SettingsError
 from sdre_tune.mission_options import mission_options, spec_fields
+from sdre_tune.reports import certification_text
 from sdre_tune.robust_options import conditions_from_options, robust_options
 from sdre_tune.service_cli import register as register_service_commands
 from sim_core import (
@@ -650,6 +651,12 @@ def groups_cmd(as_json: bool) -> None:
 @click.option("--current-range", metavar="VX,VY,VZ", help="Largest current per axis, m/s.")
 @click.option("--duration", type=float, metavar="S", help="Override the scenario's horizon.")
 @click.option("--jobs", type=click.IntRange(1, 64), default=1, show_default=True)
+@click.option(
+    "--server",
+    metavar="URL",
+    help="Run it as a job of the service at URL (its workers, in chunks; a progress bar "
+    "follows it) instead of here; --mission FILE is uploaded first.",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def certify_cmd(
     gains_file: str,
@@ -663,15 +670,21 @@ def certify_cmd(
     current_range: str | None,
     duration: float | None,
     jobs: int,
+    server: str | None,
     as_json: bool,
 ) -> None:
-    """Certify gains on held-out conditions, beside the paper's gains."""
+    """Certify gains on held-out conditions, beside the paper's gains (here on ``--jobs``
+    processes, or on a service's workers with ``--server``: the same report)."""
     import yaml
 
     from tuner.certify import CertifyError, certify, parse_spec
     from tuner.conditions import ConditionsSpec, spec_from_options
 
     gains = load_candidate(gains_file)
+    if server is not None and vehicle is not None and vehicle.endswith(".toml"):
+        raise click.UsageError(
+            "--server takes a vehicle by name: upload the file first (POST /vehicles)"
+        )
     sc = _scenario_or_mission(scenario_name, mission_file, vehicle)
     if duration:
         sc = sc.with_overrides(duration=duration)
@@ -687,6 +700,25 @@ def certify_cmd(
         with open(gains_file, encoding="utf-8") as fh:
             prov = (yaml.safe_load(fh) or {}).get("provenance") or {}
         seed = int(prov["seed"]) + 1 if isinstance(prov.get("seed"), int) else 1
+    if server is not None:
+        from sdre_tune.service_cli import certify_on_server
+
+        report = certify_on_server(
+            server,
+            gains,
+            label=Path(gains_file).name,
+            scenario=scenario_name,
+            mission_file=mission_file,
+            vehicle=vehicle,
+            duration=duration,
+            n=n,
+            seed=seed,
+            spec=spec,
+            cspec=cspec.model_dump(mode="json"),
+            quiet=as_json,
+        )
+        click.echo(json.dumps(report, indent=2) if as_json else certification_text(report))
+        return
     try:
         cert = certify(
             {
@@ -704,39 +736,6 @@ def certify_cmd(
         raise click.ClickException(str(exc)) from None
     report = cert.to_json()
     click.echo(json.dumps(report, indent=2) if as_json else certification_text(report))
-
-
-def certification_text(report: dict[str, Any]) -> str:
-    """A certification report as a table: one column per gain set."""
-    labels = list(report["gains"])
-    lines = [
-        f"certification on {report['conditions']} held-out conditions of {report['scenario']} "
-        f"(seed {report['seed']}; {report['seconds']:.0f} s)",
-        f"{'':28}" + "".join(f"{lb[:24]:>26}" for lb in labels),
-    ]
-    for metric in ("position", "yaw", "variation", "applied_variation"):
-        for q in ("median", "p90", "p99", "worst"):
-            cells = []
-            for lb in labels:
-                v = report["gains"][lb]["metrics"][metric][q]
-                cells.append(f"{'-' if v is None else format(v, '.4g'):>26}")
-            lines.append(f"{metric + ' ' + q:28}" + "".join(cells))
-    lines.append(
-        f"{'diverged':28}" + "".join(f"{report['gains'][lb]['diverged']:>26}" for lb in labels)
-    )
-    if report["spec"]:
-        spec = ", ".join(f"{k}<={v:g}" for k, v in report["spec"].items())
-        lines.append(f"spec {spec}; confidence {report['confidence']:.0%}:")
-        for key, fmt in (
-            ("meets_spec", "{:.1%}"),
-            ("violations", "{}"),
-            ("violation_bound", "{:.4f}"),
-        ):
-            lines.append(
-                f"{'  ' + key:28}"
-                + "".join(f"{fmt.format(report['gains'][lb][key]):>26}" for lb in labels)
-            )
-    return "\n".join(lines)
 
 
 register_service_commands(cli)

@@ -346,3 +346,155 @@ def export_cmd(study_id: int, output: str | None, trial: int | None, url: str | 
         click.echo(f"wrote {output}", err=True)
     else:
         click.echo(text, nl=False)
+
+
+#: How often a followed job is polled, s.
+JOB_POLL = 0.5
+#: How many times a submission told 429 is tried again (after its Retry-After each time).
+JOB_RETRIES = 20
+
+
+def submit_job(client: Client, path: str, body: dict[str, Any]) -> dict[str, Any]:
+    """POST a job (a 202); told 429, wait the Retry-After it gives and try again."""
+    from api.client import ClientError
+
+    for attempt in range(JOB_RETRIES + 1):
+        try:
+            r = client.request("POST", path, json=body)
+        except ClientError as exc:
+            if exc.status != 429 or attempt == JOB_RETRIES:
+                raise
+            wait = exc.retry_after or 2.0
+            click.echo(f"the service's queue is full; trying again in {wait:g} s", err=True)
+            import time
+
+            time.sleep(wait)
+            continue
+        job: dict[str, Any] = r.json()
+        if r.status_code != 202:  # answered at once (an inline simulation)
+            return {"state": "completed", "result": job, "url": None}
+        return job
+    raise AssertionError("unreachable")
+
+
+def follow_job(client: Client, job: dict[str, Any], *, quiet: bool = False) -> dict[str, Any]:
+    """Poll a job until it ends, with a progress bar on stderr (none with ``quiet`` or when
+    stderr is not a terminal); its result, or a ClientError naming why it did not complete."""
+    import time
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+
+    from api.client import ClientError
+
+    if job.get("url") is None:
+        return job["result"]  # type: ignore[no-any-return]
+    path = job["url"].removeprefix("/api/v1")
+    console = Console(stderr=True)
+    show = not quiet and console.is_terminal
+    with Progress(
+        "[progress.description]{task.description}",
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not show,
+        transient=True,
+    ) as bar:
+        task = bar.add_task(f"job {job['id']} ({job['kind']})", total=job["progress"]["total"])
+        while job["state"] in ("queued", "running"):
+            time.sleep(JOB_POLL)
+            job = client.json("GET", path)
+            bar.update(
+                task,
+                completed=job["progress"]["done"],
+                description=f"job {job['id']} {job['state']}",
+            )
+    if job["state"] != "completed":
+        why = f": {job['error']}" if job.get("error") else ""
+        raise ClientError(f"job {job['id']} {job['state']}{why}")
+    if not show and not quiet:
+        click.echo(f"job {job['id']} completed", err=True)
+    return job["result"]  # type: ignore[no-any-return]
+
+
+@studies.command("certify")
+@click.argument("study_id", type=int)
+@click.argument("trial", type=int)
+@click.option("--conditions", "n", type=int, default=100, show_default=True)
+@click.option("--seed", type=int, default=None, help="Default: the study's seed + 1.")
+@click.option(
+    "--spec", "spec_text", metavar="METRIC<=LIMIT,...", help="e.g. position<=0.03,yaw<=0.03"
+)
+@click.option("--no-wait", is_flag=True, help="Print the job and return at once.")
+@_url_option
+@_json_option
+def certify_study_cmd(
+    study_id: int,
+    trial: int,
+    n: int,
+    seed: int | None,
+    spec_text: str | None,
+    no_wait: bool,
+    url: str | None,
+    as_json: bool,
+) -> None:
+    """Certify a trial of a study on held-out conditions, as a job the service's workers run
+    (a progress bar follows it); the report is stored with the trial."""
+    from sdre_tune.reports import certification_text
+    from tuner.certify import CertifyError, parse_spec
+
+    try:
+        spec = parse_spec(spec_text) if spec_text else {}
+    except (ValueError, CertifyError) as exc:
+        raise click.BadParameter(str(exc).splitlines()[0], param_hint="--spec") from None
+    body: dict[str, Any] = {"conditions": n, "spec": spec}
+    if seed is not None:
+        body["seed"] = seed
+    client = _client(url)
+    job = submit_job(client, f"/studies/{study_id}/trials/{trial}/certify", body)
+    if no_wait:
+        _print(job, as_json, f"queued job {job['id']}: {job['url']}")
+        return
+    report = follow_job(client, job, quiet=as_json)
+    _print(report, as_json, certification_text(report))
+
+
+def certify_on_server(
+    url: str,
+    gains: Any,
+    *,
+    label: str,
+    scenario: str | None,
+    mission_file: str | None,
+    vehicle: str | None,
+    duration: float | None,
+    n: int,
+    seed: int,
+    spec: dict[str, float],
+    cspec: dict[str, Any],
+    quiet: bool,
+) -> dict[str, Any]:
+    """``certify --server``: submit the certification as a job (``POST /certify``), follow
+    it, and return its report. The baseline is labelled ``baseline`` by the service."""
+    client = _client(url)
+    body: dict[str, Any] = {
+        "Q": list(gains.gains.q),
+        "R": list(gains.gains.r),
+        "groups": gains.groups_json(),
+        "label": label[:60],
+        "conditions": n,
+        "seed": seed,
+        "spec": spec,
+        "conditions_spec": cspec,
+    }
+    if mission_file is not None:
+        text = Path(mission_file).read_text(encoding="utf-8")
+        body["mission"] = client.json("POST", "/missions", json={"yaml": text})["hash"]
+    else:
+        body["scenario"] = scenario
+    if vehicle is not None:
+        body["vehicle"] = vehicle
+    if duration is not None:
+        body["duration"] = duration
+    return follow_job(client, submit_job(client, "/certify", body), quiet=quiet)

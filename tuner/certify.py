@@ -47,6 +47,9 @@ METRICS = {
 #: Confidence of the reported bound: 1 - BETA.
 BETA = 0.05
 
+#: Most held-out conditions one certification may run.
+MAX_CONDITIONS = 100_000
+
 
 class CertifyError(ValueError):
     """A certification cannot be run as asked; the message is one line."""
@@ -116,11 +119,17 @@ def figures(summary: dict[str, Any]) -> dict[str, float]:
     }
 
 
-def _run(
+def run_part(
     scenario: Scenario, gains: Gains | Candidate, conds: Sequence[Condition]
 ) -> list[dict[str, Any]]:
-    # The fast engine's lockstep lanes: the conditions share the gains and the reference.
-    # One group at a time, so that only a group's trajectories are held (about 1 MB each).
+    """One gain set's runs on ``conds``: each a dict of ``figures`` and ``diverged``.
+
+    The conditions go through the fast engine's lockstep lanes in groups of ``LANES``
+    (they share the gains and the reference), one group at a time so that only a group's
+    trajectories are held (about 1 MB each). A part that starts on a multiple of ``LANES``
+    gives the runs the whole list gives at those places, bit for bit: how the conditions are
+    split (processes, the service's chunks) does not change the report.
+    """
     from sim_core.engines._lanes import LANES
 
     cand = as_candidate(gains)
@@ -132,6 +141,23 @@ def _run(
             for r in simulate_conditions(part, cand.gains)
         ]
     return out
+
+
+def split(n: int, parts: int) -> list[tuple[int, int]]:
+    """``n`` conditions in at most ``parts`` contiguous ranges of whole lane groups (the last
+    may be short), as even as the groups allow."""
+    from sim_core.engines._lanes import LANES
+
+    groups = -(-n // LANES)
+    parts = max(1, min(parts, groups))
+    bounds = np.minimum(np.linspace(0, groups, parts + 1).round().astype(int) * LANES, n)
+    return [(int(a), int(b)) for a, b in itertools.pairwise(bounds) if b > a]
+
+
+def check_n(n: int) -> None:
+    """Refuse a number of conditions out of range (``CertifyError``)."""
+    if not 1 <= n <= MAX_CONDITIONS:
+        raise CertifyError(f"conditions must be between 1 and {MAX_CONDITIONS}, got {n}")
 
 
 @dataclass(frozen=True)
@@ -162,8 +188,7 @@ def certify(
     CertifyError
         n out of range.
     """
-    if not 1 <= n <= 100_000:
-        raise CertifyError(f"conditions must be between 1 and 100000, got {n}")
+    check_n(n)
     cspec = conditions or ConditionsSpec()
     conds = draw(cspec, seed, n)
     spec = check_spec(dict(spec or {}))
@@ -173,34 +198,47 @@ def certify(
         # One pool for every gain set: each set's conditions split into contiguous chunks of
         # whole lane groups, so that every group holds the same conditions as on one
         # process and the report does not depend on ``processes``.
-        from sim_core.engines._lanes import LANES
-
-        groups = -(-n // LANES)
-        bounds = np.minimum(np.linspace(0, groups, processes + 1).round().astype(int) * LANES, n)
-        chunks = [conds[a:b] for a, b in itertools.pairwise(bounds)]
+        chunks = [conds[a:b] for a, b in split(n, processes)]
         jobs = [(label, g, c) for label, g in gains.items() for c in chunks]
         with ProcessPoolExecutor(processes, mp_context=get_context("spawn")) as pool:
             parts = list(
-                pool.map(_run, [scenario] * len(jobs), [j[1] for j in jobs], [j[2] for j in jobs])
+                pool.map(
+                    run_part, [scenario] * len(jobs), [j[1] for j in jobs], [j[2] for j in jobs]
+                )
             )
         for (label, _, _), part in zip(jobs, parts, strict=True):
             results.setdefault(label, []).extend(part)
     else:
         for label, g in gains.items():
-            results[label] = _run(scenario, g, conds)
-    report: dict[str, Any] = {
-        "scenario": scenario.name,
+            results[label] = run_part(scenario, g, conds)
+    return report(results, scenario.name, n, seed, cspec, spec, time.perf_counter() - t0)
+
+
+def report(
+    results: dict[str, list[dict[str, Any]]],
+    scenario: str,
+    n: int,
+    seed: int,
+    cspec: ConditionsSpec,
+    spec: dict[str, float],
+    seconds: float,
+) -> Certification:
+    """The report of every gain set's ``n`` runs (``run_part``'s, in the conditions' order)."""
+    out: dict[str, Any] = {
+        "scenario": scenario,
         "conditions": n,
         "seed": seed,
         "conditions_spec": cspec.model_dump(mode="json"),
         "spec": spec,
         "confidence": 1.0 - BETA,
-        "seconds": time.perf_counter() - t0,
+        "seconds": seconds,
         "gains": {},
     }
     for label, runs in results.items():
-        report["gains"][label] = _summarize(runs, spec, n)
-    return Certification(report)
+        if len(runs) != n:
+            raise CertifyError(f"{label}: {len(runs)} runs for {n} conditions")
+        out["gains"][label] = _summarize(runs, spec, n)
+    return Certification(out)
 
 
 def _summarize(runs: list[dict[str, Any]], spec: dict[str, float], n: int) -> dict[str, Any]:

@@ -303,8 +303,9 @@ function robustPlots(best) {
   box("cond-variation", "variation", "command variation per condition", "kN/s", 1e-3);
   const table = document.getElementById("cert-table");
   const cert = best.certification;
+  certifyControl(best);
   if (!cert) {
-    table.replaceChildren(el("caption", { text: "no certification yet (POST …/certify or sdre-tune certify)" }));
+    table.replaceChildren(el("caption", { text: "no certification yet: certify the best trial below (or sdre-tune studies certify)" }));
     return;
   }
   const labels = Object.keys(cert.gains);
@@ -324,6 +325,52 @@ function robustPlots(best) {
       ...labels.map((l) => el("td", { class: "num", text: fmt(cert.gains[l].violation_bound, 3) }))));
   }
   table.replaceChildren(el("thead", {}, head), el("tbody", {}, ...rows));
+}
+
+// The certify control: queues a certification of the best trial as a job (the service's
+// workers run it in chunks) and follows its progress; the table is redrawn when it is done.
+let certifying = null; // the job being followed, if any
+function certifyControl(best) {
+  const form = document.getElementById("certify-form");
+  form.hidden = false;
+  form.dataset.trial = String(best.trial);
+  if (form.dataset.ready) return;
+  form.dataset.ready = "1";
+  const status = document.getElementById("certify-status");
+  const button = document.getElementById("certify-run");
+  form.addEventListener("submit", async (ev) => {
+    ev.preventDefault();
+    if (certifying) return;
+    const n = Number(document.getElementById("certify-n").value);
+    const spec = {};
+    for (const part of document.getElementById("certify-spec").value.split(",")) {
+      const [k, v] = part.split("<=").map((x) => x.trim());
+      if (k && v) spec[k] = Number(v);
+    }
+    const trial = Number(form.dataset.trial);
+    button.disabled = true;
+    try {
+      let job = await api(`/studies/${STUDY_ID}/trials/${trial}/certify`, {
+        method: "POST", body: JSON.stringify({ conditions: n, spec }),
+      });
+      certifying = job;
+      while (job.state === "queued" || job.state === "running") {
+        status.replaceChildren(`job ${job.id} ${job.state}: ${job.progress.done} of ${job.progress.total} conditions `,
+          progressBar(job.progress.done, job.progress.total));
+        await new Promise((r) => setTimeout(r, 1000));
+        job = await api(`/jobs/${job.id}`);
+      }
+      if (job.state !== "completed") throw new Error(`job ${job.id} ${job.state}${job.error ? ": " + job.error : ""}`);
+      status.textContent = `job ${job.id} completed: ${job.progress.total} conditions`;
+      const fresh = await api(`/studies/${STUDY_ID}/best?trial=${trial}`);
+      robustPlots(fresh);
+    } catch (e) {
+      status.textContent = `certification not run: ${e.message}`;
+    } finally {
+      certifying = null;
+      button.disabled = false;
+    }
+  });
 }
 
 // Plotly loads after this script (study.html: async), so that the facts and the best gains

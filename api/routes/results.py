@@ -12,9 +12,11 @@ from sqlalchemy.engine import Connection, Engine
 from starlette.concurrency import run_in_threadpool
 
 from api import summaries
-from api.db import StudyRow
-from api.deps import AUTH, Context, Ctx, Limit, Offset, Study, TrialQuery
+from api.db import JOB_CERTIFY, StudyRow
+from api.deps import AUTH, Context, Ctx, Db, Limit, Offset, Study, TrialQuery
 from api.errors import ConflictError, InputError, NotFoundError
+from api.job_requests import QUEUED, accepted, submit
+from api.job_work import candidate_json
 from api.responses import best_out, finite, labels, study_out, trajectory_csv, trial_out
 from api.schemas import (
     BestOut,
@@ -29,7 +31,7 @@ from api.specs import spec_of
 from sim_core import dump_gains, simulate
 from tuner import storage as st
 from tuner.candidate import with_defaults
-from tuner.certify import CertifyError, certify, check_spec
+from tuner.certify import CertifyError, check_spec
 from tuner.conditions import ConditionsSpec
 from tuner.export import provenance_of
 from tuner.objective import downsample
@@ -304,18 +306,14 @@ async def export(row: Study, ctx: Ctx, trial: TrialQuery = None) -> Response:
     )
 
 
-@router.post(
-    "/trials/{number}/certify",
-    dependencies=[AUTH],
-    responses={200: {"content": {"application/json": {}}}},
-)
-def certify_trial(row: Study, ctx: Ctx, number: int, body: CertifyIn) -> JSONResponse:
+@router.post("/trials/{number}/certify", status_code=202, dependencies=[AUTH], responses=QUEUED)
+def certify_trial(
+    row: Study, ctx: Ctx, s: Db, request: Request, number: int, body: CertifyIn
+) -> JSONResponse:
     """Certify a completed trial's gains beside the paper's on held-out conditions of the
-    study's first scenario; the report is stored with the trial (and exported with it).
-
-    Runs inside the request, on up to 200 conditions (about 2 s per condition pair on the
-    ``-real`` scenarios); ``sdre-tune certify`` runs any number, on several processes.
-    """
+    study's first scenario, as a job the workers run in chunks of conditions (202: poll the
+    job at ``Location``); its report is stored with the trial (``.../certification``, the
+    study page, ``/best`` and the export read it)."""
     ft = ctx.completed_trial(row, number)
     spec = spec_of(row.spec)
     held_out = body.seed if body.seed is not None else (spec.seed or 0) + 1
@@ -325,21 +323,21 @@ def certify_trial(row: Study, ctx: Ctx, number: int, body: CertifyIn) -> JSONRes
         check_spec(body.spec)
     except CertifyError as exc:
         raise InputError(str(exc)) from None
-    sc = spec.build_scenarios()[0]
-    cert = certify(
-        {
-            "paper": with_defaults(sc.paper_gains, spec.groups),
-            f"trial {number}": st.trial_candidate(ft),
+    job = {
+        "source": {"study_spec": row.spec},
+        "gains": {
+            "paper": candidate_json(
+                with_defaults(spec.build_scenarios()[0].paper_gains, spec.groups)
+            ),
+            f"trial {number}": candidate_json(st.trial_candidate(ft)),
         },
-        sc,
-        n=body.conditions,
-        seed=held_out,
-        spec=body.spec,
-        conditions=spec.conditions or ConditionsSpec(),
-    ).to_json()
-    sid = ctx.storage.get_study_id_from_name(row.name)
-    ctx.storage.set_study_user_attr(sid, st.certification_key(number), cert)
-    return JSONResponse(finite({"study": row.id, "trial": number, **cert}))
+        "n": body.conditions,
+        "seed": held_out,
+        "spec": body.spec,
+        "conditions": (spec.conditions or ConditionsSpec()).model_dump(mode="json"),
+        "target": {"study": row.id, "name": row.name, "trial": number},
+    }
+    return accepted(submit(s, ctx, request, JOB_CERTIFY, job, body.conditions))
 
 
 @router.get(

@@ -449,8 +449,9 @@ def test_a_robust_study_is_certified_stored_and_exported(client: TestClient, db_
         f"{V1}/studies/{sid}/trials/{n}/certify",
         json={"conditions": 4, "spec": {"position": 0.5}},
     )
-    assert r.status_code == 200, r.text
-    cert = r.json()
+    assert r.status_code == 202, r.text  # a job (tests/api/test_jobs.py): the workers run it
+    run_worker(db_url)
+    cert = client.get(r.headers["location"]).json()["result"]
     assert cert["seed"] == 5 and cert["conditions"] == 4  # held out: the study's seed + 1
     assert set(cert["gains"]) == {"paper", f"trial {n}"}
     assert 0.0 <= cert["gains"][f"trial {n}"]["meets_spec"] <= 1.0
@@ -464,7 +465,7 @@ def test_a_robust_study_is_certified_stored_and_exported(client: TestClient, db_
     ("body", "status", "needle"),
     [
         ({"conditions": 0}, 422, "conditions"),
-        ({"conditions": 5000}, 422, "conditions"),
+        ({"conditions": 10_001}, 422, "conditions"),
         ({"spec": {"depth": 1.0}}, 422, "unknown metric 'depth'"),
         ({"spec": {"position": -1.0}}, 422, ">= 0"),
         ({"seed": 4}, 422, "the study's own"),

@@ -192,3 +192,65 @@ def test_workers_do_not_outlive_their_server(db_url: str, tmp_path: Path, sig: i
     while any(_alive(w) for w in workers):
         assert time.monotonic() < deadline, "a worker outlived its server"
         time.sleep(0.2)
+
+
+def test_certify_commands_run_as_jobs_on_the_service(server: LocalService, tmp_path: Path) -> None:
+    url = ["--url", server.url]
+    create = run_cli(
+        "studies",
+        "create",
+        "--name",
+        "cert",
+        "--scenario",
+        "station",
+        "--sampler",
+        "random",
+        "--trials",
+        "2",
+        "--seed",
+        "1",
+        "--duration",
+        "5",
+        *url,
+    )
+    assert create.returncode == 0, create.stderr
+    wait_state(server, 1, ("completed",))
+    # studies certify: a job, followed to its end; the report is stored with the trial.
+    cert = run_cli("studies", "certify", "1", "0", "--conditions", "16", "--json", *url)
+    assert cert.returncode == 0, cert.stderr
+    report = json.loads(cert.stdout)
+    assert report["conditions"] == 16 and report["seed"] == 2  # the study's seed + 1
+    stored = server.get("/api/v1/studies/1/trials/0/certification").json()
+    assert stored["gains"] == {k: v for k, v in report["gains"].items()}
+    queued = run_cli("studies", "certify", "1", "0", "--conditions", "8", "--no-wait", *url)
+    assert queued.returncode == 0 and "queued job" in queued.stdout
+    # certify --server: the same report as the local command, to the last digit.
+    gains = tmp_path / "g.yaml"
+    assert run_cli("studies", "export", "1", "-o", str(gains), *url).returncode == 0
+    args = (
+        "certify",
+        str(gains),
+        "--scenario",
+        "station",
+        "--duration",
+        "5",
+        "--conditions",
+        "24",
+        "--seed",
+        "9",
+        "--json",
+    )
+    local = run_cli(*args)
+    remote = run_cli(*args, "--server", server.url)
+    assert local.returncode == 0 and remote.returncode == 0, remote.stderr
+    a, b = json.loads(local.stdout), json.loads(remote.stdout)
+    assert [g["metrics"] for g in a["gains"].values()] == [
+        g["metrics"] for g in b["gains"].values()
+    ]
+    assert_one_line_error(
+        run_cli("studies", "certify", "1", "0", "--conditions", "0", *url), "conditions"
+    )
+    assert_one_line_error(run_cli("studies", "certify", "9", "0", *url), "404: no study with id 9")
+    assert_one_line_error(
+        run_cli("studies", "certify", "1", "0", "--spec", "depth<=1", *url), "depth"
+    )

@@ -55,11 +55,18 @@ LABELS = (
     "GET /api/v1/missions",
     "POST /api/v1/missions",
     "GET /api/v1/missions/{ref}",
+    "GET /api/v1/jobs",
+    "GET /api/v1/jobs/{job_id}",
+    "POST /api/v1/jobs/{job_id}/cancel",
+    "POST /api/v1/certify",
 )
 
-#: Operations that run simulations inside the request get fewer cases (each valid one is a
-#: certification of up to 200 conditions).
-FEWER = {"POST /api/v1/studies/{study_id}/trials/{number}/certify": 10}
+#: Operations whose valid cases queue jobs: fewer cases (each valid one is a job, refused
+#: with a 429 once the queue's bound is reached, which the schema documents).
+FEWER = {
+    "POST /api/v1/studies/{study_id}/trials/{number}/certify": 20,
+    "POST /api/v1/certify": 40,
+}
 
 
 @pytest.fixture(scope="module")

@@ -15,7 +15,14 @@ from api.db import Base, is_sqlite
 from api.migrate import init_db
 from api.migrations import VERSION_TABLE, alembic_config
 
-OURS = {"sdre_studies", "sdre_claims", "sdre_workers", "sdre_trial_summaries"}
+OURS = {
+    "sdre_studies",
+    "sdre_claims",
+    "sdre_workers",
+    "sdre_trial_summaries",
+    "sdre_jobs",
+    "sdre_job_chunks",
+}
 
 
 def _tables(url: str) -> set[str]:
@@ -27,7 +34,7 @@ def test_init_creates_ours_and_optunas_tables(db_url: str) -> None:
     tables = _tables(db_url)
     assert tables >= OURS | {VERSION_TABLE, "alembic_version", "studies", "trials"}
     with engine.connect() as c:
-        assert c.scalar(sa.text(f"SELECT version_num FROM {VERSION_TABLE}")) == "0003"
+        assert c.scalar(sa.text(f"SELECT version_num FROM {VERSION_TABLE}")) == "0004"
         if is_sqlite(db_url):
             assert c.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
     init_db(db_url)  # a second start changes nothing

@@ -279,13 +279,15 @@ def test_robust_study_page_shows_conditions_and_certification(
     note = p.locator("#robust-note").inner_text()
     assert "3 conditions" in note and "worst condition" in note
     assert "no certification yet" in p.locator("#cert-table").inner_text()
-    r = live.post(
-        f"/api/v1/studies/{s['id']}/trials/{best['trial']}/certify",
-        json={"conditions": 3, "spec": {"position": 1.0}},
-    )
-    assert r.status_code == 200, r.text
-    p.reload()
+    # The page's certify control queues the job and follows it to the end.
+    p.fill("#certify-n", "3")
+    p.fill("#certify-spec", "position<=1")
+    p.click("#certify-run")
+    p.locator("#certify-status", has_text="completed: 3 conditions").wait_for(timeout=120_000)
     p.locator("#cert-table", has_text="certified on 3 held-out conditions").wait_for()
+    jobs = live.get("/api/v1/jobs", params={"kind": "certify"}).json()["items"]
+    assert jobs[0]["state"] == "completed"
+    assert jobs[0]["target"] == {"study": s["id"], "trial": best["trial"]}
     assert "violation probability" in p.locator("#cert-table").inner_text()
 
 
