@@ -63,53 +63,48 @@ def fuzz(url: str, cases: int, timeout: float, seed: int = 0) -> dict[str, Any]:
     schema = schemathesis.openapi.from_url(f"{url}/openapi.json")
     session = requests.Session()
     out: dict[str, Any] = {"operations": {}, "failures": [], "cases": 0}
+
+    def failure(label: str, mode: Any, **what: Any) -> None:
+        out["failures"].append({"operation": label, "mode": mode.value, **what})
+
+    def runner(op: Any, mode: Any, counts: dict[str, Any]) -> Any:
+        """The cases of one operation in one mode (a closure: Hypothesis's ``given`` takes
+        no function with defaults)."""
+
+        @given(op.as_strategy(generation_mode=mode))
+        @settings(
+            max_examples=cases,
+            deadline=None,
+            suppress_health_check=list(HealthCheck),
+            derandomize=True,
+            database=None,
+        )
+        def run(case: Any) -> None:
+            counts["cases"] += 1
+            t0 = time.perf_counter()
+            try:
+                r = case.call(base_url=url, session=session, timeout=timeout)
+            except requests.Timeout:
+                failure(op.label, mode, error="timeout")
+                return
+            except requests.RequestException as exc:
+                failure(op.label, mode, error=type(exc).__name__)
+                return
+            counts["max_seconds"] = max(counts["max_seconds"], time.perf_counter() - t0)
+            key = str(r.status_code)
+            counts["by_status"][key] = counts["by_status"].get(key, 0) + 1
+            if r.status_code >= 500:
+                failure(op.label, mode, status=r.status_code, body=r.text[:300])
+
+        return run
+
     for result in schema.get_all_operations():
         op = result.ok()  # type: ignore[union-attr]
         has_input = any(len(x) for x in (op.path_parameters, op.query, op.body))
         modes = [GenerationMode.POSITIVE] + ([GenerationMode.NEGATIVE] if has_input else [])
-        counts = {"cases": 0, "by_status": {}, "max_seconds": 0.0}
+        counts: dict[str, Any] = {"cases": 0, "by_status": {}, "max_seconds": 0.0}
         for mode in modes:
-
-            @given(op.as_strategy(generation_mode=mode))
-            @settings(
-                max_examples=cases,
-                deadline=None,
-                suppress_health_check=list(HealthCheck),
-                derandomize=True,
-                database=None,
-            )
-            def run(
-                case: Any, mode: Any = mode, counts: dict[str, Any] = counts, label: str = op.label
-            ) -> None:
-                counts["cases"] += 1
-                t0 = time.perf_counter()
-                try:
-                    r = case.call(base_url=url, session=session, timeout=timeout)
-                except requests.Timeout:
-                    out["failures"].append(
-                        {"operation": label, "mode": mode.value, "error": "timeout"}
-                    )
-                    return
-                except requests.RequestException as exc:
-                    out["failures"].append(
-                        {"operation": label, "mode": mode.value, "error": type(exc).__name__}
-                    )
-                    return
-                took = time.perf_counter() - t0
-                counts["max_seconds"] = max(counts["max_seconds"], took)
-                key = str(r.status_code)
-                counts["by_status"][key] = counts["by_status"].get(key, 0) + 1
-                if r.status_code >= 500:
-                    out["failures"].append(
-                        {
-                            "operation": label,
-                            "mode": mode.value,
-                            "status": r.status_code,
-                            "body": r.text[:300],
-                        }
-                    )
-
-            run()
+            runner(op, mode, counts)()
         out["operations"][op.label] = counts
         out["cases"] += counts["cases"]
     return out
