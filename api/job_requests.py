@@ -31,14 +31,17 @@ def accepted(row: JobRow) -> JSONResponse:
 def submit(
     s: Session, ctx: Context, request: Request, kind: str, spec: dict[str, Any], total: int
 ) -> JobRow:
-    """Queue a job for the request's bearer token (``QueueFull``, a 429, past the bounds)."""
+    """Queue a job for the request's bearer token (``QueueFullError``, a 429, past the
+    bounds). Without a token configured every client is one owner: a bearer header the
+    service does not check must not buy another share of the queue."""
     _, _, token = request.headers.get("authorization", "").partition(" ")
+    owner = jobs.owner_of(token.strip() or None) if ctx.settings.token is not None else ""
     return jobs.submit(
         s,
         kind,
         spec,
         total,
-        owner=jobs.owner_of(token.strip() or None),
+        owner=owner,
         max_jobs=ctx.settings.max_jobs,
         max_per_owner=ctx.settings.max_jobs_per_token,
     )

@@ -19,6 +19,15 @@ def test_defaults_without_environment() -> None:
     assert s.service_url == "http://127.0.0.1:8000"
     assert s.summary_max_age == 1.0
     assert Settings.from_env({"SDRE_TUNE_SUMMARY_MAX_AGE": "0"}).summary_max_age == 0.0
+    assert (s.max_jobs, s.max_jobs_per_token, s.inline_runs) == (32, 16, 2)
+    jobs = Settings.from_env(
+        {
+            "SDRE_TUNE_MAX_JOBS": "4",
+            "SDRE_TUNE_MAX_JOBS_PER_TOKEN": "2",
+            "SDRE_TUNE_INLINE_RUNS": "0",
+        }
+    )
+    assert (jobs.max_jobs, jobs.max_jobs_per_token, jobs.inline_runs) == (4, 2, 0)
 
 
 def test_environment_is_read_and_options_win() -> None:
@@ -61,6 +70,14 @@ def test_environment_is_read_and_options_win() -> None:
         ("SDRE_TUNE_SUMMARY_MAX_AGE", "-1", "must be seconds from 0 to 60"),
         ("SDRE_TUNE_SUMMARY_MAX_AGE", "inf", "must be seconds from 0 to 60"),
         ("SDRE_TUNE_WORKER_IDLE", "maybe", "SDRE_TUNE_WORKER_IDLE='maybe': must be 1 or 0"),
+        ("SDRE_TUNE_MAX_JOBS", "0", "SDRE_TUNE_MAX_JOBS='0': must be an integer from 1 to 100000"),
+        ("SDRE_TUNE_MAX_JOBS", "many", "from 1 to 100000"),
+        ("SDRE_TUNE_MAX_JOBS_PER_TOKEN", "-2", "from 1 to 100000"),
+        (
+            "SDRE_TUNE_INLINE_RUNS",
+            "65",
+            "SDRE_TUNE_INLINE_RUNS='65': must be an integer from 0 to 64",
+        ),
     ],
 )
 def test_bad_values_are_refused(var: str, value: str, needle: str) -> None:

@@ -371,3 +371,12 @@ def test_the_reaper_assembles_a_job_whose_assembler_died(client: TestClient, db_
     assert client.get(job["url"]).json()["state"] == "completed"
     with Session(w.db) as s:
         assert s.get(JobRow, job["id"]).result is not None
+
+
+def test_without_a_token_a_bearer_header_buys_no_share_of_its_own(db_url: str) -> None:
+    app = create_app(Settings(db_url=db_url, max_jobs=10, max_jobs_per_token=1), dashboard=False)
+    body = {"scenario": "station", "duration": 2.0, "job": True}
+    with TestClient(app) as c:
+        assert c.post(f"{V1}/simulate", json=body).status_code == 202
+        other = c.post(f"{V1}/simulate", json=body, headers={"Authorization": "Bearer made-up"})
+        assert other.status_code == 429 and "this token has 1 jobs" in other.json()["detail"]
