@@ -24,7 +24,6 @@ import argparse  # noqa: E402
 import itertools  # noqa: E402
 import json  # noqa: E402
 import platform  # noqa: E402
-import sys  # noqa: E402
 import time  # noqa: E402
 from typing import Any  # noqa: E402
 
@@ -91,7 +90,7 @@ def main() -> None:
     t0 = time.perf_counter()
 
     def objective(trial: optuna.Trial) -> float:
-        g = space.suggest(trial)
+        g = space.suggest(trial).gains  # the gains alone: this search has no extra groups
         f = figures(g)
         if f["failed"]:
             return 100.0
@@ -135,4 +134,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

@@ -32,6 +32,7 @@ import httpx
 
 from sdre_tune.local import start_service
 from sim_core import Gains, get_scenario
+from tuner.candidate import Candidate
 from tuner.certify import certify
 
 
@@ -114,7 +115,7 @@ def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
             ("robust-unpruned", robust | {"name": robust["name"] + "-unpruned", "pruner": "none"})
         )
     out: dict[str, Any] = {"studies": {}}
-    gains: dict[str, Gains] = {"paper": get_scenario(args.scenario).paper_gains}
+    gains: dict[str, Gains | Candidate] = {"paper": get_scenario(args.scenario).paper_gains}
     for label, body in studies:
         print(f"{label} study ...", file=sys.stderr)
         s = _study(base, body, args.reuse)
