@@ -33,7 +33,6 @@ import hashlib
 import logging
 import math
 import threading
-import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -202,12 +201,6 @@ _QUEUED_CHUNKS = (
     .order_by(JobRow.priority.desc(), JobRow.id, JobChunkRow.index)
     .limit(20)
 )
-
-
-def has_queued_chunks(engine: Engine) -> bool:
-    """Whether any job has a chunk no worker holds."""
-    with engine.connect() as c:
-        return c.execute(_QUEUED_CHUNKS.limit(1)).first() is not None
 
 
 def has_active_jobs(engine: Engine) -> bool:
@@ -405,16 +398,3 @@ def get(session: Session, job_id: int) -> JobRow:
     if row is None:
         raise NotFoundError(f"no job with id {job_id}")
     return row
-
-
-def wait(engine: Engine, job_id: int, timeout: float, poll: float = 0.2) -> JobRow:
-    """Poll until the job has ended (for tests and embedded use), or ``TimeoutError``."""
-    end = time.monotonic() + timeout
-    while True:
-        with Session(engine, expire_on_commit=False) as s:
-            row = get(s, job_id)
-            if row.state not in ACTIVE_STATES:
-                return row
-        if time.monotonic() > end:
-            raise TimeoutError(f"job {job_id} still {row.state} after {timeout:g} s")
-        time.sleep(poll)

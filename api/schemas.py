@@ -310,8 +310,9 @@ class SummaryOut(BaseModel):
     front: list[SummaryPoint] | None = Field(description="Two objectives: the Pareto front.")
 
 
-class SimulateIn(BaseModel):
-    """Evaluate given gains (default: the paper's) on a scenario, for a bounded horizon."""
+class RunIn(BaseModel):
+    """What a run flies: a named scenario or an uploaded mission, the vehicle, the horizon and
+    the realistic loop (``POST /simulate`` and ``POST /certify`` share it)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -326,15 +327,31 @@ class SimulateIn(BaseModel):
         max_length=100,
         description="The vehicle flown: bundled name, or an upload's hash or name.",
     )
-    Q: list[float] | None = Field(default=None, description="12 positive numbers.")
-    R: list[float] | None = Field(default=None, description="6 positive numbers.")
     duration: float | None = Field(default=None, description="Seconds, 1 to 120.")
-    engine: Literal["fast", "reference"] = "fast"
-    trajectory_hz: float = Field(default=2.0, ge=0.1, le=20.0)
     loop: LoopSpec | None = Field(
         default=None,
         description="The realistic loop: sensors, delay, thruster lag, plant, current.",
     )
+
+    @field_validator("duration")
+    @classmethod
+    def _duration(cls, v: float | None) -> float | None:
+        if v is not None and not (math.isfinite(v) and 1.0 <= v <= MAX_SIMULATE_DURATION):
+            raise ValueError(f"must be between 1 and {MAX_SIMULATE_DURATION:g} s")
+        return v
+
+    def run_fields(self) -> dict[str, Any]:
+        """These fields alone, as JSON data (what ``api.job_work.resolve_run`` reads)."""
+        return self.model_dump(mode="json", include=set(RunIn.model_fields))
+
+
+class SimulateIn(RunIn):
+    """Evaluate given gains (default: the paper's) on a scenario, for a bounded horizon."""
+
+    Q: list[float] | None = Field(default=None, description="12 positive numbers.")
+    R: list[float] | None = Field(default=None, description="6 positive numbers.")
+    engine: Literal["fast", "reference"] = "fast"
+    trajectory_hz: float = Field(default=2.0, ge=0.1, le=20.0)
     job: bool = Field(
         default=False, description="Queue it as a job even when it could be answered at once."
     )
@@ -348,13 +365,6 @@ class SimulateIn(BaseModel):
     @classmethod
     def _r(cls, v: list[float] | None) -> list[float] | None:
         return _weights(v, len(R_NAMES), "R")
-
-    @field_validator("duration")
-    @classmethod
-    def _duration(cls, v: float | None) -> float | None:
-        if v is not None and not (math.isfinite(v) and 1.0 <= v <= MAX_SIMULATE_DURATION):
-            raise ValueError(f"must be between 1 and {MAX_SIMULATE_DURATION:g} s")
-        return v
 
 
 def _weights(v: list[float] | None, n: int, label: str) -> list[float] | None:
@@ -437,31 +447,18 @@ class JobPage(BaseModel):
     limit: int
 
 
-class CertifyRunIn(BaseModel):
+class CertifyRunIn(RunIn):
     """Certify given gains (with their groups' values) beside the scenario's baseline on
     held-out conditions: ``sdre-tune certify --server``."""
 
     model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
 
-    scenario: str | None = Field(
-        default=None, pattern=r"^[a-z0-9-]{1,40}$", description="A named scenario (or mission)."
-    )
-    mission: str | None = Field(
-        default=None, max_length=100, description="An uploaded mission's hash or name."
-    )
-    vehicle: str | None = Field(
-        default=None,
-        max_length=100,
-        description="The vehicle flown: bundled name, or an upload's hash or name.",
-    )
     Q: list[float] = Field(description="12 positive numbers.")
     R: list[float] = Field(description="6 positive numbers.")
     groups: dict[str, dict[str, float]] = Field(
         default_factory=dict, description="Extra parameter groups' values (see /meta)."
     )
     label: str = Field(default="tuned", pattern=r"^[A-Za-z0-9 ._()-]{1,60}$")
-    duration: float | None = Field(default=None, description="Seconds, 1 to 120.")
-    loop: LoopSpec | None = None
     conditions: int = Field(default=100, ge=1, le=MAX_CERTIFY_CONDITIONS)
     seed: int = Field(default=1, ge=0, le=2**32 - 1, description="Seed of the held-out draw.")
     spec: dict[str, float] = Field(
@@ -480,10 +477,3 @@ class CertifyRunIn(BaseModel):
     @classmethod
     def _r(cls, v: list[float]) -> list[float]:
         return list(_weights(v, len(R_NAMES), "R") or ())
-
-    @field_validator("duration")
-    @classmethod
-    def _duration(cls, v: float | None) -> float | None:
-        if v is not None and not (math.isfinite(v) and 1.0 <= v <= MAX_SIMULATE_DURATION):
-            raise ValueError(f"must be between 1 and {MAX_SIMULATE_DURATION:g} s")
-        return v

@@ -85,17 +85,7 @@ def certify_gains(s: Db, ctx: Ctx, request: Request, body: CertifyRunIn) -> JSON
         tuned = candidate_of({"Q": body.Q, "R": body.R, **body.groups}, "body")
     except (CertifyError, CandidateError) as exc:
         raise InputError(str(exc)) from None
-    loop = body.loop.model_dump(mode="json", exclude_unset=True) if body.loop else None
-    run = resolve_run(
-        s,
-        {
-            "scenario": body.scenario,
-            "mission": body.mission,
-            "vehicle": body.vehicle,
-            "duration": body.duration,
-            "loop": loop,
-        },
-    )
+    run = resolve_run(s, body.run_fields())
     sc = run_scenario(run)  # a scenario that cannot be made is a 422 now, not a failed job
     spec = {
         "source": {"run": run},
