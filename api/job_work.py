@@ -65,6 +65,15 @@ def simulate_run(run: dict[str, Any], sc: Scenario | None = None) -> dict[str, A
     return out
 
 
+def trial_runs(study_spec: dict[str, Any], cand: Candidate) -> dict[str, Any]:
+    """A study trial's run on each of the study's scenarios, sampled at 2 Hz (what
+    ``GET .../trajectory`` serves for a trial whose run was not stored)."""
+    return {
+        sc.name: downsample(simulate(cand.adjust(sc), cand.gains))
+        for sc in spec_of(study_spec).build_scenarios()
+    }
+
+
 def candidate_json(c: Candidate) -> dict[str, Any]:
     """A gain set as a job's spec holds it."""
     return {
@@ -101,6 +110,13 @@ def _decode(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 def run_chunk(kind: str, spec: dict[str, Any], lo: int, hi: int) -> tuple[Any, int]:
     """Run one chunk: its result (JSON data) and the units of work it was."""
+    if kind == JOB_SIMULATE and "trial_run" in spec:
+        t = spec["trial_run"]
+        runs = trial_runs(t["study_spec"], candidate_of(t["candidate"]))
+        out: dict[str, Any] = json_safe(
+            {"study": t["study"], "trial": t["trial"], "scenarios": runs}
+        )
+        return out, 1
     if kind == JOB_SIMULATE:
         return simulate_run(spec), 1
     if kind == JOB_CERTIFY:

@@ -202,7 +202,16 @@ function gainsTable(best) {
 }
 
 async function trajectory(number, scenario) {
-  const r = await api(`/studies/${STUDY_ID}/trials/${number}/trajectory?scenario=${encodeURIComponent(scenario)}`);
+  let r = await api(`/studies/${STUDY_ID}/trials/${number}/trajectory?scenario=${encodeURIComponent(scenario)}`);
+  // A run over the inline budget is a job (202): its result is the same answer, once done.
+  while (r && r.url && (r.state === "queued" || r.state === "running")) {
+    await new Promise((res) => setTimeout(res, 1000));
+    r = await api(`/jobs/${r.id}`);
+  }
+  if (r && r.url && r.kind === "simulate") {
+    if (r.state !== "completed") throw new Error(`job ${r.id} ${r.state}${r.error ? ": " + r.error : ""}`);
+    r = r.result;
+  }
   return r.scenarios[scenario];
 }
 

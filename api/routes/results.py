@@ -12,11 +12,12 @@ from sqlalchemy.engine import Connection, Engine
 from starlette.concurrency import run_in_threadpool
 
 from api import summaries
-from api.db import JOB_CERTIFY, StudyRow
+from api.db import JOB_CERTIFY, JOB_SIMULATE, StudyRow
 from api.deps import AUTH, Context, Ctx, Db, Limit, Offset, Study, TrialQuery
 from api.errors import ConflictError, InputError, NotFoundError
 from api.job_requests import QUEUED, accepted, submit
-from api.job_work import candidate_json
+from api.job_work import candidate_json, trial_runs
+from api.jobs import INLINE_MAX_STEPS
 from api.responses import best_out, finite, labels, study_out, trajectory_csv, trial_out
 from api.schemas import (
     BestOut,
@@ -28,13 +29,12 @@ from api.schemas import (
     TrialPage,
 )
 from api.specs import spec_of
-from sim_core import dump_gains, simulate
+from sim_core import dump_gains
 from tuner import storage as st
 from tuner.candidate import with_defaults
 from tuner.certify import CertifyError, check_spec
 from tuner.conditions import ConditionsSpec
 from tuner.export import provenance_of
-from tuner.objective import downsample
 from tuner.optuna_adapter import trial_id
 
 router = APIRouter(prefix="/studies/{study_id}", tags=["results"])
@@ -259,18 +259,22 @@ async def one_trial(row: Study, ctx: Ctx, number: int) -> TrialOut:
 # without a stored run) its simulation never hold up the event loop and the other requests.
 @router.get(
     "/trials/{number}/trajectory",
-    responses={200: {"content": {"application/json": {}, "text/csv": {}}}},
+    responses={200: {"content": {"application/json": {}, "text/csv": {}}}, **QUEUED},
 )
 def trajectory(
     row: Study,
     ctx: Ctx,
+    s: Db,
+    request: Request,
     number: int,
     format: Annotated[str, Query(pattern=r"^(json|csv)$")] = "json",
     scenario: Annotated[str | None, Query(pattern=r"^[a-z0-9-]{1,40}$")] = None,
 ) -> Response:
     """The trial's run, sampled at 2 Hz: eta, its reference and tau per scenario.
 
-    Stored for each new best trial; any other trial is simulated on request.
+    Stored for each new best trial; any other trial's is simulated: here within the inline
+    budget (the study's scenarios at most 6,000 steps in all, an inline slot free), else as
+    a job (202, ``Location``; its result is this answer's JSON, every scenario).
     """
     ft = ctx.trial(row, number)
     if st.Q not in ft.user_attrs:
@@ -282,7 +286,16 @@ def trajectory(
         )
     stored: dict[str, Any] | None = ft.user_attrs.get(st.TRAJECTORY)
     if stored is None:
-        stored = _simulate_trial(row.spec, ft)
+        cand = st.trial_candidate(ft)
+        steps = sum(sc.n_steps for sc in spec_of(row.spec).build_scenarios())
+        if not (steps <= INLINE_MAX_STEPS and ctx.take_inline()):
+            run = {"study_spec": row.spec, "candidate": candidate_json(cand)}
+            job = {"trial_run": {**run, "study": row.id, "trial": number}}
+            return accepted(submit(s, ctx, request, JOB_SIMULATE, job, 1))
+        try:
+            stored = trial_runs(row.spec, cand)
+        finally:
+            ctx.give_inline()
     data = {k: v for k, v in stored.items() if scenario is None or k == scenario}
     if format == "csv":
         return PlainTextResponse(trajectory_csv(data), media_type="text/csv")
@@ -351,12 +364,3 @@ def certification(row: Study, ctx: Ctx, number: int) -> JSONResponse:
     if cert is None:
         raise NotFoundError(f"trial {number} of study {row.id} has no certification yet")
     return JSONResponse(finite({"study": row.id, "trial": number, **cert}))
-
-
-def _simulate_trial(spec: dict[str, Any], ft: FrozenTrial) -> dict[str, Any]:
-    """A trial's run on each of its study's scenarios, sampled at 2 Hz."""
-    study = spec_of(spec)
-    cand = st.trial_candidate(ft)
-    return {
-        sc.name: downsample(simulate(cand.adjust(sc), cand.gains)) for sc in study.build_scenarios()
-    }

@@ -380,3 +380,46 @@ def test_without_a_token_a_bearer_header_buys_no_share_of_its_own(db_url: str) -
         assert c.post(f"{V1}/simulate", json=body).status_code == 202
         other = c.post(f"{V1}/simulate", json=body, headers={"Authorization": "Bearer made-up"})
         assert other.status_code == 429 and "this token has 1 jobs" in other.json()["detail"]
+
+
+def _unstored_trial(db_url: str, name: str) -> int:
+    """A complete trial whose run was not stored (not a new best when it finished)."""
+    import optuna
+
+    from tuner import storage as st
+
+    trials = optuna.load_study(study_name=name, storage=db_url).get_trials()
+    numbers = [
+        t.number for t in trials if t.state.name == "COMPLETE" and st.TRAJECTORY not in t.user_attrs
+    ]
+    assert numbers, "every trial's run was stored: give the study more trials"
+    return numbers[0]
+
+
+def test_a_trial_s_run_over_the_budget_is_a_job_with_the_same_answer(db_url: str) -> None:
+    # A study of 5 s: a trial's run fits the inline budget (500 steps) and is answered at
+    # once; with no inline slot the same GET is a job whose result is that answer.
+    with TestClient(create_app(Settings(db_url=db_url), dashboard=False)) as c:
+        s = post_study(c, "runs", n_trials=6)
+        run_worker(db_url)
+        path = f"{V1}/studies/{s['id']}/trials/{_unstored_trial(db_url, 'runs')}/trajectory"
+        inline = c.get(path)
+        assert inline.status_code == 200, inline.text
+    with TestClient(create_app(Settings(db_url=db_url, inline_runs=0), dashboard=False)) as c:
+        job = _job(c, c.get(path))
+        assert job["kind"] == "simulate"
+        run_worker(db_url)
+        done = c.get(job["url"]).json()
+        assert done["state"] == "completed"
+        assert done["result"] == inline.json()
+
+
+def test_a_long_study_s_trial_run_is_a_job(client: TestClient, db_url: str) -> None:
+    s = post_study(client, "long", n_trials=4, scenarios=["spiral"], duration=120.0)
+    run_worker(db_url)  # 12,000 steps a run: over the inline budget
+    number = _unstored_trial(db_url, "long")
+    job = _job(client, client.get(f"{V1}/studies/{s['id']}/trials/{number}/trajectory"))
+    run_worker(db_url)
+    done = client.get(job["url"]).json()
+    assert done["state"] == "completed" and set(done["result"]["scenarios"]) == {"spiral"}
+    assert done["result"]["trial"] == number
