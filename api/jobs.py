@@ -211,8 +211,9 @@ def has_active_jobs(engine: Engine) -> bool:
 
 
 def claim_chunk(engine: Engine, worker: str) -> ChunkClaim | None:
-    """Take the first queued chunk (priority, then age), or None."""
-    with engine.begin() as c:
+    """Take the first queued chunk (priority, then age), or None. Looking is a read with no
+    commit: a worker looks before every trial (the trial's three commits stay three)."""
+    with engine.connect() as c:
         ids = [r[0] for r in c.execute(_QUEUED_CHUNKS)]
     for cid in ids:
         now = utcnow()
