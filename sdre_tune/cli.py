@@ -19,6 +19,7 @@ import click
 from api.client import ClientError
 from api.db import DatabaseError
 from api.settings import SettingsError
+from sdre_tune.export_options import export_format_options
 from sdre_tune.mission_options import mission_options, spec_fields
 from sdre_tune.reports import certification_text
 from sdre_tune.robust_options import conditions_from_options, robust_options
@@ -584,9 +585,10 @@ def reproduce_cmd(vehicle: str, duration: float | None, engine: str, as_json: bo
 @click.option(
     "--export",
     "export_file",
-    metavar="FILE.yaml",
-    help="Write the best gains (with provenance) to FILE.yaml at the end.",
+    metavar="FILE",
+    help="Write the best gains (with provenance) to FILE at the end, in --format.",
 )
+@export_format_options
 @click.option("--no-progress", is_flag=True, help="No progress bar (for logs).")
 def tune_cmd(jobs: int, **options: Any) -> None:
     """Search the diagonal Q/R weights with an Optuna study; resumable by name."""

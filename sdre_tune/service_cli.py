@@ -18,6 +18,7 @@ import click
 
 from api.client import Client
 from api.settings import Settings
+from sdre_tune.export_options import export_format_options
 from sdre_tune.mission_options import mission_options, spec_fields
 from sdre_tune.robust_options import conditions_from_options, robust_options
 
@@ -334,13 +335,19 @@ def best_cmd(study_id: int, url: str | None, as_json: bool) -> None:
 
 @studies.command("export")
 @click.argument("study_id", type=int)
-@click.option("-o", "--output", metavar="FILE.yaml", help="Write here (default: stdout).")
+@click.option("-o", "--output", metavar="FILE", help="Write here (default: stdout).")
 @click.option("--trial", type=int, default=None, help="A trial other than the best.")
+@export_format_options
 @_url_option
-def export_cmd(study_id: int, output: str | None, trial: int | None, url: str | None) -> None:
-    """The tuned gains as YAML (the file ``sdre-tune simulate --gains`` reads)."""
-    params = {"trial": trial} if trial is not None else {}
-    text = _client(url).request("GET", f"/studies/{study_id}/export.yaml", params=params).text
+def export_cmd(
+    study_id: int, output: str | None, trial: int | None, fmt: str, node: str, url: str | None
+) -> None:
+    """The tuned gains as a file: the YAML ``sdre-tune simulate --gains`` reads (default), a
+    ROS 2 parameters file, or JSON (``--format``)."""
+    params: dict[str, Any] = {"format": fmt, "node": node}
+    if trial is not None:
+        params["trial"] = trial
+    text = _client(url).request("GET", f"/studies/{study_id}/export", params=params).text
     if output:
         Path(output).write_text(text)
         click.echo(f"wrote {output}", err=True)

@@ -52,6 +52,8 @@ def run_tune_command(
     duration: float | None,
     export_file: str | None,
     progress: bool,
+    fmt: str = "yaml",
+    node: str = "sdre_controller",
     conditions: dict[str, Any] | None = None,
     groups: Sequence[str] = (),
 ) -> None:
@@ -116,7 +118,7 @@ def run_tune_command(
     click.echo(_summary(tuning, time.perf_counter() - start, url))
     if export_file:
         try:
-            text = export_yaml(tuning.study)
+            text = export_yaml(tuning.study, fmt=fmt, node=node)
         except ValueError as exc:
             raise TunerError(str(exc)) from None
         Path(export_file).write_text(text, encoding="utf-8")

@@ -25,6 +25,7 @@ every process on its first look-up: the API, each worker, the CLI)::
 from __future__ import annotations
 
 import importlib
+import json
 import math
 import os
 import re
@@ -248,15 +249,27 @@ class Candidate:
         return {g: {k: float(v) for k, v in vals.items()} for g, vals in self.groups.items()}
 
 
+def ros2_parameters(doc: Any) -> Any:
+    """The ``ros__parameters`` of a ROS 2 parameters file for one node (``tuner.export``'s
+    ``ros2`` format: ``{node: {ros__parameters: {...}}}``); any other document as it is."""
+    if isinstance(doc, Mapping) and len(doc) == 1:
+        (inner,) = doc.values()
+        if isinstance(inner, Mapping) and "ros__parameters" in inner:
+            return inner["ros__parameters"]
+    return doc
+
+
 def candidate_of(doc: Any, source: str = "gains") -> Candidate:
     """A candidate from a parsed gains document: ``Q`` and ``R``, and each top-level mapping
-    named for a registered group (other keys, ``provenance`` among them, are ignored).
+    named for a registered group (other keys, ``provenance`` among them, are ignored). A ROS 2
+    parameters file of one node is read through its ``ros__parameters``.
 
     Raises
     ------
     sim_core.GainsError, CandidateError
         Bad Q/R; a group section naming an unknown entry or holding a non-number.
     """
+    doc = ros2_parameters(doc)
     gains = Gains.from_mapping(doc, source)
     known = set(group_names())
     groups: dict[str, dict[str, float]] = {}
@@ -278,8 +291,14 @@ def candidate_of(doc: Any, source: str = "gains") -> Candidate:
 
 
 def load_candidate(path: str) -> Candidate:
-    """Read a gains YAML file (as ``sim_core.load_gains``) with its group sections."""
-    doc = parse_yaml(read_text(Path(path), "gains", GainsError), path, GainsError)
+    """Read a gains file (as ``sim_core.load_gains``) with its group sections: YAML, a ROS 2
+    parameters file, or JSON (read as JSON, since YAML 1.1 reads ``1e+20`` as a string)."""
+    text = read_text(Path(path), "gains", GainsError)
+    doc: Any
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        doc = parse_yaml(text, path, GainsError)
     return candidate_of(doc, path)
 
 

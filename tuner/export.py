@@ -1,23 +1,46 @@
-"""Export tuned gains to the YAML gains file, with provenance.
+"""Export tuned gains, with provenance, in the formats their readers take.
 
-The file is the one ``sdre-tune simulate --gains FILE`` reads: ``Q`` and ``R`` at the top,
-then one mapping per extra parameter group the study tuned (``tuner.candidate``; e.g.
-``lag: {tau: 0.12}``), and a ``provenance`` block (study, trial, sampler, seed, scenarios,
-values, metrics, sdre-tune version, time) that readers ignore.
+``yaml`` (the default) is the gains file ``sdre-tune simulate --gains FILE`` reads: ``Q`` and
+``R`` at the top, then one mapping per extra parameter group the study tuned
+(``tuner.candidate``; e.g. ``lag: {tau: 0.12}``), and a ``provenance`` block (study, trial,
+sampler, seed, scenarios, values, metrics, sdre-tune version, time) that readers ignore.
+
+``json`` is the same document as JSON, for any other consumer.
+
+``ros2`` is a ROS 2 parameters file, the shape ``ros2 run ... --ros-args --params-file FILE``
+and a launch file's ``parameters=[FILE]`` load into one node::
+
+    sdre_controller:            # the node name (``--node``; DEFAULT_NODE)
+      ros__parameters:
+        Q: [...]                # 12 doubles, state order (Q_names)
+        R: [...]                # 6 doubles, tau order (R_names)
+        Q_names: [x, xdot, ...]
+        R_names: [X, Y, Z, K, M, N]
+        filter:                 # one mapping per tuned group: parameters filter.<entry>
+          q_pos: 0.01
+        provenance: '{"study": ...}'   # the provenance block as one JSON string
+
+Every parameter has one ROS 2 type (double arrays, string arrays, doubles, a string), as
+``rcl_yaml_param_parser`` requires. ``simulate --gains`` reads all three formats back
+(``tuner.candidate.candidate_of``), to the same bits.
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import json
+import re
 from collections.abc import Mapping
 from typing import Any
 
 import optuna
+import yaml
 from optuna.trial import FrozenTrial
 
 from sim_core import dump_gains
+from sim_core.gains import Q_NAMES, R_NAMES
 from tuner import storage as st
+from tuner.candidate import Candidate
 from tuner.missions import flown_vehicle_label, mission_label
 from tuner.study import best_of
 
@@ -68,17 +91,88 @@ def provenance_of(
     }
 
 
-def export_yaml(
-    study: optuna.Study, trial: FrozenTrial | None = None, *, paper: FrozenTrial | None = None
+#: The export formats, and the media type and file suffix of each.
+FORMATS: dict[str, tuple[str, str]] = {
+    "yaml": ("application/yaml", ".yaml"),
+    "ros2": ("application/yaml", ".ros2.yaml"),
+    "json": ("application/json", ".json"),
+}
+#: The ROS 2 node a ``ros2`` export configures unless told another.
+DEFAULT_NODE = "sdre_controller"
+#: A ROS 2 node name (optionally namespaced: ``/ns/name``), or ``/**`` (every node).
+_NODE = re.compile(r"^(/\*\*|/?[A-Za-z_][A-Za-z0-9_]*(/[A-Za-z_][A-Za-z0-9_]*)*)$")
+
+
+class ExportError(ValueError):
+    """An export format or node name is not one this module writes; one line says which."""
+
+
+def check_format(fmt: str, node: str = DEFAULT_NODE) -> None:
+    """Raise ExportError unless ``fmt`` is a format and ``node`` a ROS 2 node name."""
+    if fmt not in FORMATS:
+        raise ExportError(f"unknown export format {fmt!r}: expected one of {', '.join(FORMATS)}")
+    if not _NODE.match(node):
+        raise ExportError(
+            f"{node!r} is not a ROS 2 node name (letters, digits and _, not starting with a "
+            "digit; optionally /namespace/name, or /**)"
+        )
+
+
+def render(
+    cand: Candidate, prov: Mapping[str, Any], fmt: str = "yaml", node: str = DEFAULT_NODE
 ) -> str:
-    """The gains file of ``trial`` (default: the best trial, single-objective studies);
-    ``paper`` as in ``provenance``.
+    """The text of ``cand`` with its provenance in export format ``fmt`` (see the module).
+
+    >>> from sim_core import Gains
+    >>> from tuner.candidate import Candidate
+    >>> c = Candidate(Gains((1.0,) * 12, (2.0,) * 6), {})
+    >>> text = render(c, {"study": "demo"}, "ros2", node="pilot")
+    >>> print(text.splitlines()[1])
+      ros__parameters:
+    >>> params = yaml.safe_load(text)["pilot"]["ros__parameters"]
+    >>> params["R"], params["R_names"], params["provenance"]
+    ([2.0, 2.0, 2.0, 2.0, 2.0, 2.0], ['X', 'Y', 'Z', 'K', 'M', 'N'], '{"study": "demo"}')
+    """
+    check_format(fmt, node)
+    groups = cand.groups_json()
+    if fmt == "yaml":
+        return dump_gains(cand.gains, {**groups, "provenance": dict(prov)})
+    doc: dict[str, Any] = {**cand.gains.to_dict()}
+    if fmt == "json":
+        doc.update(groups)
+        doc["provenance"] = dict(prov)
+        # repr-exact floats (json writes the shortest round-tripping form), one key per line.
+        return json.dumps(doc, indent=2, allow_nan=False) + "\n"
+    doc.update({"Q_names": list(Q_NAMES), "R_names": list(R_NAMES)})
+    doc.update(groups)
+    doc["provenance"] = json.dumps(dict(prov), sort_keys=False, allow_nan=False)
+    return yaml.dump(
+        {node: {"ros__parameters": doc}},
+        Dumper=getattr(yaml, "CSafeDumper", yaml.SafeDumper),
+        sort_keys=False,
+        default_flow_style=None,
+        width=1 << 16,
+    )
+
+
+def export_yaml(
+    study: optuna.Study,
+    trial: FrozenTrial | None = None,
+    *,
+    paper: FrozenTrial | None = None,
+    fmt: str = "yaml",
+    node: str = DEFAULT_NODE,
+) -> str:
+    """The gains file of ``trial`` (default: the best trial, single-objective studies) in
+    export format ``fmt`` (``yaml``, ``ros2``, ``json``); ``paper`` as in ``provenance``.
 
     Raises
     ------
     ValueError
-        No completed trial to export (or a multi-objective study without ``trial``).
+        No completed trial to export (or a multi-objective study without ``trial``); an
+        unknown format or node name (ExportError).
     """
+    check_format(fmt, node)
     if trial is None:
         if len(study.directions) > 1:
             raise ValueError("a multi-objective study has a Pareto front: name the trial")
@@ -86,7 +180,4 @@ def export_yaml(
         if not best:
             raise ValueError(f"study {study.study_name!r} has no completed trial yet")
         trial = best[0]
-    cand = st.trial_candidate(trial)
-    return dump_gains(
-        cand.gains, {**cand.groups_json(), "provenance": provenance(study, trial, paper)}
-    )
+    return render(st.trial_candidate(trial), provenance(study, trial, paper), fmt, node)

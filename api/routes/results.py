@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import pydantic_core
 from fastapi import APIRouter, Query, Request
@@ -29,12 +29,11 @@ from api.schemas import (
     TrialPage,
 )
 from api.specs import spec_of
-from sim_core import dump_gains
 from tuner import storage as st
 from tuner.candidate import with_defaults
 from tuner.certify import CertifyError, check_spec
 from tuner.conditions import ConditionsSpec
-from tuner.export import provenance_of
+from tuner.export import DEFAULT_NODE, FORMATS, ExportError, check_format, provenance_of, render
 from tuner.optuna_adapter import trial_id
 
 router = APIRouter(prefix="/studies/{study_id}", tags=["results"])
@@ -302,21 +301,57 @@ def trajectory(
     return JSONResponse(finite({"study": row.id, "trial": number, "scenarios": data}))
 
 
-@router.get("/export.yaml", responses={200: {"content": {"application/yaml": {}}}})
-async def export(row: Study, ctx: Ctx, trial: TrialQuery = None) -> Response:
-    """The tuned gains as the YAML gains file (``sdre-tune simulate --gains FILE``). On the
-    event loop, as ``best`` (see there)."""
+ExportFormat = Annotated[
+    Literal["yaml", "ros2", "json"],
+    Query(
+        description="yaml: the gains file `simulate --gains` reads; ros2: a ROS 2 parameters "
+        "file (`<node>: ros__parameters:`); json: the yaml file's content as JSON."
+    ),
+]
+NodeName = Annotated[
+    str,
+    Query(
+        max_length=200,
+        description=f"The ROS 2 node the ros2 file configures (default {DEFAULT_NODE}).",
+    ),
+]
+_EXPORT_CONTENT: dict[int | str, dict[str, Any]] = {
+    200: {"content": {t: {} for t, _ in FORMATS.values()}}
+}
+
+
+@router.get("/export", responses=_EXPORT_CONTENT)
+async def export_as(
+    row: Study,
+    ctx: Ctx,
+    trial: TrialQuery = None,
+    format: ExportFormat = "yaml",
+    node: NodeName = DEFAULT_NODE,
+) -> Response:
+    """The tuned gains (default: the best trial's) with their provenance, as a file in
+    ``format`` (see ``tuner.export``). On the event loop, as ``best`` (see there)."""
+    try:
+        check_format(format, node)
+    except ExportError as exc:
+        raise InputError(str(exc)) from None
     with ctx.reads.connect() as conn:
         ft = choose_trial(ctx, row, trial, conn, ctx.reads)
     attrs = ctx.study_attrs(row, ctx.reads)
     prov = provenance_of(row.name, row.spec, attrs, ft, paper_trial(ctx, row, ctx.reads))
-    cand = st.trial_candidate(ft)
-    text = dump_gains(cand.gains, {**cand.groups_json(), "provenance": prov})
+    text = render(st.trial_candidate(ft), prov, format, node)
+    media, suffix = FORMATS[format]
     return Response(
         text,
-        media_type="application/yaml",
-        headers={"Content-Disposition": f'attachment; filename="{row.name}.yaml"'},
+        media_type=media,
+        headers={"Content-Disposition": f'attachment; filename="{row.name}{suffix}"'},
     )
+
+
+@router.get("/export.yaml", responses={200: {"content": {"application/yaml": {}}}})
+async def export(row: Study, ctx: Ctx, trial: TrialQuery = None) -> Response:
+    """The tuned gains as the YAML gains file (``sdre-tune simulate --gains FILE``): ``/export``
+    with ``format=yaml``, kept for the clients written before it."""
+    return await export_as(row, ctx, trial, "yaml", DEFAULT_NODE)
 
 
 @router.post("/trials/{number}/certify", status_code=202, dependencies=[AUTH], responses=QUEUED)

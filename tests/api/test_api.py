@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 
 import numpy as np
@@ -123,6 +124,27 @@ def test_gains_file_of_export_loads(client: TestClient, db_url: str, tmp_path) -
     assert list(load_gains(p).q) == best["Q"]
     r = client.get(f"{V1}/studies/{s['id']}/export.yaml", params={"trial": 0})
     assert yaml.safe_load(r.text)["provenance"]["trial"] == 0
+
+
+def test_export_formats_over_rest(client: TestClient, db_url: str, tmp_path) -> None:  # type: ignore[no-untyped-def]
+    s = post_study(client, "fmt", n_trials=2)
+    run_worker(db_url)
+    url = f"{V1}/studies/{s['id']}/export"
+    plain = yaml.safe_load(client.get(url).text)
+    ros = client.get(url, params={"format": "ros2", "node": "/rov/pilot"})
+    assert ros.status_code == 200 and ros.headers["content-type"].startswith("application/yaml")
+    assert 'filename="fmt.ros2.yaml"' in ros.headers["content-disposition"]
+    params = yaml.safe_load(ros.text)["/rov/pilot"]["ros__parameters"]
+    assert params["Q"] == plain["Q"] and params["R"] == plain["R"]
+    assert json.loads(params["provenance"])["study"] == "fmt"
+    js = client.get(url, params={"format": "json"})
+    assert js.headers["content-type"].startswith("application/json")
+    assert {k: v for k, v in js.json().items() if k != "provenance"} == {
+        k: v for k, v in plain.items() if k != "provenance"
+    }
+    bad = client.get(url, params={"format": "xml"})
+    assert bad.status_code == 422 and "detail" in bad.json()
+    _problem(client.get(url, params={"format": "ros2", "node": "9lives"}), 422, "ROS 2 node")
 
 
 def test_listing_is_paged_newest_first(client: TestClient) -> None:
