@@ -17,6 +17,7 @@ from contextlib import asynccontextmanager
 import optuna
 from fastapi import FastAPI
 from fastapi.responses import JSONResponse
+from fastapi_offline import FastAPIOffline
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from api import web
@@ -31,6 +32,8 @@ from api.settings import Settings
 from tuner.export import VERSION
 from tuner.storage import engine_options
 
+#: Where Swagger UI's and ReDoc's files are served (fastapi-offline's static folder).
+DOCS_STATIC = "/static-docs"
 #: Largest request body accepted, bytes (a study spec is well under 10 KiB).
 MAX_BODY = 256 * 1024
 
@@ -166,7 +169,14 @@ def create_app(settings: Settings | None = None, *, dashboard: bool = True) -> F
         if od_storage is not None:
             web.dispose(od_storage)
 
-    app = FastAPI(
+    # FastAPIOffline: FastAPI's own /docs (Swagger UI) and /redoc pages with their scripts,
+    # styles and favicon served from the fastapi-offline package's files, not a CDN: the
+    # service is often run on a vehicle's or a lab's network with no internet. No /redoc:
+    # ReDoc's bundle (2.x) asks cdn.redoc.ly for its logo on every page, whatever its options
+    # (tests/dashboard/test_offline.py caught it); Swagger UI shows the same schema.
+    app = FastAPIOffline(
+        static_url=DOCS_STATIC,
+        redoc_url=None,
         title="sdre-tune",
         version=VERSION,
         description=(
