@@ -85,13 +85,18 @@ def _study_in_fields() -> dict[str, Any]:
     fields: dict[str, Any] = {n: (f.annotation, f) for n, f in StudySpec.model_fields.items()}
     fields["missions"] = (
         list[dict[str, Any] | str],
-        Field(default=[], description="Mission documents, or the hash or name of an uploaded one."),
+        Field(
+            default=[],
+            description="Mission documents, or the hash or name of an uploaded one.",
+            json_schema_extra={"x-group": "tune"},
+        ),
     )
     fields["vehicle"] = (
         str | dict[str, Any] | None,
         Field(
             default=None,
             description="A bundled vehicle's name, an uploaded one's hash or name, or a document.",
+            json_schema_extra={"x-group": "tune"},
         ),
     )
     return fields
@@ -118,7 +123,7 @@ class Label(BaseModel):
 
 
 class VehicleIn(BaseModel):
-    """``POST /vehicles``: a vehicle file's TOML text (schema: docs/vehicles.md)."""
+    """``POST /vehicles``: a vehicle file's TOML text (schema: docs/reference/vehicles.md)."""
 
     model_config = ConfigDict(extra="forbid")
 
@@ -126,8 +131,8 @@ class VehicleIn(BaseModel):
 
 
 class MissionIn(BaseModel):
-    """``POST /missions``: a mission file's YAML text (schema: docs/missions.md); a samples
-    reference carries its CSV inline (``csv:``)."""
+    """``POST /missions``: a mission file's YAML text (schema: docs/reference/missions.md); a
+    samples reference carries its CSV inline (``csv:``)."""
 
     model_config = ConfigDict(extra="forbid")
 

@@ -7,7 +7,7 @@ one after the other on the same machine. Prints both wall times and the largest 
 difference of any reported figure (median, p90, p99, worst of every metric, for both gain
 sets), which should be 0: the chunks are whole lane groups of the same draw.
 
-    python benchmarks/certify_rest_vs_cli.py --json > docs/certify-rest-vs-cli/result.json
+    python benchmarks/certify_rest_vs_cli.py --json > docs/results/jobs/certify-rest-vs-cli.json
 """
 
 from __future__ import annotations

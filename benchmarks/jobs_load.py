@@ -9,7 +9,7 @@ half ``POST .../certify`` of 200 conditions. Meanwhile one client polls ``GET /h
 and the study's ``GET /summary`` in turn every 50 ms, until every accepted job has ended.
 Prints the answers' status codes, the polled latencies (p50, p99, max) and each job's end.
 
-    python benchmarks/jobs_load.py --json > docs/jobs-load/result.json
+    python benchmarks/jobs_load.py --json > docs/results/jobs/load-bound-8.json
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ default the ``-real`` twin), the paper's gains in this loop (filter and command 
 defaults), the nominal and the robust study's best. Prints the checks of the issue that asked
 for it, and exports the robust best as ``--export`` (YAML: Q, R, filter:, command:).
 
-    python benchmarks/nav_study.py --json > docs/nav-study-spiral-path-nav/study.json
+    python benchmarks/nav_study.py --json > docs/results/nav-study-spiral-path-nav/study.json
     python benchmarks/nav_study.py --trials 40 --k 4 --certify 50   # a quick look
 """
 

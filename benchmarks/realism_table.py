@@ -4,7 +4,7 @@ Runs, on the fast engine, the paper's gains and two tuned gain sets, each on its
 under each effect of ``sim_core.realism`` alone and all together:
 
 - the best ``hill`` gains of the README's 300-trial sampler table on ``spiral-path``
-  (from ``docs/samplers.json``) against the paper's gains on ``spiral-path``;
+  (from ``docs/results/samplers/samplers.json``) against the paper's gains on ``spiral-path``;
 - the peak-capped TPE gains of ``docs/tuned/spiral-peakcap5.yaml`` on ``spiral`` (limits off,
   where they were tuned) against the paper's gains on ``spiral``.
 
@@ -111,7 +111,9 @@ def _row(sc: Scenario, gains: Gains, effect: dict[str, Any]) -> dict[str, Any]:
 
 
 def _hill_gains() -> Gains:
-    runs = json.loads((ROOT / "docs" / "samplers.json").read_text())["runs"]
+    runs = json.loads((ROOT / "docs" / "results" / "samplers" / "samplers.json").read_text())[
+        "runs"
+    ]
     best = min(
         (r for r in runs if r["sampler"] == "hill" and r["scenario"] == "spiral-path"),
         key=lambda r: r["best_value"],

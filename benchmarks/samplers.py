@@ -8,8 +8,9 @@ best trial's max position errors, energy and peak force against the paper's gain
     python benchmarks/samplers.py --trials 60 --seeds 1    # a quick look
     python benchmarks/samplers.py --json                   # machine-readable summary
 
-Writes ``docs/samplers.png`` (median best-so-far over seeds, one panel per scenario) and
-``docs/samplers.json`` (all curves and figures) unless ``--out`` says otherwise.
+Writes ``docs/results/samplers/samplers.png`` (median best-so-far over seeds, one panel per
+scenario) and ``docs/results/samplers/samplers.json`` (all curves and figures) unless ``--out``
+says otherwise.
 """
 
 from __future__ import annotations
@@ -173,7 +174,9 @@ def main() -> None:
     ap.add_argument("--samplers", default=",".join(DEFAULT_SAMPLERS))
     ap.add_argument("--scenarios", default=",".join(DEFAULT_SCENARIOS))
     ap.add_argument("--processes", type=int, default=2)
-    ap.add_argument("--out", default="docs", help="folder for samplers.png and samplers.json")
+    ap.add_argument(
+        "--out", default="docs/results/samplers", help="folder for samplers.png and samplers.json"
+    )
     ap.add_argument("--json", action="store_true")
     ap.add_argument(
         "--objective",

@@ -1,6 +1,6 @@
 """Take the dashboard screenshots in docs/ from a live service with real studies.
 
-    python scripts/screenshots.py            # writes docs/dashboard-*.png
+    python scripts/screenshots.py            # writes docs/images/dashboard-*.png
 
 Starts ``sdre-tune serve`` on a free port with a fresh SQLite file, runs three studies (a
 spiral-path hill climb, a multi-objective station-dist study, and one left running), waits
@@ -41,7 +41,7 @@ STUDIES = [
 
 
 def main() -> None:
-    out = ROOT / "docs"
+    out = ROOT / "docs" / "images"
     with tempfile.TemporaryDirectory() as tmp:
         server = start_service(f"sqlite:///{tmp}/shots.db", Path(tmp), workers=2)
         url = server.url
@@ -75,7 +75,7 @@ def main() -> None:
                 b.close()
         finally:
             server.stop()
-    print("wrote", *(f"docs/dashboard-{n}.png" for n in ("studies", "study", "pareto")))
+    print("wrote", *(f"docs/images/dashboard-{n}.png" for n in ("studies", "study", "pareto")))
 
 
 if __name__ == "__main__":

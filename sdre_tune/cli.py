@@ -21,6 +21,7 @@ from api.db import DatabaseError
 from api.settings import SettingsError
 from sdre_tune.export_options import export_format_options
 from sdre_tune.mission_options import mission_options, spec_fields
+from sdre_tune.objective_options import objective_from_options, objective_options
 from sdre_tune.reports import certification_text
 from sdre_tune.robust_options import conditions_from_options, robust_options
 from sdre_tune.service_cli import register as register_service_commands
@@ -209,7 +210,7 @@ def cli() -> None:
     "--mission",
     "mission_file",
     metavar="FILE.yaml",
-    help="A mission file instead of a named scenario (docs/missions.md).",
+    help="A mission file instead of a named scenario (docs/reference/missions.md).",
 )
 @click.option(
     "--gains",
@@ -245,7 +246,7 @@ def cli() -> None:
     "--vehicle",
     metavar="NAME|FILE.toml",
     help="The vehicle flown: proteo (default), proteo-paper-literal, bluerov2-heavy, or a "
-    "vehicle file (docs/vehicles.md).",
+    "vehicle file (docs/reference/vehicles.md).",
 )
 @_with_loop_options
 @_engine_option
@@ -560,6 +561,7 @@ def reproduce_cmd(vehicle: str, duration: float | None, engine: str, as_json: bo
     show_default=True,
     help="scalar: weighted sum; multi: (error, energy) Pareto front.",
 )
+@objective_options
 @click.option(
     "--space",
     "space_file",
@@ -597,6 +599,7 @@ def tune_cmd(jobs: int, **options: Any) -> None:
     if jobs < 1:
         raise click.BadParameter("must be at least 1", param_hint="--jobs")
     options["conditions"] = conditions_from_options(options)
+    options["objective"] = objective_from_options(options.pop("objective_kind"), options)
     names = [s.strip() for s in options.pop("scenarios").split(",") if s.strip()]
     fields = spec_fields(options, names)
     progress = not options.pop("no_progress")

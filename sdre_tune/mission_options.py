@@ -17,14 +17,14 @@ def mission_options(f: Any) -> Any:
                 "mission_files",
                 multiple=True,
                 metavar="FILE.yaml",
-                help="A mission file to tune on (repeatable; docs/missions.md).",
+                help="A mission file to tune on (repeatable; docs/reference/missions.md).",
             ),
             click.option(
                 "--vehicle",
                 "vehicle",
                 metavar="NAME|FILE.toml",
                 help="The vehicle every scenario flies: bundled (proteo, bluerov2-heavy, ...) "
-                "or a vehicle file (docs/vehicles.md).",
+                "or a vehicle file (docs/reference/vehicles.md).",
             ),
         ]
     ):

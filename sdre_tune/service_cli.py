@@ -20,6 +20,7 @@ from api.client import Client
 from api.settings import Settings
 from sdre_tune.export_options import export_format_options
 from sdre_tune.mission_options import mission_options, spec_fields
+from sdre_tune.objective_options import objective_from_options, objective_options
 from sdre_tune.robust_options import conditions_from_options, robust_options
 
 _db_option = click.option(
@@ -229,7 +230,8 @@ def show_cmd(study_id: int, url: str | None, as_json: bool) -> None:
             f"  trials {s['n_done']}/{s['n_trials']} (complete {s['n_complete']}, pruned "
             f"{s['n_pruned']}, failed {s['n_failed']}, running {s['n_running']}, lost "
             f"{s['n_lost']})",
-            f"  best {_fmt(s['best_value'])} (trial {s['best_trial']}); paper's gains "
+            f"  best {_fmt(s['best_value'])} (trial {s['best_trial']}); "
+            f"{'baseline' if s['missions'] else 'paper'}'s gains "
             f"{_fmt(s['paper_value'])}; improvement x{_fmt(s['improvement'], '.3g')}",
             f"  elapsed {_duration(s['elapsed_s'])}; ETA {_duration(s['eta_s'])}",
         ]
@@ -246,6 +248,7 @@ def show_cmd(study_id: int, url: str | None, as_json: bool) -> None:
 @click.option("--trials", "n_trials", type=int, default=100, show_default=True)
 @click.option("--seed", type=int, default=None)
 @click.option("--objective", type=click.Choice(["scalar", "multi"]), default="scalar")
+@objective_options
 @click.option("--duration", type=float, default=None, metavar="S")
 @click.option("--space", "space_file", metavar="FILE.yaml", help="Search space file.")
 @click.option(
@@ -280,13 +283,14 @@ def create_cmd(
     from tuner.study import StudySpec
 
     names = [s.strip() for s in scenarios.split(",") if s.strip()]
+    objective_spec = objective_from_options(objective, robust)
     body: dict[str, Any] = {
         "name": name,
         **spec_fields(robust, names),
         "sampler": sampler,
         "n_trials": n_trials,
         "seed": seed,
-        "objective": {"kind": objective},
+        "objective": objective_spec,
         "pruner": pruner,
     }
     conditions = conditions_from_options(robust)

@@ -46,7 +46,7 @@ def run_tune_command(
     storage: str | None,
     study_name: str | None,
     jobs: int,
-    objective_kind: str,
+    objective: dict[str, Any],
     space_file: str | None,
     pruner: str,
     duration: float | None,
@@ -71,7 +71,7 @@ def run_tune_command(
             "sampler": sampler,
             "n_trials": n_trials,
             "seed": seed,
-            "objective": {"kind": objective_kind},
+            "objective": objective,
             "space": read_space_file(space_file) if space_file else {},
             "pruner": pruner,
             "duration": duration,
@@ -136,13 +136,15 @@ def _summary(tuning: Any, seconds: float, url: str) -> str:
     ]
     paper = tuning.paper_trial()
     best = best_trials(tuning)
+    # Trial 0 is the paper's gains on its scenarios, a mission's own baseline otherwise.
+    base = "baseline" if tuning.spec.missions else "paper"
     if paper is not None:
-        lines.append(f"  paper's gains: value {', '.join(f'{v:.4g}' for v in paper.values)}")
+        lines.append(f"  {base}'s gains: value {', '.join(f'{v:.4g}' for v in paper.values)}")
     if tuning.n_objectives == 1 and best:
         b = best[0]
         lines.append(
             f"  best: trial {b.number}, value {b.value:.4g}"
-            + (f" ({b.value / paper.value:.1%} of the paper's)" if paper else "")
+            + (f" ({b.value / paper.value:.1%} of the {base}'s)" if paper else "")
         )
         for sc, m in (b.user_attrs.get("metrics") or {}).items():
             e = m["max_error"]

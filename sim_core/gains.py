@@ -65,7 +65,18 @@ def _as_weights(label: str, values: Any, n: int) -> tuple[float, ...]:
 
 @dataclass(frozen=True)
 class Gains:
-    """Diagonal weights of the SDRE cost (13): Q = diag(q) > 0, R = diag(r) > 0."""
+    """Diagonal weights of the SDRE cost (13): Q = diag(q) > 0, R = diag(r) > 0.
+
+    Examples
+    --------
+    The paper's station-keeping gains, Q = 100 diag(10, 1, ...), R = 0.1 I:
+
+    >>> g = Gains.scaled(100, [10, 1] * 6, 0.1, [1] * 6)
+    >>> g.q[:2], g.r[0], g.Q.shape
+    ((1000.0, 100.0), 0.1, (12, 12))
+    >>> Gains.from_mapping(yaml.safe_load(dump_gains(g))) == g
+    True
+    """
 
     q: tuple[float, ...]
     r: tuple[float, ...]

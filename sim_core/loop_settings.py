@@ -4,7 +4,8 @@ Every place that takes a loop setting is built from this table or checked agains
 ``tests/sim_core/test_loop_settings.py``: the ``Scenario`` fields and their bounds
 (``sim_core.scenarios``), a mission file's ``loop:`` keys (``sim_core.mission``), the
 ``simulate`` command's options (``sdre_tune.cli``), the REST model of a study's or a run's
-``loop`` (``tuner.loop.LoopSpec``) and the table in ``docs/missions.md`` (:func:`markdown`).
+``loop`` (``tuner.loop.LoopSpec``) and the table in ``docs/reference/missions.md``
+(:func:`markdown`).
 Adding a setting is a row here, a ``Scenario`` field of the same name, and its stage.
 """
 
@@ -235,8 +236,14 @@ def describe(name: str) -> str:
     return f"{s.help} ({extra})." if extra else f"{s.help}."
 
 
+def schema_extra(name: str) -> dict[str, Any]:
+    """A setting's unit for a JSON schema (``x-unit``; the forms show it beside the field)."""
+    unit = LOOP[name].unit
+    return {"x-unit": unit} if unit and unit != "-" else {}
+
+
 def markdown() -> str:
-    """The settings as the Markdown table of ``docs/missions.md`` (checked by a test)."""
+    """The settings as the Markdown table of ``docs/reference/missions.md`` (checked by a test)."""
     rows = [
         "| setting | unit | default | bounds | CLI | meaning |",
         "| --- | --- | --- | --- | --- | --- |",

@@ -7,7 +7,7 @@ scenarios: trial 0 of a study, the objective's normalization, "x times better").
 baseline gains the baseline comes from Bryson's rule (:func:`bryson_gains`). The paper's
 scenarios are bundled mission files (``sim_core/data/missions``) read by this same code.
 
-The schema, with every key and its default, is in ``docs/missions.md``. Every problem is a
+The schema, with every key and its default, is in ``docs/reference/missions.md``. Every problem is a
 :class:`~sim_core.errors.ScenarioError` whose one-line message names the file and the key.
 """
 

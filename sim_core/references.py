@@ -6,7 +6,7 @@ mission gives one, the desired attitude (phi, theta, psi) and its rate. The scen
 that into the controller's 12-state reference z(t) (``Scenario.reference_trajectory``) and
 adds the heading law, so both engines receive the reference as one precomputed array.
 
-Kinds (``docs/missions.md`` has the file format):
+Kinds (``docs/reference/missions.md`` has the file format):
 
 - :class:`Setpoint`: waypoints with arrival times (or mean speeds) and dwell times, joined by
   quintic minimum-jerk profiles, so position, velocity and acceleration are continuous and the

@@ -217,7 +217,7 @@ def restoring_forces(weight: float, buoyancy: float, r_g: Array, r_b: Array, eta
 
 @dataclass(frozen=True)
 class VehicleParams:
-    """A vehicle's parameters, loaded from a TOML vehicle file (schema: ``docs/vehicles.md``).
+    """A vehicle's parameters, loaded from a TOML vehicle file (``docs/reference/vehicles.md``).
 
     All six-vectors are ordered as (surge, sway, heave, roll, pitch, yaw). Hydrodynamic
     derivatives use SNAME signs (added mass and damping derivatives are negative). The body

@@ -58,14 +58,38 @@ class ConditionsSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    k: int = Field(default=16, description="Conditions per candidate.")
-    ranges: dict[str, float] = Field(default_factory=lambda: dict(DEFAULT_RANGES))
-    distribution: Literal["uniform", "normal"] = "uniform"
-    current: list[float] | None = Field(
-        default=None, description="Largest current per Earth axis, m/s (3 numbers)."
+    k: int = Field(
+        default=16,
+        description=f"K, the conditions every candidate flies (1 .. {MAX_CONDITIONS}).",
+        json_schema_extra={"x-unit": "conditions"},
     )
-    aggregate: Literal["mean", "cvar", "worst"] = "cvar"
-    alpha: float = 0.2
+    ranges: dict[str, float] = Field(
+        default_factory=lambda: dict(DEFAULT_RANGES),
+        description="Relative half-widths of the plant's perturbations, by group (added_mass, "
+        "linear_damping, quadratic_damping, damping, inertia) or coefficient (buoyancy, z_b, "
+        "X_udot, ...), each in [0, 1).",
+        json_schema_extra={"x-unit": "x"},
+    )
+    distribution: Literal["uniform", "normal"] = Field(
+        default="uniform",
+        description="uniform: a factor 1 + U(-h, h); normal: 1 + N(0, h/2) clipped to [1-h, 1+h].",
+    )
+    current: list[float] | None = Field(
+        default=None,
+        description="Largest current per Earth axis (3 numbers, 0 .. 5), drawn in [-c, c] "
+        "(unset: none).",
+        json_schema_extra={"x-unit": "m/s"},
+    )
+    aggregate: Literal["mean", "cvar", "worst"] = Field(
+        default="cvar",
+        description="How the K conditions' values become one: mean, worst, or cvar (the mean "
+        "of the worst alpha share).",
+    )
+    alpha: float = Field(
+        default=0.2,
+        description="The share of worst conditions CVaR averages, in (0, 1].",
+        json_schema_extra={"x-unit": "share"},
+    )
 
     @field_validator("k")
     @classmethod

@@ -123,6 +123,8 @@ def render(
 ) -> str:
     """The text of ``cand`` with its provenance in export format ``fmt`` (see the module).
 
+    Examples
+    --------
     >>> from sim_core import Gains
     >>> from tuner.candidate import Candidate
     >>> c = Candidate(Gains((1.0,) * 12, (2.0,) * 6), {})

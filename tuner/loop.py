@@ -15,7 +15,7 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sim_core import ScenarioError
-from sim_core.loop_settings import LOOP, LOOP_SETTINGS, describe
+from sim_core.loop_settings import LOOP, LOOP_SETTINGS, describe, schema_extra
 from sim_core.realism import SENSOR_GROUPS, SENSOR_PRESETS
 from sim_core.sensors import SUITES
 from sim_core.vehicle import bundled_parameter_sets
@@ -27,10 +27,18 @@ class SensorGroups(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
-    pos: float = 0.0
-    vel: float = 0.0
-    ang: float = 0.0
-    rate: float = 0.0
+    pos: float = Field(default=0.0, description="Of x, y, z.", json_schema_extra={"x-unit": "m"})
+    vel: float = Field(
+        default=0.0, description="Of xdot, ydot, zdot.", json_schema_extra={"x-unit": "m/s"}
+    )
+    ang: float = Field(
+        default=0.0, description="Of phi, theta, psi.", json_schema_extra={"x-unit": "rad"}
+    )
+    rate: float = Field(
+        default=0.0,
+        description="Of phidot, thetadot, psidot.",
+        json_schema_extra={"x-unit": "rad/s"},
+    )
 
     def as_tuple(self) -> tuple[float, float, float, float]:
         """(pos, vel, ang, rate)."""
@@ -48,56 +56,84 @@ class LoopSpec(BaseModel):
 
     # Each field's meaning, unit and bounds: sim_core.loop_settings (checked by a test).
     sensors: Literal["none", "raw", "typical"] | None = Field(
-        default=None, description=describe("sensors")
+        default=None, description=describe("sensors"), json_schema_extra=schema_extra("sensors")
     )
-    sensor_noise: SensorGroups | None = Field(default=None, description=describe("sensor_noise"))
-    sensor_bias: SensorGroups | None = Field(default=None, description=describe("sensor_bias"))
+    sensor_noise: SensorGroups | None = Field(
+        default=None,
+        description=describe("sensor_noise"),
+        json_schema_extra=schema_extra("sensor_noise"),
+    )
+    sensor_bias: SensorGroups | None = Field(
+        default=None,
+        description=describe("sensor_bias"),
+        json_schema_extra=schema_extra("sensor_bias"),
+    )
     noise_seed: int | None = Field(
         default=None,
         ge=LOOP["noise_seed"].low,
         le=LOOP["noise_seed"].high,
         description=describe("noise_seed"),
+        json_schema_extra=schema_extra("noise_seed"),
     )
     delay: float | None = Field(
         default=None,
         ge=LOOP["delay"].low,
         le=LOOP["delay"].high,
         description=describe("delay"),
+        json_schema_extra=schema_extra("delay"),
     )
-    thruster_lag: list[float] | None = Field(default=None, description=describe("thruster_lag"))
+    thruster_lag: list[float] | None = Field(
+        default=None,
+        description=describe("thruster_lag"),
+        json_schema_extra=schema_extra("thruster_lag"),
+    )
     thruster_rate_limit: list[float] | None = Field(
-        default=None, description=describe("thruster_rate_limit")
+        default=None,
+        description=describe("thruster_rate_limit"),
+        json_schema_extra=schema_extra("thruster_rate_limit"),
     )
-    plant: str | None = Field(default=None, description=describe("plant"))
-    perturb: dict[str, float] | None = Field(default=None, description=describe("perturb"))
-    current: list[float] | None = Field(default=None, description=describe("current"))
+    plant: str | None = Field(
+        default=None, description=describe("plant"), json_schema_extra=schema_extra("plant")
+    )
+    perturb: dict[str, float] | None = Field(
+        default=None, description=describe("perturb"), json_schema_extra=schema_extra("perturb")
+    )
+    current: list[float] | None = Field(
+        default=None, description=describe("current"), json_schema_extra=schema_extra("current")
+    )
     estimator: Literal["none", "ekf"] | None = Field(
-        default=None, description=describe("estimator")
+        default=None, description=describe("estimator"), json_schema_extra=schema_extra("estimator")
     )
     filter_q_lin: float | None = Field(
         default=None,
         ge=LOOP["filter_q_lin"].low,
         le=LOOP["filter_q_lin"].high,
         description=describe("filter_q_lin"),
+        json_schema_extra=schema_extra("filter_q_lin"),
     )
     filter_q_ang: float | None = Field(
         default=None,
         ge=LOOP["filter_q_ang"].low,
         le=LOOP["filter_q_ang"].high,
         description=describe("filter_q_ang"),
+        json_schema_extra=schema_extra("filter_q_ang"),
     )
     filter_r_scale: float | None = Field(
         default=None,
         ge=LOOP["filter_r_scale"].low,
         le=LOOP["filter_r_scale"].high,
         description=describe("filter_r_scale"),
+        json_schema_extra=schema_extra("filter_r_scale"),
     )
-    command: Literal["plain", "lead"] | None = Field(default=None, description=describe("command"))
+    command: Literal["plain", "lead"] | None = Field(
+        default=None, description=describe("command"), json_schema_extra=schema_extra("command")
+    )
     lead_time: float | None = Field(
         default=None,
         ge=LOOP["lead_time"].low,
         le=LOOP["lead_time"].high,
         description=describe("lead_time"),
+        json_schema_extra=schema_extra("lead_time"),
     )
 
     @field_validator("thruster_lag", "thruster_rate_limit", mode="before")

@@ -32,7 +32,7 @@ from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import BaseModel, ConfigDict, field_validator, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from sim_core import Gains, Scenario, SimulationResult, Vehicle, simulate
 from sim_core.metrics import compute_metrics
@@ -66,19 +66,32 @@ CONDITION_CHECKPOINT = 0.25
 TRAJECTORY_HZ = 2.0
 
 
+def _weight(default: float, term: str) -> Any:
+    """A weight's field: its default and what it weighs (the schema's help; unit: a factor)."""
+    return Field(
+        default=default, description=f"Weight of {term} (>= 0).", json_schema_extra={"x-unit": "x"}
+    )
+
+
 class ObjectiveWeights(BaseModel):
     """Weights of the normalized terms of the scalar objective."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    error: float = 1.0
-    attitude: float = 0.5
-    iae: float = 0.1
-    energy: float = 0.1
-    peak: float = 0.1
-    saturation: float = 0.1
-    variation: float = 0.0
-    applied_variation: float = 0.0
+    error: float = _weight(1.0, "the max position error in the window, over the paper's")
+    attitude: float = _weight(
+        0.5, "the max attitude error in the window, over the paper's (0.01 rad floor)"
+    )
+    iae: float = _weight(0.1, "the integral of the absolute position error, over the paper's")
+    energy: float = _weight(0.1, "the control energy (integral of tau^T tau), over the paper's")
+    peak: float = _weight(0.1, "the peak |tau| over the thruster limit")
+    saturation: float = _weight(0.1, "the share of steps with the command past a limit")
+    variation: float = _weight(
+        0.0, "the total variation per second of the command sent, over the paper's"
+    )
+    applied_variation: float = _weight(
+        0.0, "the total variation per second of the force applied, over the paper's"
+    )
 
     @field_validator("*")
     @classmethod
@@ -93,18 +106,36 @@ class ObjectiveSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    kind: Literal["scalar", "multi"] = "scalar"
-    weights: ObjectiveWeights = ObjectiveWeights()
-    checkpoints: int = 3
+    kind: Literal["scalar", "multi"] = Field(
+        default="scalar",
+        description="scalar: the weighted sum of the normalized terms; multi: (tracking error, "
+        "energy), a Pareto front.",
+    )
+    weights: ObjectiveWeights = Field(
+        default=ObjectiveWeights(), description="Weights of the scalar objective's terms."
+    )
+    checkpoints: int = Field(
+        default=3,
+        description="Intermediate values per scenario that the pruner sees (1 .. 20).",
+    )
     #: Largest peak effort allowed, as a multiple of the paper's peak on the same scenario;
     #: above it a candidate pays ``PEAK_PENALTY`` per unit of excess (a soft constraint that
     #: every sampler understands, where Optuna's constraints reach only some of them).
-    peak_cap: float | None = None
+    peak_cap: float | None = Field(
+        default=None,
+        description="Largest peak effort allowed, a multiple of the paper's on each scenario "
+        "(0.1 .. 1e6; above it a penalty; unset: none).",
+        json_schema_extra={"x-unit": "x"},
+    )
     #: Scalar objective only: the value a diverging (or Riccati-failing) candidate scores, so
     #: that samplers which leave failed trials out of their model (TPE among them) learn to
     #: steer away from where candidates fail. None: a failed trial, with no value. Either
     #: way the failure and its reason are recorded on the trial.
-    failure_value: float | None = None
+    failure_value: float | None = Field(
+        default=None,
+        description="The value a diverging candidate scores, scalar objective (10 .. 1e12; "
+        "unset: a failed trial with no value).",
+    )
 
     @field_validator("failure_value")
     @classmethod

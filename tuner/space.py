@@ -31,7 +31,7 @@ from typing import Any
 import yaml
 from optuna.distributions import FloatDistribution
 from optuna.trial import BaseTrial
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sim_core import Gains
 from tuner.candidate import GAIN_ENTRIES, Candidate, Group
@@ -53,11 +53,30 @@ class SearchSpaceSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    factor: float = 1000.0
-    bounds: dict[str, tuple[float, float]] = {}
-    fixed: dict[str, float] = {}
-    tied: list[list[str]] = []
-    scale: tuple[float, float] | None = None
+    factor: float = Field(
+        default=1000.0,
+        description="Each weight is searched log-uniformly in [w / factor, w * factor] around "
+        "the paper's (or baseline) weight w (> 1).",
+        json_schema_extra={"x-unit": "x"},
+    )
+    bounds: dict[str, tuple[float, float]] = Field(
+        default={},
+        description='Bounds of entries by name, e.g. {"q_x": [1e6, 1e12], "filter.q_lin": '
+        "[1e-4, 1]}.",
+    )
+    fixed: dict[str, float] = Field(
+        default={}, description='Entries held at a value, e.g. {"r_K": 100}.'
+    )
+    tied: list[list[str]] = Field(
+        default=[],
+        description='Entries searched as one, e.g. [["q_x", "q_y"], ["q_xdot", "q_ydot"]].',
+    )
+    scale: tuple[float, float] | None = Field(
+        default=None,
+        description="An overall factor on Q searched in [low, high], e.g. [0.01, 100] "
+        "(unset: none).",
+        json_schema_extra={"x-unit": "x"},
+    )
 
     @field_validator("factor")
     @classmethod

@@ -33,7 +33,14 @@ import numpy as np
 import optuna
 import sqlalchemy as sa
 from optuna.trial import FrozenTrial, TrialState
-from pydantic import BaseModel, ConfigDict, ValidationError, field_validator, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from sim_core import ModelInputError, Scenario
 from tuner import storage as st
@@ -59,34 +66,104 @@ class TunerError(ValueError):
     """A study cannot be made or resumed as asked; the message says why in one line."""
 
 
+def _ui(group: str, unit: str | None = None) -> dict[str, Any]:
+    """The JSON schema's hints for forms: the section a setting belongs to (``tune``: what to
+    tune; ``search``: how to search; ``robust``: robustness; ``objective``) and its unit."""
+    return {"x-group": group, **({"x-unit": unit} if unit else {})}
+
+
 class StudySpec(BaseModel):
     """What to tune: scenarios, objective, sampler, budget, seed and search space."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
 
-    name: str
+    name: str = Field(
+        description="The study's name: 1-100 letters, digits, '.', '_' or '-', starting with a "
+        "letter or digit (a resumed study is found by it).",
+        json_schema_extra=_ui("tune"),
+    )
     #: Scenario names: the study's missions first, then bundled scenarios (``tuner.missions``).
     #: Left out, the study's missions' names.
-    scenarios: list[str] = []
+    scenarios: list[str] = Field(
+        default=[],
+        description="Named scenarios every candidate flies (several: the objective is their "
+        "mean). Left out with missions given: the missions' names.",
+        json_schema_extra=_ui("tune"),
+    )
     #: Mission documents (the content of mission files, ``sim_core.mission``) the study flies.
-    missions: list[dict[str, Any]] = []
+    missions: list[dict[str, Any]] = Field(
+        default=[], description="Mission documents the study flies.", json_schema_extra=_ui("tune")
+    )
     #: The vehicle every scenario flies: a bundled name or a vehicle document (default: each
     #: scenario's own).
-    vehicle: str | dict[str, Any] | None = None
-    sampler: str = "tpe"
-    n_trials: int = 100
-    seed: int | None = None
-    objective: ObjectiveSpec = ObjectiveSpec()
-    space: SearchSpaceSpec = SearchSpaceSpec()
-    pruner: Literal["median", "halving", "wilcoxon", "none"] = "median"
-    duration: float | None = None
-    population_size: int | None = None
+    vehicle: str | dict[str, Any] | None = Field(
+        default=None,
+        description="The vehicle every scenario flies (default: each scenario's own).",
+        json_schema_extra=_ui("tune"),
+    )
+    sampler: str = Field(
+        default="tpe",
+        description="Optuna's tpe, cmaes, gp, nsga2, random, qmc, or ours: ga (genetic), hill "
+        "(hill climbing from the paper's gains).",
+        json_schema_extra=_ui("search"),
+    )
+    n_trials: int = Field(
+        default=100,
+        description="Trial budget, the paper's trial 0 included (1 .. 100000).",
+        json_schema_extra=_ui("search", "trials"),
+    )
+    seed: int | None = Field(
+        default=None,
+        description="Seed of the sampler and of the conditions' draw: the same seed, the same "
+        "study (none: a fresh draw).",
+        json_schema_extra=_ui("search"),
+    )
+    objective: ObjectiveSpec = Field(
+        default=ObjectiveSpec(),
+        description="What a candidate scores.",
+        json_schema_extra=_ui("objective"),
+    )
+    space: SearchSpaceSpec = Field(
+        default=SearchSpaceSpec(),
+        description="Where the gains are searched, around the paper's (or baseline) gains.",
+        json_schema_extra=_ui("search"),
+    )
+    pruner: Literal["median", "halving", "wilcoxon", "none"] = Field(
+        default="median",
+        description="Stops hopeless candidates early (scalar objective): median, halving "
+        "(successive halving), wilcoxon (over conditions: for robust studies), none.",
+        json_schema_extra=_ui("search"),
+    )
+    duration: float | None = Field(
+        default=None,
+        description="Horizon of every scenario, overriding their own (1 .. 600 s).",
+        json_schema_extra=_ui("tune", "s"),
+    )
+    population_size: int | None = Field(
+        default=None,
+        description="Population of the ga, nsga2 and cmaes samplers (default: theirs).",
+        json_schema_extra=_ui("search", "candidates"),
+    )
     #: The realistic loop every scenario of the study runs in (on top of its own settings).
-    loop: LoopSpec | None = None
+    loop: LoopSpec | None = Field(
+        default=None,
+        description="The loop every scenario runs in, on top of its own settings (unset: "
+        "the scenario's).",
+        json_schema_extra=_ui("tune"),
+    )
     #: Robust tuning: evaluate every candidate under K conditions drawn once from the seed.
-    conditions: ConditionsSpec | None = None
+    conditions: ConditionsSpec | None = Field(
+        default=None,
+        description="Robust tuning: every candidate flies K conditions (perturbed plants, "
+        "currents, noise seeds) drawn once from the seed (unset: nominal).",
+        json_schema_extra=_ui("robust"),
+    )
     #: Parameter groups tuned with the gains (``tuner.candidate``), in order.
-    groups: list[str] = []
+    groups: list[str] = Field(
+        default=[],
+        description="Parameter groups tuned with the gains (filter, command, a plugin's).",
+        json_schema_extra=_ui("tune"),
+    )
 
     @field_validator("name")
     @classmethod

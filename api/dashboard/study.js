@@ -86,7 +86,10 @@ function facts(s) {
   dl.replaceChildren(...items.flatMap(([k, v]) => [el("dt", { text: k }), el("dd", {}, v)]));
   document.getElementById("title").textContent = `Study ${s.id}: ${s.name}`;
   document.title = `sdre-tune · ${s.name}`;
-  document.getElementById("yaml-link").href = `${API}/studies/${s.id}/export.yaml`;
+  document.getElementById("yaml-link").href = `${API}/studies/${s.id}/export?format=yaml`;
+  document.getElementById("ros2-link").href = `${API}/studies/${s.id}/export?format=ros2`;
+  document.getElementById("json-link").href = `${API}/studies/${s.id}/export?format=json`;
+  settingsTable(s.spec);
   if (s.optuna_study_id !== null) {
     document.getElementById("optuna-link").href = `/dashboard/studies/${s.optuna_study_id}`;
   }
@@ -100,6 +103,43 @@ function facts(s) {
     "in the paged trials API (GET /api/v1/studies/{id}/trials?offset=...&limit=500).";
   const cancel = document.getElementById("cancel");
   cancel.hidden = !["queued", "running"].includes(s.state);
+}
+
+// Every setting of the study's spec, one row per leaf (conditions.alpha, loop.delay, ...),
+// in the launch form's sections, with the unit the service's schema gives it.
+let specSchema = null;
+const SETTING_SECTIONS = { tune: "what to tune", search: "how to search", robust: "robustness", objective: "objective" };
+async function settingsTable(spec) {
+  const table = document.getElementById("settings");
+  if (!spec || table.dataset.done) return;
+  if (!specSchema) specSchema = await fetch("/openapi.json").then((r) => r.json());
+  const root = specSchema;
+  const deref = (x) => {
+    while (x && x.$ref) x = root.components.schemas[x.$ref.split("/").pop()];
+    if (x && x.anyOf) { const xs = x.anyOf.filter((y) => y.type !== "null"); if (xs.length === 1) return Object.assign({}, x, deref(xs[0])); }
+    return x || {};
+  };
+  const rows = [];
+  const walk = (schema, value, prefix, group) => {
+    for (const [key, raw] of Object.entries(schema.properties)) {
+      const s = deref(raw);
+      const path = prefix + key;
+      const g = group || raw["x-group"] || "tune";
+      const v = value ? value[key] : undefined;
+      if (s.type === "object" && s.properties && v !== null && v !== undefined) { walk(s, v, path + ".", g); continue; }
+      const shown = v === undefined || v === null ? "unset" : typeof v === "object" ? JSON.stringify(v) : String(v);
+      rows.push([g, path, shown, s["x-unit"] || raw["x-unit"] || "", raw.description || s.description || ""]);
+    }
+  };
+  walk(deref(root.components.schemas.StudyIn), spec, "", null);
+  const order = Object.keys(SETTING_SECTIONS);
+  rows.sort((a, b) => order.indexOf(a[0]) - order.indexOf(b[0]));
+  table.replaceChildren(
+    el("thead", {}, el("tr", {}, ...["section", "setting", "value", "unit"].map((t) => el("th", { text: t })))),
+    el("tbody", {}, ...rows.map(([g, path, v, unit, help]) => el("tr", { "data-setting": path, title: help },
+      el("td", { text: SETTING_SECTIONS[g] || g }), el("td", {}, el("code", { text: path })),
+      el("td", { class: "num", text: v }), el("td", { text: unit })))));
+  table.dataset.done = "1";
 }
 
 // Completed trials that ran (a failed candidate is counted "fail" even if Optuna has it complete).
@@ -270,15 +310,17 @@ function errorTable(best, paper, scenario) {
   const table = document.getElementById("error-table");
   if (!mb || !mp) return;
   const head = el("tr", {}, el("th", { text: `max steady-state error, window ${mb.window.map((w) => w + " s").join("–")}` }),
-    el("th", { class: "num", text: "best" }), el("th", { class: "num", text: `${baseName()}'s gains` }), el("th", { class: "num", text: "ratio" }));
+    el("th", { class: "num", text: "best" }), el("th", { class: "num", text: `${baseName()}'s gains` }),
+    el("th", { class: "num", text: `best ÷ ${baseName()}`, title: `The best trial's figure over the ${baseName()}'s gains' (below 1: better)` }));
   const rows = AXES.map((a) => {
     const unit = ["x", "y", "z"].includes(a) ? " m" : " rad";
     return el("tr", {}, el("td", { text: a + unit }), el("td", { class: "num", text: fmt(mb.max_error[a]) }),
       el("td", { class: "num", text: fmt(mp.max_error[a]) }),
       el("td", { class: "num", text: mp.max_error[a] ? fmt(mb.max_error[a] / mp.max_error[a], 3) : "–" }));
   });
-  const extra = [["energy", mb.energy, mp.energy], ["peak |tau| X,Y,Z (N)", Math.max(...mb.peak_tau.slice(0, 3)), Math.max(...mp.peak_tau.slice(0, 3))],
-    ["saturated steps", mb.saturated_fraction, mp.saturated_fraction]].map(([k, x, y]) =>
+  const extra = [["control energy ∫τᵀτ dt (N² s)", mb.energy, mp.energy],
+    ["peak |τ| X, Y, Z (N)", Math.max(...mb.peak_tau.slice(0, 3)), Math.max(...mp.peak_tau.slice(0, 3))],
+    ["saturated steps (%)", 100 * mb.saturated_fraction, 100 * mp.saturated_fraction]].map(([k, x, y]) =>
     el("tr", {}, el("td", { text: k }), el("td", { class: "num", text: fmt(x) }), el("td", { class: "num", text: fmt(y) }),
       el("td", { class: "num", text: y ? fmt(x / y, 3) : "–" })));
   table.replaceChildren(el("thead", {}, head), el("tbody", {}, ...rows, ...extra));
@@ -321,10 +363,11 @@ function robustPlots(best) {
   const head = el("tr", {}, el("th", { text: `certified on ${cert.conditions} held-out conditions (seed ${cert.seed})` }),
     ...labels.map((l) => el("th", { class: "num", text: l })));
   const rows = [];
-  for (const [metric, unit] of [["position", "m"], ["yaw", "rad"], ["variation", "N/s"]]) {
+  // kN/s as in the box plots above: one unit per quantity on the page.
+  for (const [metric, unit, scale] of [["position", "m", 1], ["yaw", "rad", 1], ["variation", "kN/s", 1e-3]]) {
     for (const q of ["median", "p99"]) {
       rows.push(el("tr", {}, el("td", { text: `${metric} ${q} (${unit})` }),
-        ...labels.map((l) => el("td", { class: "num", text: fmt(cert.gains[l].metrics[metric][q]) }))));
+        ...labels.map((l) => el("td", { class: "num", text: fmt(cert.gains[l].metrics[metric][q] * scale) }))));
     }
   }
   if (cert.spec && Object.keys(cert.spec).length) {

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import datetime as dt
+from typing import get_args
 
 import sqlalchemy as sa
 from fastapi import APIRouter
@@ -16,7 +17,7 @@ from sim_core.vehicle import bundled_parameter_sets
 from tuner.candidate import gains_json, get_group, group_names
 from tuner.export import VERSION
 from tuner.samplers import sampler_names
-from tuner.study import MAX_TRIALS
+from tuner.study import MAX_TRIALS, StudySpec
 
 router = APIRouter(tags=["service"])
 
@@ -59,7 +60,8 @@ def meta(s: Db, ctx: Ctx) -> Meta:
         missions=[{"name": r.name, "hash": r.hash, "description": r.description} for r in uploads],
         samplers=list(sampler_names()),
         objectives=["scalar", "multi"],
-        pruners=["median", "halving", "none"],
+        # The spec's own list: a pruner added there is offered here without an edit.
+        pruners=list(get_args(StudySpec.model_fields["pruner"].annotation)),
         token_required=ctx.settings.token is not None,
         max_trials=MAX_TRIALS,
         groups=[gains_json(), *(get_group(n).to_json() for n in group_names())],

@@ -11,6 +11,7 @@ import pytest
 import yaml
 
 from tests.cli.conftest import assert_one_line_error, run_cli
+from tuner.storage import STUDY_SPEC
 
 
 def test_tune_export_resume_and_resimulate(tmp_path: Path) -> None:
@@ -62,6 +63,11 @@ def test_tune_export_resume_and_resimulate(tmp_path: Path) -> None:
         (("--storage", "nosuchdb://x"), "cannot open storage"),
         (("--sampler", "ga", "--objective", "multi"), "single-objective"),
         (("--study", "a/b"), "name"),
+        (("--weight", "bogus=1"), "give NAME=W with NAME one of error, attitude"),
+        (("--weight", "variation=x"), "'x' is not a number"),
+        (("--weight", "variation=-1"), "weights.variation: Value error, must be a finite"),
+        (("--failure-value", "1"), "failure_value: Value error, must be between 10"),
+        (("--peak-cap", "0"), "peak_cap: Value error, must be between 0.1"),
     ],
 )
 def test_tune_bad_input(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
@@ -184,3 +190,25 @@ def yaml_load(path: Path) -> dict[str, Any]:
     doc = yaml.safe_load(path.read_text())
     assert isinstance(doc, dict)
     return doc
+
+
+def test_objective_options_reach_the_study(tmp_path: Path) -> None:
+    import optuna
+
+    db = f"sqlite:///{tmp_path / 'w.db'}"
+    args = ("--scenario", "station", "--duration", "3", "--trials", "2", "--storage", db)
+    extra = ("--weight", "variation=0.5", "--weight", "saturation=1", "--failure-value", "1000")
+    plain = run_cli("tune", *args, "--study", "plain", "--no-progress")
+    weighted = run_cli("tune", *args, *extra, "--peak-cap", "5", "--study", "w", "--no-progress")
+    assert plain.returncode == 0 and weighted.returncode == 0, weighted.stderr
+    spec = json.loads(optuna.load_study(study_name="w", storage=db).user_attrs[STUDY_SPEC])
+    assert spec["objective"]["weights"]["variation"] == 0.5
+    assert spec["objective"]["weights"]["saturation"] == 1.0
+    assert spec["objective"]["weights"]["error"] == 1.0  # the others keep their defaults
+    assert spec["objective"]["failure_value"] == 1000 and spec["objective"]["peak_cap"] == 5
+
+    # The weights change the score of the same (paper's) candidate.
+    def paper_value(text: str) -> str:
+        return next(line for line in text.splitlines() if "paper's gains: value" in line)
+
+    assert paper_value(plain.stdout) != paper_value(weighted.stdout)

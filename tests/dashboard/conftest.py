@@ -12,9 +12,17 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
+from urllib.parse import urlsplit
 
 import pytest
-from playwright.sync_api import Browser, ConsoleMessage, Page, sync_playwright
+from playwright.sync_api import (
+    Browser,
+    BrowserContext,
+    ConsoleMessage,
+    Page,
+    Route,
+    sync_playwright,
+)
 
 from sdre_tune.local import CHROMIUM, CHROMIUM_ARGS, LocalService
 
@@ -75,3 +83,34 @@ def plot_points(p: Page, plot_id: str) -> list[int]:
             return d.map(t => (t.x || (t.dimensions ? t.dimensions[0].values : [])).length); }""",
         plot_id,
     )
+
+
+class Offline:
+    """A browser context in which only the service's host answers."""
+
+    def __init__(self, browser: Browser, url: str) -> None:
+        self.host = urlsplit(url).netloc
+        self.foreign: list[str] = []
+        self.context: BrowserContext = browser.new_context(viewport={"width": 1400, "height": 900})
+        self.context.route("**/*", self._route)
+
+    def _route(self, route: Route) -> None:
+        url = route.request.url
+        parts = urlsplit(url)
+        if parts.scheme in ("data", "blob", "file") or parts.netloc == self.host:
+            route.continue_()
+        else:
+            self.foreign.append(url)
+            route.abort("internetdisconnected")
+
+
+def offline_page(browser: Browser, url: str) -> Iterator[tuple[Page, Console, Offline]]:
+    """A page in an :class:`Offline` context; on teardown, no other host was asked and the
+    console stayed clean."""
+    off = Offline(browser, url)
+    p = off.context.new_page()
+    console = Console(p)
+    yield p, console, off
+    off.context.close()
+    assert off.foreign == [], off.foreign
+    assert console.errors == [], console.errors

@@ -152,6 +152,12 @@ def test_study_page_plots_and_yaml(
     assert doc["Q"] == best["Q"] and doc["R"] == best["R"]
     assert doc["provenance"]["study"] == "path-hill"
     assert info.value.suggested_filename == "path-hill.yaml"
+    with p.expect_download() as info:
+        p.locator("#ros2-link").click()
+    assert info.value.suggested_filename == "path-hill.ros2.yaml"
+    info.value.save_as(tmp_path / "best.ros2.yaml")
+    ros = yaml.safe_load((tmp_path / "best.ros2.yaml").read_text())
+    assert ros["sdre_controller"]["ros__parameters"]["Q"] == best["Q"]
 
 
 def test_study_page_shows_its_figures_before_the_chart_library_has_loaded(
@@ -247,11 +253,12 @@ def test_launch_and_cancel_from_the_page(live: LocalService, page: tuple[Page, C
     form.locator("[name=name]").fill("from-browser")
     form.locator("button[type=submit]").click()
     p.locator("#launch-msg.error", has_text="exists").wait_for()
-    # A robust study from the form: K conditions, CVaR, pruned over conditions.
+    # A robust study from the form: K conditions, the worst of them, pruned over conditions.
     form.locator("[name=name]").fill("robust-from-browser")
     form.locator("[name=scenarios]").select_option(["station-real"])
-    form.locator("[name=conditions]").fill("4")
-    form.locator("[name=aggregate]").select_option("worst")
+    form.locator("[name='conditions.k']").fill("4")
+    form.locator("[name='conditions.aggregate']").select_option("worst")
+    form.locator("[name=pruner]").select_option("wilcoxon")
     form.locator("button[type=submit]").click()
     p.locator("#launch-msg a", has_text="robust-from-browser").wait_for()
     created = [
@@ -289,6 +296,24 @@ def test_robust_study_page_shows_conditions_and_certification(
     assert jobs[0]["state"] == "completed"
     assert jobs[0]["target"] == {"study": s["id"], "trial": best["trial"]}
     assert "violation probability" in p.locator("#cert-table").inner_text()
+    # One unit per quantity: the command's variation in kN/s in the boxes and the table.
+    assert "variation median (kN/s)" in p.locator("#cert-table").inner_text()
+    assert "N/s)" not in p.locator("#cert-table").inner_text().replace("kN/s)", "")
+    # Every setting of the study is stated, K, the aggregation and the pruner among them.
+    settings = p.locator("#settings")
+    for path, value in (
+        ("conditions.k", "3"),
+        ("conditions.aggregate", "cvar"),
+        ("conditions.alpha", "0.2"),
+        ("pruner", "none"),
+        ("duration", "5"),
+    ):
+        row = settings.locator(f"tr[data-setting='{path}']")
+        assert value in row.locator("td").nth(2).inner_text(), path
+    n_rows = settings.locator("tbody tr").count()
+    assert n_rows > 50
+    assert "best ÷ paper" in p.locator("#error-table").inner_text()
+    assert "saturated steps (%)" in p.locator("#error-table").inner_text()
 
 
 def test_launch_with_uploaded_mission_and_vehicle_files(

@@ -7,13 +7,12 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
-from urllib.parse import urlsplit
 
 import pytest
-from playwright.sync_api import Browser, BrowserContext, Page, Route
+from playwright.sync_api import Browser, Page
 
 from sdre_tune.local import LocalService, start_service
-from tests.dashboard.conftest import Console, wait_study
+from tests.dashboard.conftest import Console, Offline, offline_page, wait_study
 
 
 @pytest.fixture(scope="module")
@@ -26,33 +25,9 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalService]:
     server.stop()
 
 
-class Offline:
-    """A browser context in which only the service's host answers."""
-
-    def __init__(self, browser: Browser, url: str) -> None:
-        self.host = urlsplit(url).netloc
-        self.foreign: list[str] = []
-        self.context: BrowserContext = browser.new_context(viewport={"width": 1400, "height": 900})
-        self.context.route("**/*", self._route)
-
-    def _route(self, route: Route) -> None:
-        url = route.request.url
-        if urlsplit(url).scheme in ("data", "blob") or urlsplit(url).netloc == self.host:
-            route.continue_()
-        else:
-            self.foreign.append(url)
-            route.abort("internetdisconnected")
-
-
 @pytest.fixture
 def offline(browser: Browser, live: LocalService) -> Iterator[tuple[Page, Console, Offline]]:
-    off = Offline(browser, live.url)
-    p = off.context.new_page()
-    console = Console(p)
-    yield p, console, off
-    off.context.close()
-    assert off.foreign == [], off.foreign
-    assert console.errors == [], console.errors
+    yield from offline_page(browser, live.url)
 
 
 def test_swagger_ui_renders_every_operation_offline(

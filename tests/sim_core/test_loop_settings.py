@@ -69,10 +69,12 @@ def test_a_scenario_refuses_a_setting_beyond_its_bounds(name: str) -> None:
 
 
 def test_the_docs_table_is_current() -> None:
-    text = (ROOT / "docs" / "missions.md").read_text()
+    text = (ROOT / "docs" / "reference" / "missions.md").read_text()
     table = re.search(r"<!-- loop-settings:[^>]*-->\n(.*?)\n<!-- /loop-settings -->", text, re.S)
     assert table is not None
-    assert table.group(1) == markdown(), "docs/missions.md: paste sim_core.loop_settings.markdown()"
+    assert table.group(1) == markdown(), (
+        "docs/reference/missions.md: paste sim_core.loop_settings.markdown()"
+    )
 
 
 def test_a_mission_names_a_bundled_plant_only() -> None:
