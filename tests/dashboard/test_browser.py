@@ -19,6 +19,7 @@ from playwright.sync_api import Page, Route
 
 from sdre_tune.local import LocalService, start_service
 from tests.dashboard.conftest import Console, plot_points, wait_study
+from tuner.study import StudySpec
 
 
 @pytest.fixture(scope="module")
@@ -310,8 +311,10 @@ def test_robust_study_page_shows_conditions_and_certification(
     ):
         row = settings.locator(f"tr[data-setting='{path}']")
         assert value in row.locator("td").nth(2).inner_text(), path
-    n_rows = settings.locator("tbody tr").count()
-    assert n_rows > 50
+    shown = settings.locator("tbody tr").evaluate_all("rs => rs.map(r => r.dataset.setting)")
+    for key in StudySpec.model_fields:  # a setting, or the settings under it
+        assert any(x == key or x.startswith(key + ".") for x in shown), key
+    assert "unset" in settings.locator("tr[data-setting='loop']").inner_text()
     assert "best ÷ paper" in p.locator("#error-table").inner_text()
     assert "saturated steps (%)" in p.locator("#error-table").inner_text()
 
