@@ -39,6 +39,7 @@ LABELS = (
     "GET /api/v1/studies",
     "GET /api/v1/studies/{study_id}",
     "GET /api/v1/studies/{study_id}/best",
+    "GET /api/v1/studies/{study_id}/export",
     "GET /api/v1/studies/{study_id}/export.yaml",
     "GET /api/v1/studies/{study_id}/summary",
     "GET /api/v1/studies/{study_id}/trials",
