@@ -72,9 +72,9 @@ function unwrap(root, s) {
   return s;
 }
 function isModel(s) { return s.type === "object" && s.properties; }
-function fieldLabel(path, s, input, unitOverride) {
+function fieldLabel(path, s, input) {
   const name = path.split(".").pop().replaceAll("_", " ");
-  const unit = unitOverride || s["x-unit"];
+  const unit = s["x-unit"];
   return el("label", { class: "field", "data-path": path },
     el("span", { class: "head" }, el("span", { class: "fname", text: name }),
       unit ? el("span", { class: "unit", text: ` [${unit}]` }) : ""),
