@@ -38,6 +38,8 @@ from tuner.candidate import Candidate, with_defaults
 from tuner.certify import certify
 
 GROUPS = ["filter", "command"]
+#: The command group with the lead at its default and the whole feedforward.
+FEEDFORWARD = {"lead_time": 0.1, "feedforward": 1.0}
 
 
 def _best(base: str, sid: int) -> Candidate:
@@ -112,6 +114,11 @@ def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
     cert = certify(
         {
             "paper": with_defaults(sc.paper_gains, GROUPS),
+            # The law alone: the paper's gains with the model's whole feedforward, untuned.
+            "paper-feedforward": Candidate(
+                sc.paper_gains,
+                {**with_defaults(sc.paper_gains, GROUPS).groups, "command": FEEDFORWARD},
+            ),
             "nominal-tuned": _best(base, n["id"]),
             "robust-tuned": _best(base, s["id"]),
         },
@@ -144,6 +151,8 @@ def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
         / m("paper-raw", "applied_variation", "median"),
         "robust_beats_nominal_p99_position": m("robust-tuned", "position", "p99")
         < m("nominal-tuned", "position", "p99"),
+        "paper_feedforward_p99_position_over_paper_raw": m("paper-feedforward", "position", "p99")
+        / m("paper-raw", "position", "p99"),
     }
     return out
 

@@ -112,6 +112,31 @@ class SDREController:
             d6 = d6 + delta_f
         return d6
 
-    def control(self, x: Array, z: Array, delta_f_known: Array | None = None) -> Array:
-        """Unsaturated SDRE control tau at state x tracking the reference state z, (6,)."""
-        return self.gains_at(x).control(x, z, self.compensated_disturbance(x, delta_f_known))
+    def control(
+        self,
+        x: Array,
+        z: Array,
+        delta_f_known: Array | None = None,
+        feedforward: float = 0.0,
+        tau_ff: Array | None = None,
+    ) -> Array:
+        """Unsaturated SDRE control tau at state x tracking the reference state z, (6,).
+
+        With a ``feedforward`` share s > 0 and the model's force along the reference
+        ``tau_ff`` (``Scenario.feedforward_trajectory``), the law is
+        ``(1 - s) u_paper + s (K (x - z) + tau_ff - Delta_f)``: the paper's K_z, K_d
+        tracking terms treat z as a set point, so on a moving reference the vehicle lags
+        (on the spiral by centimetres); the feedforward gives the force the model needs to
+        stay on the reference, and the SDRE gain K acts on the tracking error only.
+        """
+        g = self.gains_at(x)
+        if feedforward == 0.0:
+            return g.control(x, z, self.compensated_disturbance(x, delta_f_known))
+        assert tau_ff is not None
+        ff = g.K @ (x - z) + tau_ff
+        if delta_f_known is not None:
+            ff = ff - delta_f_known
+        if feedforward == 1.0:
+            return np.asarray(ff)
+        paper = g.control(x, z, self.compensated_disturbance(x, delta_f_known))
+        return np.asarray((1.0 - feedforward) * paper + feedforward * ff)

@@ -223,6 +223,19 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         10.0,
         metavar="T",
     ),
+    LoopSetting(
+        "feedforward",
+        "x",
+        "number",
+        0.0,
+        "Share of the model's feedforward along the reference in the law: 0 is the paper's "
+        "tracking law (eqs. 22-25), 1 is the SDRE gain on the tracking error plus the "
+        "model's inverse dynamics along the reference (M nu_d' + C nu_d + D nu_d + g), "
+        "between them a blend",
+        0.0,
+        1.0,
+        metavar="S",
+    ),
 )
 
 #: The settings by name.

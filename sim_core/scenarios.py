@@ -24,7 +24,13 @@ from sim_core.estimators import IDENTITY, Estimator
 from sim_core.gains import Gains
 from sim_core.loop_settings import LOOP
 from sim_core.references import Helix, Lawnmower, Reference, Samples, Setpoint
-from sim_core.vehicle import Vehicle, VehicleParams, load_params
+from sim_core.vehicle import (
+    Vehicle,
+    VehicleParams,
+    jacobian_derivative,
+    jacobian_inverse,
+    load_params,
+)
 
 Array = NDArray[np.float64]
 
@@ -105,6 +111,10 @@ class Scenario:
         The law's command, or with a lead u + T du/dt against the thrusters' lag.
     lead_time : float or None
         T of the lead, s (None: each axis's thruster lag).
+    feedforward : float
+        Share s of the model's feedforward in the law, 0 .. 1: u = (1 - s) u_paper
+        + s (K (x - z) + tau_ff(z)), tau_ff the controller's model's inverse dynamics along
+        the reference (:meth:`feedforward_trajectory`); 0 is the paper's law of eqs. (22)-(25).
     """
 
     name: str
@@ -137,6 +147,7 @@ class Scenario:
     filter_r_scale: float = 1.0
     command: str = "plain"
     lead_time: float | None = None
+    feedforward: float = 0.0
     description: str = field(default="", compare=False)
     #: Where the baseline gains come from: "given" (the mission's, the paper's) or "bryson".
     baseline: str = field(default="given", compare=False)
@@ -248,7 +259,7 @@ class Scenario:
             if getattr(self, name) not in LOOP[name].choices:
                 known = ", ".join(LOOP[name].choices)
                 raise bad(f"{name} must be one of {known}, got {getattr(self, name)!r}")
-        for name in ("filter_q_lin", "filter_q_ang", "filter_r_scale", "lead_time"):
+        for name in ("filter_q_lin", "filter_q_ang", "filter_r_scale", "lead_time", "feedforward"):
             v = getattr(self, name)
             why = None if v is None else LOOP[name].check(float(v), name)
             if why is not None:
@@ -341,6 +352,7 @@ class Scenario:
             },
             "command": self.command,
             "lead_time": self.lead_time,
+            "feedforward": self.feedforward,
         }
 
     def measurement_errors(self) -> Array | None:
@@ -486,6 +498,29 @@ class Scenario:
         elif self.yaw != 0.0:
             z[:, 10] = self.yaw
         return z
+
+    def reference_acceleration(self, z: Array) -> Array:
+        """The reference's Earth-frame accelerations (eta_ddot_d), (n + 1, 6): second-order
+        finite differences of the rates in ``z`` on the step grid, so that every reference
+        kind (a logged one too) has them, and both engines are given the same numbers."""
+        if len(z) < 3:
+            return np.zeros((len(z), 6))
+        return np.asarray(np.gradient(z[:, 1::2], self.dt, axis=0, edge_order=2))
+
+    def feedforward_trajectory(self, vehicle: Vehicle, z: Array) -> Array:
+        """tau_ff along the reference ``z``, (n + 1, 6): the controller's model's inverse
+        dynamics (Fossen 2011, 12.1) M nu_d' + C(nu_d) nu_d + D(nu_d) nu_d + g(eta2_d),
+        with nu_d = J^-1 eta_dot_d and nu_d' = J^-1 (eta_ddot_d - Jdot nu_d): the force that
+        keeps the model on the reference. The reference engine's table; the fast engine
+        computes the same from the SDC form (``engines._stages.feedforward_table``)."""
+        acc = self.reference_acceleration(z)
+        out = np.empty((len(z), 6))
+        for k in range(len(z)):
+            eta2, etadot = z[k, 6::2], z[k, 1::2]
+            nu = jacobian_inverse(eta2) @ etadot
+            nudot = jacobian_inverse(eta2) @ (acc[k] - jacobian_derivative(eta2, nu) @ nu)
+            out[k] = vehicle.M @ nudot + vehicle.C(nu) @ nu + vehicle.D(nu) @ nu + vehicle.g(eta2)
+        return out
 
     def initial_state(self) -> Array:
         """x(0): at rest at the origin, or on the reference (position, velocity, heading)."""

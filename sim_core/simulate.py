@@ -109,6 +109,8 @@ def _run_reference(
     memory, settings = stage.initial_state(), stage.params_array()
     lead = scenario.lead_steps()
     ahead = scenario.ahead_steps
+    share = scenario.feedforward
+    tau_ff = scenario.feedforward_trajectory(vehicle, z) if share > 0.0 else None
     reason: str | None = None
     last = n
     stop_at = set(stops)
@@ -125,7 +127,9 @@ def _run_reference(
                 y = scenario.measured(x, k, meas)
                 stage.step(k, dt, y, tau_cmd, memory, settings, x_est[k])
                 # The estimate is predicted ``ahead`` steps (over the delay): so is the reference.
-                tau_cmd[k] = controller.control(x_est[k], z[min(k + ahead, n)], known)
+                j = min(k + ahead, n)
+                ff = tau_ff[j] if tau_ff is not None else None
+                tau_cmd[k] = controller.control(x_est[k], z[j], known, share, ff)
             except (RiccatiError, EulerSingularityError) as exc:
                 reason = f"{type(exc).__name__}: {exc}"
         if reason is not None:

@@ -135,6 +135,13 @@ class LoopSpec(BaseModel):
         description=describe("lead_time"),
         json_schema_extra=schema_extra("lead_time"),
     )
+    feedforward: float | None = Field(
+        default=None,
+        ge=LOOP["feedforward"].low,
+        le=LOOP["feedforward"].high,
+        description=describe("feedforward"),
+        json_schema_extra=schema_extra("feedforward"),
+    )
 
     @field_validator("thruster_lag", "thruster_rate_limit", mode="before")
     @classmethod

@@ -715,8 +715,9 @@ def _advance_lane(
         for j in range(n):
             Pl[i, j] = P[i, j, lane]
     tau_cmd, tau = traj.tau_cmd[lane], traj.tau[lane]
-    zk = traj.z[min(k + loop.ahead, loop.n_steps)]  # as the scalar loop (_loop.run)
-    if not control(Pl, A, Bv, G, yk, zk, traj.df[2 * k], law, veh.prm, tau_cmd[k], ws):
+    j = min(k + loop.ahead, loop.n_steps)  # as the scalar loop (_loop.run)
+    ffk = law.ff[j if law.ff_share > 0.0 else 0]
+    if not control(Pl, A, Bv, G, yk, traj.z[j], traj.df[2 * k], ffk, law, veh.prm, tau_cmd[k], ws):
         return K.NEED_SOLVE
     actuate(tau_cmd, tau, k, loop, veh.prm)
     if k == loop.n_steps:

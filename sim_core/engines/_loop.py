@@ -123,8 +123,9 @@ def run(
                 return NEED_SOLVE, k
             have_schur = status == 1
             hist = min(hist + 1, 2)
-        zk = z[min(k + loop.ahead, loop.n_steps)]  # the step the estimate was predicted to
-        if not control(P, A, Bv, G, yk, zk, df[2 * k], law, veh.prm, traj.tau_cmd[k], ws):
+        j = min(k + loop.ahead, loop.n_steps)  # the step the estimate was predicted to
+        ffk = law.ff[j if law.ff_share > 0.0 else 0]
+        if not control(P, A, Bv, G, yk, z[j], df[2 * k], ffk, law, veh.prm, traj.tau_cmd[k], ws):
             return NEED_SOLVE, k
         actuate(traj.tau_cmd, traj.tau, k, loop, veh.prm)
         if k == loop.n_steps:

@@ -14,8 +14,9 @@ from collections import namedtuple
 #: The controller's model ``prm`` and the plant's (``prm_plant``: a mismatched vehicle), the
 #: water current ``cur`` and whether there is one (``has_cur``).
 VehicleRec = namedtuple("VehicleRec", ["prm", "prm_plant", "cur", "has_cur"])
-#: The control law: Q and R diagonals, and whether the disturbance is known to it.
-LawRec = namedtuple("LawRec", ["qd", "rd", "dist_known"])
+#: The control law: Q and R diagonals, whether the disturbance is known to it, the
+#: feedforward's share and its force along the reference ((n + 1, 6); (1, 6) zeros at share 0).
+LawRec = namedtuple("LawRec", ["qd", "rd", "dist_known", "ff_share", "ff"])
 #: The warm-started Riccati solve's settings.
 SolverRec = namedtuple("SolverRec", ["tol", "max_iter", "extrapolate", "chord"])
 #: The loop: horizon, step, divergence bound, sensing (errors at all; a multi-rate suite and

@@ -29,6 +29,7 @@ from sim_core.engines._kernels import (
     M_R1,
     NONFINITE,
     P_COSLIM,
+    P_MASS,
     P_TAUMAX,
     V_G6,
     V_K1,
@@ -42,6 +43,7 @@ from sim_core.engines._kernels import (
     V_TMP,
     V_V12,
     V_XS,
+    W_JI,
     F,
     _ok_pitch,
     derivative,
@@ -119,18 +121,71 @@ def sdc(yk: F, prm: F, rd: F, Aeta: F, Bv: F, G: F, ws: WorkRec) -> None:
             G[i, j] = s
 
 
+@njit(cache=True)
+def feedforward_table(z: F, acc: F, prm: F, out: F) -> None:
+    """tau_ff along the reference (into ``out``, (n + 1, 6)) from the SDC form of the
+    controller's model at each reference state: eta_ddot_d = A_eta eta_dot_d + B_v tau_ff
+    - B_v g, so tau_ff = B_v^-1 (eta_ddot_d - A_eta eta_dot_d) + g with B_v^-1 = M J^-1.
+    (The reference engine computes it in the body frame, ``Scenario.feedforward_trajectory``:
+    the two check each other.)"""
+    Aeta, Bv = np.empty((6, 6)), np.empty((6, 6))
+    nu, g6, r = np.empty(6), np.empty(6), np.empty(6)
+    m6, m3 = np.zeros((10, 6, 6)), np.zeros((5, 3, 3))
+    for k in range(z.shape[0]):
+        zk = z[k]
+        model(zk, prm, Aeta, Bv, nu, m6, m3)
+        restoring(zk[6::2], prm, g6)
+        for i in range(6):
+            s = acc[k, i]
+            for j in range(6):
+                s -= Aeta[i, j] * zk[2 * j + 1]
+            r[i] = s
+        Ji = m6[W_JI]
+        for j in range(6):
+            s = 0.0
+            for i in range(6):
+                s += Ji[j, i] * r[i]
+            out[k, j] = prm[P_MASS + j] * s + g6[j]
+
+
 @njit(cache=True, inline="always")
 def control(
-    P: F, A: F, Bv: F, G: F, yk: F, zk: F, dfk: F, law: LawRec, prm: F, out: F, ws: WorkRec
+    P: F,
+    A: F,
+    Bv: F,
+    G: F,
+    yk: F,
+    zk: F,
+    dfk: F,
+    ffk: F,
+    law: LawRec,
+    prm: F,
+    out: F,
+    ws: WorkRec,
 ) -> bool:
     """The SDRE law with its compensator, eqs. (20)-(22), into ``out`` (6):
     s = (P E - A^T)^-1 (Q z - P B d6), u = -R^-1 B^T (P y - s), with d6 the restoring forces
-    (and the disturbance, when known). False if the tracking system is singular (the step
-    then needs a full Riccati solve)."""
+    (and the disturbance, when known). With the feedforward's share f = ``law.ff_share``
+    > 0 it is (1 - f) u + f (-R^-1 B^T P (y - z) + tau_ff - Delta_f) (``ffk``: tau_ff of
+    the reference step; Delta_f when known): the paper's terms are not needed at f = 1.
+    False if the tracking system is singular (the step then needs a full Riccati solve)."""
     n = 12
     g6, rhs, svec, v12 = ws.vecs[V_G6], ws.vecs[V_RHS], ws.vecs[V_S], ws.vecs[V_V12]
     tmp = ws.vecs[V_TMP]
     PE, F_, LU = ws.mats[M_R1], ws.mats[M_ACL], ws.mats[M_LU]
+    f = law.ff_share
+    if f == 1.0:
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += P[i, j] * (yk[j] - zk[j])
+            v12[i] = s
+        for m in range(6):
+            s = 0.0
+            for i in range(6):
+                s += Bv[i, m] * v12[2 * i + 1]
+            out[m] = -s / law.rd[m] + ffk[m] - (dfk[m] if law.dist_known else 0.0)
+        return True
     restoring(yk[6::2], prm, g6)
     for i in range(6):
         tmp[i] = -g6[i] + (dfk[i] if law.dist_known else 0.0)
@@ -157,16 +212,30 @@ def control(
         rhs[i] = law.qd[i] * zk[i] - s
     if not lu_solve(F_, rhs, LU, ws.piv, svec):
         return False
+    if f == 0.0:
+        for i in range(n):
+            s = 0.0
+            for j in range(n):
+                s += P[i, j] * yk[j]
+            v12[i] = s - svec[i]
+        for m in range(6):
+            s = 0.0
+            for i in range(6):
+                s += Bv[i, m] * v12[2 * i + 1]
+            out[m] = -s / law.rd[m]
+        return True
+    # The blend: P y - (1 - f) s - f P z, then the feedforward's share.
     for i in range(n):
         s = 0.0
         for j in range(n):
-            s += P[i, j] * yk[j]
-        v12[i] = s - svec[i]
+            s += P[i, j] * (yk[j] - f * zk[j])
+        v12[i] = s - (1.0 - f) * svec[i]
     for m in range(6):
         s = 0.0
         for i in range(6):
             s += Bv[i, m] * v12[2 * i + 1]
-        out[m] = -s / law.rd[m]
+        known = dfk[m] if law.dist_known else 0.0
+        out[m] = -s / law.rd[m] + f * (ffk[m] - known)
     return True
 
 

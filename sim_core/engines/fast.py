@@ -35,6 +35,7 @@ from sim_core.engines._records import (
     VehicleRec,
     WorkRec,
 )
+from sim_core.engines._stages import feedforward_table
 from sim_core.errors import EulerSingularityError, RiccatiError
 from sim_core.estimators import Estimator
 from sim_core.gains import Gains
@@ -192,9 +193,17 @@ def loop_record(scenario: Scenario, noisy: bool) -> LoopRec:
     )
 
 
-def law_record(gains: Gains, scenario: Scenario) -> LawRec:
-    """The kernels' record of the control law."""
-    return LawRec(np.array(gains.q), np.array(gains.r), scenario.disturbance_known)
+def law_record(gains: Gains, scenario: Scenario, vehicle: Vehicle, z: Array) -> LawRec:
+    """The kernels' record of the control law (with the feedforward's table along ``z`` for
+    the controller's model ``vehicle`` when the law has a share of it)."""
+    share = float(scenario.feedforward)
+    ff = np.zeros((1, 6))
+    if share > 0.0:
+        ff = np.empty((len(z), 6))
+        feedforward_table(
+            np.ascontiguousarray(z), scenario.reference_acceleration(z), vehicle_vector(vehicle), ff
+        )
+    return LawRec(np.array(gains.q), np.array(gains.r), scenario.disturbance_known, share, ff)
 
 
 def estimator_record(stage: Estimator, lanes: int | None = None) -> EstimatorRec:
@@ -273,7 +282,7 @@ def run_fast(
     n = scenario.n_steps
     veh, loop, traj = _scalar_records(scenario, vehicle, z, df)
     meas = traj.meas if loop.noisy else None
-    law = law_record(gains, scenario)
+    law = law_record(gains, scenario, vehicle, z)
     x = traj.x
     stage = estimator or scenario.estimator_stage(vehicle)
     est = estimator_record(stage)
@@ -373,6 +382,7 @@ _SHARED = (
     "filter_r_scale",
     "command",
     "lead_time",
+    "feedforward",
 )
 
 
@@ -464,7 +474,7 @@ class _Group:
             scenarios,
             used,
             veh,
-            law_record(gains, first),
+            law_record(gains, first, vehicle, z),
             loop_record(first, noisy),
             traj,
             sol,
