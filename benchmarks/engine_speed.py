@@ -26,6 +26,7 @@ What it measures:
   holds each effect alone, the iterations per step, and the engines' agreement (20 s);
 - ``nav_cost_ratio``: the same with the controller a real vehicle runs (multi-rate
   sensors instead of raw noise, the EKF, the lead command) over the ideal run;
+  ``nav_feedforward_cost_ratio`` with the model's feedforward on as well;
 - ``conditions_cost_ratio``: the time of one robust trial (the paper's gains on K = 16
   conditions of ``spiral-path-real``, no pruning) over one nominal run of that scenario.
 """
@@ -168,6 +169,7 @@ def _realism(repeats: int) -> dict[str, Any]:
         }
     t_on, stats_on = timed(off.with_overrides(**ALL_EFFECTS))
     t_nav, stats_nav = timed(off.with_overrides(**NAV_EFFECTS))
+    t_ff, stats_ff = timed(off.with_overrides(**NAV_EFFECTS, feedforward=1.0))
     short = off.with_overrides(duration=20.0, **ALL_EFFECTS)
     agree = float(np.max(np.abs(simulate(short).x - simulate(short, engine="reference").x)))
     short_nav = off.with_overrides(duration=20.0, **NAV_EFFECTS)
@@ -196,6 +198,8 @@ def _realism(repeats: int) -> dict[str, Any]:
         "realism_cost_ratio": t_on / t_off,
         "nav_cost_ratio": t_nav / t_off,
         "nav_s_per_run": t_nav,
+        "nav_feedforward_cost_ratio": t_ff / t_off,
+        "nav_feedforward_iterations_per_step": (stats_ff or {}).get("iterations", 0) / off.n_steps,
         "nav_iterations_per_step": (stats_nav or {}).get("iterations", 0) / off.n_steps,
         "max_state_diff_nav_20s": agree_nav,
         "cost_floor": floor,
@@ -399,6 +403,7 @@ def main() -> None:
         "benchmark_process_peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
         "realism_cost_ratio": realism["realism_cost_ratio"],
         "nav_cost_ratio": realism["nav_cost_ratio"],
+        "nav_feedforward_cost_ratio": realism["nav_feedforward_cost_ratio"],
         "realism": realism,
         "conditions_cost_ratio": robust["conditions_cost_ratio"],
         "conditions": robust,
@@ -450,6 +455,11 @@ def main() -> None:
         f"rest): {realism['nav_s_per_run']:.3f} s, nav_cost_ratio {realism['nav_cost_ratio']:.2f} "
         f"({realism['nav_iterations_per_step']:.2f} iterations/step); engines agree to "
         f"{realism['max_state_diff_nav_20s']:.1e}"
+    )
+    print(
+        f"  the same with the model's feedforward (feedforward 1): nav_feedforward_cost_ratio "
+        f"{realism['nav_feedforward_cost_ratio']:.2f} "
+        f"({realism['nav_feedforward_iterations_per_step']:.2f} iterations/step)"
     )
     fl = realism["cost_floor"]
     print(

@@ -1,5 +1,6 @@
-"""The loops side by side: raw sensors, the filter, the filter and the lead command, each with
-the paper's gains and with tuned ones, on the same held-out conditions.
+"""The loops side by side: raw sensors, the filter, the filter and the lead command, and with
+the model's feedforward, each with the paper's gains and with tuned ones, on the same
+held-out conditions.
 
 For each loop and gain set: ``certify``'s figures on ``--conditions`` held-out conditions
 (seed 1001; plants, noise seeds and currents drawn as a robust study draws them): the p99
@@ -26,23 +27,33 @@ from tuner.candidate import Candidate, load_candidate
 from tuner.certify import figures
 from tuner.conditions import ConditionsSpec, draw
 
-#: The loops, each a scenario (``{base}`` the spiral or the station) and its overrides.
-LOOPS: dict[str, tuple[str, dict[str, Any]]] = {
-    "raw sensors (-real)": ("{base}-real", {}),
-    "typical sensors, EKF (plain command)": ("{base}-nav", {"command": "plain"}),
-    "typical sensors, EKF and lead (-nav)": ("{base}-nav", {}),
+#: The loops, each a scenario (``{base}`` the spiral or the station), the overrides before a
+#: candidate's groups are applied, and those after them (what the loop does not have).
+LOOPS: dict[str, tuple[str, dict[str, Any], dict[str, Any]]] = {
+    "raw sensors (-real)": (
+        "{base}-real",
+        {},
+        {"estimator": "none", "command": "plain", "feedforward": 0.0},
+    ),
+    "typical sensors, EKF (plain command)": (
+        "{base}-nav",
+        {},
+        {"command": "plain", "feedforward": 0.0},
+    ),
+    "typical sensors, EKF and lead (-nav)": ("{base}-nav", {}, {"feedforward": 0.0}),
+    # The whole feedforward for gains alone; a tuned command group's own share otherwise.
+    "typical sensors, EKF, lead and feedforward": ("{base}-nav", {"feedforward": 1.0}, {}),
 }
 
 
-def _row(name: str, over: dict[str, Any], cand: Candidate, n: int) -> dict[str, float]:
+def _row(
+    name: str, over: dict[str, Any], post: dict[str, Any], cand: Candidate, n: int
+) -> dict[str, float]:
     sc = get_scenario(name).with_overrides(**over)
     conds = draw(ConditionsSpec(), 1001, n)
     variants = [cand.adjust(sc.with_overrides(**c.overrides())) for c in conds]
-    # A loop without the filter or the lead ignores those groups (its own settings stay).
-    if "-real" in name:
-        variants = [v.with_overrides(estimator="none", command="plain") for v in variants]
-    elif over.get("command") == "plain":
-        variants = [v.with_overrides(command="plain") for v in variants]
+    # A loop without the filter, the lead or the feedforward ignores those groups' settings.
+    variants = [v.with_overrides(**post) for v in variants]
     runs = simulate_conditions(variants, cand.gains)
     figs = [figures(r.summary()) for r in runs if not r.diverged]
     sat = [r.metrics.saturated_fraction for r in runs if not r.diverged]
@@ -74,11 +85,11 @@ def main() -> None:
         label, _, path = item.partition("=")
         sets[label] = load_candidate(path)
     out: dict[str, Any] = {}
-    for loop, (pattern, over) in LOOPS.items():
+    for loop, (pattern, over, post) in LOOPS.items():
         for label, cand in sets.items():
             print(f"{loop} / {label} ...", file=sys.stderr)
             out[f"{loop} / {label}"] = _row(
-                pattern.format(base=args.base), over, cand, args.conditions
+                pattern.format(base=args.base), over, post, cand, args.conditions
             )
     if args.json:
         print(json.dumps(out, indent=2))

@@ -218,6 +218,7 @@ def test_simulate_in_the_real_loop(client: TestClient) -> None:
         ({"command": "smith"}, "command"),
         ({"filter_q_lin": -1.0}, "filter_q_lin"),
         ({"lead_time": 20.0}, "lead_time"),
+        ({"feedforward": 1.5}, "feedforward"),
     ],
 )
 def test_bad_loops_are_422(client: TestClient, loop: dict, needle: str) -> None:  # type: ignore[type-arg]

@@ -256,6 +256,8 @@ def test_loop_options_win_over_the_scenario_and_the_gains_file() -> None:
         (("--sensors", "perfect"), "sensors"),
         (("--filter-q-lin", "-1"), "filter_q_lin"),
         (("--lead-time", "-0.1"), "lead_time"),
+        (("--feedforward", "2"), "feedforward"),
+        (("--feedforward", "much"), "--feedforward"),
     ],
 )
 def test_bad_navigation_options_are_one_line(extra: tuple[str, ...], needle: str) -> None:

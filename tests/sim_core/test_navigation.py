@@ -154,7 +154,7 @@ def test_a_lead_of_zero_is_the_plain_command() -> None:
 def test_settings_at_their_defaults_give_today_s_loop_bit_for_bit() -> None:
     sc = get_scenario("spiral-path-real", duration=3.0)
     explicit = sc.with_overrides(
-        sensor_suite=None, estimator="none", command="plain", lead_time=None
+        sensor_suite=None, estimator="none", command="plain", lead_time=None, feedforward=0.0
     )
     for engine in ("fast", "reference"):
         a, b = simulate(sc, engine=engine), simulate(explicit, engine=engine)
@@ -206,6 +206,8 @@ def test_the_filter_gives_the_controller_a_smoother_state_than_raw_sensors() -> 
         ({"filter_q_lin": -1.0}, "filter_q_lin must be between"),
         ({"filter_r_scale": 1e9}, "filter_r_scale must be between"),
         ({"lead_time": -0.1}, "lead_time must be between"),
+        ({"feedforward": -0.1}, "feedforward must be between 0 and 1"),
+        ({"feedforward": float("nan")}, "feedforward must be between 0 and 1"),
         ({"sensor_suite": "precise"}, "unknown sensors 'precise'"),
     ],
 )
