@@ -327,6 +327,7 @@ class Scenario:
             or self.sensor_suite is not None
             or self.estimator != "none"
             or self.command != "plain"
+            or self.feedforward != 0.0
         )
 
     def loop_summary(self) -> dict[str, Any]:
