@@ -86,12 +86,14 @@ class SearchSpaceSpec(BaseModel):
         return v
 
     # Weights are positive finite numbers wherever they come from (YAML's .nan and .inf, or
-    # Python's JSON parser, which accepts NaN): refused here, so every path refuses them.
+    # Python's JSON parser, which accepts NaN): refused here, so every path refuses them. A
+    # group's entry (``group.entry``) may be linear with 0 in its range (the feedforward's
+    # share): finite here, checked against the entry in ``SearchSpace.build``.
     @field_validator("fixed")
     @classmethod
     def _fixed(cls, v: dict[str, float]) -> dict[str, float]:
         for name, x in v.items():
-            if not (math.isfinite(x) and x > 0.0):
+            if not (math.isfinite(x) and (x > 0.0 or "." in name)):
                 raise ValueError(f"fixed value of {name} must be positive and finite, got {x}")
         return v
 
@@ -99,7 +101,7 @@ class SearchSpaceSpec(BaseModel):
     @classmethod
     def _bounds(cls, v: dict[str, tuple[float, float]]) -> dict[str, tuple[float, float]]:
         for name, pair in v.items():
-            if not all(math.isfinite(x) and x > 0.0 for x in pair):
+            if not all(math.isfinite(x) and (x > 0.0 or "." in name) for x in pair):
                 raise ValueError(f"bounds of {name} must be positive and finite, got {list(pair)}")
         return v
 
@@ -275,6 +277,11 @@ class SearchSpace:
                     )
                 continue
             low, high = _ordered_pair(name, spec.bounds.get(name, (e.low, e.high)))
+            if e.log and low <= 0.0:
+                raise SearchSpaceError(
+                    f"bounds of {name} must be positive (it is searched log-uniformly), "
+                    f"got [{low:g}, {high:g}]"
+                )
             params.append(Parameter(name, low, high, (name,), log=e.log))
         if spec.scale is not None:
             params.append(Parameter(SCALE_PARAM, *_ordered_pair("scale", spec.scale), ()))
