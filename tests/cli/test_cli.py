@@ -243,7 +243,10 @@ def test_loop_options_win_over_the_scenario_and_the_gains_file() -> None:
     assert s["estimation_error"] is None  # the controller was given the true state
     raw = run_cli(*args, "--sensors", "raw")
     assert raw.returncode == 0, raw.stderr
-    assert "loop: estimator ekf; command lead; sensor noise" in raw.stdout, raw.stdout
+    # The exported set's command section carries its feedforward share, which the line names.
+    line = next(x for x in raw.stdout.splitlines() if x.strip().startswith("loop:"))
+    assert line.strip().startswith("loop: estimator ekf; command lead; feedforward 0."), line
+    assert "; sensor noise" in line, line
     assert "sensors typical" not in raw.stdout
 
 

@@ -90,3 +90,24 @@ def test_space_from_yaml(tmp_path: Path) -> None:
     f.write_text("tied: [[q_x\n")
     with pytest.raises(SearchSpaceError, match="cannot read"):
         SearchSpace.from_yaml(BASE, f)
+
+
+def test_a_linear_group_entry_may_be_fixed_or_bounded_at_zero() -> None:
+    # The command group's feedforward share is uniform over 0 .. 1: 0 (the paper's law) is
+    # a value a study may fix it at, or a bound; a log entry's bound still must be positive.
+    from tuner.candidate import groups_of
+
+    groups = groups_of(["filter", "command"])
+    fixed = SearchSpace.build(BASE, {"fixed": {"command.feedforward": 0.0}}, groups)
+    assert "command.feedforward" not in fixed.distributions
+    assert fixed.to_candidate({}).groups["command"]["feedforward"] == 0.0
+    bounded = SearchSpace.build(BASE, {"bounds": {"command.feedforward": [0.0, 0.5]}}, groups)
+    d = bounded.distributions["command.feedforward"]
+    assert (d.low, d.high, d.log) == (0.0, 0.5, False)
+    for spec, message in (
+        ({"fixed": {"command.feedforward": 1.5}}, "outside its range"),
+        ({"bounds": {"command.lead_time": [0.0, 0.1]}}, "searched log-uniformly"),
+        ({"fixed": {"command.feedforward": float("nan")}}, "positive and finite"),
+    ):
+        with pytest.raises(SearchSpaceError, match=message):
+            SearchSpace.build(BASE, spec, groups)
