@@ -27,6 +27,7 @@ from __future__ import annotations
 import functools
 import math
 import tomllib
+from collections import OrderedDict
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -72,7 +73,8 @@ class SensorSuite:
             vals = v if isinstance(v, tuple) else (v,)
             if not all(isinstance(x, int | float) and math.isfinite(x) for x in vals):
                 raise ScenarioError(f"{where}: {f.name} must be finite, got {v!r}")
-            if f.name.endswith("_rate") and not 0.0 < v <= 1000.0:
+            # ``ahrs_sigma_rate`` is a sigma (of the gyro's rates), not a sample rate.
+            if f.name.endswith("_rate") and "sigma" not in f.name and not 0.0 < v <= 1000.0:
                 raise ScenarioError(f"{where}: {f.name} must be in (0, 1000] Hz, got {v:g}")
             if ("sigma" in f.name or "latency" in f.name) and not 0.0 <= v <= 10.0:
                 raise ScenarioError(f"{where}: {f.name} must be between 0 and 10, got {v:g}")
@@ -171,13 +173,36 @@ def _arrivals(rate: float, dt: float, n: int, dropout: float, rng: np.random.Gen
     return steps & ~drop
 
 
+#: The draws made last, by their inputs: a robust study flies the same K conditions (the same
+#: suite, seed and reference) with every candidate, and drawing them again was 3 % of a
+#: robust trial's time on ``spiral-path-nav`` (2.9 ms a condition, profiled).
+_DRAWN: OrderedDict[tuple[Any, ...], Array] = OrderedDict()
+_DRAWN_MAX = 64
+
+
 def suite_errors(suite: SensorSuite, dt: float, n: int, ref_pos: Array, seed: int) -> Array:
-    """The suite's noise of each step, NaN where no sample arrives, (n + 1, 12).
+    """The suite's noise of each step, NaN where no sample arrives, (n + 1, 12): a new array
+    the caller may change.
 
     ``ref_pos`` (n + 1, 3): the reference's positions, for the fix's slant range. Drawn in a
     fixed order from ``default_rng(seed)``: the normals (one per entry and step), then each
     sensor's dropouts, so the same seed gives the same samples on both engines.
     """
+    ref = np.ascontiguousarray(ref_pos, dtype=np.float64)
+    key = (suite, float(dt), int(n), int(seed), ref.shape, ref.tobytes())
+    hit = _DRAWN.get(key)
+    if hit is None:
+        hit = _draw(suite, dt, n, ref, seed)
+        _DRAWN[key] = hit
+        if len(_DRAWN) > _DRAWN_MAX:
+            _DRAWN.popitem(last=False)
+    else:
+        _DRAWN.move_to_end(key)
+    return hit.copy()
+
+
+def _draw(suite: SensorSuite, dt: float, n: int, ref_pos: Array, seed: int) -> Array:
+    """``suite_errors``' draw itself."""
     rng = np.random.default_rng(seed)
     w = rng.standard_normal((n + 1, 12))
     out = np.full((n + 1, 12), np.nan)

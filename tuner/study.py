@@ -51,7 +51,12 @@ from tuner.loop import LoopSpec
 from tuner.missions import build_scenario, check_missions
 from tuner.objective import CandidateFailed, ObjectiveSpec, SdreObjective, downsample
 from tuner.optuna_adapter import backend_of, study_id
-from tuner.optuna_adapter.batched import BatchedRDBStorage, MedianPruner, use_light_reads
+from tuner.optuna_adapter.batched import (
+    BatchedRDBStorage,
+    MedianPruner,
+    WilcoxonPruner,
+    use_light_reads,
+)
 from tuner.optuna_adapter.batched import hold as hold_trial
 from tuner.samplers import SamplerError, make_sampler, sampler_names
 from tuner.space import SearchSpace, SearchSpaceError, SearchSpaceSpec
@@ -384,7 +389,7 @@ def _pruner(name: str) -> optuna.pruners.BasePruner:
     if name == "wilcoxon":
         # Each condition's value is one step: a candidate stops once it is significantly
         # worse than the best on the conditions seen so far (p < 0.1).
-        return optuna.pruners.WilcoxonPruner(p_threshold=0.1, n_startup_steps=4)
+        return WilcoxonPruner(p_threshold=0.1, n_startup_steps=4)
     return optuna.pruners.NopPruner()
 
 

@@ -222,6 +222,8 @@ def test_bad_navigation_settings_are_one_line_errors(overrides: dict, needle: st
     [
         ("[usbl]\nrate = -1.0\n", "usbl_rate must be in (0, 1000] Hz"),
         ("[dvl]\nsigma = 50.0\n", "dvl_sigma must be between 0 and 10"),
+        ("[ahrs]\nrate = 0.0\n", "ahrs_rate must be in (0, 1000] Hz"),
+        ("[ahrs]\nsigma_rate = -0.1\n", "ahrs_sigma_rate must be between 0 and 10"),
         ("[dvl]\ndropout = 1.0\n", "dvl_dropout must be in [0, 1)"),
         ("[sonar]\nrate = 1.0\n", "unknown sensor table [sonar]"),
         ("[usbl]\nspeed = 1.0\n", "[usbl] has no key 'speed'"),
@@ -234,6 +236,29 @@ def test_a_bad_sensors_file_is_one_line(tmp_path: Path, text: str, needle: str) 
     with pytest.raises(ScenarioError) as err:
         load_suite(str(f))
     assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_gyro_without_noise_is_a_sigma_of_zero_not_a_sample_rate(tmp_path: Path) -> None:
+    # ``ahrs_sigma_rate`` (the gyro's sigma) ends in ``_rate``: it was once checked as a
+    # sample rate, and a noiseless gyro was refused.
+    f = tmp_path / "gyro.toml"
+    f.write_text("[ahrs]\nsigma_rate = 0.0\n")
+    suite = load_suite(str(f))
+    assert suite.ahrs_sigma_rate == 0.0 and suite.ahrs_rate == TYPICAL.ahrs_rate
+
+
+def test_the_same_draw_is_made_once_and_handed_out_as_a_new_array() -> None:
+    n = 300
+    ref = np.column_stack([np.linspace(0.0, 3.0, n + 1), np.zeros(n + 1), np.full(n + 1, 2.0)])
+    first = suite_errors(TYPICAL, DT, n, ref, seed=9)
+    first[0, 0] = 1e9  # the caller's to change
+    again = suite_errors(TYPICAL, DT, n, ref, seed=9)
+    assert again[0, 0] != 1e9
+    from sim_core.sensors import _draw
+
+    np.testing.assert_array_equal(again, _draw(TYPICAL, DT, n, ref, seed=9))
+    other = suite_errors(TYPICAL, DT, n, ref, seed=10)
+    assert not np.array_equal(other, again, equal_nan=True)
 
 
 def test_a_sensors_file_changes_only_what_it_names(tmp_path: Path) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import multiprocessing
 import time
 from pathlib import Path
+from typing import Any
 
 import optuna
 import pytest
@@ -209,6 +210,50 @@ def test_the_light_median_pruner_decides_as_optunas(tmp_path: Path) -> None:
     assert any(decisions) and not all(decisions)
     index = mine.completed_steps(study._study_id)
     assert index.n_complete == len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,)))
+
+
+def test_the_wilcoxon_pruner_decides_as_optunas_without_copying_the_best(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import copy
+
+    from tuner.optuna_adapter.batched import WilcoxonPruner
+
+    mine, _ = _storages(tmp_path)
+    with pytest.warns(optuna.exceptions.ExperimentalWarning):
+        ours = WilcoxonPruner(p_threshold=0.1, n_startup_steps=4)
+        theirs = optuna.pruners.WilcoxonPruner(p_threshold=0.1, n_startup_steps=4)
+    study = optuna.create_study(study_name="w", storage=mine, pruner=ours)
+    rng = __import__("numpy").random.default_rng(1)
+    real_deepcopy = copy.deepcopy
+    copies = {"ours": 0, "theirs": 0}
+
+    def counted(who: str) -> Any:
+        def deepcopy(x: Any, memo: Any = None) -> Any:
+            copies[who] += 1
+            return real_deepcopy(x, memo)
+
+        return deepcopy
+
+    decisions = []
+    for _ in range(30):
+        t = study.ask()
+        shift = float(rng.normal(0.0, 0.5))  # some trials worse than the best, some not
+        for step in range(8):
+            t.report(float(rng.lognormal()) + shift + 0.05 * step, step)
+            frozen = study._storage.get_trial(t._trial_id)
+            monkeypatch.setattr(copy, "deepcopy", counted("ours"))
+            got = ours.prune(study, frozen)
+            monkeypatch.setattr(copy, "deepcopy", counted("theirs"))
+            want = theirs.prune(study, frozen)
+            monkeypatch.setattr(copy, "deepcopy", real_deepcopy)
+            decisions.append(got)
+            assert got == want, (t.number, step)
+        # A best trial heavy as a robust study's (its trajectory and figures).
+        t.set_user_attr("trajectory", [[float(v) for v in range(200)] for _ in range(20)])
+        study.tell(t, float(rng.lognormal()) + shift)
+    assert any(decisions) and not all(decisions)
+    assert copies["ours"] == 0 and copies["theirs"] > 0
 
 
 def test_ask_pops_enqueued_trials_without_reading_the_study(tmp_path: Path) -> None:

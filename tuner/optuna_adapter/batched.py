@@ -854,3 +854,32 @@ class MedianPruner(optuna.pruners.MedianPruner):
             np.nanpercentile(values, 100 - self._percentile if maximize else self._percentile)
         )
         return best < p if maximize else best > p
+
+
+class _BestUncopied:
+    """What Optuna's ``WilcoxonPruner`` reads of a study (its best trial and direction),
+    with the best trial as the storage holds it rather than deep-copied."""
+
+    def __init__(self, study: optuna.Study) -> None:
+        self._study = study
+
+    @property
+    def best_trial(self) -> FrozenTrial:
+        # ValueError before any trial completed, as ``Study.best_trial`` raises.
+        return self._study._get_best_trial(deepcopy=False)
+
+    @property
+    def direction(self) -> optuna.study.StudyDirection:
+        return self._study.direction
+
+
+class WilcoxonPruner(optuna.pruners.WilcoxonPruner):
+    """Optuna's ``WilcoxonPruner``, reading the study's best trial without the deep copy that
+    ``Study.best_trial`` makes at every report. Why: a robust study's best trial carries its
+    trajectory, metrics and per-condition figures, and copying it at each of a trial's
+    reports was 7.5 % of a 60-trial robust study's time on ``spiral-path-nav`` (5.5 of
+    73 s, profiled). The pruner only reads the trial, so the decisions are Optuna's (tested
+    against it on the same trials)."""
+
+    def prune(self, study: optuna.Study, trial: FrozenTrial) -> bool:
+        return super().prune(cast(optuna.Study, _BestUncopied(study)), trial)
