@@ -59,8 +59,13 @@ PEAK_PENALTY = 20.0
 #: Measured on the 300-trial robust hill study of the README (``spiral-path-real``, K = 16,
 #: 2 workers): pausing half way took it from 234 s to 195 s, a quarter of the way to 143 s,
 #: and its best value was 1.89 and 1.81 against 1.89 with no pause; the run so far already
-#: ranks candidates as the whole run does (``partial_terms``).
-CONDITION_CHECKPOINT = 0.25
+#: ranks candidates as the whole run does (``partial_terms``). An eighth of the way, measured
+#: on 2026-12-21 against a quarter (300 trials, K = 16, 2 workers, through the service): the
+#: robust TPE study of ``spiral-path-nav`` (Q, R, filter, command) 203 s -> 113 s, best 0.586
+#: -> 0.590; the robust hill study of ``spiral-path-real`` 134 s -> 118 s, best 2.23 -> 2.09.
+#: A pruned trial's cost is its first group's flight to the pause: 92 % of that nav study's
+#: trials were pruned, mostly there.
+CONDITION_CHECKPOINT = 0.125
 
 #: Sample rate of the trajectories stored with the best trials, Hz.
 TRAJECTORY_HZ = 2.0
@@ -555,7 +560,7 @@ class SdreObjective:
         one of its conditions diverges (the trial fails on it). With a pruner, a group pauses
         at ``CONDITION_CHECKPOINT`` of the horizon and reports each condition's value so far
         (``partial_terms``, over the paper's on the same condition at the same time) as a step
-        of its own, so a clearly worse candidate stops after a quarter of its first group's
+        of its own, so a clearly worse candidate stops after an eighth of its first group's
         flight; at the group's end each condition's final value is reported.
         """
         ev = Evaluation(values=None)
