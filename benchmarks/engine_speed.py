@@ -27,6 +27,9 @@ What it measures:
 - ``nav_cost_ratio``: the same with the controller a real vehicle runs (multi-rate
   sensors instead of raw noise, the EKF, the lead command) over the ideal run;
   ``nav_feedforward_cost_ratio`` with the model's feedforward on as well;
+  ``realism.cost_floor.warm_start_residual`` why it stays above the ideal run's: how far
+  each step's warm start is from its solution along the ideal loop, the nav loop's true
+  state and the estimate its controller is given;
 - ``conditions_cost_ratio``: the time of one robust trial (the paper's gains on K = 16
   conditions of ``spiral-path-real``, no pruning) over one nominal run of that scenario.
 """
@@ -170,6 +173,10 @@ def _realism(repeats: int) -> dict[str, Any]:
     t_on, stats_on = timed(off.with_overrides(**ALL_EFFECTS))
     t_nav, stats_nav = timed(off.with_overrides(**NAV_EFFECTS))
     t_ff, stats_ff = timed(off.with_overrides(**NAV_EFFECTS, feedforward=1.0))
+    # The same loop given the true state: what the estimate's roughness costs.
+    no_sensing = ("sensor_suite", "estimator", "command")
+    true_state = off.with_overrides(**{k: v for k, v in NAV_EFFECTS.items() if k not in no_sensing})
+    _, stats_true = timed(true_state)
     short = off.with_overrides(duration=20.0, **ALL_EFFECTS)
     agree = float(np.max(np.abs(simulate(short).x - simulate(short, engine="reference").x)))
     short_nav = off.with_overrides(duration=20.0, **NAV_EFFECTS)
@@ -179,6 +186,7 @@ def _realism(repeats: int) -> dict[str, Any]:
     # Why the ratio stays above 1.3 with noise on: each extra iteration is one Lyapunov
     # solve and one residual, and the 1.3 budget per step is smaller than one of them.
     costs = _kernel_costs()
+    warm = _warm_start_residuals()
     steps = off.n_steps
     it_off = (stats_off or {}).get("iterations", 0) / steps
     it_on = (stats_on or {}).get("iterations", 0) / steps
@@ -191,6 +199,7 @@ def _realism(repeats: int) -> dict[str, Any]:
         "extra_us_per_extra_iteration": 1e6 * (t_on - t_off) / steps / max(it_on - it_off, 1e-9),
         "budget_us_per_step_at_1_3": 0.3e6 * t_off / steps,
         "one_correction_us": per_iter,
+        "warm_start_residual": warm,
         "ratio_if_only_extra_iterations_cost": 1.0
         + (it_on - it_off) * per_iter / (1e6 * t_off / steps),
     }
@@ -201,6 +210,7 @@ def _realism(repeats: int) -> dict[str, Any]:
         "nav_feedforward_cost_ratio": t_ff / t_off,
         "nav_feedforward_iterations_per_step": (stats_ff or {}).get("iterations", 0) / off.n_steps,
         "nav_iterations_per_step": (stats_nav or {}).get("iterations", 0) / off.n_steps,
+        "nav_true_state_iterations_per_step": (stats_true or {}).get("iterations", 0) / off.n_steps,
         "max_state_diff_nav_20s": agree_nav,
         "cost_floor": floor,
         "ideal_s_per_run": t_off,
@@ -211,6 +221,43 @@ def _realism(repeats: int) -> dict[str, Any]:
         },
         "each_effect": per,
         "max_state_diff_all_effects_20s": agree,
+    }
+
+
+def _warm_start_residuals(window: tuple[int, int] = (1000, 1100)) -> dict[str, float]:
+    """Median relative CARE residual of the warm start the kernel would take (the best of the
+    last solution and its linear and quadratic extrapolations), with exact solutions (SciPy)
+    at every step of ``window``, along three trajectories of ``spiral-path`` with the
+    paper's gains: the ideal loop's state, the nav loop's true state and its estimate (what
+    the controller is given). Each decade of this residual above the solver's tolerance
+    costs about one more chord iteration: the reason the nav loop's iterations per step do
+    not come back to the ideal loop's."""
+    from sim_core.riccati import care_residual, solve_care
+
+    off = get_scenario("spiral-path", duration=12.0)
+    nav = off.with_overrides(**NAV_EFFECTS)
+    ideal, run = simulate(off), simulate(nav)
+    veh = Vehicle.load(off.vehicle)
+    q, r = off.paper_gains.Q, off.paper_gains.R
+
+    def median_start(states: Any) -> float:
+        hist: list[Any] = []
+        best: list[float] = []
+        for k in range(*window):
+            A, B = veh.sdc(states[k])
+            if len(hist) >= 3:
+                p1, p2, p3 = hist[-1], hist[-2], hist[-3]
+                starts = (p1, 2.0 * p1 - p2, 3.0 * (p1 - p2) + p3)
+                best.append(min(care_residual(A, B, q, r, p) for p in starts))
+            hist.append(solve_care(A, B, q, r))
+        return float(np.median(best))
+
+    assert run.x_est is not None
+    return {
+        "ideal": median_start(ideal.x),
+        "nav_true_state": median_start(run.x),
+        "nav_estimate": median_start(run.x_est),
+        "tolerance": Solver().tol,
     }
 
 
@@ -469,6 +516,13 @@ def main() -> None:
         f"{fl['budget_us_per_step_at_1_3']:.1f} us per step, one correction costs "
         f"{fl['one_correction_us']:.1f} us (Lyapunov {fl['lyapunov_solve_us']:.1f}, residual "
         f"{fl['residual_us']:.1f}), a Schur form {fl['schur_us']:.1f} us"
+    )
+    ws = fl["warm_start_residual"]
+    print(
+        f"  warm start's relative residual (median; tolerance {ws['tolerance']:.0e}): ideal "
+        f"loop {ws['ideal']:.1e}, nav loop's true state {ws['nav_true_state']:.1e}, its "
+        f"estimate {ws['nav_estimate']:.1e}; the nav loop given the true state: "
+        f"{realism['nav_true_state_iterations_per_step']:.2f} iterations/step"
     )
     print(
         f"robust trial, K = 16 on spiral-path-real ({robust['lanes']} lanes): "
