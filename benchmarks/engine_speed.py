@@ -229,9 +229,10 @@ def _warm_start_residuals(window: tuple[int, int] = (1000, 1100)) -> dict[str, f
     last solution and its linear and quadratic extrapolations), with exact solutions (SciPy)
     at every step of ``window``, along three trajectories of ``spiral-path`` with the
     paper's gains: the ideal loop's state, the nav loop's true state and its estimate (what
-    the controller is given). Each decade of this residual above the solver's tolerance
-    costs about one more chord iteration: the reason the nav loop's iterations per step do
-    not come back to the ideal loop's."""
+    the controller is given). Each chord iteration gains about a decade and a half of it
+    towards the solver's tolerance (measured: 3.72 iterations a step from 5e-5, 1.07 from
+    6.5e-10): the reason the nav loop's iterations per step do not come back to the ideal
+    loop's."""
     from sim_core.riccati import care_residual, solve_care
 
     off = get_scenario("spiral-path", duration=12.0)
