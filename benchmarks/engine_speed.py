@@ -106,7 +106,7 @@ def _levers(name: str) -> dict[str, float]:
     """Microseconds per step of the fast engine with its refinements switched on in turn."""
     sc = get_scenario(name)
     v = Vehicle.load(sc.vehicle)
-    z = sc.reference_trajectory(np.arange(sc.n_steps + 1) * sc.dt)
+    z = sc.reference_trajectory(np.arange(sc.n_steps + 1, dtype=np.float64) * sc.dt)
     variants = {
         "compiled model, SciPy full solve every step": {"max_iter": 0},
         "+ Newton-Kleinman warm start (dgees + sylvester_tt)": {
@@ -370,7 +370,11 @@ def main() -> None:
     args = ap.parse_args()
     if args.quick:
         args.repeats, args.batch = 1, 8
-    log = (lambda *a: None) if args.json else (lambda *a: print(*a, file=sys.stderr))
+
+    def log(*a: object) -> None:
+        """Progress on stderr, unless the output is JSON (then quiet)."""
+        if not args.json:
+            print(*a, file=sys.stderr)
 
     simulate(get_scenario("spiral", duration=0.1), engine="fast")  # compile or load the cache
     per: dict[str, dict[str, Any]] = {}

@@ -12,6 +12,7 @@ for it, and exports the robust best as ``--export`` (YAML: Q, R, filter:, comman
 
     python benchmarks/nav_study.py --json > docs/results/nav-study-spiral-path-nav/study.json
     python benchmarks/nav_study.py --trials 40 --k 4 --certify 50   # a quick look
+    python benchmarks/nav_study.py --seeds 1,2,3 --json   # robust vs nominal, a pair per seed
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import argparse
 import json
 import os
 import platform
+import statistics
 import sys
 import tempfile
 import time
@@ -33,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.robust_study import _study, _trials
 from sdre_tune.local import start_service
-from sim_core import Gains, get_scenario
+from sim_core import Gains, Scenario, get_scenario
 from tuner.candidate import Candidate, with_defaults
 from tuner.certify import certify
 
@@ -57,61 +59,129 @@ def _summary(s: dict[str, Any], tr: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
-    """Both studies, the certifications and the checks."""
+def _held_out(args: argparse.Namespace, sets: dict[str, Any], scenario: Scenario) -> Any:
+    """Certify ``sets`` on the held-out conditions every figure here uses (seed 1001)."""
+    spec = {"position": args.position_limit, "yaw": args.yaw_limit}
+    return certify(
+        sets, scenario, n=args.certify, seed=1001, spec=spec, processes=args.jobs
+    ).to_json()
+
+
+def _pair(
+    args: argparse.Namespace, base: str, seed: int
+) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """The robust study of ``seed`` and the nominal study given its condition runs: both
+    studies as the service reports them, and their summaries."""
     objective: dict[str, Any] = {"weights": {"variation": args.variation_weight}}
     if args.failure_value is not None:
         objective["failure_value"] = args.failure_value
     common = {
         "scenarios": [args.scenario],
         "sampler": args.sampler,
-        "seed": args.seed,
+        "seed": seed,
         "objective": objective,
         "groups": GROUPS,
         "space": json.loads(args.space),
     }
+    # The seed is in the names so that ``--reuse`` finds each seed's own studies.
+    tag = f"{args.sampler}" if seed == 0 else f"{args.sampler}-seed{seed}"
     robust = {
-        "name": f"nav-robust-{args.sampler}",
+        "name": f"nav-robust-{tag}",
         **common,
         "n_trials": args.trials,
         "pruner": args.pruner,
         "conditions": {"k": args.k, "aggregate": "cvar", "alpha": 0.2},
     }
-    out: dict[str, Any] = {"studies": {}, "args": vars(args)}
+    summaries: dict[str, Any] = {}
     t0 = time.perf_counter()
-    print("robust study ...", file=sys.stderr)
+    print(f"robust study (seed {seed}) ...", file=sys.stderr)
     s = _study(base, robust, args.reuse)
     tr = _trials(base, s["id"])
-    out["studies"]["robust"] = _summary(s, tr) | {"wall_s": time.perf_counter() - t0}
+    summaries["robust"] = _summary(s, tr) | {"wall_s": time.perf_counter() - t0}
     runs = max(1, round(tr["condition_runs"]))
-    nominal = {"name": f"nav-nominal-{args.sampler}", **common, "n_trials": runs}
+    nominal = {"name": f"nav-nominal-{tag}", **common, "n_trials": runs}
     nominal["pruner"] = "median"
     print(
         f"nominal study of {runs} trials (the robust study's condition runs) ...", file=sys.stderr
     )
     t1 = time.perf_counter()
     n = _study(base, nominal, args.reuse)
-    out["studies"]["nominal"] = _summary(n, _trials(base, n["id"])) | {
+    summaries["nominal"] = _summary(n, _trials(base, n["id"])) | {
         "wall_s": time.perf_counter() - t1
     }
+    return s, n, summaries
+
+
+def run_seeds(args: argparse.Namespace, base: str, seeds: list[int]) -> dict[str, Any]:
+    """Robust against nominal, one pair of studies per seed, both bests certified on the same
+    held-out conditions: is the robust study's p99 position the lower, and by how much?
+
+    With 2 workers one study's path varies from run to run, so a single pair cannot say
+    which study is the better; several seeds can."""
+    sc = get_scenario(args.scenario)
+    rows: list[dict[str, Any]] = []
+    for seed in seeds:
+        s, n, summaries = _pair(args, base, seed)
+        t2 = time.perf_counter()
+        cert = _held_out(
+            args,
+            {"nominal-tuned": _best(base, n["id"]), "robust-tuned": _best(base, s["id"])},
+            sc,
+        )
+        row: dict[str, Any] = {"seed": seed, "studies": summaries}
+        row["certification_s"] = time.perf_counter() - t2
+        for label in ("nominal", "robust"):
+            g = cert["gains"][f"{label}-tuned"]
+            row[label] = {
+                "p99_position": g["metrics"]["position"]["p99"],
+                "p99_yaw": g["metrics"]["yaw"]["p99"],
+                "median_variation": g["metrics"]["variation"]["median"],
+                "median_applied_variation": g["metrics"]["applied_variation"]["median"],
+                "diverged": g["diverged"],
+            }
+        row["robust_beats_nominal_p99_position"] = (
+            row["robust"]["p99_position"] < row["nominal"]["p99_position"]
+        )
+        print(
+            f"seed {seed}: p99 position robust {row['robust']['p99_position']:.4f} m, "
+            f"nominal {row['nominal']['p99_position']:.4f} m",
+            file=sys.stderr,
+        )
+        rows.append(row)
+    diff = [r["robust"]["p99_position"] - r["nominal"]["p99_position"] for r in rows]
+    return {
+        "args": vars(args),
+        "seeds": rows,
+        "summary": {
+            "pairs": len(rows),
+            "robust_wins": sum(d < 0 for d in diff),
+            "median_p99_position_robust": statistics.median(
+                r["robust"]["p99_position"] for r in rows
+            ),
+            "median_p99_position_nominal": statistics.median(
+                r["nominal"]["p99_position"] for r in rows
+            ),
+            "mean_difference_m": statistics.fmean(diff),
+            "sd_difference_m": statistics.stdev(diff) if len(diff) > 1 else None,
+        },
+    }
+
+
+def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
+    """Both studies, the certifications and the checks."""
+    out: dict[str, Any] = {"args": vars(args)}
+    s, n, out["studies"] = _pair(args, base, args.seed)
     if args.export:
         text = httpx.get(f"{base}/api/v1/studies/{s['id']}/export.yaml", timeout=60).text
         Path(args.export).parent.mkdir(parents=True, exist_ok=True)
         Path(args.export).write_text(text)
     sc = get_scenario(args.scenario)
     raw = get_scenario(args.raw_scenario or args.scenario.replace("-nav", "-real"))
-    spec = {"position": args.position_limit, "yaw": args.yaw_limit}
     print(f"certifying on {args.certify} held-out conditions ...", file=sys.stderr)
     t2 = time.perf_counter()
-    cert_raw = certify(
-        {"paper-raw": raw.paper_gains},
-        raw,
-        n=args.certify,
-        seed=1001,
-        spec=spec,
-        processes=args.jobs,
-    ).to_json()
-    cert = certify(
+    cert_raw = _held_out(args, {"paper-raw": raw.paper_gains}, raw)
+    cert = _held_out(
+        args,
         {
             "paper": with_defaults(sc.paper_gains, GROUPS),
             # The law alone: the paper's gains with the model's whole feedforward, untuned.
@@ -123,11 +193,7 @@ def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
             "robust-tuned": _best(base, s["id"]),
         },
         sc,
-        n=args.certify,
-        seed=1001,
-        spec=spec,
-        processes=args.jobs,
-    ).to_json()
+    )
     out["certification_s"] = time.perf_counter() - t2
     out["certification_raw"] = cert_raw
     out["certification"] = cert
@@ -165,6 +231,12 @@ def main() -> None:
     ap.add_argument("--raw-scenario", default=None, help="the paper's loop (default: -real)")
     ap.add_argument("--sampler", default="tpe")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--seeds",
+        default=None,
+        help="comma-separated seeds: one robust/nominal pair each, only the tuned sets "
+        "certified, a paired summary (instead of the single study's checks)",
+    )
     ap.add_argument("--trials", type=int, default=300)
     ap.add_argument("--k", type=int, default=16)
     ap.add_argument("--pruner", default="wilcoxon", help="of the robust study")
@@ -178,13 +250,25 @@ def main() -> None:
     ap.add_argument("--export", default=None, help="write the robust best here (YAML)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    seeds: list[int] | None = None
+    if args.seeds:
+        try:
+            seeds = [int(x) for x in args.seeds.split(",")]
+        except ValueError:
+            ap.error(f"--seeds: comma-separated integers, not {args.seeds!r}")
+        if len(set(seeds)) != len(seeds):
+            ap.error(f"--seeds: each seed once, not {args.seeds!r}")
+
+    def go(base: str) -> dict[str, Any]:
+        return run(args, base) if seeds is None else run_seeds(args, base, seeds)
+
     if args.url:
-        out = run(args, args.url.rstrip("/"))
+        out = go(args.url.rstrip("/"))
     else:
         with tempfile.TemporaryDirectory() as tmp:
             server = start_service(f"sqlite:///{Path(tmp) / 'nav.db'}", Path(tmp), workers=2)
             try:
-                out = run(args, server.url)
+                out = go(server.url)
             finally:
                 server.stop(60)
     out["machine"] = {
@@ -194,6 +278,15 @@ def main() -> None:
     }
     if args.json:
         print(json.dumps(out, indent=2))
+        return
+    if seeds is not None:
+        for r in out["seeds"]:
+            print(
+                f"seed {r['seed']}: p99 position robust {r['robust']['p99_position']:.4f} m, "
+                f"nominal {r['nominal']['p99_position']:.4f} m; yaw robust "
+                f"{r['robust']['p99_yaw']:.4f}, nominal {r['nominal']['p99_yaw']:.4f} rad"
+            )
+        print(json.dumps(out["summary"], indent=2))
         return
     for label, s in out["studies"].items():
         print(

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from typing import Any
 
 import optuna
@@ -40,7 +41,7 @@ def run(cap: float, sampler: str, trials: int, objective: str, seed: int) -> dic
         err = n["error"] if objective == "error" else max(n["error"], 0.5 * n["attitude"])
         return float(err + 20.0 * max(0.0, n["peak"] - cap))
 
-    samplers = {
+    samplers: dict[str, Callable[[], optuna.samplers.BaseSampler]] = {
         "tpe": lambda: optuna.samplers.TPESampler(seed=seed, multivariate=True),
         "cmaes": lambda: optuna.samplers.CmaEsSampler(seed=seed),
     }

@@ -39,3 +39,14 @@ def _refused(command: list[str], message: str) -> None:
 )
 def test_engine_ab_rejects_bad_arguments(args: list[str], message: str) -> None:
     _refused([sys.executable, "benchmarks/engine_ab.py", *args], message)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--seeds", "1,x"], "--seeds: comma-separated integers, not '1,x'"),
+        (["--seeds", "2,2"], "--seeds: each seed once, not '2,2'"),
+    ],
+)
+def test_nav_study_rejects_bad_seeds(args: list[str], message: str) -> None:
+    _refused([sys.executable, "benchmarks/nav_study.py", *args], message)
