@@ -286,6 +286,11 @@ class Evaluation:
     #: half way counts one half).
     condition_runs: float = 0.0
 
+    @property
+    def failed(self) -> bool:
+        """The candidate ran and failed (diverged, too stiff, no value); pruned is not failed."""
+        return not self.pruned and (self.failure is not None or self.values is None)
+
 
 def _condition_figures(res: SimulationResult, value: float) -> dict[str, float]:
     m = res.metrics

@@ -33,6 +33,21 @@ SAMPLERS = ("tpe", "cmaes", "gp", "nsga2", "qmc", "random", "ga", "hill")
 #: Samplers that cannot handle more than one objective.
 SINGLE_OBJECTIVE_ONLY = ("cmaes", "ga", "hill")
 
+#: Samplers told, by a constraint on each trial (``FAILED_CONSTRAINT``), which candidates
+#: failed. Why TPE: it ranks every complete trial before every pruned one, so a candidate
+#: scored with ``failure_value`` (complete for Optuna) counted as better than any pruned
+#: candidate, and with few complete trials its "good" group filled with failures: measured
+#: on 2026-12-21, a seeded robust study of ``spiral-path-nav`` (300 trials, K = 16, Wilcoxon
+#: pruner) had 7 candidates that ran to the end, 145 pruned and 148 too stiff (scored 1000),
+#: its best found at trial 23 and never bettered, while the nominal study's best scored 0.49
+#: on the robust study's own conditions against the robust best's 0.78. An infeasible trial
+#: ranks after the pruned ones. CMA-ES ignores constraints (and warns at each trial), our
+#: samplers read values only, and NSGA-II studies are multi-objective (no failure_value).
+FAILURE_CONSTRAINED = ("tpe",)
+
+#: The constraint's name: 1 for a candidate that failed, 0 for one that ran (or was pruned).
+FAILED_CONSTRAINT = "failed"
+
 
 #: How many trials' samplers ``TrialSeeded`` keeps (a process runs one trial at a time; a
 #: few more cover ``study.optimize``'s ask of the next trial before the last one's tell).

@@ -58,7 +58,13 @@ from tuner.optuna_adapter.batched import (
     use_light_reads,
 )
 from tuner.optuna_adapter.batched import hold as hold_trial
-from tuner.samplers import SamplerError, make_sampler, sampler_names
+from tuner.samplers import (
+    FAILED_CONSTRAINT,
+    FAILURE_CONSTRAINED,
+    SamplerError,
+    make_sampler,
+    sampler_names,
+)
 from tuner.space import SearchSpace, SearchSpaceError, SearchSpaceSpec
 from tuner.storage import DEFAULT_STORAGE, trial_gains
 from tuner.validation import one_line
@@ -350,6 +356,8 @@ class Tuning:
         ev = self.objective.evaluate(candidate, report if prune else None, order)
         if self.objective.conditions:
             trial.set_user_attr(st.CONDITION_RUNS, round(ev.condition_runs, 3))
+        if self.spec.sampler in FAILURE_CONSTRAINED:
+            trial.set_constraint(FAILED_CONSTRAINT, 1.0 if ev.failed else 0.0)
         if ev.pruned:
             raise optuna.TrialPruned()
         if ev.failure is not None or ev.values is None:

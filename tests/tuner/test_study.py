@@ -245,3 +245,64 @@ def test_peak_cap_penalizes_only_above_the_cap() -> None:
     assert norm["peak"] == pytest.approx(1.0)
     assert loose.scalar(norm) == pytest.approx(free.scalar(norm))
     assert capped.scalar(norm) == pytest.approx(free.scalar(norm) + 20.0 * 0.5)
+
+
+def test_tpe_ranks_a_failed_candidate_after_a_pruned_one(tmp_path: Path) -> None:
+    # A candidate scored with failure_value is a complete trial for Optuna, and TPE ranks
+    # every complete trial before every pruned one: unless the trial says it failed (a
+    # constraint), a study with few complete trials learns from its failures as from its
+    # best. The paper's trial runs, the enqueued one (every entry where the solve cannot be
+    # made accurate, as above) fails; each trial carries the constraint.
+    from tuner.space import ENTRY_NAMES
+
+    bad = {n: (1e14 if n.startswith("q_") else 1e-6) for n in ENTRY_NAMES}
+    paper = get_scenario("station-dist").paper_gains
+    paper_entries = dict(zip(ENTRY_NAMES, (*paper.q, *paper.r), strict=True))
+    bounds = {n: sorted((paper_entries[n], bad[n])) for n in ENTRY_NAMES}
+    spec = _spec(
+        sampler="tpe", n_trials=3, objective={"failure_value": 1000.0}, space={"bounds": bounds}
+    )
+    tuning = open_tuning(spec, f"sqlite:///{tmp_path / 'c.db'}")
+    tuning.study.enqueue_trial(bad)
+    run_tuning(tuning)
+    ran, fail, *_ = tuning.study.get_trials()  # the paper's, then the enqueued one
+    assert ran.user_attrs.get("paper") and "failure" not in ran.user_attrs
+    assert fail.state == TrialState.COMPLETE and fail.value == 1000.0
+    assert "failure" in fail.user_attrs
+    assert fail.constraints == {"failed": 1.0}
+    assert ran.constraints == {"failed": 0.0}
+    # A pruned candidate did not fail (it carries 0 too); one with no value did.
+    from tuner.objective import Evaluation
+
+    assert not Evaluation(values=None, pruned=True).failed
+    assert Evaluation(values=None).failed and Evaluation((1.0,), failure="diverged").failed
+    assert not Evaluation((1.0,)).failed
+
+    # What the constraint buys, in Optuna's own split of the trials into TPE's "good" and
+    # "bad" groups (a private function: this pins the behaviour the constraint relies on).
+    from optuna.samplers._tpe.sampler import _split_trials
+    from optuna.trial import create_trial
+
+    study = optuna.create_study()
+    dist = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
+    pruned = create_trial(
+        state=TrialState.PRUNED,
+        params={"x": 0.5},
+        distributions=dist,
+        intermediate_values={0: 0.8},
+        system_attrs={"constraints:failed": 0.0},
+    )
+    failed = create_trial(
+        value=1000.0,
+        params={"x": 0.9},
+        distributions=dist,
+        system_attrs={"constraints:failed": 1.0},
+    )
+    unmarked = create_trial(value=1000.0, params={"x": 0.9}, distributions=dist)
+    for t in (pruned, failed, unmarked):
+        study.add_trial(t)
+    pruned_t, failed_t, unmarked_t = study.get_trials()
+    below, _ = _split_trials(study, [pruned_t, failed_t], 1)
+    assert [t.number for t in below] == [pruned_t.number]
+    below, _ = _split_trials(study, [pruned_t, unmarked_t], 1)
+    assert [t.number for t in below] == [unmarked_t.number]  # what happened before
