@@ -27,6 +27,8 @@ What it measures:
 - ``nav_cost_ratio``: the same with the controller a real vehicle runs (multi-rate
   sensors instead of raw noise, the EKF, the lead command) over the ideal run;
   ``nav_feedforward_cost_ratio`` with the model's feedforward on as well;
+  ``nav_solve_period_cost_ratio`` with the controller's Riccati equation solved every
+  ``NAV_SOLVE_PERIOD`` (50 Hz; P held between solves, the gains re-formed every step);
   ``realism.cost_floor.warm_start_residual`` why it stays above the ideal run's: how far
   each step's warm start is from its solution along the ideal loop, the nav loop's true
   state and the estimate its controller is given;
@@ -144,6 +146,9 @@ NAV_EFFECTS: dict[str, Any] = {
     "estimator": "ekf",
     "command": "lead",
 }
+#: The solve period a vehicle's computer would budget (``solve_period``): 50 Hz against the
+#: 100 Hz control step; ``benchmarks/solve_period.py`` measures what periods cost in tracking.
+NAV_SOLVE_PERIOD = 0.02
 #: Each effect alone (the keys of ALL_EFFECTS it sets).
 EFFECTS = {
     "sensors": ("sensor_noise", "noise_seed"),
@@ -173,6 +178,7 @@ def _realism(repeats: int) -> dict[str, Any]:
     t_on, stats_on = timed(off.with_overrides(**ALL_EFFECTS))
     t_nav, stats_nav = timed(off.with_overrides(**NAV_EFFECTS))
     t_ff, stats_ff = timed(off.with_overrides(**NAV_EFFECTS, feedforward=1.0))
+    t_sp, stats_sp = timed(off.with_overrides(**NAV_EFFECTS, solve_period=NAV_SOLVE_PERIOD))
     # The same loop given the true state: what the estimate's roughness costs.
     no_sensing = ("sensor_suite", "estimator", "command")
     true_state = off.with_overrides(**{k: v for k, v in NAV_EFFECTS.items() if k not in no_sensing})
@@ -210,6 +216,9 @@ def _realism(repeats: int) -> dict[str, Any]:
         "nav_feedforward_cost_ratio": t_ff / t_off,
         "nav_feedforward_iterations_per_step": (stats_ff or {}).get("iterations", 0) / off.n_steps,
         "nav_iterations_per_step": (stats_nav or {}).get("iterations", 0) / off.n_steps,
+        "nav_solve_period_s": NAV_SOLVE_PERIOD,
+        "nav_solve_period_cost_ratio": t_sp / t_off,
+        "nav_solve_period_iterations_per_step": (stats_sp or {}).get("iterations", 0) / off.n_steps,
         "nav_true_state_iterations_per_step": (stats_true or {}).get("iterations", 0) / off.n_steps,
         "max_state_diff_nav_20s": agree_nav,
         "cost_floor": floor,
@@ -456,6 +465,7 @@ def main() -> None:
         "realism_cost_ratio": realism["realism_cost_ratio"],
         "nav_cost_ratio": realism["nav_cost_ratio"],
         "nav_feedforward_cost_ratio": realism["nav_feedforward_cost_ratio"],
+        "nav_solve_period_cost_ratio": realism["nav_solve_period_cost_ratio"],
         "realism": realism,
         "conditions_cost_ratio": robust["conditions_cost_ratio"],
         "conditions": robust,
@@ -512,6 +522,11 @@ def main() -> None:
         f"  the same with the model's feedforward (feedforward 1): nav_feedforward_cost_ratio "
         f"{realism['nav_feedforward_cost_ratio']:.2f} "
         f"({realism['nav_feedforward_iterations_per_step']:.2f} iterations/step)"
+    )
+    print(
+        f"  the same with the Riccati equation solved every {NAV_SOLVE_PERIOD:g} s (P held "
+        f"between): nav_solve_period_cost_ratio {realism['nav_solve_period_cost_ratio']:.2f} "
+        f"({realism['nav_solve_period_iterations_per_step']:.2f} iterations/step)"
     )
     fl = realism["cost_floor"]
     print(

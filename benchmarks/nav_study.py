@@ -29,15 +29,17 @@ from pathlib import Path
 from typing import Any
 
 import httpx
+from pydantic import ValidationError
 
 # Run as ``python benchmarks/nav_study.py`` from the checkout: its root holds ``benchmarks``.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from benchmarks.robust_study import _study, _trials
 from sdre_tune.local import start_service
-from sim_core import Gains, Scenario, get_scenario
+from sim_core import Gains, Scenario, ScenarioError, get_scenario
 from tuner.candidate import Candidate, with_defaults
 from tuner.certify import certify
+from tuner.loop import LoopSpec
 
 GROUPS = ["filter", "command"]
 #: The command group with the lead at its default and the whole feedforward.
@@ -57,6 +59,12 @@ def _summary(s: dict[str, Any], tr: dict[str, Any]) -> dict[str, Any]:
         "condition_runs": tr["condition_runs"],
         "trial_seconds": tr["by_kind"],
     }
+
+
+def _scenario(args: argparse.Namespace) -> Scenario:
+    """The studies' scenario with ``--loop``'s settings, as the service applies them."""
+    loop = LoopSpec.model_validate(json.loads(args.loop))
+    return get_scenario(args.scenario).with_overrides(**loop.overrides())
 
 
 def _held_out(args: argparse.Namespace, sets: dict[str, Any], scenario: Scenario) -> Any:
@@ -83,8 +91,14 @@ def _pair(
         "groups": GROUPS,
         "space": json.loads(args.space),
     }
-    # The seed is in the names so that ``--reuse`` finds each seed's own studies.
+    loop = json.loads(args.loop)
+    if loop:
+        common["loop"] = loop
+    # The seed (and a loop's settings) are in the names so that ``--reuse`` finds each
+    # seed's own studies.
     tag = f"{args.sampler}" if seed == 0 else f"{args.sampler}-seed{seed}"
+    if loop:
+        tag += "-" + "-".join(f"{k}{v}" for k, v in sorted(loop.items()))
     robust = {
         "name": f"nav-robust-{tag}",
         **common,
@@ -118,7 +132,7 @@ def run_seeds(args: argparse.Namespace, base: str, seeds: list[int]) -> dict[str
 
     With 2 workers one study's path varies from run to run, so a single pair cannot say
     which study is the better; several seeds can."""
-    sc = get_scenario(args.scenario)
+    sc = _scenario(args)
     rows: list[dict[str, Any]] = []
     for seed in seeds:
         s, n, summaries = _pair(args, base, seed)
@@ -175,7 +189,8 @@ def run(args: argparse.Namespace, base: str) -> dict[str, Any]:
         text = httpx.get(f"{base}/api/v1/studies/{s['id']}/export.yaml", timeout=60).text
         Path(args.export).parent.mkdir(parents=True, exist_ok=True)
         Path(args.export).write_text(text)
-    sc = get_scenario(args.scenario)
+    # The studies' loop; the paper's raw loop (the targets' denominator) stays as it is.
+    sc = _scenario(args)
     raw = get_scenario(args.raw_scenario or args.scenario.replace("-nav", "-real"))
     print(f"certifying on {args.certify} held-out conditions ...", file=sys.stderr)
     t2 = time.perf_counter()
@@ -241,6 +256,11 @@ def main() -> None:
     ap.add_argument("--k", type=int, default=16)
     ap.add_argument("--pruner", default="wilcoxon", help="of the robust study")
     ap.add_argument("--space", default="{}", help="the search space, JSON (tuner.space)")
+    ap.add_argument(
+        "--loop",
+        default="{}",
+        help="both studies' and the certification's loop, JSON: {\"solve_period\": 0.02}",
+    )
     ap.add_argument("--variation-weight", type=float, default=0.5)
     ap.add_argument("--failure-value", type=float, default=1000.0)
     ap.add_argument("--certify", type=int, default=1000, help="held-out conditions")
@@ -258,6 +278,17 @@ def main() -> None:
             ap.error(f"--seeds: comma-separated integers, not {args.seeds!r}")
         if len(set(seeds)) != len(seeds):
             ap.error(f"--seeds: each seed once, not {args.seeds!r}")
+    try:
+        if not isinstance(json.loads(args.loop), dict):
+            raise ValueError("an object of loop settings")
+        _scenario(args)
+    except (ValueError, ScenarioError) as exc:
+        if isinstance(exc, ValidationError):
+            e = exc.errors()[0]
+            why = f"{'.'.join(map(str, e['loc']))}: {e['msg']}"
+        else:
+            why = str(exc)
+        ap.error(f"--loop: {why.splitlines()[0]}")
 
     def go(base: str) -> dict[str, Any]:
         return run(args, base) if seeds is None else run_seeds(args, base, seeds)

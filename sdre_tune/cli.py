@@ -367,6 +367,8 @@ def _loop_line(sc: Scenario) -> str:
         parts.append(f"command {sc.command}")
     if sc.feedforward != 0.0:
         parts.append(f"feedforward {sc.feedforward:g}")
+    if sc.solve_steps > 1:
+        parts.append(f"Riccati solved every {sc.solve_steps * sc.dt:g} s")
     if sc.sensor_suite is None and sc.has_sensor_error:
         noise = ", ".join(f"{v:.3g}" for v in sc.sensor_noise)
         parts.append(f"sensor noise (pos, vel, ang, rate) {noise}, seed {sc.noise_seed}")

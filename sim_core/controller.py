@@ -90,8 +90,21 @@ class SDREController:
     vehicle: Vehicle
     gains: Gains
 
-    def gains_at(self, x: Array) -> SDREGains:
-        """Solve eq. (19) at state x and return the gains of eqs. (23)-(25).
+    def riccati_at(self, x: Array) -> Array:
+        """P of eq. (19) at state x (a loop that holds P between solves keeps it).
+
+        Raises
+        ------
+        RiccatiError, EulerSingularityError
+            As :meth:`gains_at`.
+        """
+        A, B = self.vehicle.sdc(x)
+        return solve_care(A, B, self.gains.Q, self.gains.R)
+
+    def gains_at(self, x: Array, P: Array | None = None) -> SDREGains:
+        """Solve eq. (19) at state x and return the gains of eqs. (23)-(25); with ``P`` (a
+        solution held from an earlier state) the gains are formed from it and this state's
+        A(x), B(x) without a solve.
 
         Raises
         ------
@@ -102,7 +115,8 @@ class SDREController:
         """
         A, B = self.vehicle.sdc(x)
         Q, R = self.gains.Q, self.gains.R
-        P = solve_care(A, B, Q, R)
+        if P is None:
+            P = solve_care(A, B, Q, R)
         return tracking_gains(A, B, Q, R, P)
 
     def compensated_disturbance(self, x: Array, delta_f: Array | None) -> Array:
@@ -119,6 +133,7 @@ class SDREController:
         delta_f_known: Array | None = None,
         feedforward: float = 0.0,
         tau_ff: Array | None = None,
+        P: Array | None = None,
     ) -> Array:
         """Unsaturated SDRE control tau at state x tracking the reference state z, (6,).
 
@@ -128,8 +143,9 @@ class SDREController:
         tracking terms treat z as a set point, so on a moving reference the vehicle lags
         (on the spiral by centimetres); the feedforward gives the force the model needs to
         stay on the reference, and the SDRE gain K acts on the tracking error only.
+        ``P``: a Riccati solution held from an earlier step (:meth:`gains_at`).
         """
-        g = self.gains_at(x)
+        g = self.gains_at(x, P)
         if feedforward == 0.0:
             return g.control(x, z, self.compensated_disturbance(x, delta_f_known))
         assert tau_ff is not None

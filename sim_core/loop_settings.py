@@ -236,6 +236,18 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         1.0,
         metavar="S",
     ),
+    LoopSetting(
+        "solve_period",
+        "s",
+        "number",
+        0.0,
+        "Time between the controller's Riccati solves: P is held between them and the gains "
+        "re-formed each step with the estimate's A(x), B(x), as an SDRE on a vehicle's "
+        "computer budgets the solve; a multiple of dt; 0 solves at every step (the paper's law)",
+        0.0,
+        1.0,
+        metavar="T",
+    ),
 )
 
 #: The settings by name.

@@ -115,6 +115,10 @@ class Scenario:
         Share s of the model's feedforward in the law, 0 .. 1: u = (1 - s) u_paper
         + s (K (x - z) + tau_ff(z)), tau_ff the controller's model's inverse dynamics along
         the reference (:meth:`feedforward_trajectory`); 0 is the paper's law of eqs. (22)-(25).
+    solve_period : float
+        Time between the controller's Riccati solves, s (:attr:`solve_steps`): P is held
+        between them, the gains re-formed each step from the estimate's A(x), B(x); 0 solves
+        at every step.
     """
 
     name: str
@@ -148,6 +152,7 @@ class Scenario:
     command: str = "plain"
     lead_time: float | None = None
     feedforward: float = 0.0
+    solve_period: float = 0.0
     description: str = field(default="", compare=False)
     #: Where the baseline gains come from: "given" (the mission's, the paper's) or "bryson".
     baseline: str = field(default="given", compare=False)
@@ -259,11 +264,23 @@ class Scenario:
             if getattr(self, name) not in LOOP[name].choices:
                 known = ", ".join(LOOP[name].choices)
                 raise bad(f"{name} must be one of {known}, got {getattr(self, name)!r}")
-        for name in ("filter_q_lin", "filter_q_ang", "filter_r_scale", "lead_time", "feedforward"):
+        for name in (
+            "filter_q_lin",
+            "filter_q_ang",
+            "filter_r_scale",
+            "lead_time",
+            "feedforward",
+            "solve_period",
+        ):
             v = getattr(self, name)
             why = None if v is None else LOOP[name].check(float(v), name)
             if why is not None:
                 raise bad(why)
+        steps = self.solve_period / self.dt
+        if abs(steps - round(steps)) > 1e-6:
+            raise bad(
+                f"solve_period must be a multiple of dt = {self.dt:g} s, got {self.solve_period:g}"
+            )
         if self.sensor_suite is not None:
             try:
                 sensors.load_suite(self.sensor_suite)
@@ -328,7 +345,13 @@ class Scenario:
             or self.estimator != "none"
             or self.command != "plain"
             or self.feedforward != 0.0
+            or self.solve_steps > 1
         )
+
+    @property
+    def solve_steps(self) -> int:
+        """Steps from one Riccati solve of the controller to the next (1: every step)."""
+        return max(1, round(self.solve_period / self.dt))
 
     def loop_summary(self) -> dict[str, Any]:
         """The realistic-loop settings as plain data (all off: every value zero or empty)."""
@@ -354,6 +377,7 @@ class Scenario:
             "command": self.command,
             "lead_time": self.lead_time,
             "feedforward": self.feedforward,
+            "solve_period": self.solve_period,
         }
 
     def measurement_errors(self) -> Array | None:

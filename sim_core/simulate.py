@@ -81,7 +81,8 @@ def _run_reference(
     on_checkpoint: Checkpoint | None = None,
     estimator: Estimator | None = None,
 ) -> EngineRun:
-    """The reference loop: SciPy's full Riccati solve at every step.
+    """The reference loop: SciPy's full Riccati solve at every step (or every
+    ``scenario.solve_steps``, P held between).
 
     The controller (model ``vehicle``) is given the estimate stage's estimate (``estimator``,
     default: the measured state) from the measured state; the command it computes at
@@ -110,6 +111,8 @@ def _run_reference(
     lead = scenario.lead_steps()
     ahead = scenario.ahead_steps
     share = scenario.feedforward
+    hold = scenario.solve_steps
+    P_held: Array | None = None  # with hold > 1: the last solve's P, until the next
     tau_ff = scenario.feedforward_trajectory(vehicle, z) if share > 0.0 else None
     reason: str | None = None
     last = n
@@ -129,7 +132,9 @@ def _run_reference(
                 # The estimate is predicted ``ahead`` steps (over the delay): so is the reference.
                 j = min(k + ahead, n)
                 ff = tau_ff[j] if tau_ff is not None else None
-                tau_cmd[k] = controller.control(x_est[k], z[j], known, share, ff)
+                if hold > 1 and k % hold == 0:
+                    P_held = controller.riccati_at(x_est[k])
+                tau_cmd[k] = controller.control(x_est[k], z[j], known, share, ff, P_held)
             except (RiccatiError, EulerSingularityError) as exc:
                 reason = f"{type(exc).__name__}: {exc}"
         if reason is not None:

@@ -1,4 +1,4 @@
-"""The per-trial benchmark's bad arguments: a one-line error and exit 2, before any work."""
+"""The benchmarks' bad arguments: a one-line error and exit 2, before any work."""
 
 from __future__ import annotations
 
@@ -46,7 +46,27 @@ def test_engine_ab_rejects_bad_arguments(args: list[str], message: str) -> None:
     [
         (["--seeds", "1,x"], "--seeds: comma-separated integers, not '1,x'"),
         (["--seeds", "2,2"], "--seeds: each seed once, not '2,2'"),
+        (["--loop", "[1]"], "--loop: an object of loop settings"),
+        (["--loop", '{"solve_period": 5}'], "--loop: solve_period: Input should be less than"),
+        (["--loop", '{"solve_period": 0.015}'], "solve_period must be a multiple of dt"),
+        (["--loop", '{"nope": 1}'], "--loop: nope: Extra inputs are not permitted"),
     ],
 )
 def test_nav_study_rejects_bad_seeds(args: list[str], message: str) -> None:
     _refused([sys.executable, "benchmarks/nav_study.py", *args], message)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--periods", "0,x"], "--periods: comma-separated seconds, not '0,x'"),
+        (["--periods", "0.02,0.02"], "--periods: each period once, not '0.02,0.02'"),
+        (["--periods", "0.015"], "solve_period must be a multiple of dt = 0.01 s, got 0.015"),
+        (["--periods", "-1"], "solve_period must be between 0 and 1 s"),
+        (["--conditions", "0"], "--conditions and --repeats must be at least 1"),
+        (["--tuned", "nope.yaml"], "--tuned: LABEL=FILE.yaml, not 'nope.yaml'"),
+        (["--tuned", "x=nope.yaml"], "nope.yaml: no such gains file"),
+    ],
+)
+def test_solve_period_rejects_bad_arguments(args: list[str], message: str) -> None:
+    _refused([sys.executable, "benchmarks/solve_period.py", *args], message)

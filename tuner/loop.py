@@ -142,6 +142,13 @@ class LoopSpec(BaseModel):
         description=describe("feedforward"),
         json_schema_extra=schema_extra("feedforward"),
     )
+    solve_period: float | None = Field(
+        default=None,
+        ge=LOOP["solve_period"].low,
+        le=LOOP["solve_period"].high,
+        description=describe("solve_period"),
+        json_schema_extra=schema_extra("solve_period"),
+    )
 
     @field_validator("thruster_lag", "thruster_rate_limit", mode="before")
     @classmethod

@@ -804,10 +804,14 @@ def run_lanes(
                 running += 1
         if running == 0:
             return K.DONE, k
-        hist = min(max(k - 1, 0), 2)  # solutions behind this one (as the scalar kernel)
-        solved = riccati_lanes(sol, hist, lws.g6[0], lws.g6[2], law.qd, solver, lanes, act, lws, ws)
-        if not solved and _hand_back(k, lanes):
-            return K.NEED_SOLVE, k
+        if k % loop.hold == 0:  # between solves P is held, as in the scalar kernel
+            # Solutions behind this one (as the scalar kernel), one per solve.
+            hist = min(max(k // loop.hold - 1, 0), 2)
+            solved = riccati_lanes(
+                sol, hist, lws.g6[0], lws.g6[2], law.qd, solver, lanes, act, lws, ws
+            )
+            if not solved and _hand_back(k, lanes):
+                return K.NEED_SOLVE, k
         for lane in range(L):
             skip[lane] = 0
         for i in range(12):

@@ -112,7 +112,8 @@ def run(
             return EULER, k
         sdc(yk, veh.prm, law.rd, Aeta, Bv, G, ws)
         _into_system(Aeta, G, A, E)
-        if not (fresh and k == k0):
+        # Between solves (``loop.hold`` > 1) P is held: the gains are re-formed from it below.
+        if not (fresh and k == k0) and k % loop.hold == 0:
             system = (A, E, Aeta, G)
             status = riccati_step(
                 P, P_prev, P_prev2, hist, system, law.qd, solver, have_schur, cstate, stats, ws

@@ -22,7 +22,8 @@ SolverRec = namedtuple("SolverRec", ["tol", "max_iter", "extrapolate", "chord"])
 #: The loop: horizon, step, divergence bound, sensing (errors at all; a multi-rate suite and
 #: each entry's latency in steps), the actuators (delay in steps, saturation, the lag's
 #: coefficients, the rate limit), the command's lead (T / dt per axis) and the steps the
-#: law looks ahead in the reference (``Scenario.ahead_steps``).
+#: law looks ahead in the reference (``Scenario.ahead_steps``), the steps from one Riccati
+#: solve to the next (``hold``, ``Scenario.solve_steps``).
 LoopRec = namedtuple(
     "LoopRec",
     [
@@ -41,6 +42,7 @@ LoopRec = namedtuple(
         "lead_on",
         "lead",
         "ahead",
+        "hold",
     ],
 )
 #: The run's arrays: state, reference, Delta_f on the half-step grid, applied and commanded

@@ -190,6 +190,7 @@ def loop_record(scenario: Scenario, noisy: bool) -> LoopRec:
         lead_on=bool(np.any(lead != 0.0)),
         lead=lead,
         ahead=scenario.ahead_steps,
+        hold=scenario.solve_steps,
     )
 
 
@@ -383,6 +384,7 @@ _SHARED = (
     "command",
     "lead_time",
     "feedforward",
+    "solve_period",
 )
 
 

@@ -219,6 +219,8 @@ def test_simulate_in_the_real_loop(client: TestClient) -> None:
         ({"filter_q_lin": -1.0}, "filter_q_lin"),
         ({"lead_time": 20.0}, "lead_time"),
         ({"feedforward": 1.5}, "feedforward"),
+        ({"solve_period": 2.0}, "solve_period"),
+        ({"solve_period": 0.015}, "multiple of dt"),
     ],
 )
 def test_bad_loops_are_422(client: TestClient, loop: dict, needle: str) -> None:  # type: ignore[type-arg]

@@ -261,6 +261,8 @@ def test_loop_options_win_over_the_scenario_and_the_gains_file() -> None:
         (("--lead-time", "-0.1"), "lead_time"),
         (("--feedforward", "2"), "feedforward"),
         (("--feedforward", "much"), "--feedforward"),
+        (("--solve-period", "-1"), "solve_period"),
+        (("--solve-period", "0.015"), "multiple of dt"),
     ],
 )
 def test_bad_navigation_options_are_one_line(extra: tuple[str, ...], needle: str) -> None:

@@ -20,9 +20,8 @@ from sim_core import ScenarioError, Vehicle, get_scenario, simulate
 from sim_core.engines._packing import vehicle_vector
 from sim_core.engines._stages import feedforward_table
 from sim_core.mission import load_mission
-from sim_core.simulate import simulate_conditions
+from tests.sim_core.agreement import assert_engines_and_lanes_agree
 from tuner.candidate import Candidate, candidate_of, get_group
-from tuner.conditions import ConditionsSpec, draw
 
 EXAMPLE = str(Path(__file__).parents[2] / "examples" / "bluerov2-survey.yaml")
 
@@ -70,13 +69,7 @@ def test_both_engines_and_the_lanes_agree_at_any_share(share: float, known: bool
     sc = get_scenario("spiral-path-nav", duration=6.0).with_overrides(
         feedforward=share, disturbance_known=known
     )
-    fast, ref = simulate(sc, engine="fast"), simulate(sc, engine="reference")
-    assert not fast.diverged and not ref.diverged
-    np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-6)
-    np.testing.assert_allclose(fast.tau, ref.tau, rtol=0, atol=1e-6 * np.max(np.abs(ref.tau)))
-    variants = [sc.with_overrides(**c.overrides()) for c in draw(ConditionsSpec(k=3), seed=4)]
-    for v, lane in zip(variants, simulate_conditions(variants, sc.paper_gains), strict=True):
-        np.testing.assert_allclose(lane.x, simulate(v).x, rtol=0, atol=1e-6)
+    assert_engines_and_lanes_agree(sc)
 
 
 def test_a_share_of_zero_is_the_paper_s_law_and_a_share_changes_the_run() -> None:
