@@ -3,7 +3,8 @@
 ``yaml`` (the default) is the gains file ``sdre-tune simulate --gains FILE`` reads: ``Q`` and
 ``R`` at the top, then one mapping per extra parameter group the study tuned
 (``tuner.candidate``; e.g. ``lag: {tau: 0.12}``), and a ``provenance`` block (study, trial,
-sampler, seed, scenarios, values, metrics, sdre-tune version, time) that readers ignore.
+sampler, seed, scenarios, the study's loop settings, values, metrics, sdre-tune version,
+time) that readers ignore.
 
 ``json`` is the same document as JSON, for any other consumer.
 
@@ -79,6 +80,8 @@ def provenance_of(
         "sampler": spec.get("sampler"),
         "seed": spec.get("seed"),
         "scenarios": spec.get("scenarios"),
+        # The loop the gains were tuned in (a solve period, a filter...): they are a set for it.
+        "loop": {k: v for k, v in (spec.get("loop") or {}).items() if v is not None} or None,
         "vehicle": flown_vehicle_label(spec),
         "missions": [mission_label(m) for m in spec.get("missions") or []],
         "objective": spec.get("objective", {}).get("kind"),

@@ -123,11 +123,27 @@ def test_export_round_trip(tmp_path: Path) -> None:
     prov = __import__("yaml").safe_load(text)["provenance"]
     assert prov["study"] == "t1" and prov["trial"] == best.number and prov["sampler"] == "hill"
     assert prov["seed"] == 3 and prov["scenarios"] == ["station-dist"]
-    assert prov["sdre_tune_version"] and prov["exported_at"]
+    assert prov["sdre_tune_version"] and prov["exported_at"] and prov["loop"] is None
     # The exported gains reproduce the trial's metrics.
     res = simulate(get_scenario("station-dist", duration=SHORT), gains)
     stored = best.user_attrs["metrics"]["station-dist"]["max_error"]
     assert res.metrics.max_error["x"] == pytest.approx(stored["x"], rel=1e-9)
+
+
+def test_the_export_names_the_loop_the_gains_were_tuned_in(tmp_path: Path) -> None:
+    # A set tuned with the Riccati solve at 50 Hz is a set for that loop: its provenance says
+    # so, and its stored metrics are those of that loop (flown again: the same error).
+    spec = _spec(name="sp", n_trials=2, loop={"solve_period": 0.02})
+    tuning = open_tuning(spec, f"sqlite:///{tmp_path / 'sp.db'}")
+    run_tuning(tuning)
+    prov = __import__("yaml").safe_load(export_yaml(tuning.study))["provenance"]
+    assert prov["loop"] == {"solve_period": 0.02}
+    best = tuning.study.best_trial
+    sc = get_scenario("station-dist", duration=SHORT)
+    stored = best.user_attrs["metrics"]["station-dist"]["max_error"]["x"]
+    again = simulate(sc.with_overrides(solve_period=0.02), trial_gains(best))
+    assert again.metrics.max_error["x"] == pytest.approx(stored, rel=1e-9)
+    assert simulate(sc, trial_gains(best)).metrics.max_error["x"] != pytest.approx(stored, rel=1e-9)
 
 
 def test_multi_objective_study(tmp_path: Path) -> None:
