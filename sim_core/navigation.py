@@ -36,6 +36,7 @@ import numpy as np
 from numba.extending import register_jitable
 from numpy.typing import NDArray
 
+from sim_core.engines._command import command_path
 from sim_core.engines._frames import body_velocity, earth_velocity
 from sim_core.engines._kernels import N_PRM, P_TAUMAX, derivative
 from sim_core.estimators import Estimator
@@ -103,18 +104,24 @@ def _acceleration(k: int, cmd: Array, state: Array, params: Array, acc: Array) -
     """The accelerations of the last step (6) by the controller's model at the estimate,
     under the force and moment the thrusters applied as the filter reckons them: the command
     of step k - 1 - delay with its lead, saturated, through the lag (the actuate stage's
-    arithmetic; a rate limit is not modelled). No disturbance: it is the model's error."""
-    kd = k - 1 - int(params[DELAY])
+    arithmetic, ``engines._command.command_path``; a rate limit is not modelled). No
+    disturbance: it is the model's error."""
     prm = params[PRM0:]
-    for m in range(6):
-        u = cmd[kd, m] if kd >= 0 else 0.0
-        if kd >= 1:
-            u += params[LEAD0 + m] * (cmd[kd, m] - cmd[kd - 1, m])
-        if params[SAT] != 0.0:
-            lim = prm[P_TAUMAX + m]
-            u = min(max(u, -lim), lim)
-        a = params[LAG0 + m]
-        state[TAU0 + m] = a * state[TAU0 + m] + (1.0 - a) * u
+    applied = state[TAU0 : TAU0 + 6]
+    command_path(
+        cmd,
+        k - 1 - int(params[DELAY]),
+        params[LEAD0 : LEAD0 + 6],
+        True,
+        params[SAT] != 0.0,
+        prm[P_TAUMAX : P_TAUMAX + 6],
+        True,
+        params[LAG0 : LAG0 + 6],
+        False,
+        applied,
+        applied,
+        applied,
+    )
     xdot = np.empty(12)
     zero = np.zeros(6)
     derivative(

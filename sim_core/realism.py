@@ -225,13 +225,13 @@ def group_sigmas(sigma: Sequence[float]) -> Array:
 
 def led(tau_cmd: Array, lead: Array) -> Array:
     """The command sent when it leads the thrusters' lag: c[k] + (T/dt) (c[k] - c[k-1]) per
-    axis (``lead``: T/dt, (6,)), the arithmetic of the engines' actuate stage; ``tau_cmd``
-    itself for the plain command (all zeros)."""
+    axis (``lead``: T/dt, (6,)), by the engines' command path (``engines._command``, compiled
+    on first use); ``tau_cmd`` itself for the plain command (all zeros)."""
     if not np.any(lead != 0.0) or tau_cmd.shape[0] < 2:
         return tau_cmd
-    out = tau_cmd.copy()
-    out[1:] += lead * (tau_cmd[1:] - tau_cmd[:-1])
-    return out
+    from sim_core.engines._command import led_commands
+
+    return np.asarray(led_commands(np.ascontiguousarray(tau_cmd), np.asarray(lead, dtype=float)))
 
 
 def lag_coefficients(dt: float, lags: Sequence[float]) -> Array:

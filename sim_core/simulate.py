@@ -64,12 +64,12 @@ def rk4_step(
 
 
 def _divergence(x: Array, z: Array, bound: float) -> str | None:
-    if not np.all(np.isfinite(x)):
-        return "non-finite state"
-    err = float(np.max(np.abs(z[0:6:2] - x[0:6:2])))
-    if err > bound:
-        return f"position error {err:.3g} m exceeds the bound {bound:g} m"
-    return None
+    """Why the run ends at state ``x`` (non-finite, past the bound), or None: the check both
+    engines make (``engines._command``; the pitch test is the model's own, raised by it)."""
+    from sim_core.engines._command import divergence_code, divergence_reason
+
+    code = divergence_code(x, z, bound, -1.0)
+    return None if code < 0 else divergence_reason(code, x, z, bound)
 
 
 def _run_reference(
@@ -140,6 +140,8 @@ def _run_reference(
         if reason is not None:
             last = k - 1
             break
+        # The command path, written apart from ``engines._command.command_path`` on purpose:
+        # this loop is the oracle the compiled one is checked against.
         if k >= delay:
             cmd = tau_cmd[k - delay]
             if k - delay >= 1 and lead.any():

@@ -40,9 +40,7 @@ U8 = NDArray[np.uint8]
 # Kernel exit codes.
 DONE = 0
 NEED_SOLVE = 1
-NONFINITE = 2
-BOUND = 3
-EULER = 4
+# 2, 3, 4: the divergence check's codes (``_command``: NONFINITE, BOUND, EULER).
 PAUSED = 5  # reached k_stop: the caller may inspect the trajectory and call again
 
 # Layout of the parameter vector ``prm``.
@@ -128,11 +126,6 @@ W_J, W_JI, W_CD, W_T, W_AETA, W_BV, W_AETA2, W_BV2, W_G = range(9)
 
 
 # ----------------------------------------------------------------------------- model
-
-
-@njit(cache=True, inline="always")
-def _ok_pitch(theta: float, coslim: float) -> bool:
-    return math.isfinite(theta) and abs(math.cos(theta)) >= coslim
 
 
 @njit(cache=True)

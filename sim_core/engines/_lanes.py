@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit
 
 from sim_core.engines import _kernels as K  # noqa: N812  (as in sim_core.engines.fast)
+from sim_core.engines._command import EULER, ok_pitch
 from sim_core.engines._kernels import I64, U8, F
 from sim_core.engines._stages import actuate, check, control, estimate, plant, sdc, sense
 
@@ -676,8 +677,8 @@ def _prepare_lane(
         done = est.done[lane : lane + 1]
         out = traj.x_est[lane, k]
         yk = estimate(est, k, loop.dt, yk, traj.tau_cmd[lane], est.state[lane], done, out)
-        if not K._ok_pitch(yk[8], coslim):
-            code = K.EULER
+        if not ok_pitch(yk[8], coslim):
+            code = EULER
     if code >= 0:
         lanes.done[lane] = code
         lanes.end[lane] = k
@@ -727,7 +728,7 @@ def _advance_lane(
     if not plant(
         xk, tau[k], k, traj.df, loop.dt, veh.prm_plant[lane], veh.cur[lane], hc, x_next, ws
     ):
-        return K.EULER
+        return EULER
     return -1
 
 

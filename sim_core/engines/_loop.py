@@ -5,9 +5,9 @@ from __future__ import annotations
 
 from numba import njit
 
+from sim_core.engines._command import EULER, ok_pitch
 from sim_core.engines._kernels import (
     DONE,
-    EULER,
     I64,
     M_A,
     M_E,
@@ -20,7 +20,6 @@ from sim_core.engines._kernels import (
     W_BV,
     W_G,
     F,
-    _ok_pitch,
     riccati_step,
 )
 from sim_core.engines._records import (
@@ -108,7 +107,7 @@ def run(
             return code, k
         yk = sense(x, k, traj.meas, loop, ws.vecs[V_YM])
         yk = estimate(est, k, loop.dt, yk, traj.tau_cmd, est.state, est.done, traj.x_est[k])
-        if not _ok_pitch(yk[8], coslim):
+        if not ok_pitch(yk[8], coslim):
             return EULER, k
         sdc(yk, veh.prm, law.rd, Aeta, Bv, G, ws)
         _into_system(Aeta, G, A, E)

@@ -21,9 +21,10 @@ LawRec = namedtuple("LawRec", ["qd", "rd", "dist_known", "ff_share", "ff"])
 SolverRec = namedtuple("SolverRec", ["tol", "max_iter", "extrapolate", "chord"])
 #: The loop: horizon, step, divergence bound, sensing (errors at all; a multi-rate suite and
 #: each entry's latency in steps), the actuators (delay in steps, saturation, the lag's
-#: coefficients, the rate limit), the command's lead (T / dt per axis) and the steps the
-#: law looks ahead in the reference (``Scenario.ahead_steps``), the steps from one Riccati
-#: solve to the next (``hold``, ``Scenario.solve_steps``).
+#: coefficients, the rate limit as the change allowed in one step), the command's lead
+#: (T / dt per axis) and the steps the law looks ahead in the reference
+#: (``Scenario.ahead_steps``), the steps from one Riccati solve to the next (``hold``,
+#: ``Scenario.solve_steps``).
 LoopRec = namedtuple(
     "LoopRec",
     [
@@ -38,7 +39,7 @@ LoopRec = namedtuple(
         "actuators",
         "lag_a",
         "rate_on",
-        "rate",
+        "rate_step",
         "lead_on",
         "lead",
         "ahead",

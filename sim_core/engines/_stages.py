@@ -14,20 +14,16 @@ The loops take a few records (``_records``) instead of dozens of arrays and flag
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from numba import njit
 
+from sim_core.engines._command import command_path, divergence_code, ok_pitch
 from sim_core.engines._frames import body_velocity
 from sim_core.engines._kernels import (
-    BOUND,
-    EULER,
     I64,
     M_ACL,
     M_LU,
     M_R1,
-    NONFINITE,
     P_COSLIM,
     P_MASS,
     P_TAUMAX,
@@ -45,7 +41,6 @@ from sim_core.engines._kernels import (
     V_XS,
     W_JI,
     F,
-    _ok_pitch,
     derivative,
     derivative_current,
     lu_solve,
@@ -57,19 +52,9 @@ from sim_core.engines._records import EstimatorRec, LawRec, LoopRec, WorkRec
 
 @njit(cache=True, inline="always")
 def check(xk: F, zk: F, bound: float, coslim: float) -> int:
-    """-1 when the loop may go on from state ``xk``, else the exit code that ends it: a
-    non-finite state, a position error beyond ``bound``, a pitch at the Euler singularity."""
-    for i in range(12):
-        if not math.isfinite(xk[i]):
-            return NONFINITE
-    err = 0.0
-    for i in range(3):
-        err = max(err, abs(zk[2 * i] - xk[2 * i]))
-    if err > bound:
-        return BOUND
-    if not _ok_pitch(xk[8], coslim):
-        return EULER
-    return -1
+    """-1 when the loop may go on from state ``xk``, else the exit code that ends it
+    (``_command.divergence_code``: non-finite, past the bound, the Euler singularity)."""
+    return divergence_code(xk, zk, bound, coslim)
 
 
 @njit(cache=True, inline="always")
@@ -243,23 +228,24 @@ def control(
 def actuate(tau_cmd: F, tau: F, k: int, loop: LoopRec, prm: F) -> None:
     """tau[k]: the command of step k - ``delay`` (none before), with its lead when the
     command compensates the lag, saturated, through the lag and the rate limit
-    (``sim_core.realism``)."""
-    kd = k - loop.delay
-    for m in range(6):
-        u = tau_cmd[kd, m] if kd >= 0 else 0.0
-        if loop.lead_on and kd >= 1:
-            # The lead u + T du/dt (T = loop.lead * dt) against the thrusters' lag.
-            u += loop.lead[m] * (tau_cmd[kd, m] - tau_cmd[kd - 1, m])
-        lim = prm[P_TAUMAX + m]
-        if loop.saturation:
-            u = min(max(u, -lim), lim)
-        if loop.actuators:
-            prev = tau[k - 1, m] if k > 0 else 0.0
-            u = loop.lag_a[m] * prev + (1.0 - loop.lag_a[m]) * u
-            if loop.rate_on:
-                step = loop.rate[m] * loop.dt
-                u = prev + min(max(u - prev, -step), step)
-        tau[k, m] = u
+    (``sim_core.realism``): ``_command.command_path``."""
+    # Before the first step the thrusters were at rest: a zero row stands for tau[-1].
+    prev = tau[k - 1] if k > 0 else np.zeros(6)
+    lim = prm[P_TAUMAX : P_TAUMAX + 6]
+    command_path(
+        tau_cmd,
+        k - loop.delay,
+        loop.lead,
+        loop.lead_on,
+        loop.saturation,
+        lim,
+        loop.actuators,
+        loop.lag_a,
+        loop.rate_on,
+        loop.rate_step,
+        prev,
+        tau[k],
+    )
 
 
 @njit(cache=True, inline="always")
@@ -287,17 +273,17 @@ def plant(
     _plant(xk, tk, df[2 * k], prm, cur, has_cur, k1, ws)
     for i in range(n):
         xs[i] = xk[i] + 0.5 * dt * k1[i]
-    if not _ok_pitch(xs[8], coslim):
+    if not ok_pitch(xs[8], coslim):
         return False
     _plant(xs, tk, df[2 * k + 1], prm, cur, has_cur, k2, ws)
     for i in range(n):
         xs[i] = xk[i] + 0.5 * dt * k2[i]
-    if not _ok_pitch(xs[8], coslim):
+    if not ok_pitch(xs[8], coslim):
         return False
     _plant(xs, tk, df[2 * k + 1], prm, cur, has_cur, k3, ws)
     for i in range(n):
         xs[i] = xk[i] + dt * k3[i]
-    if not _ok_pitch(xs[8], coslim):
+    if not ok_pitch(xs[8], coslim):
         return False
     _plant(xs, tk, df[2 * k + 2], prm, cur, has_cur, k4, ws)
     for i in range(n):

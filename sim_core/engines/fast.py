@@ -22,6 +22,7 @@ from sim_core import realism
 from sim_core.engines import EngineRun
 from sim_core.engines import _kernels as K  # noqa: N812  (K for kernels, as in the math)
 from sim_core.engines import _lanes as KL  # noqa: N812
+from sim_core.engines._command import divergence_code, divergence_reason
 from sim_core.engines._loop import run as run_kernel
 from sim_core.engines._packing import vehicle_vector
 from sim_core.engines._records import (
@@ -41,7 +42,7 @@ from sim_core.estimators import Estimator
 from sim_core.gains import Gains
 from sim_core.riccati import solve_care
 from sim_core.scenarios import DISTURBANCE_AMPLITUDE, DISTURBANCE_FREQUENCY, Scenario
-from sim_core.vehicle import PITCH_LIMIT, Vehicle
+from sim_core.vehicle import Vehicle
 
 Array = NDArray[np.float64]
 
@@ -148,25 +149,10 @@ def disturbance_half_steps(scenario: Scenario) -> Array:
 
 
 def _divergence_code(x: Array, z: Array, bound: float) -> int | None:
-    """The kernel's divergence test, for the steps Python solves before the kernel runs."""
-    if not np.all(np.isfinite(x)):
-        return K.NONFINITE
-    if float(np.max(np.abs(z[0:6:2] - x[0:6:2]))) > bound:
-        return K.BOUND
-    return None
-
-
-def _reason(code: int, x: Array, z: Array, bound: float) -> str:
-    """The reference engine's wording for a kernel exit code."""
-    if code == K.NONFINITE:
-        return "non-finite state"
-    if code == K.BOUND:
-        err = float(np.max(np.abs(z[0:6:2] - x[0:6:2])))
-        return f"position error {err:.3g} m exceeds the bound {bound:g} m"
-    return (
-        "EulerSingularityError: pitch within "
-        f"{90.0 - math.degrees(PITCH_LIMIT):.1f} deg of the Euler singularity at +-90 deg"
-    )
+    """The kernels' divergence check (``_command.divergence_code``, without the pitch test,
+    which the model's own solve makes), for the steps Python solves before the kernel runs."""
+    code = divergence_code(x, z, bound, -1.0)
+    return None if code < 0 else code
 
 
 def loop_record(scenario: Scenario, noisy: bool) -> LoopRec:
@@ -186,7 +172,7 @@ def loop_record(scenario: Scenario, noisy: bool) -> LoopRec:
         actuators=scenario.has_actuator_dynamics,
         lag_a=realism.lag_coefficients(scenario.dt, scenario.thruster_lag),
         rate_on=rate_on,
-        rate=np.array(scenario.thruster_rate_limit) if rate_on else np.zeros(6),
+        rate_step=np.array(scenario.thruster_rate_limit) * scenario.dt if rate_on else np.zeros(6),
         lead_on=bool(np.any(lead != 0.0)),
         lead=lead,
         ahead=scenario.ahead_steps,
@@ -340,7 +326,7 @@ def run_fast(
                 break
             solve_here = False
             continue
-        reason, last = _reason(code, x[k], z[k], loop.bound), k - 1
+        reason, last = divergence_reason(code, x[k], z[k], loop.bound), k - 1
         break
     return EngineRun(
         x=x,
@@ -538,7 +524,8 @@ class _Group:
         elif self.reasons[lane] is not None:
             reason, last = self.reasons[lane], e - 1
         else:
-            reason, last = _reason(c, x[lane, min(e, n)], z[min(e, n)], self.loop.bound), e - 1
+            xe, ze = x[lane, min(e, n)], z[min(e, n)]
+            reason, last = divergence_reason(c, xe, ze, self.loop.bound), e - 1
         sh = lanes.shared
         return EngineRun(
             x=x[lane],

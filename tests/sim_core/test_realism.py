@@ -275,3 +275,38 @@ def test_lag_coefficients() -> None:
     assert (
         a[0] == 0.0 and math.isclose(a[1], math.exp(-0.1)) and math.isclose(a[2], math.exp(-0.01))
     )
+
+
+def test_the_command_path_is_the_reference_engines_arithmetic() -> None:
+    """``engines._command.command_path`` (the compiled stage's, realism's and the EKF's)
+    against the reference engine's own numpy command path, on random commands with lead,
+    delay, saturation, lag and rate limit, step by step."""
+    from sim_core.engines._command import command_path
+    from sim_core.realism import apply_actuators, led
+
+    rng = np.random.default_rng(11)
+    n, delay, dt = 40, 3, 0.01
+    cmd = rng.normal(0.0, 80.0, (n, 6))
+    lead = rng.uniform(0.0, 3.0, 6)
+    lim = np.full(6, 100.0)
+    lag_a = lag_coefficients(dt, [0.05, 0.1, 0.0, 0.2, 0.02, 0.08])
+    rate = rng.uniform(500.0, 3000.0, 6)
+    mine, theirs = np.zeros((n, 6)), np.zeros((n, 6))
+    for k in range(n):
+        prev = mine[k - 1] if k > 0 else np.zeros(6)
+        command_path(
+            cmd, k - delay, lead, True, True, lim, True, lag_a, True, rate * dt, prev, mine[k]
+        )
+        kd = k - delay
+        sent = cmd[kd] + (lead * (cmd[kd] - cmd[kd - 1]) if kd >= 1 else 0.0) if kd >= 0 else 0.0
+        sent = np.clip(sent, -lim, lim)
+        theirs[k] = apply_actuators(sent, theirs[k - 1] if k > 0 else np.zeros(6), lag_a, rate, dt)
+    np.testing.assert_array_equal(mine, theirs)
+    assert np.any(np.abs(np.diff(mine, axis=0)) >= (rate * dt) * (1 - 1e-12)), (
+        "rate limit never hit"
+    )
+    assert np.any(np.abs(cmd) > lim), "saturation never hit"
+    # The command sent, with its lead (realism.led, compiled): c[k] + lead (c[k] - c[k-1]).
+    want = cmd.copy()
+    want[1:] += lead * (cmd[1:] - cmd[:-1])
+    np.testing.assert_array_equal(led(cmd, lead), want)
