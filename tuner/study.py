@@ -592,9 +592,10 @@ def run_tuning(
     their state there, so the workers cooperate). Processes rather than Optuna's threads:
     measured, two threads on one SQLite study sometimes told the same trial twice ("Cannot
     tell a COMPLETE trial"), and the simulations need cores, not a shared interpreter.
-    Callbacks then run in this process, once per trial the workers finish. Each worker stops
-    when the study holds ``n_trials`` trials, so the total can exceed the budget by at most
-    ``n_jobs - 1`` trials that were already running.
+    Callbacks then run in this process, once per trial the workers finish. The workers claim
+    each trial from one shared count of the trials left before they start it, so a study
+    asked for N trials runs N (measured before the claim: 11 of 10 in one run of two, both
+    workers having started a trial when 9 were done).
     """
     if tuning.remaining() == 0:
         return
@@ -610,7 +611,11 @@ def run_tuning(
         if tuning.remaining() == 0:
             return
     seen = {t.number for t in tuning.finished_trials()}
-    with ProcessPoolExecutor(max_workers=n_jobs, mp_context=get_context("spawn")) as pool:
+    context = get_context("spawn")
+    left = context.Value("i", tuning.remaining())
+    with ProcessPoolExecutor(
+        max_workers=n_jobs, mp_context=context, initializer=_share_budget, initargs=(left,)
+    ) as pool:
         futures = [
             pool.submit(
                 _worker,
@@ -652,10 +657,31 @@ def _optimize(
     )
 
 
+#: In a worker process of ``run_tuning``: the count of trials left, shared by the workers.
+_BUDGET: Any = None
+
+
+def _share_budget(left: Any) -> None:
+    """A worker process's initializer: keep the shared count of trials left."""
+    global _BUDGET
+    _BUDGET = left
+
+
+def _claim() -> bool:
+    """Take one trial from the shared count; False when none is left."""
+    with _BUDGET.get_lock():
+        if _BUDGET.value <= 0:
+            return False
+        _BUDGET.value -= 1
+        return True
+
+
 def _worker(spec: dict[str, Any], storage_url: str, engine: str) -> None:
-    """One worker process of ``run_tuning``: resume the study and run until the budget."""
+    """One worker process of ``run_tuning``: resume the study and run the trials it claims."""
     optuna.logging.set_verbosity(optuna.logging.ERROR)
-    _optimize(open_tuning(StudySpec.parse(spec), storage_url, engine=engine), [])
+    tuning = open_tuning(StudySpec.parse(spec), storage_url, engine=engine)
+    while _claim():
+        _optimize(tuning, [], n_trials=1)
 
 
 def best_of(study: optuna.Study) -> list[FrozenTrial]:

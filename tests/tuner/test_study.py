@@ -210,9 +210,9 @@ def test_parallel_jobs_share_one_study_and_draw_distinct_candidates(
     tuning = open_tuning(_spec(name="jobs", sampler=sampler, n_trials=15, duration=3.0), url)
     run_tuning(tuning, n_jobs=2)
     trials = tuning.study.get_trials()
-    # Two worker processes: each stops once the study holds 15 trials, so one trial that
-    # was already running may come on top.
-    assert 15 <= len(trials) <= 16 and all(t.state.is_finished() for t in trials)
+    # Two worker processes claim each trial from one count: a study asked for 15 runs 15
+    # (before the claim, both could start one when 14 were done: 16).
+    assert len(trials) == 15 and all(t.state.is_finished() for t in trials)
     assert sum(bool(t.user_attrs.get("paper")) for t in trials) == 1
     # Each process seeded alike would draw the same candidates (measured before the seeding
     # rule: random 8 distinct of 15, tpe 10): every trial must be a new candidate.
