@@ -81,13 +81,13 @@ def _numbers(value: str | None, option: str, counts: tuple[int, ...]) -> list[fl
     return out
 
 
-def _loop_overrides(**opts: Any) -> dict[str, Any]:
-    """Scenario overrides of the realistic-loop options (the same rules as the REST API's
-    ``loop``; a plant and the sensors may also be TOML files here)."""
+def _loop_spec(opts: dict[str, Any]) -> tuple[dict[str, Any], str | None, str | None]:
+    """The realistic-loop options as the mapping ``tuner.loop.LoopSpec`` takes (the REST
+    API's ``loop``; only the options given), and the plant and sensors when they were given
+    as files (TOML), which a spec does not hold. Pops the options from ``opts``."""
     from sim_core.realism import parse_groups, parse_perturb
-    from sim_core.sensors import load_suite
-    from tuner.loop import LoopSpec
 
+    opts = {s.name: opts.pop(s.name) for s in LOOP_SETTINGS}
     sensors, plant = opts.pop("sensors"), opts.pop("plant")
     sensor_noise, sensor_bias = opts.pop("sensor_noise"), opts.pop("sensor_bias")
     suite_file = sensors if sensors is not None and sensors.endswith(".toml") else None
@@ -113,7 +113,20 @@ def _loop_overrides(**opts: Any) -> dict[str, Any]:
     if perturb is not None:
         spec["perturb"] = parse_perturb(perturb)
     spec.update(opts)  # the settings of one number or one name, as they are
-    out = LoopSpec.parse({k: v for k, v in spec.items() if v is not None}).overrides()
+    plant_file = plant if plant is not None and plant.endswith(".toml") else None
+    if plant is not None and plant_file is None:
+        spec["plant"] = plant
+    return {k: v for k, v in spec.items() if v is not None}, plant_file, suite_file
+
+
+def _loop_overrides(**opts: Any) -> dict[str, Any]:
+    """Scenario overrides of the realistic-loop options (the same rules as the REST API's
+    ``loop``; a plant and the sensors may also be TOML files here)."""
+    from sim_core.sensors import load_suite
+    from tuner.loop import LoopSpec
+
+    spec, plant, suite_file = _loop_spec(opts)
+    out = LoopSpec.parse(spec).overrides()
     if plant is not None:
         out["plant"] = plant  # a bundled name or a TOML file (checked when loaded)
     if suite_file is not None:
@@ -596,12 +609,25 @@ def reproduce_cmd(vehicle: str, duration: float | None, engine: str, as_json: bo
 )
 @export_format_options
 @click.option("--no-progress", is_flag=True, help="No progress bar (for logs).")
+@_with_loop_options
 def tune_cmd(jobs: int, **options: Any) -> None:
-    """Search the diagonal Q/R weights with an Optuna study; resumable by name."""
+    """Search the diagonal Q/R weights with an Optuna study; resumable by name.
+
+    The loop options are simulate's: they become the study's ``loop`` (a mission's
+    ``loop:`` and the REST API's ``loop`` say the same), on top of each scenario's own."""
     from sdre_tune.tuning import run_tune_command
 
     if jobs < 1:
         raise click.BadParameter("must be at least 1", param_hint="--jobs")
+    loop, plant_file, suite_file = _loop_spec(options)
+    if plant_file is not None or suite_file is not None:
+        option = "--plant" if plant_file is not None else "--sensors"
+        raise click.BadParameter(
+            "a study's loop names a bundled parameter set or sensor preset, not a file (its "
+            "spec must be whole without the files; put the vehicle in a mission or --vehicle)",
+            param_hint=option,
+        )
+    options["loop"] = loop or None
     options["conditions"] = conditions_from_options(options)
     options["objective"] = objective_from_options(options.pop("objective_kind"), options)
     names = [s.strip() for s in options.pop("scenarios").split(",") if s.strip()]

@@ -56,6 +56,7 @@ def run_tune_command(
     node: str = "sdre_controller",
     conditions: dict[str, Any] | None = None,
     groups: Sequence[str] = (),
+    loop: dict[str, Any] | None = None,
 ) -> None:
     """Validate, open (or resume), run, summarize and optionally export."""
     name = (
@@ -77,6 +78,7 @@ def run_tune_command(
             "duration": duration,
             "conditions": conditions,
             "groups": list(groups),
+            "loop": loop,
         }
     )
     # Failed and pruned trials are recorded in the study and summarized below; Optuna's own

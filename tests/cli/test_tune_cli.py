@@ -83,6 +83,46 @@ def test_tune_bad_input(tmp_path: Path, args: tuple[str, ...], needle: str) -> N
     assert_one_line_error(run_cli("tune", *flat), needle)
 
 
+def test_tune_takes_simulates_loop_options(tmp_path: Path) -> None:
+    # The loop options of simulate become the study's loop: its stored spec, the export's
+    # provenance, and the paper's trial flown in that loop (the same error as simulate's).
+    db, out = tmp_path / "loop.db", tmp_path / "best.json"
+    loop = ("--delay", "0.05", "--thruster-lag", "0.1", "--solve-period", "0.02")
+    p = run_cli(
+        "tune", "--scenario", "station-dist", "--trials", "2", "--duration", "4",
+        "--storage", f"sqlite:///{db}", "--study", "lp", "--no-progress",
+        "--export", str(out), "--format", "json", *loop,
+    )  # fmt: skip
+    assert p.returncode == 0, p.stderr
+    import optuna
+
+    study = optuna.load_study(study_name="lp", storage=f"sqlite:///{db}")
+    want = {"delay": 0.05, "thruster_lag": [0.1], "solve_period": 0.02}
+    stored_loop = json.loads(study.user_attrs[STUDY_SPEC])["loop"]
+    assert {k: v for k, v in stored_loop.items() if v is not None} == want
+    assert json.loads(out.read_text())["provenance"]["loop"] == want
+    paper = next(t for t in study.trials if t.user_attrs.get("paper"))
+    stored = paper.user_attrs["metrics"]["station-dist"]["max_error"]["x"]
+    sim = run_cli("simulate", "--scenario", "station-dist", "--duration", "4", "--json", *loop)
+    assert sim.returncode == 0, sim.stderr
+    assert json.loads(sim.stdout)["max_error"]["x"] == pytest.approx(stored, rel=1e-9)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (("--delay", "-1"), "loop.delay"),
+        (("--solve-period", "0.015"), "solve_period must be a multiple of dt"),
+        (("--plant", "mine.toml"), "--plant"),
+        (("--thruster-lag", "1,2"), "--thruster-lag takes 1 or 6 numbers"),
+    ],
+)
+def test_tune_bad_loop_options(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
+    db = f"sqlite:///{tmp_path / 'x.db'}"
+    p = run_cli("tune", "--scenario", "station", "--trials", "2", "--storage", db, *args)
+    assert_one_line_error(p, needle)
+
+
 @pytest.mark.parametrize(
     ("space", "needle"),
     [
