@@ -98,7 +98,7 @@ def submit(session: Session, storage: optuna.storages.BaseStorage, spec: StudySp
     now = utcnow()
     row = StudyRow(
         name=spec.name,
-        spec=spec.model_dump(mode="json"),
+        spec=spec.stored(),
         state=QUEUED,
         n_trials=spec.n_trials,
         n_claimed=0,

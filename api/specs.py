@@ -31,4 +31,5 @@ def spec_of(stored: dict[str, Any]) -> StudySpec:
 
 @functools.lru_cache(maxsize=64)
 def _parse(text: str) -> StudySpec:
-    return StudySpec.parse(json.loads(text))
+    # Read in the meaning of the version it was stored in (tuner.study.upgraded).
+    return StudySpec.from_stored(json.loads(text))

@@ -43,7 +43,7 @@ from sim_core.gains import Q_NAMES, R_NAMES
 from tuner import storage as st
 from tuner.candidate import Candidate
 from tuner.missions import flown_vehicle_label, mission_label
-from tuner.study import best_of
+from tuner.study import best_of, upgraded
 
 try:
     from importlib.metadata import version
@@ -60,7 +60,8 @@ def provenance(
     the caller has it (else it is looked up among all the study's trials)."""
     if paper is None:
         paper = st.paper_trial(study.get_trials(deepcopy=False))
-    spec = json.loads(study.user_attrs.get(st.STUDY_SPEC, "{}"))
+    raw = study.user_attrs.get(st.STUDY_SPEC)
+    spec = upgraded(json.loads(raw)) if raw is not None else {}
     return provenance_of(study.study_name, spec, study.user_attrs, trial, paper)
 
 

@@ -77,6 +77,38 @@ class TunerError(ValueError):
     """A study cannot be made or resumed as asked; the message says why in one line."""
 
 
+#: The version of a stored spec's meaning, stored with it (``SPEC_VERSION_KEY``). A spec
+#: stored without one is of version 1, before the multi-rate sensors: its ``loop.sensors =
+#: "typical"`` was the white-noise preset that version 2 calls ``raw`` (``typical`` is now
+#: the USBL/DVL/AHRS suite). A stored spec is read in its own version's meaning
+#: (:func:`upgraded`), so a study resumed or re-read flies what it was made to fly.
+SPEC_VERSION = 2
+SPEC_VERSION_KEY = "spec_version"
+
+
+def upgraded(stored: dict[str, Any]) -> dict[str, Any]:
+    """A stored spec (with or without its ``spec_version``) in today's terms, without the
+    version key: the mapping ``StudySpec`` validates.
+
+    Raises
+    ------
+    TunerError
+        The spec is of a version this release does not know (written by a newer one).
+    """
+    data = dict(stored)
+    version = data.pop(SPEC_VERSION_KEY, 1)
+    known = isinstance(version, int) and not isinstance(version, bool)
+    if not (known and 1 <= version <= SPEC_VERSION):
+        raise TunerError(
+            f"stored spec of version {version!r}: this sdre-tune reads versions 1 to "
+            f"{SPEC_VERSION} (a newer release wrote it?)"
+        )
+    loop = data.get("loop")
+    if version < 2 and isinstance(loop, dict) and loop.get("sensors") == "typical":
+        data["loop"] = {**loop, "sensors": "raw"}  # version 1's white-noise preset
+    return data
+
+
 def _ui(group: str, unit: str | None = None) -> dict[str, Any]:
     """The JSON schema's hints for forms: the section a setting belongs to (``tune``: what to
     tune; ``search``: how to search; ``robust``: robustness; ``objective``) and its unit."""
@@ -263,9 +295,20 @@ class StudySpec(BaseModel):
         except ValidationError as exc:
             raise TunerError(one_line(exc, "study")) from None
 
+    @classmethod
+    def from_stored(cls, stored: dict[str, Any]) -> StudySpec:
+        """The spec of a stored one, read in the meaning of its version (:func:`upgraded`);
+        TunerError with a one-line message if it no longer validates."""
+        return cls.parse(upgraded(stored))
+
+    def stored(self) -> dict[str, Any]:
+        """The spec as it is stored (JSON data with its ``spec_version``)."""
+        return {**self.model_dump(mode="json"), SPEC_VERSION_KEY: SPEC_VERSION}
+
     def identity(self) -> dict[str, Any]:
-        """The fields that make a study what it is (a resume must not change them)."""
-        d = self.model_dump(mode="json")
+        """The fields that make a study what it is (a resume must not change them), as
+        stored (with the spec's version)."""
+        d = self.stored()
         d.pop("n_trials")
         return d
 
@@ -515,9 +558,10 @@ def create_study(
 
 
 def _identity(stored: str, n_trials: int) -> dict[str, Any] | None:
-    """A stored spec's identity in today's terms (fields added since get their defaults)."""
+    """A stored spec's identity in today's terms (fields added since get their defaults, an
+    old version read in its meaning)."""
     try:
-        return StudySpec.model_validate({**json.loads(stored), "n_trials": n_trials}).identity()
+        return StudySpec.from_stored({**json.loads(stored), "n_trials": n_trials}).identity()
     except (ValueError, TypeError):
         return None
 
@@ -716,6 +760,7 @@ def best_trials(tuning: Tuning) -> list[FrozenTrial]:
 __all__ = [
     "DEFAULT_STORAGE",
     "MAX_TRIALS",
+    "SPEC_VERSION",
     "Prepared",
     "StudySpec",
     "TunerError",
@@ -732,4 +777,5 @@ __all__ = [
     "scenario_overrides",
     "stored_conditions",
     "trial_gains",
+    "upgraded",
 ]

@@ -21,7 +21,7 @@ def _calls(path: Path) -> list[tuple[int, str]]:
     for node in ast.walk(ast.parse(path.read_text())):
         if (
             isinstance(node, ast.Attribute)
-            and node.attr in ("parse", "model_validate")
+            and node.attr in ("parse", "model_validate", "from_stored")
             and isinstance(node.value, ast.Name)
             and node.value.id == "StudySpec"
         ):
@@ -58,3 +58,15 @@ def test_the_rest_input_is_not_the_domain_spec() -> None:
     assert set(StudyIn.model_fields) == set(StudySpec.model_fields)
     # A missions list may name an upload; the domain spec takes documents only.
     assert StudyIn.model_validate({"name": "x", "missions": ["abc123"]}).missions == ["abc123"]
+
+
+def test_a_row_of_version_1_is_read_in_its_old_meaning() -> None:
+    # A row written before specs carried a version: its "typical" sensors were the white
+    # noise that is "raw" today, not the multi-rate suite.
+    new = StudySpec.parse({"name": "v", "scenarios": ["station"], "loop": {"sensors": "raw"}})
+    row = new.stored()
+    assert row["spec_version"] == 2
+    v1 = {k: v for k, v in row.items() if k != "spec_version"}
+    v1["loop"] = {**v1["loop"], "sensors": "typical"}
+    assert spec_of(v1) == new
+    assert spec_of({**v1, "spec_version": 2}).loop.sensors == "typical"

@@ -322,3 +322,32 @@ def test_tpe_ranks_a_failed_candidate_after_a_pruned_one(tmp_path: Path) -> None
     assert [t.number for t in below] == [pruned_t.number]
     below, _ = _split_trials(study, [pruned_t, unmarked_t], 1)
     assert [t.number for t in below] == [unmarked_t.number]  # what happened before
+
+
+def test_a_stored_spec_of_version_1_is_read_in_its_old_meaning(tmp_path: Path) -> None:
+    # Version 1 (no spec_version) called the white-noise preset "typical"; version 2 calls it
+    # "raw" and "typical" is the multi-rate suite. A study made then flies the white noise.
+    from sim_core.realism import SENSOR_PRESETS
+    from tuner.storage import STUDY_SPEC
+    from tuner.study import SPEC_VERSION, TunerError
+
+    url = f"sqlite:///{tmp_path / 'v1.db'}"
+    tuning = open_tuning(_spec(name="old", n_trials=1, loop={"sensors": "raw"}), url)
+    v1 = tuning.spec.identity()
+    v1.pop("spec_version")
+    v1["loop"] = {**v1["loop"], "sensors": "typical"}
+    tuning.study.set_user_attr(STUDY_SPEC, json.dumps(v1))  # as version 1 stored it
+    old = StudySpec.from_stored({**v1, "n_trials": 1})
+    sc = old.build_scenarios()[0]
+    assert sc.sensor_suite is None and sc.sensor_noise == SENSOR_PRESETS["raw"]
+    now = StudySpec.from_stored({**v1, "n_trials": 1, "spec_version": SPEC_VERSION})
+    assert now.build_scenarios()[0].sensor_suite == "typical"
+    # A resume is compared in that meaning: "raw" is the same study, "typical" is not.
+    open_tuning(_spec(name="old", n_trials=2, loop={"sensors": "raw"}), url)
+    with pytest.raises(TunerError, match="exists with other settings"):
+        open_tuning(_spec(name="old", n_trials=2, loop={"sensors": "typical"}), url)
+    with pytest.raises(TunerError, match="stored spec of version 3"):
+        StudySpec.from_stored({**v1, "n_trials": 1, "spec_version": 3})
+    assert json.loads(tuning.study.user_attrs[STUDY_SPEC]).get("spec_version") is None
+    fresh = open_tuning(_spec(name="new", n_trials=1), url)
+    assert json.loads(fresh.study.user_attrs[STUDY_SPEC])["spec_version"] == SPEC_VERSION
