@@ -39,6 +39,7 @@ from sim_core import Gains, Scenario
 from sim_core.errors import GainsError
 from sim_core.files import parse_yaml, read_text
 from sim_core.gains import Q_NAMES, R_NAMES
+from sim_core.loop_settings import LOOP
 
 #: The built-in group's name, and its entries in the order Q (state order) then R (tau order).
 GAINS = "gains"
@@ -67,6 +68,21 @@ class Entry:
     default: float
     #: Searched log-uniformly (positive bounds) or uniformly.
     log: bool = True
+    #: The realistic-loop setting the entry sets (``sim_core.loop_settings``), whose bounds
+    #: are the entry's limits: ``low`` .. ``high`` is only the range searched by default,
+    #: and a study's space may move it anywhere within the limits ("": no setting, no
+    #: limits beyond the range for a fixed value).
+    setting: str = ""
+
+    def limits(self) -> tuple[float, float] | None:
+        """The bounds of the entry's loop setting (None without one)."""
+        if not self.setting:
+            return None
+        s = LOOP[self.setting]
+        return (
+            -math.inf if s.low is None else s.low,
+            math.inf if s.high is None else s.high,
+        )
 
     def to_json(self) -> dict[str, Any]:
         """What ``/meta`` shows of it."""
@@ -123,6 +139,19 @@ def _check(group: Group) -> None:
             raise CandidateError(f"entry {where}: a log-scaled entry needs positive bounds")
         if not e.low <= e.default <= e.high:
             raise CandidateError(f"entry {where}: default {e.default:g} is outside its bounds")
+        limits = _limits(e, where)
+        if limits is not None and not limits[0] <= e.low < e.high <= limits[1]:
+            raise CandidateError(
+                f"entry {where}: its range [{e.low:g}, {e.high:g}] is outside the bounds of "
+                f"the loop setting {e.setting} [{limits[0]:g}, {limits[1]:g}]"
+            )
+
+
+def _limits(e: Entry, where: str) -> tuple[float, float] | None:
+    try:
+        return e.limits()
+    except KeyError:
+        raise CandidateError(f"entry {where}: unknown loop setting {e.setting!r}") from None
 
 
 _REGISTRY: dict[str, Group] = {}

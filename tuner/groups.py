@@ -4,7 +4,9 @@
 when ``tuner.candidate`` first looks a group up; a study names them in ``groups``
 (``tune --group filter --group command``).
 
-Bounds, log-uniform: the process noise three decades either side of the default (a slow or
+The entries' limits are their loop settings' bounds (``sim_core.loop_settings``); a study's
+space may search anywhere within them (checked when the study is made). The ranges searched
+by default, log-uniform: the process noise three decades either side of the default (a slow or
 a nimble vehicle), the measurement variances a decade either side of the sensors' own
 sigmas squared, the lead from a twentieth to five times the 0.1 s lag of the ``-nav``
 scenarios (a longer lead only amplifies the noise left); the feedforward's share uniform
@@ -18,6 +20,16 @@ from collections.abc import Mapping
 from sim_core import Scenario
 from sim_core.loop_settings import LOOP
 from tuner.candidate import Entry, Group, register
+
+
+def _entry(
+    name: str, setting: str, low: float, high: float, default: float, log: bool = True
+) -> Entry:
+    """The entry that sets the loop setting ``setting``: its unit, meaning and limits are the
+    setting's (``sim_core.loop_settings``); ``low`` .. ``high`` is the range searched by
+    default, within them."""
+    s = LOOP[setting]
+    return Entry(name, s.unit, s.help, low, high, default, log=log, setting=setting)
 
 
 def _filter(sc: Scenario, v: Mapping[str, float]) -> Scenario:
@@ -40,9 +52,9 @@ FILTER = register(
         "filter",
         "The navigation filter's noise settings (the EKF, sim_core.navigation)",
         (
-            Entry("q_lin", LOOP["filter_q_lin"].unit, LOOP["filter_q_lin"].help, 1e-5, 10.0, 0.01),
-            Entry("q_ang", LOOP["filter_q_ang"].unit, LOOP["filter_q_ang"].help, 1e-5, 10.0, 0.01),
-            Entry("r_scale", "x", LOOP["filter_r_scale"].help, 0.1, 10.0, 1.0),
+            _entry("q_lin", "filter_q_lin", 1e-5, 10.0, 0.01),
+            _entry("q_ang", "filter_q_ang", 1e-5, 10.0, 0.01),
+            _entry("r_scale", "filter_r_scale", 0.1, 10.0, 1.0),
         ),
         apply=_filter,
     )
@@ -53,8 +65,8 @@ COMMAND = register(
         "command",
         "The command: its lead against the thrusters' lag, and the model's feedforward",
         (
-            Entry("lead_time", "s", LOOP["lead_time"].help, 0.005, 0.5, 0.1),
-            Entry("feedforward", "x", LOOP["feedforward"].help, 0.0, 1.0, 0.0, log=False),
+            _entry("lead_time", "lead_time", 0.005, 0.5, 0.1),
+            _entry("feedforward", "feedforward", 0.0, 1.0, 0.0, log=False),
         ),
         apply=_command,
     )

@@ -34,7 +34,8 @@ from optuna.trial import BaseTrial
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sim_core import Gains
-from tuner.candidate import GAIN_ENTRIES, Candidate, Group
+from sim_core.loop_settings import LOOP
+from tuner.candidate import GAIN_ENTRIES, Candidate, Entry, Group
 from tuner.validation import one_line
 
 #: The 18 entry names, in the order Q (state order) then R (tau order).
@@ -111,6 +112,28 @@ class SearchSpaceSpec(BaseModel):
         if v is not None and not all(math.isfinite(x) and x > 0.0 for x in v):
             raise ValueError(f"scale must be positive and finite, got {list(v)}")
         return v
+
+
+def _within_limits(
+    name: str, e: Entry, fixed: float | None, bounds: tuple[float, float] | None
+) -> None:
+    """A space's fixed value or bounds of a group's entry must lie within the bounds of the
+    loop setting it sets (else every trial of the study would fail on the same error)."""
+    limits = e.limits()
+    if limits is None:
+        return
+    lo, hi = limits
+    values = [fixed] if fixed is not None else list(bounds or ())
+    if all(lo <= v <= hi for v in values):
+        return
+    what = "fixed value" if fixed is not None else "bounds"
+    shown = fixed if fixed is not None else list(values)
+    unit = LOOP[e.setting].unit
+    raise SearchSpaceError(
+        f"{what} of {name} must lie within the bounds of the loop setting {e.setting} "
+        f"({LOOP[e.setting].bounds_text()}{'' if unit in ('', '-', 'x') else ' ' + unit}), "
+        f"got {shown}"
+    )
 
 
 def read_space_file(path: str | Path) -> dict[str, Any]:
@@ -270,8 +293,9 @@ class SearchSpace:
         ties = _ties(spec, fixed, check)
         params = _gain_parameters(base, spec, fixed, ties)
         for name, e in extra.items():
+            _within_limits(name, e, fixed.get(name), spec.bounds.get(name))
             if name in fixed:
-                if not e.low <= fixed[name] <= e.high:
+                if e.limits() is None and not e.low <= fixed[name] <= e.high:
                     raise SearchSpaceError(
                         f"fixed value of {name} is outside its range [{e.low:g}, {e.high:g}]"
                     )

@@ -291,6 +291,15 @@ def test_a_diverging_simulation_is_a_result_not_an_error(client: TestClient) -> 
             {"name": "ok", "scenarios": ["station"], "space": {"fixed": {"r_X": -3}}},
             "r_X",
         ),
+        (
+            {
+                "name": "ok",
+                "scenarios": ["station"],
+                "groups": ["filter"],
+                "space": {"bounds": {"filter.q_lin": [1e-9, 1]}},
+            },
+            "within the bounds of the loop setting filter_q_lin",
+        ),
         ({"name": "ok", "scenarios": "station"}, "scenarios"),
         ([], "body"),
     ],

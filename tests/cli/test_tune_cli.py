@@ -149,6 +149,15 @@ def test_tune_bad_space_file(tmp_path: Path, space: str, needle: str) -> None:
     assert_one_line_error(p, needle)
 
 
+def test_tune_refuses_group_bounds_past_the_loop_settings(tmp_path: Path) -> None:
+    f = tmp_path / "space.yaml"
+    f.write_text("bounds: {filter.q_lin: [1.0e-9, 1]}\n")
+    db = f"sqlite:///{tmp_path / 'x.db'}"
+    args = ("--scenario", "station", "--group", "filter", "--space", str(f), "--storage", db)
+    p = run_cli("tune", "--trials", "2", *args)
+    assert_one_line_error(p, "within the bounds of the loop setting filter_q_lin")
+
+
 PLUGIN = """
 from tuner.candidate import Entry, Group, register
 

@@ -105,9 +105,33 @@ def test_a_linear_group_entry_may_be_fixed_or_bounded_at_zero() -> None:
     d = bounded.distributions["command.feedforward"]
     assert (d.low, d.high, d.log) == (0.0, 0.5, False)
     for spec, message in (
-        ({"fixed": {"command.feedforward": 1.5}}, "outside its range"),
+        ({"fixed": {"command.feedforward": 1.5}}, "within the bounds of the loop setting"),
         ({"bounds": {"command.lead_time": [0.0, 0.1]}}, "searched log-uniformly"),
         ({"fixed": {"command.feedforward": float("nan")}}, "positive and finite"),
     ):
         with pytest.raises(SearchSpaceError, match=message):
+            SearchSpace.build(BASE, spec, groups)
+
+
+def test_a_group_entrys_limits_are_its_loop_settings_bounds() -> None:
+    # One set of bounds per setting: the filter's q_lin may be searched anywhere within the
+    # loop setting's 1e-8 .. 1e4 (its default range 1e-5 .. 10 is only the default), and a
+    # space past them is refused when the study is made, not in every trial.
+    from sim_core.loop_settings import LOOP
+    from tuner.candidate import groups_of
+
+    groups = groups_of(["filter", "command"])
+    for g in groups:
+        for e in g.entries:
+            assert e.limits() == (LOOP[e.setting].low, LOOP[e.setting].high)
+            assert (e.unit, e.help) == (LOOP[e.setting].unit, LOOP[e.setting].help)
+    wide = SearchSpace.build(BASE, {"bounds": {"filter.q_lin": [1e-8, 1e4]}}, groups)
+    d = wide.distributions["filter.q_lin"]
+    assert (d.low, d.high) == (1e-8, 1e4)
+    for spec in (
+        {"bounds": {"filter.q_lin": [1e-9, 1.0]}},
+        {"bounds": {"filter.r_scale": [0.5, 1e5]}},
+        {"fixed": {"command.lead_time": 11.0}},
+    ):
+        with pytest.raises(SearchSpaceError, match="within the bounds of the loop setting"):
             SearchSpace.build(BASE, spec, groups)
