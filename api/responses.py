@@ -20,6 +20,7 @@ from api.specs import spec_of
 from sim_core import Gains, ModelInputError, SDREController, Vehicle
 from sim_core.errors import RiccatiError
 from sim_core.metrics import json_safe as finite  # re-exported: the routes answer with it
+from sim_core.names import AXES, FORCES
 from tuner import storage as st
 from tuner.candidate import GAIN_ENTRIES, CandidateError, entry_names
 from tuner.missions import flown_vehicle_label, mission_label, vehicle_label
@@ -186,8 +187,7 @@ def trajectory_csv(data: dict[str, Any]) -> str:
     """Sampled runs per scenario as CSV: t, eta, its reference and tau, a row per sample."""
     buf = io.StringIO()
     w = csv.writer(buf)
-    axes = ("x", "y", "z", "phi", "theta", "psi")
-    forces = ("X", "Y", "Z", "K", "M", "N")
+    axes, forces = AXES, FORCES
     w.writerow(["scenario", "t", *axes, *(f"{a}_ref" for a in axes), *(f"tau_{f}" for f in forces)])
     for name, tr in data.items():
         for i, t in enumerate(tr["t"]):

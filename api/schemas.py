@@ -409,6 +409,11 @@ class Meta(BaseModel):
         description="The candidate's parameter groups: the gains, then every group a study "
         "may add (``groups`` in its spec), each with its entries' unit, help, bounds, default.",
     )
+    names: dict[str, list[str]] = Field(
+        default={},
+        description="The vehicle's axes, position axes, states (Q's entries, in order) and "
+        "forces (R's), as every response names them (sim_core.names).",
+    )
 
 
 class JobProgress(BaseModel):

@@ -36,7 +36,7 @@ from sim_core import (
 )
 from sim_core.engines import ENGINES
 from sim_core.loop_settings import LOOP, LOOP_SETTINGS, describe
-from sim_core.vehicle import AXES
+from sim_core.names import AXES, FORCES, POSITION_AXES, axis_unit
 from tuner.candidate import Candidate, CandidateError, load_candidate, with_defaults
 from tuner.samplers import SamplerError
 from tuner.space import SearchSpaceError
@@ -353,7 +353,7 @@ def _human_summary(res: SimulationResult, gains_spec: str) -> str:
     w0, w1 = s["window"]
     lines.append(f"  max |error| over [{w0:g}, {w1:g}] s:")
     for ax in AXES:
-        unit = "m" if ax in ("x", "y", "z") else "rad"
+        unit = axis_unit(ax)
         pct = s["max_error_pct"].get(ax)
         extra = f"  ({_fmt(pct, '.1f')} % of size)" if pct is not None else ""
         lines.append(f"    {ax:<6}{_fmt(s['max_error'][ax])} {unit}{extra}")
@@ -433,9 +433,7 @@ def vehicle_check_cmd(vehicle: str, as_json: bool) -> None:
         "  quadratic damping "
         + ", ".join(f"{k} {v:g}" for k, v in info["quadratic_damping"].items()),
         "  thruster limits  "
-        + ", ".join(
-            f"{a} {v:g}" for a, v in zip(("X", "Y", "Z", "K", "M", "N"), p.tau_max, strict=True)
-        )
+        + ", ".join(f"{a} {v:g}" for a, v in zip(FORCES, p.tau_max, strict=True))
         + " (N, N m)",
         f"  thruster lag     {list(p.thruster_lag) if p.thruster_lag else '(not given)'}",
         "  size             "
@@ -463,8 +461,7 @@ def mission_check_cmd(mission_file: str, vehicle: str | None, as_json: bool) -> 
     sc = _scenario_or_mission(None, mission_file, vehicle)
     z = sc.reference_trajectory(np.arange(sc.n_steps + 1, dtype=np.float64) * sc.dt)
     extent = {
-        a: [float(z[:, 2 * i].min()), float(z[:, 2 * i].max())]
-        for i, a in enumerate(("x", "y", "z"))
+        a: [float(z[:, 2 * i].min()), float(z[:, 2 * i].max())] for i, a in enumerate(POSITION_AXES)
     }
     info: dict[str, Any] = {
         "name": sc.name,

@@ -15,6 +15,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from sim_core.names import FORCES
 from sim_core.result import SimulationResult
 
 _POS = (("x", 0), ("y", 2), ("z", 4))
@@ -95,8 +96,8 @@ def plot_result(res: SimulationResult, out_dir: str | Path, limits: np.ndarray) 
     ]
     _states(res, _POS, "m", files[0])
     _states(res, _ANG, "rad", files[1])
-    _efforts(res, range(0, 3), ("X", "Y", "Z"), "N", limits, files[2])
-    _efforts(res, range(3, 6), ("K", "M", "N"), "N m", limits, files[3])
+    _efforts(res, range(0, 3), FORCES[:3], "N", limits, files[2])
+    _efforts(res, range(3, 6), FORCES[3:], "N m", limits, files[3])
     if res.scenario.path.moving:
         files.append(d / f"{stem}_path.png")
         _path(res, files[-1])

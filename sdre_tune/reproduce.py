@@ -11,7 +11,7 @@ import numpy as np
 from sdre_tune import __version__
 from sdre_tune.paper import TABLE_1, TABLE_2, TABLE_PCT
 from sim_core import Vehicle, get_scenario, simulate
-from sim_core.vehicle import AXES
+from sim_core.names import AXES, axis_unit
 
 CASES = ("station", "station-dist", "spiral", "spiral-dist")
 
@@ -97,7 +97,7 @@ def _table(title: str, names: tuple[str, str], report: dict[str, Any]) -> list[s
     )
     lines = [title, head, "-" * len(head)]
     for ax in AXES:
-        unit = "m" if ax in ("x", "y", "z") else "rad"
+        unit = axis_unit(ax)
         cells = []
         for c in (c0, c1):
             pp = c["paper_pct"].get(ax)

@@ -20,6 +20,7 @@ from numpy.typing import NDArray
 
 from sim_core.errors import GainsError
 from sim_core.files import parse_yaml, read_text
+from sim_core.names import FORCES, STATES
 
 #: PyYAML's dumper in C (libyaml) where it was built with it, else its Python one.
 _DUMPER: Any = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
@@ -28,21 +29,8 @@ N_Q = 12
 N_R = 6
 
 #: Names of the Q entries (state order of eq. 10) and of the R entries (tau order).
-Q_NAMES = (
-    "x",
-    "xdot",
-    "y",
-    "ydot",
-    "z",
-    "zdot",
-    "phi",
-    "phidot",
-    "theta",
-    "thetadot",
-    "psi",
-    "psidot",
-)
-R_NAMES = ("X", "Y", "Z", "K", "M", "N")
+Q_NAMES = STATES
+R_NAMES = FORCES
 
 
 def _as_weights(label: str, values: Any, n: int) -> tuple[float, ...]:

@@ -34,6 +34,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim_core.errors import ScenarioError
+from sim_core.names import AXES
 
 Array = NDArray[np.float64]
 
@@ -41,7 +42,7 @@ ReferenceKind = Literal["setpoint", "helix", "lawnmower", "samples"]
 KINDS: tuple[str, ...] = ("setpoint", "helix", "lawnmower", "samples")
 
 #: Pose columns of a samples CSV, and the optional rate columns (Earth-frame rates).
-POSE_COLUMNS = ("x", "y", "z", "phi", "theta", "psi")
+POSE_COLUMNS = AXES
 RATE_COLUMNS = tuple(f"{c}_dot" for c in POSE_COLUMNS)
 MAX_SAMPLES = 200_000
 

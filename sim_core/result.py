@@ -13,11 +13,12 @@ from numpy.typing import NDArray
 
 from sim_core.gains import Q_NAMES, Gains
 from sim_core.metrics import Metrics
+from sim_core.names import FORCES
 from sim_core.scenarios import Scenario
 
 Array = NDArray[np.float64]
 
-_TAU_NAMES = ("X", "Y", "Z", "K", "M", "N")
+_TAU_NAMES = FORCES
 
 
 @dataclass(frozen=True)

@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim_core.errors import EulerSingularityError, ParameterFileError
+from sim_core.names import AXES as _AXES
 
 Array = NDArray[np.float64]
 
@@ -39,8 +40,8 @@ Array = NDArray[np.float64]
 #: past 89 deg they exceed 57 and grow without bound, so states beyond are refused.
 PITCH_LIMIT = math.radians(89.0)
 
-#: Names of the six degrees of freedom, in the order of eta, nu and tau.
-AXES = ("x", "y", "z", "phi", "theta", "psi")
+#: Names of the six degrees of freedom, in the order of eta, nu and tau (``sim_core.names``).
+AXES = _AXES
 
 _DOF = ("u", "v", "w", "p", "q", "r")
 _ADDED = ("X_udot", "Y_vdot", "Z_wdot", "K_pdot", "M_qdot", "N_rdot")

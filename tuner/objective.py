@@ -36,6 +36,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 
 from sim_core import Gains, Scenario, SimulationResult, Vehicle, simulate
 from sim_core.metrics import compute_metrics
+from sim_core.names import AXES, POSITION_AXES
 from sim_core.simulate import simulate_conditions, truncated
 from tuner.candidate import Candidate, as_candidate
 from tuner.conditions import Condition, aggregate
@@ -197,8 +198,8 @@ class Terms:
         """Terms of a finished run."""
         m = res.metrics
         return cls(
-            error=max(m.max_error[a] for a in ("x", "y", "z")),
-            attitude=max(m.max_error[a] for a in ("phi", "theta", "psi")),
+            error=max(m.max_error[a] for a in POSITION_AXES),
+            attitude=max(m.max_error[a] for a in AXES[3:]),
             iae=m.iae_position,
             energy=m.energy,
             peak=float(np.max(np.array(m.peak_tau) / tau_max)),
@@ -295,7 +296,7 @@ class Evaluation:
 def _condition_figures(res: SimulationResult, value: float) -> dict[str, float]:
     m = res.metrics
     return {
-        "position": max(m.max_error[a] for a in ("x", "y", "z")),
+        "position": max(m.max_error[a] for a in POSITION_AXES),
         "yaw": m.max_error["psi"],
         "variation": max(m.tau_variation[:3]),
         "applied_variation": max(m.tau_applied_variation[:3]),

@@ -34,6 +34,7 @@ from optuna.trial import BaseTrial
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from sim_core import Gains
+from sim_core.gains import N_Q
 from sim_core.loop_settings import LOOP
 from tuner.candidate import GAIN_ENTRIES, Candidate, Entry, Group
 from tuner.validation import one_line
@@ -355,7 +356,7 @@ class SearchSpace:
             else:
                 out[name] = float(values.get(self.ties.get(name, name), base[name]))
         scale = float(values.get(SCALE_PARAM, 1.0))
-        q = tuple(out[n] * scale for n in ENTRY_NAMES[:12])
+        q = tuple(out[n] * scale for n in ENTRY_NAMES[:N_Q])
         r = tuple(out[n] for n in ENTRY_NAMES[12:])
         return Gains(q, r)
 

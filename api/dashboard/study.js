@@ -8,12 +8,16 @@ function entries() { return (study && study.entries) || []; }
 // A trial's value of entry i: the gains from Q and R, a group's entry from `groups`.
 function entryValue(t, i) {
   if (!t || !t.Q) return null;
-  if (i < 12) return t.Q[i];
-  if (i < 18) return t.R[i - 12];
+  const nq = NAMES.states.length;
+  if (i < nq) return t.Q[i];
+  if (i < nq + NAMES.forces.length) return t.R[i - nq];
   const [g, e] = entries()[i].split(".");
   return t.groups && t.groups[g] ? t.groups[g][e] : null;
 }
-const AXES = ["x", "y", "z", "phi", "theta", "psi"];
+// The names of the axes, states (Q's entries) and forces (R's), from the server (/meta,
+// sim_core.names): the page keeps no copy of them.
+let NAMES = null;
+const namesReady = api("/meta").then((m) => { NAMES = m.names; });
 // Above this many trials the page warns about optuna-dashboard's size (its study request
 // measured 649 MB at 100,000 trials, 6.5 kB a trial: README, Studies of 100,000 trials).
 const OPTUNA_DASHBOARD_WARN = 5000;
@@ -180,9 +184,10 @@ function weightsPlot() {
   if (!done.length) return;
   const vals = done.map((t) => t.values[0]);
   // log10 of the gains (they span decades); a group's entries as they are (any sign).
+  const nGains = NAMES.states.length + NAMES.forces.length;
   const dims = entries().map((name, i) => ({
     label: name,
-    values: done.map((t) => (i < 18 ? Math.log10(t.weights[i]) : t.weights[i])),
+    values: done.map((t) => (i < nGains ? Math.log10(t.weights[i]) : t.weights[i])),
   }));
   // log10 of the objective: one poor trial would otherwise wash every other colour out.
   const logVals = vals.map((v) => Math.log10(Math.max(v, 1e-12)));
@@ -284,9 +289,9 @@ async function runPlots(best) {
     x: r.t, y: err(r, j), mode: "lines", name: `${label} ${name}`, line: { color: c, dash },
   })));
   const dashes = ["solid", "dot", "dash"];
-  Plotly.react("pos-errors", errTraces([0, 1, 2].map((j) => [j, AXES[j], dashes[j]])),
+  Plotly.react("pos-errors", errTraces([0, 1, 2].map((j) => [j, NAMES.axes[j], dashes[j]])),
     layout({ title: { text: "position errors" }, xaxis: { title: { text: "t (s)" } }, yaxis: { title: { text: "m" } } }), PLOT_CONFIG);
-  Plotly.react("ang-errors", errTraces([3, 4, 5].map((j) => [j, AXES[j], dashes[j - 3]])),
+  Plotly.react("ang-errors", errTraces([3, 4, 5].map((j) => [j, NAMES.axes[j], dashes[j - 3]])),
     layout({ title: { text: "angle errors" }, xaxis: { title: { text: "t (s)" } }, yaxis: { title: { text: "rad" } } }), PLOT_CONFIG);
   const effort = (idx, labels, unit, id, title) => {
     const traces = runs.flatMap(([name, r, c]) => idx.map((j, k) => ({
@@ -299,8 +304,8 @@ async function runPlots(best) {
     Plotly.react(id, traces, layout({ title: { text: title + " (thruster limits in amber)" }, shapes,
       xaxis: { title: { text: "t (s)" } }, yaxis: { title: { text: unit } } }), PLOT_CONFIG);
   };
-  effort([0, 1, 2], ["X", "Y", "Z"], "N", "forces", "forces");
-  effort([3, 4, 5], ["K", "M", "N"], "N m", "moments", "moments");
+  effort([0, 1, 2], NAMES.forces.slice(0, 3), "N", "forces", "forces");
+  effort([3, 4, 5], NAMES.forces.slice(3), "N m", "moments", "moments");
   errorTable(best, paper, scenario);
 }
 
@@ -312,8 +317,8 @@ function errorTable(best, paper, scenario) {
   const head = el("tr", {}, el("th", { text: `max steady-state error, window ${mb.window.map((w) => w + " s").join("–")}` }),
     el("th", { class: "num", text: "best" }), el("th", { class: "num", text: `${baseName()}'s gains` }),
     el("th", { class: "num", text: `best ÷ ${baseName()}`, title: `The best trial's figure over the ${baseName()}'s gains' (below 1: better)` }));
-  const rows = AXES.map((a) => {
-    const unit = ["x", "y", "z"].includes(a) ? " m" : " rad";
+  const rows = NAMES.axes.map((a) => {
+    const unit = NAMES.position_axes.includes(a) ? " m" : " rad";
     return el("tr", {}, el("td", { text: a + unit }), el("td", { class: "num", text: fmt(mb.max_error[a]) }),
       el("td", { class: "num", text: fmt(mp.max_error[a]) }),
       el("td", { class: "num", text: mp.max_error[a] ? fmt(mb.max_error[a] / mp.max_error[a], 3) : "–" }));
@@ -468,6 +473,7 @@ async function refresh() {
   polling = true;
   const msg = document.getElementById("msg");
   try {
+    await namesReady;
     const s = await pollSummary();
     study = s.study;
     facts(study);

@@ -13,6 +13,7 @@ from api.deps import Ctx, Db
 from api.schemas import Health, Meta
 from sim_core import get_scenario, scenario_names
 from sim_core.catalog import LEADING
+from sim_core.names import as_json as names_json
 from sim_core.vehicle import bundled_parameter_sets
 from tuner.candidate import gains_json, get_group, group_names
 from tuner.export import VERSION
@@ -65,4 +66,5 @@ def meta(s: Db, ctx: Ctx) -> Meta:
         token_required=ctx.settings.token is not None,
         max_trials=MAX_TRIALS,
         groups=[gains_json(), *(get_group(n).to_json() for n in group_names())],
+        names=names_json(),
     )

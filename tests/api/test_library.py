@@ -54,6 +54,10 @@ def test_upload_list_fetch_vehicle(client: TestClient) -> None:
     _problem(client.get(f"{V1}/vehicles/nope"), 404, "no vehicle 'nope'")
     meta = client.get(f"{V1}/meta").json()
     assert {"name": "my-rov", "hash": v["hash"], "bundled": False} in meta["vehicles"]
+    # The names the pages use come from here (sim_core.names), not a copy of their own.
+    from sim_core import names
+
+    assert meta["names"] == names.as_json() and meta["names"]["states"][1] == "xdot"
 
 
 @pytest.mark.parametrize(
