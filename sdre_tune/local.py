@@ -36,11 +36,48 @@ CHROMIUM_ARGS = (
 )
 
 
+#: Where the next ``free_port`` of a range looks first, by range.
+_NEXT: dict[tuple[int, int], int] = {}
+
+
+def port_range() -> tuple[int, int] | None:
+    """``SDRE_TUNE_PORTS=LO-HI``: the ports this process's services take (None: any). The
+    test suite gives each of its worker processes a range of its own below the system's
+    ephemeral ports, so two workers never pick the same port in the moment between picking
+    and binding it."""
+    text = os.environ.get("SDRE_TUNE_PORTS", "").strip()
+    if not text:
+        return None
+    try:
+        lo, hi = (int(p) for p in text.split("-"))
+    except ValueError:
+        raise RuntimeError(f"SDRE_TUNE_PORTS must be LO-HI, got {text!r}") from None
+    if not 1024 <= lo <= hi <= 65535:
+        raise RuntimeError(f"SDRE_TUNE_PORTS must be within 1024-65535, got {text!r}")
+    return lo, hi
+
+
 def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+    """A TCP port free on 127.0.0.1 right now: the system's pick, or the next free one of
+    ``port_range()`` (in turn, so that a port just given up is taken again last)."""
+    span = port_range()
+    if span is None:
+        with socket.socket() as s:
+            s.bind(("127.0.0.1", 0))
+            return int(s.getsockname()[1])
+    lo, hi = span
+    n = hi - lo + 1
+    start = _NEXT.get(span, lo) - lo
+    for i in range(n):
+        port = lo + (start + i) % n
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        _NEXT[span] = lo + (start + i + 1) % n
+        return port
+    raise RuntimeError(f"no free port in SDRE_TUNE_PORTS={lo}-{hi}")
 
 
 def sdre_tune_command() -> list[str]:

@@ -11,11 +11,12 @@ import contextlib
 import glob
 import os
 import shutil
-import socket
 import subprocess
 import tempfile
 import time
 from pathlib import Path
+
+from sdre_tune.local import free_port
 
 
 def pg_bindir() -> Path | None:
@@ -39,9 +40,7 @@ class PgServer:
         self.bindir = bindir
         self.dir = Path(tempfile.mkdtemp(prefix="sdre-pg-"))
         self.data = self.dir / "data"
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            self.port = int(s.getsockname()[1])
+        self.port = free_port()  # within this test worker's range (tests/conftest.py)
         self._as: list[str] = []
         if os.geteuid() == 0:  # postgres refuses to run as root
             shutil.chown(self.dir, "postgres")

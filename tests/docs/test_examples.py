@@ -56,6 +56,23 @@ def _commands(console: str) -> list[str]:
     return out
 
 
+#: What a page's commands fly less of in the test: every command of the page runs, with a
+#: smaller study and certification (the page's own figures are what its author measured with
+#: the full ones; here the commands' working together is what is checked). Each replacement
+#: must find its text, so an edit of the page cannot leave a full-size flight in the suite.
+SHORTER: dict[str, dict[str, str]] = {
+    "how-to/bluerov2-ros2.md": {"--trials 120": "--trials 8", "--conditions 200": "--conditions 6"},
+}
+
+
+def _shorter(page: str, command: str, used: set[str]) -> str:
+    for old, new in SHORTER.get(page, {}).items():
+        if old in command:
+            command = command.replace(old, new)
+            used.add(old)
+    return command
+
+
 def _pages() -> list[Path]:
     return sorted(p for p in DOCS.rglob("*.md") if "<!-- test -->" in p.read_text())
 
@@ -72,13 +89,15 @@ def test_how_to_blocks_run_as_written(page: Path, tmp_path: Path) -> None:
         "PYTHONPATH": str(ROOT),
     }
     env.pop("SDRE_TUNE_DEBUG", None)
+    name, used = str(page.relative_to(DOCS)), set[str]()
     for lang, body in blocks:
         if lang == "python":
             runs = [[sys.executable, "-c", body]]
         elif lang in ("sh", "bash"):
             runs = [["bash", "-euo", "pipefail", "-c", body]]
         elif lang == "console":
-            runs = [["bash", "-euo", "pipefail", "-c", c] for c in _commands(body)]
+            commands = [_shorter(name, c, used) for c in _commands(body)]
+            runs = [["bash", "-euo", "pipefail", "-c", c] for c in commands]
         else:
             raise AssertionError(f"{page}: cannot run a {lang} block")
         for args in runs:
@@ -86,3 +105,4 @@ def test_how_to_blocks_run_as_written(page: Path, tmp_path: Path) -> None:
                 args, cwd=tmp_path, env=env, capture_output=True, text=True, timeout=1200
             )
             assert p.returncode == 0, f"{page.name}: {args[-1][:200]}\n{p.stdout}\n{p.stderr}"
+    assert used == set(SHORTER.get(name, {})), f"{name}: not found: {set(SHORTER[name]) - used}"
