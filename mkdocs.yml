@@ -89,4 +89,5 @@ nav:
       - Reliability: results/reliability.md
       - Speed: results/speed.md
   - Architecture: architecture.md
+  - Change log: changelog.md
   - Development: development.md

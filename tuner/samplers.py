@@ -23,7 +23,6 @@ from optuna.samplers import BaseGASampler, BaseSampler, RandomSampler
 from optuna.search_space import IntersectionSearchSpace
 from optuna.study import Study, StudyDirection
 from optuna.trial import FrozenTrial, TrialState
-from scipy.stats import qmc as scipy_qmc
 
 from tuner.optuna_adapter import SearchSpaceTransform, cached_trials, storage_of, trial_id
 
@@ -456,7 +455,7 @@ class SobolSampler(BaseSampler):
     def __init__(self, *, seed: int | None = None) -> None:
         self._streams = _Seeded(seed)
         self._space = IntersectionSearchSpace()
-        self._engines: dict[int, scipy_qmc.Sobol] = {}
+        self._engines: dict[int, Any] = {}  # scipy.stats.qmc.Sobol by dimension
 
     def reseed_rng(self) -> None:
         """A new scramble (only for an unseeded study)."""
@@ -481,8 +480,12 @@ class SobolSampler(BaseSampler):
         d = trans.bounds.shape[0]
         engine = self._engines.get(d)
         if engine is None:
+            # scipy.stats on first use: importing it costs every process 0.3 s (measured
+            # with -X importtime), a third of the command line's start.
+            from scipy.stats import qmc
+
             seed = trial_seed(self._streams.seed, d)
-            engine = self._engines[d] = scipy_qmc.Sobol(d, scramble=True, seed=seed)
+            engine = self._engines[d] = qmc.Sobol(d, scramble=True, seed=seed)
         engine.reset()
         engine.fast_forward(trial.number)
         return _untransform(trans, engine.random(1)[0])
