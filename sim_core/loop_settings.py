@@ -1,12 +1,15 @@
 """The realistic loop's settings, described once: name, unit, default, bounds, help.
 
-Every place that takes a loop setting is built from this table or checked against it by
-``tests/sim_core/test_loop_settings.py``: the ``Scenario`` fields and their bounds
-(``sim_core.scenarios``), a mission file's ``loop:`` keys (``sim_core.mission``), the
-``simulate`` command's options (``sdre_tune.cli``), the REST model of a study's or a run's
-``loop`` (``tuner.loop.LoopSpec``) and the table in ``docs/reference/missions.md``
-(:func:`markdown`).
-Adding a setting is a row here, a ``Scenario`` field of the same name, and its stage.
+Every place that takes a loop setting is made from this table: a mission file's ``loop:``
+keys (``sim_core.mission``), the options of ``simulate`` and ``tune`` (``sdre_tune.cli``),
+the REST model of a study's or a run's ``loop`` (``tuner.loop.LoopSpec``, generated from
+the rows), the ``Scenario``'s checks of the settings and its ``loop_summary``
+(``sim_core.scenarios``), the settings the fast engine's lockstep lanes must share
+(``sim_core.engines.fast``), the limits of a parameter group's entries (``tuner.groups``)
+and the table in ``docs/reference/missions.md`` (:func:`markdown`). The ``Scenario`` field of
+each row is declared on the dataclass too (typed, for the type checker), and
+``tests/sim_core/test_loop_settings.py`` checks that the two agree.
+Adding a setting is a row here, its ``Scenario`` field, and its stage.
 """
 
 from __future__ import annotations
@@ -37,6 +40,20 @@ class LoopSetting:
     metavar: str = ""
     #: ``low`` itself is out of bounds (a rate limit of 0 would hold the command forever).
     above_low: bool = False
+    #: The ``Scenario`` field that holds it ("": the setting's name).
+    field: str = ""
+    #: A robust study's condition may vary it (noise, plant, current): lanes flown in
+    #: lockstep may differ in it; every other setting they must share.
+    per_condition: bool = False
+    #: Its key in ``Scenario.loop_summary`` ("": the name; "a.b": key b of the mapping a).
+    summary: str = ""
+    #: A time that must be a whole number of steps dt.
+    step_multiple: bool = False
+
+    @property
+    def attr(self) -> str:
+        """The ``Scenario`` field that holds the setting."""
+        return self.field or self.name
 
     @property
     def option(self) -> str:
@@ -88,6 +105,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         "sensor, DVL and AHRS at their own rates, sim_core.sensors; the CLI also takes a "
         "FILE.toml)",
         choices=("none", "raw", "typical"),
+        field="sensor_suite",
     ),
     LoopSetting(
         "sensor_noise",
@@ -97,6 +115,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         "One-sigma white noise on the measured state, per group (pos, vel, ang, rate)",
         low=0.0,
         metavar="pos=S,vel=S,ang=S,rate=S",
+        per_condition=True,
     ),
     LoopSetting(
         "sensor_bias",
@@ -105,6 +124,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         (0.0, 0.0, 0.0, 0.0),
         "Constant bias of the measured state, per group (pos, vel, ang, rate)",
         metavar="pos=B,...",
+        per_condition=True,
     ),
     LoopSetting(
         "noise_seed",
@@ -115,9 +135,18 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         low=0,
         high=2**32 - 1,
         metavar="N",
+        per_condition=True,
     ),
     LoopSetting(
-        "delay", "s", "number", 0.0, "Control delay, a multiple of dt", 0.0, 1.0, metavar="S"
+        "delay",
+        "s",
+        "number",
+        0.0,
+        "Control delay, a multiple of dt",
+        0.0,
+        1.0,
+        metavar="S",
+        step_multiple=True,
     ),
     LoopSetting(
         "thruster_lag",
@@ -147,6 +176,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         "The plant's parameter set when it is not the controller's model (a bundled name; "
         "the CLI also takes a TOML file)",
         metavar="NAME|FILE.toml",
+        per_condition=True,
     ),
     LoopSetting(
         "perturb",
@@ -155,6 +185,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         (),
         "Multipliers of the plant's coefficients, by the vehicle file's names",
         metavar="NAME=F,...",
+        per_condition=True,
     ),
     LoopSetting(
         "current",
@@ -165,6 +196,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         -5.0,
         5.0,
         metavar="VX,VY,VZ",
+        per_condition=True,
     ),
     LoopSetting(
         "estimator",
@@ -184,6 +216,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         1e-8,
         1e4,
         metavar="Q",
+        summary="filter.q_lin",
     ),
     LoopSetting(
         "filter_q_ang",
@@ -194,6 +227,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         1e-8,
         1e4,
         metavar="Q",
+        summary="filter.q_ang",
     ),
     LoopSetting(
         "filter_r_scale",
@@ -204,6 +238,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         1e-4,
         1e4,
         metavar="F",
+        summary="filter.r_scale",
     ),
     LoopSetting(
         "command",
@@ -247,6 +282,7 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         0.0,
         1.0,
         metavar="T",
+        step_multiple=True,
     ),
 )
 

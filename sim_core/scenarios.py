@@ -22,7 +22,7 @@ from sim_core import realism, sensors
 from sim_core.errors import ScenarioError
 from sim_core.estimators import IDENTITY, Estimator
 from sim_core.gains import Gains
-from sim_core.loop_settings import LOOP
+from sim_core.loop_settings import LOOP_SETTINGS, LoopSetting
 from sim_core.references import Helix, Lawnmower, Reference, Samples, Setpoint
 from sim_core.vehicle import (
     Vehicle,
@@ -226,66 +226,54 @@ class Scenario:
             t0, t1 = self.window
             if not (math.isfinite(t0) and math.isfinite(t1) and 0.0 <= t0 < t1 <= self.duration):
                 raise bad(f"window must satisfy 0 <= t0 < t1 <= duration, got {self.window}")
-        for label, vec in (("sensor_noise", self.sensor_noise), ("sensor_bias", self.sensor_bias)):
-            if len(vec) != 4:
-                raise bad(f"{label} needs 4 numbers (pos, vel, ang, rate), got {len(vec)}")
-            if not all(math.isfinite(v) for v in vec):
-                raise bad(f"{label} must be finite, got {list(vec)}")
-        if any(v < 0.0 for v in self.sensor_noise):
-            raise bad(f"sensor_noise sigmas must be >= 0, got {list(self.sensor_noise)}")
-        # Bounds and messages from the loop settings' table (sim_core.loop_settings).
-        if not isinstance(self.noise_seed, int) or isinstance(self.noise_seed, bool):
-            raise bad(f"noise_seed must be an integer >= 0, got {self.noise_seed!r}")
-        for name in ("noise_seed", "delay", "thruster_lag", "current"):
-            why = LOOP[name].check(getattr(self, name), name)
+        for s in LOOP_SETTINGS:
+            why = self._loop_problem(s)
             if why is not None:
                 raise bad(why)
-        if abs(self.delay / self.dt - round(self.delay / self.dt)) > 1e-6:
-            raise bad(f"delay must be a multiple of dt = {self.dt:g} s, got {self.delay:g}")
-        if len(self.thruster_lag) != 6:
-            raise bad(f"thruster_lag needs 1 or 6 numbers, got {len(self.thruster_lag)}")
-        if self.thruster_rate_limit is not None:
-            rate = self.thruster_rate_limit
-            if len(rate) != 6:
-                raise bad(f"thruster_rate_limit needs 1 or 6 numbers, got {len(rate)}")
-            if not all(math.isfinite(v) and v > 0.0 for v in rate):
-                raise bad(f"thruster_rate_limit must be positive and finite, got {list(rate)}")
         try:
             realism.check_perturb(self.perturb)
         except ScenarioError as exc:
             raise bad(str(exc)) from None
-        if len(self.current) != 3:
-            raise bad(f"current needs 3 numbers (m/s), got {list(self.current)}")
-        self._validate_navigation(bad)
-
-    def _validate_navigation(self, bad: Any) -> None:
-        """The sensors, the filter and the command, against the loop settings' table."""
-        for name in ("estimator", "command"):
-            if getattr(self, name) not in LOOP[name].choices:
-                known = ", ".join(LOOP[name].choices)
-                raise bad(f"{name} must be one of {known}, got {getattr(self, name)!r}")
-        for name in (
-            "filter_q_lin",
-            "filter_q_ang",
-            "filter_r_scale",
-            "lead_time",
-            "feedforward",
-            "solve_period",
-        ):
-            v = getattr(self, name)
-            why = None if v is None else LOOP[name].check(float(v), name)
-            if why is not None:
-                raise bad(why)
-        steps = self.solve_period / self.dt
-        if abs(steps - round(steps)) > 1e-6:
-            raise bad(
-                f"solve_period must be a multiple of dt = {self.dt:g} s, got {self.solve_period:g}"
-            )
         if self.sensor_suite is not None:
             try:
                 sensors.load_suite(self.sensor_suite)
             except ScenarioError as exc:
                 raise bad(str(exc)) from None
+
+    def _loop_problem(self, s: LoopSetting) -> str | None:
+        """What is wrong with the loop setting ``s``'s value, by its row of the table (shape,
+        bounds, choices, a whole number of steps); None when nothing is. The checks a row
+        cannot say (a perturbation's names, a sensor suite's file) are made in ``_validate``."""
+        v, name = getattr(self, s.attr), s.name
+        if v is None or s.name == "sensors":  # unset; the suite is loaded in _validate
+            return None
+        if s.shape == "choice" and v not in s.choices:
+            return f"{name} must be one of {', '.join(s.choices)}, got {v!r}"
+        if s.shape == "integer" and (not isinstance(v, int) or isinstance(v, bool)):
+            return f"{name} must be an integer ({s.bounds_text()}), got {v!r}"
+        want = {
+            "groups": (4, "(pos, vel, ang, rate)"),
+            "axes": (6, ""),
+            "vector3": (3, f"({s.unit})"),
+        }
+        if s.shape in want:
+            n, what = want[s.shape]
+            if len(v) != n:
+                counts = "1 or 6" if s.shape == "axes" else str(n)
+                return f"{name} needs {counts} numbers {what}".rstrip() + f", got {list(v)}"
+            if s.shape == "groups" and not all(math.isfinite(x) for x in v):
+                return f"{name} must be finite, got {list(v)}"
+            if s.shape == "groups" and s.low is not None and any(x < s.low for x in v):
+                return f"{name} sigmas must be >= {s.low:g}, got {list(v)}"
+        if s.shape in ("number", "integer", "axes", "vector3"):
+            why = s.check(tuple(v) if isinstance(v, tuple) else float(v), name)
+            if why is not None:
+                return why
+        if s.step_multiple:
+            steps = float(v) / self.dt
+            if abs(steps - round(steps)) > 1e-6:
+                return f"{name} must be a multiple of dt = {self.dt:g} s, got {float(v):g}"
+        return None
 
     @property
     def reference(self) -> str:
@@ -354,31 +342,23 @@ class Scenario:
         return max(1, round(self.solve_period / self.dt))
 
     def loop_summary(self) -> dict[str, Any]:
-        """The realistic-loop settings as plain data (all off: every value zero or empty)."""
-        return {
-            "sensor_noise": dict(zip(realism.SENSOR_GROUPS, self.sensor_noise, strict=True)),
-            "sensor_bias": dict(zip(realism.SENSOR_GROUPS, self.sensor_bias, strict=True)),
-            "noise_seed": self.noise_seed,
-            "delay": self.delay,
-            "thruster_lag": list(self.thruster_lag),
-            "thruster_rate_limit": (
-                list(self.thruster_rate_limit) if self.thruster_rate_limit is not None else None
-            ),
-            "plant": self.plant,
-            "perturb": dict(self.perturb),
-            "current": list(self.current),
-            "sensors": self.sensor_suite or "raw",
-            "estimator": self.estimator,
-            "filter": {
-                "q_lin": self.filter_q_lin,
-                "q_ang": self.filter_q_ang,
-                "r_scale": self.filter_r_scale,
-            },
-            "command": self.command,
-            "lead_time": self.lead_time,
-            "feedforward": self.feedforward,
-            "solve_period": self.solve_period,
-        }
+        """The realistic-loop settings as plain data, a key per row of the loop settings'
+        table (all off: every value zero or empty). ``sensors`` is the multi-rate suite, or
+        ``raw`` for the white noise on the 12-state (``sensor_noise``, zero when off)."""
+        out: dict[str, Any] = {}
+        for s in LOOP_SETTINGS:
+            v = getattr(self, s.attr)
+            if s.name == "sensors":
+                v = v or "raw"
+            elif s.shape == "groups":
+                v = dict(zip(realism.SENSOR_GROUPS, v, strict=True))
+            elif s.shape in ("axes", "vector3") and v is not None:
+                v = list(v)
+            elif s.shape == "mapping":
+                v = dict(v)
+            head, _, key = (s.summary or s.name).rpartition(".")
+            (out.setdefault(head, {}) if head else out)[key] = v
+        return out
 
     def measurement_errors(self) -> Array | None:
         """What the sensors add to the state at each step, (n_steps + 1, 12), NaN where a

@@ -12,10 +12,10 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
 
 from sim_core import ScenarioError
-from sim_core.loop_settings import LOOP, LOOP_SETTINGS, describe, schema_extra
+from sim_core.loop_settings import LOOP_SETTINGS, LoopSetting, describe, schema_extra
 from sim_core.realism import SENSOR_GROUPS, SENSOR_PRESETS
 from sim_core.sensors import SUITES
 from sim_core.vehicle import bundled_parameter_sets
@@ -45,110 +45,54 @@ class SensorGroups(BaseModel):
         return (self.pos, self.vel, self.ang, self.rate)
 
 
-class LoopSpec(BaseModel):
+def _annotation(s: LoopSetting) -> Any:
+    """The REST type of a loop setting's shape."""
+    if s.shape == "choice":
+        return Literal[s.choices]
+    return {
+        "groups": SensorGroups,
+        "integer": int,
+        "number": float,
+        "axes": list[float],
+        "vector3": list[float],
+        "name": str,
+        "mapping": dict[str, float],
+    }[s.shape]
+
+
+def _field(s: LoopSetting) -> tuple[Any, Any]:
+    """A setting's optional field: its help, unit and (one number) bounds from its row."""
+    bounds: dict[str, Any] = {}
+    if s.shape in ("number", "integer"):
+        if s.low is not None:
+            bounds["gt" if s.above_low else "ge"] = s.low
+        if s.high is not None:
+            bounds["le"] = s.high
+    info = Field(
+        default=None,
+        description=describe(s.name),
+        json_schema_extra=schema_extra(s.name),
+        **bounds,
+    )
+    return (_annotation(s) | None, info)
+
+
+# One field per row of the loop settings' table, in its order: a new row is a new field of
+# the REST model (and of the launch form made from its schema) with no edit here.
+_LoopFields = create_model(
+    "_LoopFields",
+    __config__=ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False),
+    **{s.name: _field(s) for s in LOOP_SETTINGS},  # type: ignore[call-overload]
+)
+
+
+class LoopSpec(_LoopFields):  # type: ignore[misc,valid-type]
     """What the loop adds to the ideal one; every field optional (unset: the scenario's own).
 
     ``sensors`` names a preset (``typical``: see ``sim_core.realism.SENSOR_PRESETS``);
-    ``sensor_noise`` sets groups on top of it.
+    ``sensor_noise`` sets groups on top of it. The fields are the rows of
+    ``sim_core.loop_settings`` (their meaning, unit and bounds).
     """
-
-    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
-
-    # Each field's meaning, unit and bounds: sim_core.loop_settings (checked by a test).
-    sensors: Literal["none", "raw", "typical"] | None = Field(
-        default=None, description=describe("sensors"), json_schema_extra=schema_extra("sensors")
-    )
-    sensor_noise: SensorGroups | None = Field(
-        default=None,
-        description=describe("sensor_noise"),
-        json_schema_extra=schema_extra("sensor_noise"),
-    )
-    sensor_bias: SensorGroups | None = Field(
-        default=None,
-        description=describe("sensor_bias"),
-        json_schema_extra=schema_extra("sensor_bias"),
-    )
-    noise_seed: int | None = Field(
-        default=None,
-        ge=LOOP["noise_seed"].low,
-        le=LOOP["noise_seed"].high,
-        description=describe("noise_seed"),
-        json_schema_extra=schema_extra("noise_seed"),
-    )
-    delay: float | None = Field(
-        default=None,
-        ge=LOOP["delay"].low,
-        le=LOOP["delay"].high,
-        description=describe("delay"),
-        json_schema_extra=schema_extra("delay"),
-    )
-    thruster_lag: list[float] | None = Field(
-        default=None,
-        description=describe("thruster_lag"),
-        json_schema_extra=schema_extra("thruster_lag"),
-    )
-    thruster_rate_limit: list[float] | None = Field(
-        default=None,
-        description=describe("thruster_rate_limit"),
-        json_schema_extra=schema_extra("thruster_rate_limit"),
-    )
-    plant: str | None = Field(
-        default=None, description=describe("plant"), json_schema_extra=schema_extra("plant")
-    )
-    perturb: dict[str, float] | None = Field(
-        default=None, description=describe("perturb"), json_schema_extra=schema_extra("perturb")
-    )
-    current: list[float] | None = Field(
-        default=None, description=describe("current"), json_schema_extra=schema_extra("current")
-    )
-    estimator: Literal["none", "ekf"] | None = Field(
-        default=None, description=describe("estimator"), json_schema_extra=schema_extra("estimator")
-    )
-    filter_q_lin: float | None = Field(
-        default=None,
-        ge=LOOP["filter_q_lin"].low,
-        le=LOOP["filter_q_lin"].high,
-        description=describe("filter_q_lin"),
-        json_schema_extra=schema_extra("filter_q_lin"),
-    )
-    filter_q_ang: float | None = Field(
-        default=None,
-        ge=LOOP["filter_q_ang"].low,
-        le=LOOP["filter_q_ang"].high,
-        description=describe("filter_q_ang"),
-        json_schema_extra=schema_extra("filter_q_ang"),
-    )
-    filter_r_scale: float | None = Field(
-        default=None,
-        ge=LOOP["filter_r_scale"].low,
-        le=LOOP["filter_r_scale"].high,
-        description=describe("filter_r_scale"),
-        json_schema_extra=schema_extra("filter_r_scale"),
-    )
-    command: Literal["plain", "lead"] | None = Field(
-        default=None, description=describe("command"), json_schema_extra=schema_extra("command")
-    )
-    lead_time: float | None = Field(
-        default=None,
-        ge=LOOP["lead_time"].low,
-        le=LOOP["lead_time"].high,
-        description=describe("lead_time"),
-        json_schema_extra=schema_extra("lead_time"),
-    )
-    feedforward: float | None = Field(
-        default=None,
-        ge=LOOP["feedforward"].low,
-        le=LOOP["feedforward"].high,
-        description=describe("feedforward"),
-        json_schema_extra=schema_extra("feedforward"),
-    )
-    solve_period: float | None = Field(
-        default=None,
-        ge=LOOP["solve_period"].low,
-        le=LOOP["solve_period"].high,
-        description=describe("solve_period"),
-        json_schema_extra=schema_extra("solve_period"),
-    )
 
     @field_validator("thruster_lag", "thruster_rate_limit", mode="before")
     @classmethod
@@ -170,9 +114,10 @@ class LoopSpec(BaseModel):
     def parse(cls, data: dict[str, Any]) -> LoopSpec:
         """Validate a mapping; ScenarioError with a one-line message on any problem."""
         try:
-            return cls.model_validate(data)
+            spec: LoopSpec = cls.model_validate(data)
         except ValidationError as exc:
             raise ScenarioError(one_line(exc, "loop")) from None
+        return spec
 
     def overrides(self) -> dict[str, Any]:
         """The ``Scenario`` fields this spec sets."""

@@ -40,6 +40,7 @@ from sim_core.engines._stages import feedforward_table
 from sim_core.errors import EulerSingularityError, RiccatiError
 from sim_core.estimators import Estimator
 from sim_core.gains import Gains
+from sim_core.loop_settings import LOOP_SETTINGS
 from sim_core.riccati import solve_care
 from sim_core.scenarios import DISTURBANCE_AMPLITUDE, DISTURBANCE_FREQUENCY, Scenario
 from sim_core.vehicle import Vehicle
@@ -348,29 +349,19 @@ def _too_stiff(full: int, k: int) -> str:
     )
 
 
-#: Settings the lanes of one lockstep group must share (a condition varies the plant, the
-#: noise draw and the current, never these).
+#: Settings the lanes of one lockstep group must share: the run's own, and every loop
+#: setting a condition does not vary (``LoopSetting.per_condition``: the plant, the noise
+#: draw and the current may differ from lane to lane).
 _SHARED = (
     "n_steps",
     "dt",
-    "delay_steps",
-    "thruster_lag",
-    "thruster_rate_limit",
     "saturation",
     "disturbance",
     "disturbance_known",
     "divergence_bound",
     "vehicle",
     "start",
-    "sensor_suite",
-    "estimator",
-    "filter_q_lin",
-    "filter_q_ang",
-    "filter_r_scale",
-    "command",
-    "lead_time",
-    "feedforward",
-    "solve_period",
+    *(s.attr for s in LOOP_SETTINGS if not s.per_condition),
 )
 
 
