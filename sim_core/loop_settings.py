@@ -80,6 +80,8 @@ class LoopSetting:
         ):
             return None
         shown = list(vals) if isinstance(values, tuple) else values
+        if self.above_low and self.low == 0.0 and self.high is None:
+            return f"{where} must be positive and finite, got {shown}"
         unit = f" {self.unit}" if self.unit and self.unit != "-" else ""
         if self.low is not None and self.high is not None:
             return f"{where} must be between {self.low:g} and {self.high:g}{unit}, got {shown}"

@@ -133,8 +133,17 @@ def test_lanes_must_share_what_a_condition_does_not_vary() -> None:
     other = variants[1].with_overrides(delay=0.05)
     veh = Vehicle.load(variants[0].vehicle)
     z = variants[0].reference_trajectory(np.arange(variants[0].n_steps + 1) * 0.01)
-    with pytest.raises(ValueError, match="delay_steps"):
+    with pytest.raises(ValueError, match="lockstep lanes must share delay"):
         run_fast_lanes([variants[0], other], variants[0].paper_gains, veh, z)
+    # The shared settings are the loop settings' rows a condition does not vary.
+    from sim_core.engines.fast import _SHARED
+    from sim_core.loop_settings import LOOP_SETTINGS
+
+    for s in LOOP_SETTINGS:
+        assert (s.attr in _SHARED) == (not s.per_condition), s.name
+    assert {s.name for s in LOOP_SETTINGS if s.per_condition} == {
+        "sensor_noise", "sensor_bias", "noise_seed", "plant", "perturb", "current"
+    }  # fmt: skip
     assert run_fast_lanes([], variants[0].paper_gains, veh, z) == []
 
 
