@@ -40,6 +40,11 @@ from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from tuner.optuna_adapter import backend_of, drop_large_studies
+from tuner.optuna_adapter.dashboard import (
+    check_dashboard_version,
+    dashboard_cache,
+    drop_large_dashboard_studies,
+)
 
 ASSETS = Path(__file__).resolve().parent / "dashboard"
 
@@ -68,27 +73,17 @@ class OptunaDashboardRouter:
         self.app = app
         self.token = token
         self.storage = storage
+        check_dashboard_version()
         od = wsgi(storage)
-        # Its private per-process cache (optuna_dashboard._inmemory_cache.InMemoryCache);
-        # absent in another version, the bound is then not applied.
-        self._od_cache = getattr(od, "_inmemory_cache", None)
+        self._od_cache = dashboard_cache(od)  # private to the package: the adapter's
         # a2wsgi types its ASGI side with its own TypedDicts; Starlette's are the same dicts.
         self.optuna: ASGIApp = WSGIMiddleware(od)  # type: ignore[assignment]
 
     def bound_cache(self) -> None:
         """Drop the studies of more than ``OPTUNA_DASHBOARD_KEEPS`` trials from
         optuna-dashboard's cache (it re-reads a study after 10 s anyway) and from its
-        storage's cache. Both are private to their packages: what is not found is left."""
-        cache = self._od_cache
-        dropped = False
-        trials = getattr(cache, "_trials_cache", None)
-        lock = getattr(cache, "_trials_cache_lock", None)
-        if isinstance(trials, dict) and lock is not None:
-            with lock:
-                for sid in [k for k, v in trials.items() if len(v) > OPTUNA_DASHBOARD_KEEPS]:
-                    del trials[sid]
-                    dropped = True
-                    getattr(cache, "_trials_last_fetched_at", {}).pop(sid, None)
+        storage's cache (both private to their packages: ``tuner.optuna_adapter``)."""
+        dropped = drop_large_dashboard_studies(self._od_cache, OPTUNA_DASHBOARD_KEEPS)
         dropped = drop_large_studies(self.storage, OPTUNA_DASHBOARD_KEEPS) or dropped
         if dropped:
             release_memory()

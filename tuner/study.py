@@ -51,13 +51,9 @@ from tuner.loop import LoopSpec
 from tuner.missions import build_scenario, check_missions
 from tuner.objective import CandidateFailed, ObjectiveSpec, SdreObjective, downsample
 from tuner.optuna_adapter import backend_of, study_id
-from tuner.optuna_adapter.batched import (
-    BatchedRDBStorage,
-    MedianPruner,
-    WilcoxonPruner,
-    use_light_reads,
-)
+from tuner.optuna_adapter.batched import BatchedRDBStorage, use_light_reads
 from tuner.optuna_adapter.batched import hold as hold_trial
+from tuner.optuna_adapter.pruners import MedianPruner, WilcoxonPruner
 from tuner.samplers import (
     FAILED_CONSTRAINT,
     FAILURE_CONSTRAINED,

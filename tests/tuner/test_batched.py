@@ -179,7 +179,8 @@ def test_what_tell_hands_back_is_what_the_database_holds(tmp_path: Path) -> None
 
 
 def test_the_light_median_pruner_decides_as_optunas(tmp_path: Path) -> None:
-    from tuner.optuna_adapter.batched import MedianPruner, use_light_reads
+    from tuner.optuna_adapter.batched import use_light_reads
+    from tuner.optuna_adapter.pruners import MedianPruner
 
     mine, _ = _storages(tmp_path)
     ours = MedianPruner(n_startup_trials=5, n_warmup_steps=1)
@@ -217,7 +218,7 @@ def test_the_wilcoxon_pruner_decides_as_optunas_without_copying_the_best(
 ) -> None:
     import copy
 
-    from tuner.optuna_adapter.batched import WilcoxonPruner
+    from tuner.optuna_adapter.pruners import WilcoxonPruner
 
     mine, _ = _storages(tmp_path)
     with pytest.warns(optuna.exceptions.ExperimentalWarning):

@@ -4,8 +4,11 @@ sdre-tune reads and writes Optuna's storage faster than Optuna's public API can 
 transaction per trial, reads of only the trials that changed, its tables read directly for
 pages of 100,000 trials), and that needs Optuna's private modules and attributes: its RDB
 table models, its cache's internals, a study's storage and ids, the search-space transform
-its samplers use. Every such use is here or in ``tuner.optuna_adapter.batched`` (the batched
-storage, which subclasses ``RDBStorage``); the rest of the project calls the names below.
+its samplers use. Every such use is here or in a module beside it: ``batched`` (the
+workers' storage, which subclasses ``RDBStorage``: writes held to one transaction a trial,
+incremental reads, a guarded pop), ``pruners`` (Optuna's pruners over that storage's step
+index) and ``dashboard`` (optuna-dashboard's private trial cache, on the releases of
+``CHECKED_DASHBOARD``); the rest of the project calls the names below.
 ``tests/tuner/test_optuna_adapter.py`` checks that no other module reaches a private name,
 and that the installed Optuna is one this adapter was checked against (``CHECKED``), which
 is also the bound on ``optuna`` in ``pyproject.toml``.
