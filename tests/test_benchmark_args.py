@@ -70,3 +70,15 @@ def test_nav_study_rejects_bad_seeds(args: list[str], message: str) -> None:
 )
 def test_solve_period_rejects_bad_arguments(args: list[str], message: str) -> None:
     _refused([sys.executable, "benchmarks/solve_period.py", *args], message)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--runs", "0"], "--runs must be between 1 and 20"),
+        (["--workers", "many"], "--workers must be auto or a whole number"),
+        (["--checkout", "/nonexistent"], "--checkout /nonexistent: no test.sh there"),
+    ],
+)
+def test_suite_time_rejects_bad_arguments(args: list[str], message: str) -> None:
+    _refused([sys.executable, "benchmarks/suite_time.py", *args], message)
