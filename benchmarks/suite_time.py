@@ -33,13 +33,19 @@ def _report(xml: Path) -> dict[str, Any]:
     root = ET.parse(xml).getroot()
     tests: list[tuple[float, str]] = []
     counts = {"passed": 0, "failed": 0, "errors": 0, "skipped": 0}
+    bad: list[dict[str, str]] = []
     for case in root.iter("testcase"):
         name = f"{case.get('classname', '')}::{case.get('name', '')}"
         tests.append((float(case.get("time", 0.0)), name))
-        if case.find("failure") is not None:
-            counts["failed"] += 1
-        elif case.find("error") is not None:
-            counts["errors"] += 1
+        problem = case.find("failure")
+        if problem is None:
+            problem = case.find("error")
+        if problem is not None:
+            kind = "failed" if problem.tag == "failure" else "errors"
+            counts[kind] += 1
+            bad.append(
+                {"test": name, "kind": kind, "message": (problem.get("message") or "")[:300]}
+            )
         elif case.find("skipped") is not None:
             counts["skipped"] += 1
         else:
@@ -50,6 +56,7 @@ def _report(xml: Path) -> dict[str, Any]:
         "tests": len(tests),
         "sum_of_test_times_s": round(sum(t for t, _ in tests), 1),
         "slowest": [{"s": round(t, 2), "test": n} for t, n in tests[:10]],
+        "not_passed": bad[:30],
     }
 
 
