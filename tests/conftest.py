@@ -13,9 +13,12 @@ from tests.pg import PgServer, started_server
 
 # Each test worker process (pytest-xdist's gw0, gw1, ...) takes its servers' ports from a
 # range of its own, below the system's ephemeral ports (32768 up): two workers never pick
-# the same port between choosing and binding it (sdre_tune.local.free_port).
-_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "gw0")
-if "SDRE_TUNE_PORTS" not in os.environ and _WORKER.startswith("gw"):
+# the same port between choosing and binding it (sdre_tune.local.free_port). Set in every
+# worker whatever it inherited: the controller process imports this file too, before it
+# starts the workers, which inherit its environment (measured: with the range set only
+# when unset, every worker inherited gw0's, and at 3 workers servers lost their ports).
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _WORKER.startswith("gw"):
     _LO = 20000 + 1000 * (int(_WORKER[2:]) % 12)
     os.environ["SDRE_TUNE_PORTS"] = f"{_LO}-{_LO + 999}"
 

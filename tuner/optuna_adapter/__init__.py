@@ -37,17 +37,26 @@ class UncheckedOptunaError(RuntimeError):
     """The installed Optuna is not a release this adapter was checked against."""
 
 
+def check_release(
+    package: str, installed: str, checked: tuple[str, ...], module: str, constant: str
+) -> None:
+    """Raise ``UncheckedOptunaError`` unless release ``installed`` of ``package`` is one of
+    ``checked`` (major.minor), the releases ``module``'s private uses were checked against
+    (its ``constant``); the message says what to do."""
+    if ".".join(installed.split(".")[:2]) not in checked:
+        raise UncheckedOptunaError(
+            f"{package} {installed} is installed, but {module} was checked against "
+            f"{package} {', '.join(checked)} only: install the pinned one "
+            "(pip install -c requirements/constraints.txt -e .), or check its uses of the "
+            f"package's private API against this release and add it to {constant}"
+        )
+
+
 def check_version(version: str | None = None) -> None:
     """Raise ``UncheckedOptunaError`` unless ``version`` (default: the installed Optuna's) is
     one of ``CHECKED``; the message says what to do."""
-    version = optuna.__version__ if version is None else version
-    if ".".join(version.split(".")[:2]) not in CHECKED:
-        raise UncheckedOptunaError(
-            f"Optuna {version} is installed, but tuner.optuna_adapter was checked against "
-            f"Optuna {', '.join(CHECKED)} only: install the pinned one "
-            "(pip install -c requirements/constraints.txt -e .), or check the adapter's uses "
-            "of Optuna's private API against this release and add it to CHECKED"
-        )
+    installed = optuna.__version__ if version is None else version
+    check_release("Optuna", installed, CHECKED, "tuner.optuna_adapter", "CHECKED")
 
 
 def storage_of(study: optuna.Study) -> optuna.storages.BaseStorage:

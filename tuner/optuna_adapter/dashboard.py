@@ -15,7 +15,7 @@ from __future__ import annotations
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
-from tuner.optuna_adapter import UncheckedOptunaError
+from tuner.optuna_adapter import check_release
 
 #: The optuna-dashboard releases (major.minor) whose private cache this was checked against.
 CHECKED_DASHBOARD = ("0.21",)
@@ -29,13 +29,7 @@ def check_dashboard_version(installed: str | None = None) -> None:
             installed = version("optuna-dashboard")
         except PackageNotFoundError:
             return  # not installed: nothing reaches into it
-    if ".".join(installed.split(".")[:2]) not in CHECKED_DASHBOARD:
-        raise UncheckedOptunaError(
-            f"optuna-dashboard {installed} is installed, but tuner.optuna_adapter.dashboard "
-            f"was checked against {', '.join(CHECKED_DASHBOARD)} only: install the pinned one "
-            "(pip install -c requirements/constraints.txt -e .), or check its uses of the "
-            "package's private cache against this release and add it to CHECKED_DASHBOARD"
-        )
+    check_release("optuna-dashboard", installed, CHECKED_DASHBOARD, __name__, "CHECKED_DASHBOARD")
 
 
 def dashboard_cache(app: Any) -> Any:
