@@ -40,11 +40,7 @@ from starlette.responses import JSONResponse
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from tuner.optuna_adapter import backend_of, drop_large_studies
-from tuner.optuna_adapter.dashboard import (
-    check_dashboard_version,
-    dashboard_cache,
-    drop_large_dashboard_studies,
-)
+from tuner.optuna_adapter.dashboard import dashboard_cache, drop_large_dashboard_studies
 
 ASSETS = Path(__file__).resolve().parent / "dashboard"
 
@@ -73,9 +69,10 @@ class OptunaDashboardRouter:
         self.app = app
         self.token = token
         self.storage = storage
-        check_dashboard_version()
         od = wsgi(storage)
-        self._od_cache = dashboard_cache(od)  # private to the package: the adapter's
+        # Private to the package (the adapter's; checked against CHECKED_DASHBOARD by the
+        # tests, as Optuna's release is): on another release what is not found is left.
+        self._od_cache = dashboard_cache(od)
         # a2wsgi types its ASGI side with its own TypedDicts; Starlette's are the same dicts.
         self.optuna: ASGIApp = WSGIMiddleware(od)  # type: ignore[assignment]
 
