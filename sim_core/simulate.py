@@ -386,12 +386,12 @@ def simulate_conditions(
         if on_checkpoint is None or not stops:
             return out
         return _replay_pauses(out, stops, on_checkpoint, t, vehicle)
-    from sim_core.engines._lanes import LANES
+    from sim_core.engines._lanes import group_ranges
     from sim_core.engines.fast import run_fast_lanes
 
     results: list[SimulationResult] = []
-    for g0 in range(0, len(variants), LANES):
-        group = variants[g0 : g0 + LANES]
+    for g0, g1 in group_ranges(len(variants)):
+        group = variants[g0:g1]
         runs = run_fast_lanes(
             group,
             gains,
@@ -438,7 +438,7 @@ def _replay_pauses(
 ) -> list[SimulationResult]:
     """``simulate_conditions``' pauses after the reference engine's full runs: the same
     groups, the same partial views at each pause, the same stop."""
-    from sim_core.engines._lanes import LANES
+    from sim_core.engines._lanes import group_ranges
 
     def at(i: int, k: int, stopped: bool) -> SimulationResult:
         r = results[i]
@@ -447,8 +447,8 @@ def _replay_pauses(
         return truncated(r, k, vehicle, stopped=stopped)
 
     out: list[SimulationResult] = []
-    for g0 in range(0, len(results), LANES):
-        idx = range(g0, min(g0 + LANES, len(results)))
+    for g0, g1 in group_ranges(len(results)):
+        idx = range(g0, g1)
         for k in stops:
             if not on_checkpoint(float(t[k]), [at(i, k, False) for i in idx]):
                 return out + [at(i, k, True) for i in idx]

@@ -27,7 +27,6 @@ from multiprocessing import get_context
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from sim_core import Gains, Scenario
 from sim_core.simulate import simulate_conditions
@@ -93,6 +92,10 @@ def violation_bound(n: int, k: int, beta: float = BETA) -> float:
         return 1.0
     if k == 0:
         return float(1.0 - beta ** (1.0 / n))
+    # scipy.stats on first use: importing it costs every process that imports this module
+    # (the service, its workers, the CLI) 0.3 s, and most never certify.
+    from scipy import stats
+
     return float(stats.beta.ppf(1.0 - beta, k + 1, n - k))
 
 
@@ -124,18 +127,19 @@ def run_part(
 ) -> list[dict[str, Any]]:
     """One gain set's runs on ``conds``: each a dict of ``figures`` and ``diverged``.
 
-    The conditions go through the fast engine's lockstep lanes in groups of ``LANES``
-    (they share the gains and the reference), one group at a time so that only a group's
-    trajectories are held (about 1 MB each). A part that starts on a multiple of ``LANES``
-    gives the runs the whole list gives at those places, bit for bit: how the conditions are
-    split (processes, the service's chunks) does not change the report.
+    The conditions go through the fast engine's lockstep lanes in its groups
+    (``sim_core.engines._lanes.group_ranges``: they share the gains and the reference), one
+    group at a time so that only a group's trajectories are held (about 1 MB each). A part
+    made of whole groups of the whole list (``split``) gives the runs the whole list gives
+    at those places, bit for bit: how the conditions are split (processes, the service's
+    chunks) does not change the report.
     """
-    from sim_core.engines._lanes import LANES
+    from sim_core.engines._lanes import group_ranges
 
     cand = as_candidate(gains)
     out: list[dict[str, Any]] = []
-    for i in range(0, len(conds), LANES):
-        part = [cand.adjust(scenario.with_overrides(**c.overrides())) for c in conds[i : i + LANES]]
+    for a, b in group_ranges(len(conds)):
+        part = [cand.adjust(scenario.with_overrides(**c.overrides())) for c in conds[a:b]]
         out += [
             {"diverged": r.diverged, **figures(r.summary())}
             for r in simulate_conditions(part, cand.gains)
@@ -146,11 +150,13 @@ def run_part(
 def split(n: int, parts: int) -> list[tuple[int, int]]:
     """``n`` conditions in at most ``parts`` contiguous ranges of whole lane groups (the last
     may be short), as even as the groups allow."""
-    from sim_core.engines._lanes import LANES
+    from sim_core.engines._lanes import group_ranges
 
-    groups = -(-n // LANES)
-    parts = max(1, min(parts, groups))
-    bounds = np.minimum(np.linspace(0, groups, parts + 1).round().astype(int) * LANES, n)
+    ranges = group_ranges(n)
+    edges = [0] + [b for _, b in ranges]
+    parts = max(1, min(parts, len(ranges)))
+    cuts = np.linspace(0, len(ranges), parts + 1).round().astype(int)
+    bounds = [edges[c] for c in cuts]
     return [(int(a), int(b)) for a, b in itertools.pairwise(bounds) if b > a]
 
 

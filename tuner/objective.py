@@ -347,13 +347,18 @@ class SdreObjective:
         self.conditions = list(conditions or [])
         self.aggregation = aggregation
         self._vehicles = {s.vehicle: Vehicle.load(s.vehicle) for s in self.scenarios}
-        #: Conditions run together: the fast engine's lockstep group (one at a time on the
-        #: reference engine, which has no lanes).
-        self.group = 1
+        #: Conditions run together (index ranges), without and with a pruner: the fast
+        #: engine's lockstep groups, narrow ones under a pruner (one at a time on the
+        #: reference engine, which has no lanes). Why narrow: a pruned candidate stops at
+        #: a group's pause or end, and K = 16 as one wide group costs 1.7 times the first
+        #: narrow group of 8 that would have pruned it (``sim_core.engines._lanes``).
+        one_by_one = [(c, c + 1) for c in range(len(self.conditions))]
+        self.groups = {False: one_by_one, True: one_by_one}
         if engine == "fast":
-            from sim_core.engines._lanes import LANES
+            from sim_core.engines._lanes import group_ranges
 
-            self.group = LANES
+            k = len(self.conditions)
+            self.groups = {False: group_ranges(k), True: group_ranges(k, wide=False)}
         if self.conditions:
             # The paper's gains on every condition: each condition's terms are normalized by
             # the paper's on the same condition, so a hard condition does not dominate.
@@ -581,14 +586,14 @@ class SdreObjective:
             norms: dict[int, dict[str, float]] = {}
             figs: dict[int, dict[str, float]] = {}
             results: dict[int, SimulationResult] = {}
-            for g0 in range(0, k, self.group):
-                part = seq[g0 : g0 + self.group]
+            for g0, g1 in self.groups[report is not None]:
+                part = seq[g0:g1]
                 runs = self._fly_group(cand, si, part, report, ev)
                 if runs is None:
                     return ev
                 # Once the last group has flown there is no work left to save: its values
                 # are reported for the record, and the candidate is not pruned on them.
-                last = si == n_sc - 1 and g0 + self.group >= k
+                last = si == n_sc - 1 and g1 >= k
                 for ci, res in zip(part, runs, strict=True):
                     terms = Terms.of(res, vehicle.tau_max)
                     norm = self.normalize(terms, self.condition_baselines[si][ci].terms)

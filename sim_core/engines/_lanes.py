@@ -41,15 +41,59 @@ HALTED = 7
 #: Per-lane statistics (``stats`` rows, columns as the scalar kernel's ``S_*``).
 N_STATS = K.N_STATS
 
-#: Lanes of one group, a compile-time constant so that every loop over the lanes has a
-#: known trip count (unrolled and vectorized); fewer conditions are padded with ended lanes.
-LANES = 8
+#: Lanes of one group: two widths, each a compile-time constant so that every loop over the
+#: lanes has a known trip count (unrolled and vectorized). The width reaches the kernels as
+#: the type of ``LaneWorkRec.width``, a tuple of that many zeros (a tuple's length is part of
+#: its type, so ``len(width)`` is a constant and each width compiles its own kernels). Fewer
+#: conditions than a group's width are padded with ended lanes.
+#: Why two (measured, ``docs/results/speed.md``, "Two widths of lanes"): a group of 16 flies
+#: K = 16 conditions in 0.86 of the time two groups of 8 take (one shared Schur form where
+#: there were two), but a group of 8 flies K <= 8 in 0.74 of a padded group of 16's.
+NARROW = 8
+WIDE = 16
+#: The type of a kernel's ``width`` argument: a tuple of L zeros.
+W = tuple[float, ...]
+
+
+def group_sizes(n: int, wide: bool = True) -> list[tuple[int, int]]:
+    """How ``n`` conditions are flown: (conditions, width) per group, in order.
+
+    Wide groups while more than a narrow group's worth remain, then one narrow group for
+    the rest (at most ``NARROW``): K = 12 is one wide group, K = 20 a wide and a narrow.
+    ``wide=False``: narrow groups only (a pruned robust trial stops at a group's end, so
+    smaller groups waste less on a candidate that is pruned; ``tuner.objective``)."""
+    out: list[tuple[int, int]] = []
+    left = n
+    while left > NARROW:
+        take = min(left, WIDE if wide else NARROW)
+        out.append((take, WIDE if take > NARROW else NARROW))
+        left -= take
+    if left > 0:
+        out.append((left, NARROW))
+    return out
+
+
+def group_ranges(n: int, wide: bool = True) -> list[tuple[int, int]]:
+    """The index ranges [a, b) of ``group_sizes(n, wide)``'s groups. Every group but the
+    last is full, so a run of whole groups from these ranges, flown on its own, is split into
+    the same groups (``tuner.certify.split`` relies on it)."""
+    out: list[tuple[int, int]] = []
+    a = 0
+    for used, _ in group_sizes(n, wide):
+        out.append((a, a + used))
+        a += used
+    return out
+
+
+def width_token(lanes: int) -> W:
+    """``LaneWorkRec.width`` for a group of ``lanes``."""
+    return (0.0,) * lanes
 
 
 class LaneWorkspace:
     """Scratch arrays of the lockstep kernel for L lanes (allocated once per group)."""
 
-    def __init__(self, lanes: int = LANES) -> None:
+    def __init__(self, lanes: int = NARROW) -> None:
         f = np.zeros
         n = K.N
         self.lanes = lanes
@@ -71,7 +115,9 @@ LF_ACT, LF_CONV, LF_UNDO, LF_BEST, LF_OWN = range(5)
 
 
 @njit(cache=True)
-def residual_lanes(P3: F, Aeta3: F, G3: F, qd: F, RES3: F, PA3: F, PE3: F, acc: F, out: F) -> None:
+def residual_lanes(
+    width: W, P3: F, Aeta3: F, G3: F, qd: F, RES3: F, PA3: F, PE3: F, acc: F, out: F
+) -> None:
     """``_kernels.residual`` for every lane at once: RES and the relative residual ``out``.
 
     The same measure from the same structure (A and E act among the rates only), written
@@ -83,7 +129,7 @@ def residual_lanes(P3: F, Aeta3: F, G3: F, qd: F, RES3: F, PA3: F, PE3: F, acc: 
     is scratch.
     """
     n = 12
-    L = LANES
+    L = len(width)
     NL = n * L
     P = P3.ravel()
     Aeta = Aeta3.ravel()
@@ -202,14 +248,14 @@ def sylvester_factor(Tf: F, fac: F) -> int:
 
 
 @njit(cache=True)
-def sylvester_lanes(Tf: F, fac: F, nb: int, C: F, rhs: F) -> None:
+def sylvester_lanes(width: W, Tf: F, fac: F, nb: int, C: F, rhs: F) -> None:
     """``_kernels.sylvester_tt`` with one T and L right-hand sides: T^T Y + Y T = C, in place.
 
     C is (12, 12, L), symmetric in its first two indices; ``fac`` holds T's ``nb`` factored
     blocks (``sylvester_factor``), in the recursion's order; ``rhs`` (4 L) is scratch.
     """
     n = 12
-    L = LANES
+    L = len(width)
     for bi in range(nb):
         f = fac[bi * FAC : (bi + 1) * FAC]
         r0, c0, p, q = int(f[0]), int(f[1]), int(f[2]), int(f[3])
@@ -261,7 +307,7 @@ def sylvester_lanes(Tf: F, fac: F, nb: int, C: F, rhs: F) -> None:
 
 
 @njit(cache=True)
-def lyap_lanes(Tf: F, Uf: F, fac: F, nb: int, W: F, X: F, C: F, Z: F, S: F) -> None:
+def lyap_lanes(width: W, Tf: F, Uf: F, fac: F, nb: int, W: F, X: F, C: F, Z: F, S: F) -> None:
     """Acl^T X + X Acl = -W for every lane, given the shared Acl's Schur form (Tf, Uf) and
     its factored Sylvester blocks (``fac``, ``nb``).
 
@@ -271,7 +317,7 @@ def lyap_lanes(Tf: F, Uf: F, fac: F, nb: int, W: F, X: F, C: F, Z: F, S: F) -> N
     between two left products gives the right product (W, Y and X are symmetric).
     """
     n = 12
-    L = LANES
+    L = len(width)
     Ut = Uf.reshape(n, n)  # the column-major U read row by row: U^T
     U = Ut.T
     Wf = W.reshape(n, n * L)
@@ -284,7 +330,7 @@ def lyap_lanes(Tf: F, Uf: F, fac: F, nb: int, W: F, X: F, C: F, Z: F, S: F) -> N
             for lane in range(L):
                 X[i, a, lane] = -Z[a, i, lane]
     np.dot(Ut, Xf, Cf)  # C = -U^T (U^T W)^T = -U^T W U
-    sylvester_lanes(Tf, fac, nb, C, S)
+    sylvester_lanes(width, Tf, fac, nb, C, S)
     np.dot(U, Cf, Zf)  # Z = U Y
     for i in range(n):
         for a in range(n):
@@ -294,11 +340,11 @@ def lyap_lanes(Tf: F, Uf: F, fac: F, nb: int, W: F, X: F, C: F, Z: F, S: F) -> N
 
 
 @njit(cache=True)
-def _mean_closed_loop(P: F, Aeta: F, G: F, use: U8, Acl: F) -> None:
+def _mean_closed_loop(width: W, P: F, Aeta: F, G: F, use: U8, Acl: F) -> None:
     """The mean over the lanes in ``use`` of A - E P (the SDC structure: A and E act among
     the rates only, the kinematic rows are the identity from each rate to its position)."""
     n = 12
-    L = LANES
+    L = len(width)
     cnt = 0
     for lane in range(L):
         if use[lane]:
@@ -328,7 +374,7 @@ def _warm_start_lanes(
     extrapolation, whichever has the smallest residual (into ``lv[LV_R0]``, the residual
     matrices into ``lm[LM_RES]``); the lanes' histories shift by one."""
     n = 12
-    L = LANES
+    L = len(lws.width)
     P, P_prev, P_prev2, stats = sol
     lm, lv = lws.m, lws.v
     RES, X = lm[LM_RES], lm[LM_X]
@@ -336,7 +382,7 @@ def _warm_start_lanes(
     r0, r1 = lv[LV_R0], lv[LV_R1]
     acc = lv[LV_ACC : LV_ACC + 3]
     best = lws.flags[LF_BEST]
-    residual_lanes(P, Aeta, G, qd, RES, PA, PE, acc, r0)
+    residual_lanes(lws.width, P, Aeta, G, qd, RES, PA, PE, acc, r0)
     for lane in range(L):
         best[lane] = 0
     if extrapolate:
@@ -350,7 +396,7 @@ def _warm_start_lanes(
                             Pe[i, j, lane] = (
                                 3.0 * (P[i, j, lane] - P_prev[i, j, lane]) + P_prev2[i, j, lane]
                             )
-            residual_lanes(Pe, Aeta, G, qd, R2, PA, PE, acc, r1)
+            residual_lanes(lws.width, Pe, Aeta, G, qd, R2, PA, PE, acc, r1)
             for lane in range(L):
                 if act[lane] and r1[lane] < r0[lane]:
                     best[lane] = order
@@ -397,7 +443,7 @@ def _chord_lanes(
     ``CHORD_RHO`` or the chord is paused; returns the iterations run (``lv[LV_RES]``: each
     lane's residual, ``flags[LF_CONV]``: the converged lanes)."""
     n = 12
-    L = LANES
+    L = len(lws.width)
     P, _, _, stats = sol
     tol, max_iter = solver.tol, solver.max_iter
     cstate, shared = lanes.cstate, lanes.shared
@@ -420,12 +466,12 @@ def _chord_lanes(
             refresh = False
             fresh = True
         shared[1] += 1
-        lyap_lanes(Tf, Uf, fac, int(cstate[2]), RES, X, C, Z, lws.s)
+        lyap_lanes(lws.width, Tf, Uf, fac, int(cstate[2]), RES, X, C, Z, lws.s)
         for i in range(n):
             for j in range(n):
                 for lane in range(L):
                     P[i, j, lane] += X[i, j, lane]
-        residual_lanes(P, Aeta, G, qd, RES, PA, PE, acc, rnew)
+        residual_lanes(lws.width, P, Aeta, G, qd, RES, PA, PE, acc, rnew)
         any_undo = False
         for lane in range(L):
             undo[lane] = 0
@@ -451,7 +497,7 @@ def _chord_lanes(
             else:
                 res[lane] = rnew[lane]
         if any_undo:
-            residual_lanes(P, Aeta, G, qd, RES, PA, PE, acc, rnew)
+            residual_lanes(lws.width, P, Aeta, G, qd, RES, PA, PE, acc, rnew)
         for lane in range(L):
             if conv[lane]:
                 _zero_lane(RES, lane)
@@ -471,13 +517,13 @@ def _factor_mean(
 ) -> bool:
     """Factor the mean closed loop of the unconverged lanes (the shared Schur form and its
     Sylvester blocks); False when it is not stable or cannot be factored."""
-    L = LANES
+    L = len(lws.width)
     cstate = lanes.cstate
     for lane in range(L):
         undo[lane] = 1 - conv[lane]  # (undo as scratch: the lanes of the mean)
     Acl = ws.mats[K.M_ACL]
     Tf, Uf = ws.cols[K.C_T], ws.cols[K.C_U]
-    _mean_closed_loop(P, Aeta, G, undo, Acl)
+    _mean_closed_loop(lws.width, P, Aeta, G, undo, Acl)
     max_re = K.schur(Acl, Tf, Uf, ws.vecs[K.V_WR], ws.vecs[K.V_WI], ws.work, ws.ints, ws.chars)
     lanes.shared[0] += 1
     for lane in range(L):
@@ -519,7 +565,7 @@ def riccati_lanes(
     steps of its own counts one ``hard`` step; past ``limit`` (unless negative) it gets
     ``need`` 2 instead: too stiff.
     """
-    L = LANES
+    L = len(lws.width)
     stats = sol[3]
     need, cstate = lanes.need, lanes.cstate
     r0, res = lws.v[LV_R0], lws.v[LV_RES]
@@ -552,19 +598,21 @@ def riccati_lanes(
             # measured slower: lanes contract poorly now and then and recover.)
             own[lane] = 1
             lanes.shared[2] += 1
-    return _own_newton(sol, Aeta, G, qd, solver, lanes, own, ws)
+    return _own_newton(sol, Aeta, G, qd, solver, lanes, lws, ws)
 
 
 @njit(cache=True, inline="always")
 def _own_newton(
-    sol: tuple[F, F, F, I64], Aeta: F, G: F, qd: F, solver: Any, lanes: Any, own: U8, ws: Any
+    sol: tuple[F, F, F, I64], Aeta: F, G: F, qd: F, solver: Any, lanes: Any, lws: Any, ws: Any
 ) -> bool:
-    """The lanes in ``own`` finish with Newton steps of their own (``_newton_lane``), are
-    too stiff, or are handed back; True if none is handed back or too stiff."""
+    """The lanes in ``lws.flags[LF_OWN]`` finish with Newton steps of their own
+    (``_newton_lane``), are too stiff, or are handed back; True if none is handed back or
+    too stiff."""
     P, P_prev, _, stats = sol
     need, hard, limit = lanes.need, lanes.hard, lanes.limit
+    own = lws.flags[LF_OWN]
     all_ok = True
-    for lane in range(LANES):
+    for lane in range(len(lws.width)):
         if not own[lane]:
             continue
         if limit >= 0 and hard[lane] > limit:
@@ -733,12 +781,12 @@ def _advance_lane(
 
 
 @njit(cache=True, inline="always")
-def _hand_back(k: int, lanes: Any) -> bool:
+def _hand_back(width: W, k: int, lanes: Any) -> bool:
     """After a failed shared solve: lanes past their limit end too stiff; True if some are
     to be handed back for a full solve (``skip`` then marks the lanes solved at k)."""
     done, need, skip = lanes.done, lanes.need, lanes.skip
     handed = False
-    for lane in range(LANES):
+    for lane in range(len(width)):
         if need[lane] == 2:
             done[lane] = TOO_STIFF
             lanes.end[lane] = k
@@ -746,7 +794,7 @@ def _hand_back(k: int, lanes: Any) -> bool:
         elif need[lane]:
             handed = True
     if handed:
-        for lane in range(LANES):
+        for lane in range(len(width)):
             skip[lane] = 1 if (done[lane] == RUNNING and not need[lane]) else 0
     return handed
 
@@ -783,8 +831,8 @@ def run_lanes(
     (diverged, too stiff, a failed solve): a robust trial fails on any condition's failure,
     so its other conditions need not fly on.
     """
-    L = LANES
     lws, ws = wss
+    L = len(lws.width)
     done, skip, need = lanes.done, lanes.skip, lanes.need
     A = ws.mats[K.M_A]
     act = lws.flags[LF_ACT]
@@ -811,7 +859,7 @@ def run_lanes(
             solved = riccati_lanes(
                 sol, hist, lws.g6[0], lws.g6[2], law.qd, solver, lanes, act, lws, ws
             )
-            if not solved and _hand_back(k, lanes):
+            if not solved and _hand_back(lws.width, k, lanes):
                 return K.NEED_SOLVE, k
         for lane in range(L):
             skip[lane] = 0

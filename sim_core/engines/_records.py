@@ -65,5 +65,7 @@ LaneRec = namedtuple(
     "LaneRec", ["done", "end", "skip", "need", "cstate", "shared", "hard", "limit"]
 )
 #: The lanes kernels' scratch arrays (``_lanes.LaneWorkspace``): matrices, the lanes' A_eta,
-#: B_v and G, vectors, the Sylvester buffer, flags.
-LaneWorkRec = namedtuple("LaneWorkRec", ["m", "g6", "v", "s", "flags"])
+#: B_v and G, vectors, the Sylvester buffer, flags, and the group's width as a tuple of that
+#: many zeros (``_lanes.width_token``: the width is part of the type, a constant to the
+#: kernels).
+LaneWorkRec = namedtuple("LaneWorkRec", ["m", "g6", "v", "s", "flags", "width"])

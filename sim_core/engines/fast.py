@@ -407,7 +407,7 @@ class _Group:
         max_fallbacks: int | None,
         stage: Estimator,
     ) -> _Group:
-        """The group's records for ``scenarios`` (padded to LANES; the first ``used`` real)."""
+        """The group's records for ``scenarios`` (padded to its width; the first ``used`` real)."""
         meas_list = _check_lanes(scenarios)
         first, L = scenarios[0], len(scenarios)
         n = first.n_steps
@@ -565,8 +565,8 @@ def run_fast_lanes(
     reference engine as closely as a lone run's do). Each run's ``elapsed_s`` is the group's
     time divided by the number of lanes; its ``stats`` are the lane's own counts plus the
     group's (``group_*``: lanes, shared Schur forms, shared iterations, lanes that finished a
-    step with Newton steps of their own). Groups hold ``_lanes.LANES`` conditions; more run
-    as several groups, fewer are padded.
+    step with Newton steps of their own). Groups hold 16 or 8 conditions
+    (``_lanes.group_sizes``); more run as several groups, fewer are padded.
 
     At each step index in ``checkpoints`` a group pauses and calls ``on_checkpoint(k, runs)``
     with its lanes' runs so far (a running lane's ``last`` is k - 1; an ended lane's run is
@@ -578,12 +578,13 @@ def run_fast_lanes(
     """
     if not scenarios:
         return []
-    if len(scenarios) > KL.LANES:  # groups of LANES, one after the other
-        return [
-            run
-            for i in range(0, len(scenarios), KL.LANES)
-            for run in run_fast_lanes(
-                scenarios[i : i + KL.LANES],
+    groups = KL.group_sizes(len(scenarios))
+    if len(groups) > 1:  # groups one after the other
+        out: list[EngineRun] = []
+        i = 0
+        for used, _ in groups:
+            out += run_fast_lanes(
+                scenarios[i : i + used],
                 gains,
                 vehicle,
                 z,
@@ -595,14 +596,15 @@ def run_fast_lanes(
                 on_checkpoint=on_checkpoint,
                 halt_on_failure=halt_on_failure,
             )
-        ]
-    used = len(scenarios)
+            i += used
+        return out
+    used, width = groups[0]
     # Padding: lanes beyond the conditions given are ended before they start.
-    padded = list(scenarios) + [scenarios[0]] * (KL.LANES - used)
+    padded = list(scenarios) + [scenarios[0]] * (width - used)
     stage = estimator or padded[0].estimator_stage(vehicle)
     g = _Group.make(padded, used, gains, vehicle, z, df, max_fallbacks, stage)
-    lws = KL.LaneWorkspace()
-    lrec = LaneWorkRec(lws.m, lws.g6, lws.v, lws.s, lws.flags)
+    lws = KL.LaneWorkspace(width)
+    lrec = LaneWorkRec(lws.m, lws.g6, lws.v, lws.s, lws.flags, KL.width_token(width))
     ws = WorkRec(*lws.scalar.arrays())
     n = g.loop.n_steps
     stops = sorted({int(c) for c in checkpoints if 0 < int(c) <= n}) if on_checkpoint else []

@@ -33,7 +33,8 @@ RUNS: tuple[tuple[str, dict[str, object]], ...] = (
 
 def warm(duration: float = 0.5) -> list[tuple[str, float]]:
     """Fly each of ``RUNS`` for ``duration`` s on the fast engine and a robust trial's lanes
-    (two conditions of ``spiral-path-real``); the seconds each took, compilation included."""
+    (two conditions of ``spiral-path-real``, a narrow group, and nine, a wide one); the
+    seconds each took, compilation included."""
     from sim_core import get_scenario, realism, simulate
     from sim_core.simulate import simulate_conditions
 
@@ -52,6 +53,10 @@ def warm(duration: float = 0.5) -> list[tuple[str, float]]:
     ]
     simulate_conditions(lanes, base.paper_gains, engine="fast")
     out.append(("lanes: 2 conditions of spiral-path-real", time.perf_counter() - t0))
+    t0 = time.perf_counter()
+    wide = [base.with_overrides(noise_seed=s) for s in range(1, 10)]
+    simulate_conditions(wide, base.paper_gains, engine="fast")
+    out.append(("lanes: 9 conditions (a wide group)", time.perf_counter() - t0))
     t0 = time.perf_counter()
     realism.led(np.ones((3, 6)), np.ones(6))
     out.append(("the command sent with a lead", time.perf_counter() - t0))

@@ -78,14 +78,34 @@ def test_each_lane_is_its_condition_s_run(name: str) -> None:
         assert res.engine_stats["steps"] == v.n_steps  # every step solved in the kernel
 
 
+@pytest.mark.parametrize(
+    ("n", "groups"),
+    [
+        (1, [(1, 8)]),
+        (8, [(8, 8)]),
+        (9, [(9, 16)]),
+        (16, [(16, 16)]),
+        (19, [(16, 16), (3, 8)]),
+        (24, [(16, 16), (8, 8)]),
+        (25, [(16, 16), (9, 16)]),
+        (40, [(16, 16), (16, 16), (8, 8)]),
+    ],
+)
+def test_conditions_are_split_into_wide_groups_then_one_narrow(
+    n: int, groups: list[tuple[int, int]]
+) -> None:
+    assert _lanes.group_sizes(n) == groups
+    assert sum(used for used, _ in groups) == n
+
+
 def test_more_conditions_than_lanes_run_as_groups_in_order() -> None:
-    n = _lanes.LANES + 3
+    n = _lanes.WIDE + 3  # a wide group, then a narrow one of 3
     variants = _variants("spiral-path-real", n, duration=3.0)
     gains = variants[0].paper_gains
     lanes = simulate_conditions(variants, gains)
     assert [r.scenario for r in lanes] == variants
     sizes = [r.engine_stats["group_lanes"] for r in lanes if r.engine_stats]
-    assert sizes == [_lanes.LANES] * _lanes.LANES + [3] * 3
+    assert sizes == [_lanes.WIDE] * _lanes.WIDE + [3] * 3
     for v, res in zip(variants, lanes, strict=True):
         assert _max_diff(res.x, simulate(v, gains).x) <= STATE_TOL
 
@@ -156,7 +176,8 @@ def test_the_reference_engine_runs_the_conditions_one_by_one() -> None:
 
 
 def test_pausing_at_checkpoints_changes_no_lane_and_shows_the_runs_so_far() -> None:
-    variants = _variants("spiral-path-real", 10, duration=2.0)  # a group of 8, then 2
+    n = _lanes.WIDE + 2
+    variants = _variants("spiral-path-real", n, duration=2.0)  # a wide group, then 2
     gains = variants[0].paper_gains
     plain = simulate_conditions(variants, gains)
     seen: list[tuple[float, list[int]]] = []
@@ -168,7 +189,8 @@ def test_pausing_at_checkpoints_changes_no_lane_and_shows_the_runs_so_far() -> N
 
     paused = simulate_conditions(variants, gains, checkpoints=(0.5, 1.5), on_checkpoint=look)
     # Each group pauses at each checkpoint with its own conditions' steps 0 .. k - 1.
-    assert seen == [(0.5, [50] * 8), (1.5, [150] * 8), (0.5, [50] * 2), (1.5, [150] * 2)]
+    w = _lanes.WIDE
+    assert seen == [(0.5, [50] * w), (1.5, [150] * w), (0.5, [50] * 2), (1.5, [150] * 2)]
     for a, b in zip(plain, paused, strict=True):  # the pauses change nothing, bit for bit
         assert np.array_equal(a.x, b.x) and np.array_equal(a.tau_cmd, b.tau_cmd)
         assert not b.stopped
@@ -176,20 +198,20 @@ def test_pausing_at_checkpoints_changes_no_lane_and_shows_the_runs_so_far() -> N
 
 @pytest.mark.parametrize("engine", ["fast", "reference"])
 def test_a_false_answer_stops_the_group_and_the_groups_after_it(engine: str) -> None:
-    variants = _variants("station-real", 10, duration=1.0)
+    variants = _variants("station-real", _lanes.WIDE + 2, duration=1.0)
     gains = variants[0].paper_gains
     whole = simulate_conditions(variants, gains, engine=engine)
     got = simulate_conditions(
         variants, gains, engine=engine, checkpoints=(0.4,), on_checkpoint=lambda t, r: False
     )
-    assert len(got) == 8  # the second group never ran
+    assert len(got) == _lanes.WIDE  # the second group never ran
     for a, b in zip(got, whole, strict=False):
         assert a.stopped and not a.diverged and a.t.shape[0] == 40
         assert np.array_equal(a.x, b.x[:40])  # the same run up to the stop
 
 
 def test_halting_on_a_failure_stops_the_others_at_the_same_step() -> None:
-    variants = _variants("spiral-path-real", 10, duration=10.0)
+    variants = _variants("spiral-path-real", _lanes.WIDE + 2, duration=10.0)
     # As above: a 3 m/s current sweeps condition 2 past the bound.
     variants[2] = variants[2].with_overrides(current=(3.0, 0.0, 0.0))
     variants = [v.with_overrides(divergence_bound=1.0) for v in variants]
@@ -197,7 +219,7 @@ def test_halting_on_a_failure_stops_the_others_at_the_same_step() -> None:
     whole = simulate_conditions(variants, gains)
     assert whole[2].diverged and not any(r.diverged for i, r in enumerate(whole) if i != 2)
     halted = simulate_conditions(variants, gains, halt_on_failure=True)
-    assert len(halted) == 8  # the group after the failure is not flown
+    assert len(halted) == _lanes.WIDE  # the group after the failure is not flown
     assert halted[2].diverged and halted[2].t_diverged == whole[2].t_diverged
     n2 = halted[2].t.shape[0]
     for i, r in enumerate(halted):
