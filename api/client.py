@@ -6,11 +6,12 @@ or what went wrong reaching it.
 
 from __future__ import annotations
 
-from typing import Any
-
-import httpx
+from typing import TYPE_CHECKING, Any
 
 from api.settings import Settings
+
+if TYPE_CHECKING:
+    import httpx
 
 
 class ClientError(Exception):
@@ -31,6 +32,10 @@ class Client:
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         if not self.base_url.startswith(("http://", "https://")):
             raise ClientError(f"service URL must start with http:// or https://: {self.base_url}")
+        # httpx on first use: every sdre-tune command imports this module, few talk to the
+        # service (0.07 s a start).
+        import httpx
+
         self._http = httpx.Client(base_url=self.base_url + "/api/v1", headers=headers, timeout=60)
 
     @classmethod
@@ -40,6 +45,8 @@ class Client:
 
     def request(self, method: str, path: str, **kwargs: Any) -> httpx.Response:
         """One request; a ClientError for anything but a 2xx."""
+        import httpx
+
         try:
             r = self._http.request(method, path, **kwargs)
         except httpx.HTTPError as exc:

@@ -19,7 +19,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from tuner.storage import DEFAULT_STORAGE
+from tuner.defaults import DEFAULT_STORAGE
 
 #: Where the CLI looks for the service unless told.
 DEFAULT_SERVICE_URL = "http://127.0.0.1:8000"

@@ -16,9 +16,6 @@ from typing import Any
 
 import click
 
-from api.client import ClientError
-from api.db import DatabaseError
-from api.settings import SettingsError
 from sdre_tune.export_options import export_format_options
 from sdre_tune.mission_options import mission_options, spec_fields
 from sdre_tune.objective_options import objective_from_options, objective_options
@@ -26,7 +23,6 @@ from sdre_tune.reports import certification_text
 from sdre_tune.robust_options import conditions_from_options, robust_options
 from sdre_tune.service_cli import register as register_service_commands
 from sim_core import (
-    ModelInputError,
     Scenario,
     SimulationResult,
     Vehicle,
@@ -37,10 +33,7 @@ from sim_core import (
 from sim_core.engines import ENGINES
 from sim_core.loop_settings import LOOP, LOOP_SETTINGS, describe
 from sim_core.names import AXES, FORCES, POSITION_AXES, axis_unit
-from tuner.candidate import Candidate, CandidateError, load_candidate, with_defaults
-from tuner.samplers import SamplerError
-from tuner.space import SearchSpaceError
-from tuner.study import TunerError
+from tuner.candidate import Candidate, load_candidate, with_defaults
 
 #: Exit codes: 1 for invalid input the program understood, 2 for command-line usage errors
 #: (click's convention), 3 for an unexpected internal error.
@@ -777,6 +770,29 @@ def _progress(message: str) -> None:
     click.echo(message, err=True)
 
 
+#: The input errors of the layers the commands use (module, class): each is a one-line
+#: message and ``EXIT_INPUT``. Looked up when an error is raised, among the modules already
+#: imported (an error of a module that was never imported cannot have been raised), so that
+#: a command imports only what it uses: ``simulate`` needs neither Optuna, SQLAlchemy nor
+#: httpx, 0.4 s of every start (``python -X importtime``).
+_INPUT_ERRORS = (
+    ("sim_core.errors", "ModelInputError"),
+    ("tuner.study", "TunerError"),
+    ("tuner.candidate", "CandidateError"),
+    ("tuner.space", "SearchSpaceError"),
+    ("tuner.samplers", "SamplerError"),
+    ("api.client", "ClientError"),
+    ("api.db", "DatabaseError"),
+    ("api.settings", "SettingsError"),
+)
+
+
+def _input_errors() -> tuple[type[BaseException], ...]:
+    """The classes of ``_INPUT_ERRORS`` whose modules are imported."""
+    mods = sys.modules
+    return tuple(getattr(mods[m], name) for m, name in _INPUT_ERRORS if m in mods)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     try:
@@ -798,18 +814,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except click.ClickException as exc:
         click.echo(f"sdre-tune: error: {exc.format_message()}", err=True)
         return EXIT_INPUT
-    except (
-        ModelInputError,
-        TunerError,
-        CandidateError,
-        SearchSpaceError,
-        SamplerError,
-        ClientError,
-        DatabaseError,
-        SettingsError,
-    ) as exc:
-        click.echo(f"sdre-tune: error: {exc}", err=True)
-        return EXIT_INPUT
     except OSError as exc:
         where = f" ({exc.filename})" if exc.filename else ""
         click.echo(f"sdre-tune: error: {exc.strerror or exc}{where}", err=True)
@@ -818,6 +822,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         click.echo("sdre-tune: interrupted", err=True)
         return 130
     except Exception as exc:
+        if isinstance(exc, _input_errors()):
+            click.echo(f"sdre-tune: error: {exc}", err=True)
+            return EXIT_INPUT
         if os.environ.get("SDRE_TUNE_DEBUG"):
             raise
         click.echo(

@@ -9,7 +9,7 @@ import pytest
 
 from api.settings import DEFAULT_LEASE, Settings, SettingsError
 from tests.cli.conftest import assert_one_line_error, run_cli
-from tuner.storage import DEFAULT_STORAGE
+from tuner.defaults import DEFAULT_STORAGE
 
 
 def test_defaults_without_environment() -> None:

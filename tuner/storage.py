@@ -22,9 +22,6 @@ from sim_core import Gains
 from tuner.candidate import Candidate
 from tuner.optuna_adapter import backend_of, models
 
-#: The default storage of the tuner and the service: a SQLite file in the working directory.
-DEFAULT_STORAGE = "sqlite:///sdre-tune.db"
-
 # -- trial user attributes -------------------------------------------------------------------
 #: The enqueued trial with the paper's gains (True): the study's baseline.
 PAPER = "paper"

@@ -47,6 +47,7 @@ from tuner import storage as st
 from tuner.candidate import CandidateError, groups_of
 from tuner.conditions import Condition, ConditionsSpec
 from tuner.conditions import draw as draw_conditions
+from tuner.defaults import DEFAULT_STORAGE
 from tuner.loop import LoopSpec
 from tuner.missions import build_scenario, check_missions
 from tuner.objective import CandidateFailed, ObjectiveSpec, SdreObjective, downsample
@@ -62,7 +63,7 @@ from tuner.samplers import (
     sampler_names,
 )
 from tuner.space import SearchSpace, SearchSpaceError, SearchSpaceSpec
-from tuner.storage import DEFAULT_STORAGE, trial_gains
+from tuner.storage import trial_gains
 from tuner.validation import one_line
 
 MAX_TRIALS = 100_000
