@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("api", "tuner", "sim_core", "sdre_tune")
 
@@ -110,3 +112,32 @@ def test_importing_the_project_builds_no_scenario() -> None:
         [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True
     )
     assert out.stdout.strip() == "0", out.stderr
+
+
+#: What each entry point must start without: the libraries a process imports only once it
+#: does the work that needs them (0.6 s of every ``sdre-tune`` start before 2026-12-24,
+#: measured with ``python -X importtime``; ``docs/results/speed.md``).
+LIGHT_STARTS = {
+    "sdre_tune.cli": ("optuna", "sqlalchemy", "httpx", "scipy.stats", "fastapi", "alembic"),
+    "tuner.candidate": ("optuna", "sqlalchemy"),
+    "api.worker": ("scipy.stats", "httpx"),
+    "api.app": ("scipy.stats", "httpx"),
+}
+
+
+def test_entry_points_start_without_the_libraries_they_do_not_need_yet() -> None:
+    for module, heavy in LIGHT_STARTS.items():
+        code = f"import sys, {module}\nprint(','.join(m for m in {heavy!r} if m in sys.modules))"
+        out = subprocess.run(
+            [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, check=True
+        )
+        assert out.stdout.strip() == "", f"importing {module} imports {out.stdout.strip()}"
+
+
+def test_the_tuner_package_names_every_public_name_it_imports_on_first_use() -> None:
+    import tuner
+
+    for name in tuner.__all__:
+        assert getattr(tuner, name) is not None
+    with pytest.raises(AttributeError, match="no_such_name"):
+        tuner.no_such_name  # noqa: B018
