@@ -31,7 +31,7 @@ from sim_core import (
     simulate,
 )
 from sim_core.engines import ENGINES
-from sim_core.loop_settings import LOOP, LOOP_SETTINGS, describe
+from sim_core.loop_settings import LOOP, LOOP_SETTINGS, PLUGIN_SETTINGS, describe
 from sim_core.names import AXES, FORCES, POSITION_AXES, axis_unit
 from tuner.candidate import Candidate, load_candidate, with_defaults
 
@@ -105,6 +105,10 @@ def _loop_spec(opts: dict[str, Any]) -> tuple[dict[str, Any], str | None, str | 
     perturb = opts.pop("perturb")
     if perturb is not None:
         spec["perturb"] = parse_perturb(perturb)
+    for s in PLUGIN_SETTINGS:  # a plug-in's numbers (its number, integer or choice: below)
+        if s.shape in ("axes", "vector3"):
+            counts = (1, 6) if s.shape == "axes" else (3,)
+            spec[s.name] = _numbers(opts.pop(s.name), s.option, counts)
     spec.update(opts)  # the settings of one number or one name, as they are
     plant_file = plant if plant is not None and plant.endswith(".toml") else None
     if plant is not None and plant_file is None:

@@ -10,18 +10,90 @@ and the table in ``docs/reference/missions.md`` (:func:`markdown`). The ``Scenar
 each row is declared on the dataclass too (typed, for the type checker), and
 ``tests/sim_core/test_loop_settings.py`` checks that the two agree.
 Adding a setting is a row here, its ``Scenario`` field, and its stage.
+
+A setting may also come from another installed package, a *plug-in*: an entry point in the
+group ``sdre_tune.loop_settings`` naming a :class:`LoopSetting` (or a sequence of them) whose
+``stage`` is a :class:`ForceStage`, the stage that maps the thrusters' output to the force on
+the plant (a thruster loss, a fault, a second lag the controller does not know). Its rows join
+the table when this module is first imported, so every place made from the table offers them
+(the mission reader, the CLI, the REST model and the launch form made from its schema); its
+value lives in ``Scenario.plugin_settings``, and both engines fly its stage
+(``docs/how-to/plugins.md``).
 """
 
 from __future__ import annotations
 
+import functools
 import math
+import warnings
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
+
+import numpy as np
+from numpy.typing import NDArray
 
 #: How a setting's value is written: one number, an integer, one or six (per axis), three
 #: (a vector), four sensor groups (pos, vel, ang, rate), a name, a preset among ``choices``,
 #: a mapping of names to numbers.
 Shape = Literal["number", "integer", "axes", "vector3", "groups", "name", "choice", "mapping"]
+
+
+Array = NDArray[np.float64]
+#: A plug-in stage's step: (k, dt, params, tau, state, out) -> None.
+StageFn = Callable[[int, float, Array, Array, Array, Array], None]
+
+
+@dataclass(frozen=True)
+class ForceStage:
+    """A plug-in setting's stage: the force the plant receives from the thrusters' output.
+
+    ``step(k, dt, params, tau, state, out)`` is called once per step k (period ``dt``) before
+    the plant's RK4 step, with the setting's value as ``params`` (one number, or six, or three;
+    a choice as its index), the actuators' output ``tau`` (6,), the stage's memory ``state``
+    (``n_state`` zeros at the start, kept between steps); it writes the force and moment the
+    plant receives into ``out`` (6,). The recorded applied force stays the actuators' output,
+    and the controller's model (and its filter) do not know the stage. The reference engine
+    calls the function as it is; the fast engine compiles it once (numba ``cfunc``, cached on
+    disk) and calls it through a function pointer, as the estimate stage
+    (``sim_core.estimators``): only what numba compiles in ``nopython`` mode.
+    """
+
+    step: StageFn
+    n_state: int = 0
+
+    def compiled(self) -> Any:
+        """The compiled stage, for the fast engine's loops."""
+        return _compile(self.step)
+
+
+@functools.cache
+def _signature() -> Any:
+    from numba import types
+
+    f1 = types.float64[::1]
+    return types.void(types.int64, types.float64, f1, f1, f1, f1)
+
+
+@functools.cache
+def _compile(step: StageFn) -> Any:
+    from numba import cfunc
+
+    try:
+        return cfunc(_signature(), cache=True)(step)
+    except RuntimeError:  # no file to cache beside (a function typed at a prompt)
+        return cfunc(_signature())(step)
+
+
+def pass_through(k: int, dt: float, params: Array, tau: Array, state: Array, out: Array) -> None:
+    """The plant receives the actuators' output (the compiled loops' stage when a run has
+    no plug-in)."""
+    for i in range(6):
+        out[i] = tau[i]
+
+
+#: The stage of a run without a plug-in setting.
+PASS_THROUGH = ForceStage(pass_through)
 
 
 @dataclass(frozen=True)
@@ -49,6 +121,20 @@ class LoopSetting:
     summary: str = ""
     #: A time that must be a whole number of steps dt.
     step_multiple: bool = False
+    #: A plug-in's stage (``ForceStage``); the project's own settings have theirs in the
+    #: engines.
+    stage: ForceStage | None = None
+
+    @property
+    def plugin(self) -> bool:
+        """True for a setting from a plug-in (its value in ``Scenario.plugin_settings``)."""
+        return self.stage is not None
+
+    def stage_params(self, value: Any) -> Array:
+        """A plug-in's value as its stage's ``params`` (a choice as its index)."""
+        if self.shape == "choice":
+            return np.array([float(self.choices.index(value))])
+        return np.atleast_1d(np.asarray(value, dtype=np.float64)).copy()
 
     @property
     def attr(self) -> str:
@@ -96,7 +182,7 @@ def _num(x: float | None) -> str:
 SENSOR_UNITS = "m, m/s, rad, rad/s"
 
 #: Every setting, in the order the docs and the CLI list them.
-LOOP_SETTINGS: tuple[LoopSetting, ...] = (
+BUILTIN_SETTINGS: tuple[LoopSetting, ...] = (
     LoopSetting(
         "sensors",
         "-",
@@ -287,6 +373,58 @@ LOOP_SETTINGS: tuple[LoopSetting, ...] = (
         step_multiple=True,
     ),
 )
+
+#: The shapes a plug-in's setting may have (the others need the project's own handling).
+PLUGIN_SHAPES = ("number", "integer", "axes", "vector3", "choice")
+#: The entry-point group of plug-in settings.
+PLUGIN_GROUP = "sdre_tune.loop_settings"
+
+
+def _plugin_problem(s: Any, taken: set[str]) -> str | None:
+    """Why ``s`` cannot join the table (None when it can)."""
+    if not isinstance(s, LoopSetting):
+        return f"expected a sim_core.loop_settings.LoopSetting, got {type(s).__name__}"
+    if not s.name.isidentifier() or s.name in taken:
+        return f"the name {s.name!r} is taken or not an identifier"
+    if not isinstance(s.stage, ForceStage):
+        return "a plug-in setting needs a stage (sim_core.loop_settings.ForceStage)"
+    if s.shape not in PLUGIN_SHAPES:
+        return f"shape {s.shape!r} is not one a plug-in may have ({', '.join(PLUGIN_SHAPES)})"
+    if s.field:
+        return "a plug-in setting has no Scenario field of its own (leave field empty)"
+    if s.shape == "choice" and s.default not in s.choices:
+        return f"its default {s.default!r} is not one of its choices"
+    return None
+
+
+def _plugins(builtin: tuple[LoopSetting, ...]) -> tuple[LoopSetting, ...]:
+    """The settings of the installed plug-ins (entry points of ``PLUGIN_GROUP``), sorted by
+    name. One that does not load or is not a valid row is left out with a warning: a broken
+    plug-in must not stop the CLI or the service."""
+    from importlib.metadata import entry_points
+
+    taken = {s.name for s in builtin} | {s.attr for s in builtin}
+    out: list[LoopSetting] = []
+    for ep in sorted(entry_points(group=PLUGIN_GROUP), key=lambda e: e.name):
+        try:
+            obj = ep.load()
+        except Exception as exc:  # a plug-in's own failure, whatever it is
+            warnings.warn(f"sdre-tune: plug-in {ep.name!r} not loaded: {exc}", stacklevel=2)
+            continue
+        for s in obj if isinstance(obj, list | tuple) else (obj,):
+            why = _plugin_problem(s, taken)
+            if why is not None:
+                warnings.warn(f"sdre-tune: plug-in {ep.name!r} left out: {why}", stacklevel=2)
+                continue
+            taken.add(s.name)
+            out.append(s)
+    return tuple(out)
+
+
+#: The settings of installed plug-ins (none in the project itself).
+PLUGIN_SETTINGS: tuple[LoopSetting, ...] = _plugins(BUILTIN_SETTINGS)
+#: Every setting: the project's, then the plug-ins'.
+LOOP_SETTINGS: tuple[LoopSetting, ...] = BUILTIN_SETTINGS + PLUGIN_SETTINGS
 
 #: The settings by name.
 LOOP: dict[str, LoopSetting] = {s.name: s for s in LOOP_SETTINGS}

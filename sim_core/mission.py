@@ -339,15 +339,22 @@ def _loop(doc: Any, where: str, vehicle: VehicleParams) -> dict[str, Any]:
         else:
             out["sensor_noise"] = realism.SENSOR_PRESETS[preset]
     # The settings of one number or one name, read by their shape in the table.
+    plugins: dict[str, Any] = {}
     for s in LOOP_SETTINGS:
         if s.name == "sensors" or not r.has(s.name):
             continue
+        into = plugins if s.plugin else out  # a plug-in's value has no field of its own
         if s.shape == "number":
-            out[s.name] = r.number(s.name)
+            into[s.name] = r.number(s.name)
         elif s.shape == "integer":
-            out[s.name] = r.integer(s.name)
+            into[s.name] = r.integer(s.name)
         elif s.shape == "choice":
-            out[s.name] = r.choice(s.name, s.choices, str(s.default))
+            into[s.name] = r.choice(s.name, s.choices, str(s.default))
+        elif s.plugin:  # axes or a vector (the project's own are read below)
+            v = r.doc[s.name]
+            into[s.name] = r.numbers(s.name, len(v)) if isinstance(v, list) else r.number(s.name)
+    if plugins:
+        out["plugin_settings"] = tuple(plugins.items())
     for key in ("sensor_noise", "sensor_bias"):
         if not r.has(key):
             continue

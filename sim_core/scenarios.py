@@ -22,7 +22,7 @@ from sim_core import realism, sensors
 from sim_core.errors import ScenarioError
 from sim_core.estimators import IDENTITY, Estimator
 from sim_core.gains import Gains
-from sim_core.loop_settings import LOOP_SETTINGS, LoopSetting
+from sim_core.loop_settings import LOOP, LOOP_SETTINGS, PLUGIN_SETTINGS, LoopSetting
 from sim_core.references import Helix, Lawnmower, Reference, Samples, Setpoint
 from sim_core.vehicle import (
     Vehicle,
@@ -119,6 +119,10 @@ class Scenario:
         Time between the controller's Riccati solves, s (:attr:`solve_steps`): P is held
         between them, the gains re-formed each step from the estimate's A(x), B(x); 0 solves
         at every step.
+    plugin_settings : ((name, value), ...)
+        The values of plug-in settings (``sim_core.loop_settings``: an installed package's
+        rows, which have no field of their own), sorted by name; a setting left out is at
+        its default. :meth:`setting_value` reads any setting, a plug-in's too.
     """
 
     name: str
@@ -153,6 +157,7 @@ class Scenario:
     lead_time: float | None = None
     feedforward: float = 0.0
     solve_period: float = 0.0
+    plugin_settings: tuple[tuple[str, Any], ...] = ()
     description: str = field(default="", compare=False)
     #: Where the baseline gains come from: "given" (the mission's, the paper's) or "bryson".
     baseline: str = field(default="given", compare=False)
@@ -194,6 +199,48 @@ class Scenario:
             raise ScenarioError(
                 f"scenario {self.name!r}: perturb must map coefficient names to numbers"
             ) from None
+        put("plugin_settings", self._plugin_values())
+
+    def _plugin_values(self) -> tuple[tuple[str, Any], ...]:
+        """``plugin_settings`` as sorted pairs of installed plug-ins' settings, numbers as
+        floats (one number for six axes stands for all six), a setting at its default left
+        out (so that a scenario compares equal whether a default was given or not)."""
+        given: Any = self.plugin_settings
+        items = dict(given.items() if isinstance(given, dict) else given)
+        out: list[tuple[str, Any]] = []
+        for name, v in sorted(items.items()):
+            s = LOOP.get(name)
+            if s is None or not s.plugin:
+                known = ", ".join(p.name for p in PLUGIN_SETTINGS) or "none installed"
+                raise ScenarioError(
+                    f"scenario {self.name!r}: unknown plug-in setting {name!r} (known: {known})"
+                )
+            try:
+                if s.shape in ("axes", "vector3"):
+                    nums = tuple(float(x) for x in (v if isinstance(v, list | tuple) else [v]))
+                    v = nums * 6 if s.shape == "axes" and len(nums) == 1 else nums
+                elif s.shape == "number" and not isinstance(v, bool):
+                    v = float(v)
+            except (TypeError, ValueError):
+                raise ScenarioError(
+                    f"scenario {self.name!r}: {name} expects numbers, got {v!r}"
+                ) from None
+            if v is not None and v != s.default:
+                out.append((name, v))
+        return tuple(out)
+
+    def setting_value(self, s: LoopSetting) -> Any:
+        """The value of the loop setting ``s``: its field, or a plug-in's in
+        ``plugin_settings`` (its default when not set)."""
+        if s.plugin:
+            return dict(self.plugin_settings).get(s.name, s.default)
+        return getattr(self, s.attr)
+
+    def plugin_stages(self) -> list[tuple[LoopSetting, Array]]:
+        """The plug-in settings this scenario sets, each with its stage's params, in the
+        table's order (the order the reference engine applies them)."""
+        given = dict(self.plugin_settings)
+        return [(s, s.stage_params(given[s.name])) for s in PLUGIN_SETTINGS if s.name in given]
 
     def _validate(self) -> None:
         def bad(msg: str) -> ScenarioError:
@@ -244,7 +291,7 @@ class Scenario:
         """What is wrong with the loop setting ``s``'s value, by its row of the table (shape,
         bounds, choices, a whole number of steps); None when nothing is. The checks a row
         cannot say (a perturbation's names, a sensor suite's file) are made in ``_validate``."""
-        v, name = getattr(self, s.attr), s.name
+        v, name = self.setting_value(s), s.name
         if v is None or s.name == "sensors":  # unset; the suite is loaded in _validate
             return None
         if s.shape == "choice" and v not in s.choices:
@@ -334,6 +381,7 @@ class Scenario:
             or self.command != "plain"
             or self.feedforward != 0.0
             or self.solve_steps > 1
+            or bool(self.plugin_settings)
         )
 
     @property
@@ -347,7 +395,7 @@ class Scenario:
         ``raw`` for the white noise on the 12-state (``sensor_noise``, zero when off)."""
         out: dict[str, Any] = {}
         for s in LOOP_SETTINGS:
-            v = getattr(self, s.attr)
+            v = self.setting_value(s)
             if s.name == "sensors":
                 v = v or "raw"
             elif s.shape == "groups":
@@ -449,9 +497,15 @@ class Scenario:
         Changing ``duration`` without a ``window`` keeps the default second-half window.
         """
         known = {f.name for f in fields(self)}
-        unknown = sorted(set(changes) - known)
+        plugins = {s.name for s in PLUGIN_SETTINGS}
+        unknown = sorted(set(changes) - known - plugins)
         if unknown:
             raise ScenarioError(f"unknown scenario field(s): {', '.join(unknown)}")
+        # A plug-in's setting, given by its name, joins the scenario's ``plugin_settings``.
+        given = {k: changes.pop(k) for k in sorted(plugins & set(changes))}
+        if given:
+            base = dict(changes.get("plugin_settings", self.plugin_settings))
+            changes["plugin_settings"] = tuple({**base, **given}.items())
         if "window" in changes and changes["window"] is not None:
             try:
                 changes["window"] = tuple(float(v) for v in changes["window"])

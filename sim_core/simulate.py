@@ -114,6 +114,13 @@ def _run_reference(
     hold = scenario.solve_steps
     P_held: Array | None = None  # with hold > 1: the last solve's P, until the next
     tau_ff = scenario.feedforward_trajectory(vehicle, z) if share > 0.0 else None
+    # Plug-in settings' stages (``sim_core.loop_settings.ForceStage``), in the table's order,
+    # each with its params and memory: the force the plant receives from the actuators'.
+    extras = [
+        (s.stage, params, np.zeros(max(s.stage.n_state, 1)))
+        for s, params in scenario.plugin_stages()
+        if s.stage is not None
+    ]
     reason: str | None = None
     last = n
     stop_at = set(stops)
@@ -155,8 +162,13 @@ def _run_reference(
         else:
             tau[k] = sent
         if k < n:
+            on_plant = tau[k]
+            for extra, params, state in extras:
+                out = np.empty(6)
+                extra.step(k, dt, params, on_plant.copy(), state, out)
+                on_plant = out
             try:
-                x[k + 1] = rk4_step(plant, scenario, float(t[k]), x[k], tau[k], dt, current)
+                x[k + 1] = rk4_step(plant, scenario, float(t[k]), x[k], on_plant, dt, current)
             except EulerSingularityError as exc:
                 reason = f"{type(exc).__name__}: {exc}"
                 last = k

@@ -15,7 +15,13 @@ from typing import Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model, field_validator
 
 from sim_core import ScenarioError
-from sim_core.loop_settings import LOOP_SETTINGS, LoopSetting, describe, schema_extra
+from sim_core.loop_settings import (
+    LOOP_SETTINGS,
+    PLUGIN_SETTINGS,
+    LoopSetting,
+    describe,
+    schema_extra,
+)
 from sim_core.realism import SENSOR_GROUPS, SENSOR_PRESETS
 from sim_core.sensors import SUITES
 from sim_core.vehicle import bundled_parameter_sets
@@ -94,7 +100,12 @@ class LoopSpec(_LoopFields):  # type: ignore[misc,valid-type]
     ``sim_core.loop_settings`` (their meaning, unit and bounds).
     """
 
-    @field_validator("thruster_lag", "thruster_rate_limit", mode="before")
+    @field_validator(
+        "thruster_lag",
+        "thruster_rate_limit",
+        *(s.name for s in PLUGIN_SETTINGS if s.shape == "axes"),
+        mode="before",
+    )
     @classmethod
     def _one_or_six(cls, v: Any) -> Any:
         # One number stands for all six axes.

@@ -29,7 +29,16 @@ from numba import njit
 from sim_core.engines import _kernels as K  # noqa: N812  (as in sim_core.engines.fast)
 from sim_core.engines._command import EULER, ok_pitch
 from sim_core.engines._kernels import I64, U8, F
-from sim_core.engines._stages import actuate, check, control, estimate, plant, sdc, sense
+from sim_core.engines._stages import (
+    actuate,
+    check,
+    control,
+    deliver,
+    estimate,
+    plant,
+    sdc,
+    sense,
+)
 
 #: Lane state codes (``done``): running, or one of the scalar kernel's exit codes, or
 #: too stiff (more hard steps, full solves or Newton steps of the lane's own, than allowed).
@@ -773,9 +782,9 @@ def _advance_lane(
         return K.DONE
     hc = veh.has_cur[lane] != 0
     x_next = traj.x[lane, k + 1]
-    if not plant(
-        xk, tau[k], k, traj.df, loop.dt, veh.prm_plant[lane], veh.cur[lane], hc, x_next, ws
-    ):
+    ex = loop.extra
+    tk = deliver(ex, k, loop.dt, tau[k], ex.params[lane], ex.state[lane], ex.out[lane])
+    if not plant(xk, tk, k, traj.df, loop.dt, veh.prm_plant[lane], veh.cur[lane], hc, x_next, ws):
         return EULER
     return -1
 

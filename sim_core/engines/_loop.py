@@ -35,6 +35,7 @@ from sim_core.engines._stages import (
     actuate,
     check,
     control,
+    deliver,
     estimate,
     plant,
     sdc,
@@ -130,7 +131,8 @@ def run(
         actuate(traj.tau_cmd, traj.tau, k, loop, veh.prm)
         if k == loop.n_steps:
             break
-        tk = traj.tau[k]
+        ex = loop.extra
+        tk = deliver(ex, k, loop.dt, traj.tau[k], ex.params, ex.state, ex.out)
         if not plant(xk, tk, k, df, loop.dt, veh.prm_plant, veh.cur, veh.has_cur, x[k + 1], ws):
             return EULER, k + 1
     return DONE, loop.n_steps

@@ -24,7 +24,7 @@ SolverRec = namedtuple("SolverRec", ["tol", "max_iter", "extrapolate", "chord"])
 #: coefficients, the rate limit as the change allowed in one step), the command's lead
 #: (T / dt per axis) and the steps the law looks ahead in the reference
 #: (``Scenario.ahead_steps``), the steps from one Riccati solve to the next (``hold``,
-#: ``Scenario.solve_steps``).
+#: ``Scenario.solve_steps``), a plug-in's stage (``extra``, a ``PluginRec``).
 LoopRec = namedtuple(
     "LoopRec",
     [
@@ -44,8 +44,13 @@ LoopRec = namedtuple(
         "lead",
         "ahead",
         "hold",
+        "extra",
     ],
 )
+#: A plug-in setting's stage (``sim_core.loop_settings.ForceStage``; ``LoopRec.extra``):
+#: whether the run has one, its compiled function, its params, memory and output (a lane axis
+#: first in the lanes loop). Off, the plant receives the actuators' output as it is.
+PluginRec = namedtuple("PluginRec", ["on", "fn", "params", "state", "out"])
 #: The run's arrays: state, reference, Delta_f on the half-step grid, applied and commanded
 #: forces, sensor errors, the estimates the controller was given.
 TrajectoryRec = namedtuple("TrajectoryRec", ["x", "z", "df", "tau", "tau_cmd", "meas", "x_est"])

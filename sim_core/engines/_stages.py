@@ -4,7 +4,8 @@ loops take.
 A step is: check the state (divergence, the Euler singularity) -> sense (what the sensors
 report of the true state) -> estimate (the state the controller is given) -> control (the
 SDRE model at that state, the Riccati solve, eqs. (20)-(22)) -> actuate (delay, saturation,
-thruster lag, rate limit) -> plant (RK4 on the plant's vehicle in its current). The scalar
+thruster lag, rate limit) -> deliver (a plug-in setting's stage, when the run has one) ->
+plant (RK4 on the plant's vehicle in its current). The scalar
 loop (``_loop.run``) and the lockstep loop of several conditions (``_lanes.run_lanes``) call
 the same stage functions; they differ only in how the Riccati equation is solved (one lane,
 or all lanes on a shared Schur form).
@@ -47,7 +48,7 @@ from sim_core.engines._kernels import (
     model,
     restoring,
 )
-from sim_core.engines._records import EstimatorRec, LawRec, LoopRec, WorkRec
+from sim_core.engines._records import EstimatorRec, LawRec, LoopRec, PluginRec, WorkRec
 
 
 @njit(cache=True, inline="always")
@@ -246,6 +247,17 @@ def actuate(tau_cmd: F, tau: F, k: int, loop: LoopRec, prm: F) -> None:
         prev,
         tau[k],
     )
+
+
+@njit(cache=True, inline="always")
+def deliver(extra: PluginRec, k: int, dt: float, tk: F, params: F, state: F, out: F) -> F:
+    """The force the plant receives at step k from the actuators' output ``tk``: a plug-in
+    setting's stage (``extra.fn``, ``sim_core.loop_settings.ForceStage``, with this run's or
+    lane's ``params``, ``state`` and ``out``) when the run has one, else ``tk`` itself."""
+    if not extra.on:
+        return tk
+    extra.fn(k, dt, params, tk, state, out)
+    return out
 
 
 @njit(cache=True, inline="always")

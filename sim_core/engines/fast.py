@@ -31,16 +31,17 @@ from sim_core.engines._records import (
     LaneWorkRec,
     LawRec,
     LoopRec,
+    PluginRec,
     SolverRec,
     TrajectoryRec,
     VehicleRec,
     WorkRec,
 )
 from sim_core.engines._stages import feedforward_table
-from sim_core.errors import EulerSingularityError, RiccatiError
+from sim_core.errors import EulerSingularityError, RiccatiError, ScenarioError
 from sim_core.estimators import Estimator
 from sim_core.gains import Gains
-from sim_core.loop_settings import LOOP_SETTINGS
+from sim_core.loop_settings import LOOP_SETTINGS, PASS_THROUGH
 from sim_core.riccati import solve_care
 from sim_core.scenarios import DISTURBANCE_AMPLITUDE, DISTURBANCE_FREQUENCY, Scenario
 from sim_core.vehicle import Vehicle
@@ -156,9 +157,37 @@ def _divergence_code(x: Array, z: Array, bound: float) -> int | None:
     return None if code < 0 else code
 
 
-def loop_record(scenario: Scenario, noisy: bool) -> LoopRec:
+def plugin_record(scenarios: Sequence[Scenario], lanes: bool) -> PluginRec:
+    """The loops' record of the plug-in stage the scenarios fly (``LoopRec.extra``; the
+    lanes share one stage, each with its own params and memory; ``lanes``: a lane axis
+    first). The fast engine flies at most one plug-in stage in a run; the reference engine
+    any number (a one-line error here, not a silent choice)."""
+    active = [sc.plugin_stages() for sc in scenarios]
+    names = {tuple(s.name for s, _ in a) for a in active}
+    if len(names) > 1:
+        raise ValueError("lockstep lanes must share the plug-in settings they set")
+    first = active[0]
+    if len(first) > 1:
+        raise ScenarioError(
+            f"the fast engine flies one plug-in setting's stage in a run, not "
+            f"{len(first)} ({', '.join(s.name for s, _ in first)}): use the reference engine"
+        )
+    stage = first[0][0].stage if first else PASS_THROUGH
+    assert stage is not None
+    rows = [a[0][1] if a else np.zeros(1) for a in active]
+    params = np.ascontiguousarray(np.stack(rows)) if lanes else rows[0]
+    n = max(stage.n_state, 1)
+    shape: tuple[int, ...] = (len(scenarios), n) if lanes else (n,)
+    out: tuple[int, ...] = (len(scenarios), 6) if lanes else (6,)
+    return PluginRec(bool(first), stage.compiled(), params, np.zeros(shape), np.zeros(out))
+
+
+def loop_record(
+    scenario: Scenario, noisy: bool, lanes: Sequence[Scenario] | None = None
+) -> LoopRec:
     """The kernels' record of a scenario's loop: horizon, step, bound, sensing (``noisy``:
-    its sensor errors are not all zero), actuators."""
+    its sensor errors are not all zero), actuators, the plug-in stage (of each of ``lanes``
+    for the lockstep loop)."""
     rate_on = scenario.thruster_rate_limit is not None
     lat, lead = scenario.sensor_latency_steps(), scenario.lead_steps()
     return LoopRec(
@@ -178,6 +207,7 @@ def loop_record(scenario: Scenario, noisy: bool) -> LoopRec:
         lead=lead,
         ahead=scenario.ahead_steps,
         hold=scenario.solve_steps,
+        extra=plugin_record([scenario] if lanes is None else lanes, lanes is not None),
     )
 
 
@@ -361,8 +391,10 @@ _SHARED = (
     "divergence_bound",
     "vehicle",
     "start",
-    *(s.attr for s in LOOP_SETTINGS if not s.per_condition),
+    *(s.attr for s in LOOP_SETTINGS if not s.per_condition and not s.plugin),
 )
+#: The plug-in settings the lanes must share (their values in ``Scenario.plugin_settings``).
+_SHARED_PLUGINS = tuple(s for s in LOOP_SETTINGS if s.plugin and not s.per_condition)
 
 
 def _check_lanes(scenarios: Sequence[Scenario]) -> list[Array | None]:
@@ -372,6 +404,9 @@ def _check_lanes(scenarios: Sequence[Scenario]) -> list[Array | None]:
         for attr in _SHARED:
             if getattr(sc, attr) != getattr(first, attr):
                 raise ValueError(f"lockstep lanes must share {attr}")
+        for s in _SHARED_PLUGINS:
+            if sc.setting_value(s) != first.setting_value(s):
+                raise ValueError(f"lockstep lanes must share {s.name}")
     meas_list = [sc.measurement_errors() for sc in scenarios]
     if any((m is not None) != (meas_list[0] is not None) for m in meas_list):
         raise ValueError("lockstep lanes must all have sensor noise or none")
@@ -454,7 +489,7 @@ class _Group:
             used,
             veh,
             law_record(gains, first, vehicle, z),
-            loop_record(first, noisy),
+            loop_record(first, noisy, scenarios),
             traj,
             sol,
             lanes,
