@@ -69,6 +69,7 @@ nav:
       - Deploy on PostgreSQL with compose: how-to/postgresql.md
       - Export to your vehicle's software: how-to/export.md
       - Open a study in Optuna's tools: how-to/optuna.md
+      - Add a loop setting or a parameter group (plug-ins): how-to/plugins.md
   - Reference:
       - reference/index.md
       - Command line: reference/cli.md
