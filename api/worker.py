@@ -89,7 +89,7 @@ class Worker:
         # Batched: a trial's parameters and attributes are written with its final state
         # (``batched=False``, Optuna's own storage, is for the overhead benchmark).
         storage_cls = BatchedRDBStorage if batched else optuna.storages.RDBStorage
-        self.storage: optuna.storages.RDBStorage = storage_cls(
+        self.storage: optuna.storages.BaseStorage = storage_cls(
             url, engine_kwargs=st.engine_options(url)
         )
         self._tunings: dict[int, Tuning] = {}

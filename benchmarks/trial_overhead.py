@@ -48,6 +48,7 @@ from api.worker import Worker  # noqa: E402
 from sim_core import get_scenario, simulate  # noqa: E402
 from tests.bulk import grow_study  # noqa: E402
 from tuner import objective as objective_module  # noqa: E402
+from tuner.optuna_adapter import backend_of  # noqa: E402
 
 optuna.logging.set_verbosity(optuna.logging.ERROR)
 
@@ -110,7 +111,7 @@ def _timed(
     finally:
         setattr(objective_module, "simulate", real)  # noqa: B010
     w.db.dispose()
-    w.storage.engine.dispose()
+    backend_of(w.storage).engine.dispose()
     # The time between the ends of trials k-1 and k holds trial k's closed loop.
     return [b - a for a, b in itertools.pairwise(marks)], loops[1:], total
 

@@ -30,6 +30,7 @@ from sim_core.engines import ENGINES, EngineRun
 from sim_core.errors import EulerSingularityError, ModelInputError, RiccatiError
 from sim_core.estimators import Estimator
 from sim_core.gains import Gains
+from sim_core.loop_settings import ForceStage
 from sim_core.metrics import compute_metrics
 from sim_core.result import SimulationResult
 from sim_core.scenarios import Scenario
@@ -70,6 +71,28 @@ def _divergence(x: Array, z: Array, bound: float) -> str | None:
 
     code = divergence_code(x, z, bound, -1.0)
     return None if code < 0 else divergence_reason(code, x, z, bound)
+
+
+def _plugin_stages(scenario: Scenario) -> list[tuple[ForceStage, Array, Array]]:
+    """The plug-in settings' stages the scenario sets (``sim_core.loop_settings.ForceStage``),
+    in the table's order, each with its params and its memory (zeros at the start)."""
+    return [
+        (s.stage, params, np.zeros(max(s.stage.n_state, 1)))
+        for s, params in scenario.plugin_stages()
+        if s.stage is not None
+    ]
+
+
+def _delivered(
+    stages: list[tuple[ForceStage, Array, Array]], k: int, dt: float, tk: Array
+) -> Array:
+    """The force the plant receives at step k from the actuators' output ``tk``: each plug-in
+    stage in turn (the compiled loops' ``_stages.deliver``)."""
+    for stage, params, state in stages:
+        out = np.empty(6)
+        stage.step(k, dt, params, tk.copy(), state, out)
+        tk = out
+    return tk
 
 
 def _run_reference(
@@ -114,13 +137,7 @@ def _run_reference(
     hold = scenario.solve_steps
     P_held: Array | None = None  # with hold > 1: the last solve's P, until the next
     tau_ff = scenario.feedforward_trajectory(vehicle, z) if share > 0.0 else None
-    # Plug-in settings' stages (``sim_core.loop_settings.ForceStage``), in the table's order,
-    # each with its params and memory: the force the plant receives from the actuators'.
-    extras = [
-        (s.stage, params, np.zeros(max(s.stage.n_state, 1)))
-        for s, params in scenario.plugin_stages()
-        if s.stage is not None
-    ]
+    extras = _plugin_stages(scenario)
     reason: str | None = None
     last = n
     stop_at = set(stops)
@@ -162,12 +179,8 @@ def _run_reference(
         else:
             tau[k] = sent
         if k < n:
-            on_plant = tau[k]
-            for extra, params, state in extras:
-                out = np.empty(6)
-                extra.step(k, dt, params, on_plant.copy(), state, out)
-                on_plant = out
             try:
+                on_plant = _delivered(extras, k, dt, tau[k])
                 x[k + 1] = rk4_step(plant, scenario, float(t[k]), x[k], on_plant, dt, current)
             except EulerSingularityError as exc:
                 reason = f"{type(exc).__name__}: {exc}"

@@ -20,7 +20,7 @@ from sqlalchemy.engine import make_url
 
 from sim_core import Gains
 from tuner.candidate import Candidate
-from tuner.optuna_adapter import backend_of, models
+from tuner.optuna_adapter import CachedStorage, backend_of, models
 
 # -- trial user attributes -------------------------------------------------------------------
 #: The enqueued trial with the paper's gains (True): the study's baseline.
@@ -200,8 +200,11 @@ def _plain_rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStora
     """The plain RDB storage behind ``storage`` (itself or the one Optuna's cache wraps: the
     service's API), which ``read_trials`` may read directly; None for any other, such as the
     workers' batched storage, which holds a running trial's unwritten state."""
-    rdb = backend_of(storage)
-    return rdb if type(rdb) is optuna.storages.RDBStorage else None
+    # Itself, or the one Optuna's cache wraps; not the one inside the batched storage.
+    inner = storage if type(storage) is optuna.storages.RDBStorage else None
+    if isinstance(storage, CachedStorage):
+        inner = backend_of(storage)
+    return inner if type(inner) is optuna.storages.RDBStorage else None
 
 
 def trials_page(

@@ -51,8 +51,8 @@ from tuner.defaults import DEFAULT_STORAGE
 from tuner.loop import LoopSpec
 from tuner.missions import build_scenario, check_missions
 from tuner.objective import CandidateFailed, ObjectiveSpec, SdreObjective, downsample
-from tuner.optuna_adapter import backend_of, study_id
-from tuner.optuna_adapter.batched import BatchedRDBStorage, use_light_reads
+from tuner.optuna_adapter import study_id
+from tuner.optuna_adapter.batched import BatchedRDBStorage, batched_of, use_light_reads
 from tuner.optuna_adapter.batched import hold as hold_trial
 from tuner.optuna_adapter.pruners import MedianPruner, WilcoxonPruner
 from tuner.samplers import (
@@ -351,8 +351,8 @@ class Tuning:
     ) -> None:
         if self.n_objectives != 1:
             return
-        backend = backend_of(self.study)
-        if isinstance(backend, BatchedRDBStorage):
+        backend = batched_of(self.study)
+        if backend is not None:
             # Optuna's best_value sorts every value of the study (49 % of a worker's time at
             # 30,000 trials); the storage's incremental index knows the best of those read
             # (at this trial's ask).
@@ -441,7 +441,7 @@ def _pruner(name: str) -> optuna.pruners.BasePruner:
     return optuna.pruners.NopPruner()
 
 
-def open_storage(url: str) -> optuna.storages.RDBStorage:
+def open_storage(url: str) -> optuna.storages.BaseStorage:
     """Optuna's RDB storage on ``url``; TunerError with one line if it cannot be opened."""
     if not isinstance(url, str) or not url.strip():
         raise TunerError("storage URL is empty")

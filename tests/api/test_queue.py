@@ -456,7 +456,10 @@ def test_a_worker_keeps_finished_trials_only_when_its_study_reads_them(
     assert w.run(exit_when_idle=True) == 6
     tuning = w._tunings[s["id"]]
     assert tuning.reads_history is (pruner != "median")
-    cached = tuning.study._storage._studies[tuning.study._study_id].trials  # type: ignore[attr-defined]
+    storage: Any = tuning.study._storage
+    sid = tuning.study._study_id
+    # The batched storage's own cache, or Optuna's (which wraps its plain storage).
+    cached = storage._cache.study(sid).trials if batched else storage._studies[sid].trials
     assert len(cached) == (6 if kept else 0)
     # A cache with holes is never taken for the study: a later read gets every trial.
     trials = tuning.study.get_trials(deepcopy=False)

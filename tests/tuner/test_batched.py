@@ -10,7 +10,7 @@ from typing import Any
 import optuna
 import pytest
 import sqlalchemy
-from optuna.trial import TrialState
+from optuna.trial import FrozenTrial, TrialState
 from sqlalchemy import event
 
 from tuner.optuna_adapter.batched import BatchedRDBStorage, forget, hold, use_light_reads
@@ -231,7 +231,10 @@ def test_the_wilcoxon_pruner_decides_as_optunas_without_copying_the_best(
 
     def counted(who: str) -> Any:
         def deepcopy(x: Any, memo: Any = None) -> Any:
-            copies[who] += 1
+            # Copies of trials only: a library imported on the pruner's first use (SciPy's
+            # statistics, whose docstrings it deep-copies) is not what this counts.
+            if isinstance(x, FrozenTrial | list):
+                copies[who] += 1
             return real_deepcopy(x, memo)
 
         return deepcopy
@@ -337,10 +340,16 @@ def test_a_reaped_held_trial_is_not_overwritten(tmp_path: Path) -> None:
     assert seen.values is None
 
 
-def test_the_batched_storages_reads_are_optunas(tmp_path: Path) -> None:
-    """Its reads go through ``tuner.storage.read_trials`` (Optuna's ORM read of a large study
-    was most of a worker's start): the same trials as Optuna's own for every form of read,
-    a whole study, by state, the newer ones and the included unfinished ones."""
+def test_the_batched_storages_reads_are_optunas(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Its reads go through its own cache (``optuna_adapter.cache``, read with
+    ``tuner.storage.read_trials``: Optuna's ORM read of a large study was most of a worker's
+    start): the same trials as Optuna's own, whole, by state and the best, after other
+    processes add, finish and prune trials, and each refresh reads in full only the trials that
+    are new or changed state."""
+    from tuner import storage as st
+
     batched, plain = _storages(tmp_path)
     study = optuna.create_study(study_name="r", storage=plain)
 
@@ -351,21 +360,38 @@ def test_the_batched_storages_reads_are_optunas(tmp_path: Path) -> None:
             raise optuna.TrialPruned
         return t.suggest_float("x", 0, 1)
 
+    read: list[list[int]] = []
+    real = st.read_trials
+
+    def counted(rdb: Any, ids: Any, engine: Any = None) -> Any:
+        read.append(sorted(ids))
+        return real(rdb, ids, engine)
+
+    monkeypatch.setattr(st, "read_trials", counted)
+    complete = (TrialState.COMPLETE,)
+    sid = study._study_id
     study.optimize(objective, n_trials=17)
     running = study.ask()
     running.suggest_float("x", 0, 1)
-    sid, rid = study._study_id, running._trial_id
-    complete = (optuna.trial.TrialState.COMPLETE,)
-    for states, included, greater in (
-        (None, set(), -1),
-        (complete, set(), -1),
-        (None, set(), 10),
-        (None, {rid, 2}, 10),
-    ):
-        got = BatchedRDBStorage._read(batched, sid, states, included, greater)
-        want = optuna.storages.RDBStorage._get_trials(plain, sid, states, included, greater)
-        assert got == want and got, (states, included, greater)
-    assert batched.get_all_trials(sid) == plain.get_all_trials(sid)
+    changed: set[int] = set()
+    for round_ in range(3):
+        read.clear()
+        assert batched.get_all_trials(sid) == plain.get_all_trials(sid)
+        assert batched.get_all_trials(sid, states=complete) == plain.get_all_trials(
+            sid, states=complete
+        )
+        assert batched.get_best_trial(sid) == plain.get_best_trial(sid)
+        assert batched.get_n_trials(sid) == plain.get_n_trials(sid)
+        if round_ == 0:
+            assert sum(map(len, read)) == 18  # the whole study, once
+        else:
+            # The trials that changed since: the running one finished, two new ones.
+            assert read == [sorted(changed)], read
+        # Another process moves on: the running trial finishes, one more completes, one runs.
+        study.tell(running, 0.001 * round_)
+        study.optimize(objective, n_trials=1)
+        running = study.ask()
+        changed = {t._trial_id for t in study.get_trials()[-3:]}
     with pytest.raises(KeyError):
         batched.get_all_trials(sid + 99)
 

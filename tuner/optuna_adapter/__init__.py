@@ -5,10 +5,11 @@ transaction per trial, reads of only the trials that changed, its tables read di
 pages of 100,000 trials), and that needs Optuna's private modules and attributes: its RDB
 table models, its cache's internals, a study's storage and ids, the search-space transform
 its samplers use. Every such use is here or in a module beside it: ``batched`` (the
-workers' storage, which subclasses ``RDBStorage``: writes held to one transaction a trial,
-incremental reads, a guarded pop), ``pruners`` (Optuna's pruners over that storage's step
-index) and ``dashboard`` (optuna-dashboard's private trial cache, on the releases of
-``CHECKED_DASHBOARD``); the rest of the project calls the names below.
+workers' storage, a ``BaseStorage`` composed around an ``RDBStorage`` of ``held`` writes, the
+``cache``'s incremental reads, a guarded pop and the ``steps`` index), ``pruners`` (Optuna's
+pruners over that storage's step index) and ``dashboard`` (optuna-dashboard's private
+trial cache, on the releases of ``CHECKED_DASHBOARD``); the rest of the project calls the
+names below.
 ``tests/tuner/test_optuna_adapter.py`` checks that no other module reaches a private name,
 and that the installed Optuna is one this adapter was checked against (``CHECKED``), which
 is also the bound on ``optuna`` in ``pyproject.toml``.
@@ -23,9 +24,7 @@ import optuna
 from optuna._transform import _SearchSpaceTransform as SearchSpaceTransform
 from optuna.pruners import _percentile as percentile
 from optuna.storages._cached_storage import _CachedStorage as CachedStorage
-from optuna.storages._cached_storage import _StudyInfo as StudyInfo
 from optuna.storages._rdb import models
-from optuna.storages._rdb.storage import _create_scoped_session as create_scoped_session
 from optuna.trial import FrozenTrial, TrialState
 
 #: The Optuna releases (major.minor) whose private API this adapter was checked against:
@@ -65,13 +64,16 @@ def storage_of(study: optuna.Study) -> optuna.storages.BaseStorage:
 
 
 def backend_of(study_or_storage: optuna.Study | optuna.storages.BaseStorage) -> Any:
-    """The storage behind Optuna's cache (or the storage itself when there is no cache)."""
+    """The RDB storage behind Optuna's cache or behind our batched storage (its ``backend``),
+    or the storage itself when there is neither: the one whose tables may be read directly
+    (what a batched storage holds of a running trial is not in them yet)."""
     storage = (
         study_or_storage._storage
         if isinstance(study_or_storage, optuna.Study)
         else study_or_storage
     )
-    return getattr(storage, "_backend", storage)
+    inner = getattr(storage, "_backend", None)
+    return inner if inner is not None else getattr(storage, "backend", storage)
 
 
 def study_id(study: optuna.Study) -> int:
@@ -101,35 +103,6 @@ def replace_pop_waiting(study: optuna.Study, pop: Any) -> None:
     study._pop_waiting_trial_id = pop  # type: ignore[method-assign]
 
 
-def drop_from_cache(study: optuna.Study, trial_id_: int) -> None:
-    """Forget a trial in Optuna's cache of ``study``, and reset the cache's "read up to here"
-    mark so that any later read of the study is whole (see ``batched.release``)."""
-    cache = study._storage
-    if not isinstance(cache, CachedStorage):
-        return
-    with cache._lock:
-        key = cache._trial_id_to_study_id_and_number.pop(trial_id_, None)
-        if key is None:
-            return
-        cache._study_id_and_number_to_trial_id.pop(key, None)
-        info = cache._studies.get(key[0])
-        if info is not None:
-            info.trials.pop(key[1], None)
-            info.unfinished_trial_ids.discard(trial_id_)
-            info.last_finished_trial_id = -1
-
-
-def add_to_cache(study: optuna.Study, trial: FrozenTrial) -> None:
-    """Tell Optuna's cache of ``study`` about a trial it did not read."""
-    cache = study._storage
-    if not isinstance(cache, CachedStorage):
-        return
-    with cache._lock:
-        if study._study_id not in cache._studies:
-            cache._studies[study._study_id] = StudyInfo()
-        cache._add_trials_to_cache(study._study_id, [trial])
-
-
 def drop_large_studies(storage: optuna.storages.BaseStorage, keep: int) -> bool:
     """Drop every study of more than ``keep`` trials from Optuna's cache ``storage`` (it
     reads them again when asked); True if one was dropped."""
@@ -146,15 +119,11 @@ __all__ = [
     "CHECKED",
     "CachedStorage",
     "SearchSpaceTransform",
-    "StudyInfo",
     "UncheckedOptunaError",
-    "add_to_cache",
     "asked_trial",
     "backend_of",
     "cached_trials",
     "check_version",
-    "create_scoped_session",
-    "drop_from_cache",
     "drop_large_studies",
     "models",
     "percentile",

@@ -1,50 +1,57 @@
-"""An Optuna RDB storage that writes a running trial's parameters and attributes once.
+"""An Optuna storage that writes a running trial's parameters and attributes once, and reads
+only the trials that changed: composed around Optuna's ``RDBStorage``, not a subclass of it.
 
-Optuna writes every ``suggest_*``, ``set_user_attr`` and ``report`` in its own transaction,
-and checks each new parameter's distribution against the study's with one more query: on
-SQLite with WAL that is about 2.4 ms a write, and an sdre-tune trial makes some 27 of them
-(18 weights, 5 to 6 attributes, its checkpoints), 50-60 ms per trial before anything else
-(measured: ``README``, the per-trial overhead). ``BatchedRDBStorage`` keeps the writes of the
-trials a process holds (``hold``) in memory and commits them with the trial's final state
-in one transaction; reads of a held trial (its own pruner, ``trial.user_attrs``) see them.
+``BatchedRDBStorage`` is a ``BaseStorage`` (Optuna's public storage interface) that wraps an
+``RDBStorage`` as Optuna's own cache wraps one, and is made of four parts, each its own module:
 
-Other processes see a held trial's parameters and attributes only once it finishes, which
-is what they need: pruners and samplers compare finished trials, and the service's pages
-show a running trial's state. A worker that dies loses what it held, and its trial is
-recorded failed ("worker lost") by the reaper, as before.
+- ``held``: batched writes. The writes of the trials a process holds (``hold``) are kept in
+  memory and committed with the trial's final state in one transaction; reads of a held trial
+  (its own pruner, ``trial.user_attrs``) see them. 50-60 ms a trial saved on SQLite.
+- ``cache``: incremental reads. A study's trials are read once per process; a refresh reads
+  only the trials that are new or changed state. It stands in for Optuna's cache, which wraps
+  only an ``RDBStorage`` and reads it through private methods: a storage composed around one
+  is not wrapped by Optuna, so it keeps its own.
+- the guarded pop here (``_pop``): an enqueued trial taken by one ``UPDATE ... WHERE state =
+  'WAITING'``, so that two processes never pop the same trial on SQLite.
+- ``steps``: the completed trials' intermediate values by step, which the pruners of
+  ``pruners`` rank against without reading the study.
+
+Every method it overrides is a public method of ``BaseStorage``; it calls the backend's public
+methods only, and reads and writes Optuna's tables with statements of its own (Optuna's table
+models are the private names it reaches, through ``tuner.optuna_adapter``). Other processes
+see a held trial's parameters and attributes only once it finishes, which is what they need:
+pruners and samplers compare finished trials, and the service's pages show a running trial's
+state. A worker that dies loses what it held, and its trial is recorded failed ("worker
+lost") by the reaper.
 """
 
 from __future__ import annotations
 
 import contextlib
 import copy
-import json
-import math
 import threading
 from collections.abc import Callable, Container, Iterator, Sequence
-from dataclasses import dataclass, field
 from datetime import UTC, datetime
-from typing import Any, cast
+from typing import Any
 
-import numpy as np
 import optuna
 import sqlalchemy as sa
 from optuna import distributions
+from optuna.study import StudyDirection
+from optuna.study._frozen import FrozenStudy
 from optuna.trial import FrozenTrial, TrialState
 
-from tuner import storage as st
 from tuner.optuna_adapter import (
-    add_to_cache,
     asked_trial,
-    backend_of,
-    create_scoped_session,
-    drop_from_cache,
     models,
     replace_pop_waiting,
     storage_of,
     study_id,
     trial_id,
 )
+from tuner.optuna_adapter.cache import TrialCache
+from tuner.optuna_adapter.held import FINISH, TRIALS, Held, write_held
+from tuner.optuna_adapter.steps import StepIndex, read_steps
 
 
 class _NotRunningError(Exception):
@@ -56,233 +63,129 @@ def _utc(local: datetime) -> datetime:
     return local.astimezone(UTC).replace(tzinfo=None)
 
 
-def _upsert_statements(table: sa.Table, key: str, columns: Sequence[str]) -> _Upsert:
-    """The statements ``_upsert`` runs on a per-trial table keyed by ``key``."""
-    return (
-        sa.update(table)
-        .where(table.c.trial_id == sa.bindparam("p_tid"), table.c[key] == sa.bindparam("p_key"))
-        .values({c: sa.bindparam(f"p_{c}", type_=table.c[c].type) for c in columns}),
-        sa.insert(table),
-    )
-
-
-_Upsert = tuple[sa.Update, sa.Insert]
-
-
-def _upsert(
-    conn: sa.Connection,
-    update: sa.Update,
-    insert: sa.Insert,
-    trial_id: int,
-    key: str,
-    rows: dict[Any, dict[str, Any]],
-    existing: Container[Any],
-) -> None:
-    """Write a trial's rows of one table: update those it has (by ``key``, ``existing``),
-    insert the rest."""
-    old = [
-        {"p_tid": trial_id, "p_key": k, **{f"p_{c}": v for c, v in cols.items()}}
-        for k, cols in rows.items()
-        if k in existing
-    ]
-    new = [{"trial_id": trial_id, key: k, **cols} for k, cols in rows.items() if k not in existing]
-    if old:
-        conn.execute(update, old)
-    if new:
-        conn.execute(insert, new)
-
-
 # The statements of ``ask`` and ``tell``, built once. Why: building a statement costs
 # SQLAlchemy more than running it (``api.queue`` has the figures); Optuna's ORM path built
 # some 15 per trial.
-_TRIALS = cast("sa.Table", models.TrialModel.__table__)
 _LOCK_STUDY = (
     sa.select(models.StudyModel.__table__.c.study_id)
     .where(models.StudyModel.__table__.c.study_id == sa.bindparam("p_sid"))
     .with_for_update()
 )
 _NEW_TRIAL = (
-    sa.insert(_TRIALS)
+    sa.insert(TRIALS)
     .values(
-        number=sa.select(sa.func.coalesce(sa.func.max(_TRIALS.c.number) + 1, 0))
-        .where(_TRIALS.c.study_id == sa.bindparam("p_sid"))
+        number=sa.select(sa.func.coalesce(sa.func.max(TRIALS.c.number) + 1, 0))
+        .where(TRIALS.c.study_id == sa.bindparam("p_sid"))
         .scalar_subquery(),
         study_id=sa.bindparam("p_sid"),
         state=TrialState.RUNNING,
-        datetime_start=sa.bindparam("p_start", type_=_TRIALS.c.datetime_start.type),
+        datetime_start=sa.bindparam("p_start", type_=TRIALS.c.datetime_start.type),
     )
-    .returning(_TRIALS.c.trial_id, _TRIALS.c.number)
+    .returning(TRIALS.c.trial_id, TRIALS.c.number)
 )
-_FINISH = (
-    sa.update(_TRIALS)
-    .where(_TRIALS.c.trial_id == sa.bindparam("p_tid"), _TRIALS.c.state == TrialState.RUNNING)
+_POP = (
+    sa.update(TRIALS)
+    .where(TRIALS.c.trial_id == sa.bindparam("p_tid"), TRIALS.c.state == TrialState.WAITING)
     .values(
-        state=sa.bindparam("p_state", type_=_TRIALS.c.state.type),
-        datetime_complete=sa.bindparam("p_done", type_=_TRIALS.c.datetime_complete.type),
+        state=TrialState.RUNNING,
+        datetime_start=sa.bindparam("p_start", type_=TRIALS.c.datetime_start.type),
     )
 )
-_STEP_VALUES = cast("sa.Table", models.TrialIntermediateValueModel.__table__)
-_OBJECTIVE = cast("sa.Table", models.TrialValueModel.__table__)
-#: ``completed_steps``' read: the study's trials above the watermark, with their
-#: intermediate values and first objective value.
-_ABOVE_MARK = (
-    sa.select(
-        _TRIALS.c.trial_id,
-        _TRIALS.c.state,
-        _STEP_VALUES.c.step,
-        _STEP_VALUES.c.intermediate_value,
-        _STEP_VALUES.c.intermediate_value_type,
-        _OBJECTIVE.c.value,
-        _OBJECTIVE.c.value_type,
-    )
-    .select_from(
-        _TRIALS.outerjoin(_STEP_VALUES, _STEP_VALUES.c.trial_id == _TRIALS.c.trial_id).outerjoin(
-            _OBJECTIVE,
-            sa.and_(_OBJECTIVE.c.trial_id == _TRIALS.c.trial_id, _OBJECTIVE.c.objective == 0),
+
+
+class BatchedRDBStorage(optuna.storages.BaseStorage):
+    """An ``RDBStorage`` (``backend``) whose held trials are written in one transaction when
+    they finish, read incrementally. Made as ``RDBStorage`` is (``url``, ``engine_kwargs``,
+    ...), or around one (``backend=``)."""
+
+    def __init__(
+        self, *args: Any, backend: optuna.storages.RDBStorage | None = None, **kwargs: Any
+    ) -> None:
+        self.backend = (
+            backend if backend is not None else optuna.storages.RDBStorage(*args, **kwargs)
         )
-    )
-    .where(
-        _TRIALS.c.study_id == sa.bindparam("p_sid"),
-        # The watermark written into the statement: psycopg prepares a statement run 5
-        # times, and PostgreSQL's generic plan for ``trial_id > $2`` (a third of the table,
-        # it guesses) merge-joins every trial's value, 47 ms at 100,000 trials against
-        # 0.2 ms planned for the value (measured).
-        _TRIALS.c.trial_id > sa.bindparam("mark", type_=sa.Integer, literal_execute=True),
-    )
-    .order_by(_TRIALS.c.trial_id)
-)
-#: ``_changed``' reads: the study's trials after an id, and the states of given trials.
-_NEWER = sa.select(_TRIALS.c.trial_id, _TRIALS.c.state).where(
-    _TRIALS.c.study_id == sa.bindparam("p_sid"), _TRIALS.c.trial_id > sa.bindparam("p_greater")
-)
-_STATES_OF = sa.select(_TRIALS.c.trial_id, _TRIALS.c.state).where(
-    _TRIALS.c.trial_id.in_(sa.bindparam("p_ids", expanding=True))
-)
-_PARAMS = sa.insert(models.TrialParamModel.__table__)
-_USER_ATTRS = _upsert_statements(
-    cast("sa.Table", models.TrialUserAttributeModel.__table__), "key", ("value_json",)
-)
-_SYSTEM_ATTRS = _upsert_statements(
-    cast("sa.Table", models.TrialSystemAttributeModel.__table__), "key", ("value_json",)
-)
-_STEPS = _upsert_statements(_STEP_VALUES, "step", ("intermediate_value", "intermediate_value_type"))
-_VALUES = sa.insert(_OBJECTIVE)
+        self._init_state()
 
-
-@dataclass
-class _Held:
-    """The writes of one held trial, in the order they were made."""
-
-    params: dict[str, tuple[float, distributions.BaseDistribution]] = field(default_factory=dict)
-    user_attrs: dict[str, Any] = field(default_factory=dict)
-    system_attrs: dict[str, Any] = field(default_factory=dict)
-    intermediate: dict[int, float] = field(default_factory=dict)
-    #: The trial as it was read when it was held (RUNNING, owned by this process).
-    base: FrozenTrial | None = None
-    #: The keys of its user and system attributes and its steps in the database when it was
-    #: held (Optuna's ``Trial`` changes ``base``'s dicts in place as it writes).
-    stored: tuple[frozenset[str], frozenset[str], frozenset[int]] = (
-        frozenset(),
-        frozenset(),
-        frozenset(),
-    )
-    #: Run in the transaction that finishes the trial (``BatchedRDBStorage.on_finish``).
-    on_finish: Callable[[sa.Connection, TrialState], None] | None = None
-
-
-@dataclass
-class _StepIndex:
-    """The completed trials' intermediate values by step, kept up to date incrementally.
-
-    ``watermark``: every trial with an id at or below it had finished when last read, so a
-    read needs only the trials above it (the running ones and those finished since)."""
-
-    watermark: int = -1
-    n_complete: int = 0
-    #: The smallest first objective value among the completed trials.
-    best: float = math.inf
-    #: The waiting trials among those read last (all of them: they are above the watermark).
-    waiting: list[int] = field(default_factory=list)
-    by_step: dict[int, list[float]] = field(default_factory=dict)
-    seen: set[int] = field(default_factory=set)
-    lock: threading.Lock = field(default_factory=threading.Lock)
-
-    def update(self, rows: Sequence[Any]) -> None:
-        """Fold in a read of the trials above the watermark (one row per trial and step)."""
-        with self.lock:
-            unfinished: list[int] = []
-            waiting: list[int] = []
-            fresh: set[int] = set()
-            last = self.watermark
-            for tid, state, step, value, kind, first, first_kind in rows:
-                last = max(last, tid)
-                name = _name(state)
-                if name in ("RUNNING", "WAITING"):
-                    unfinished.append(tid)
-                    if name == "WAITING" and tid not in waiting:
-                        waiting.append(tid)
-                    continue
-                if name != "COMPLETE" or (tid in self.seen and tid not in fresh):
-                    continue  # pruned or failed, or counted by an earlier read
-                if tid not in self.seen:
-                    self.seen.add(tid)
-                    fresh.add(tid)
-                    self.n_complete += 1
-                    if first is not None:
-                        v0 = models.TrialValueModel.stored_repr_to_value(first, first_kind)
-                        self.best = min(self.best, float(v0))
-                if step is not None:
-                    v = models.TrialIntermediateValueModel.stored_repr_to_intermediate_value(
-                        value, kind
-                    )
-                    self.by_step.setdefault(int(step), []).append(float(v))
-            # A trial's rows all come in the read that first sees it finished: ``seen`` marks
-            # it so that a later read above an older unfinished trial does not add it twice.
-            self.waiting = waiting
-            self.watermark = min(unfinished) - 1 if unfinished else last
-            self.seen = {t for t in self.seen if t > self.watermark}
-
-    def values(self, step: int) -> np.ndarray:
-        with self.lock:
-            return np.array(self.by_step.get(step, ()), dtype=float)
-
-
-class BatchedRDBStorage(optuna.storages.RDBStorage):
-    """``RDBStorage`` whose held trials are written in one transaction when they finish."""
-
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
-        super().__init__(*args, **kwargs)
-        self._held: dict[int, _Held] = {}
+    def _init_state(self) -> None:
+        self._held: dict[int, Held] = {}
         self._held_lock = threading.Lock()
-        #: The state each unfinished trial had when it was last read here (see ``_changed``).
-        self._states: dict[int, TrialState] = {}
+        self._cache = TrialCache()
         #: Trials this process just created (running) or finished, as it wrote them: Optuna
         #: reads each back at once (``Trial.__init__``, the end of ``tell``); only this
         #: process writes a trial it runs, and a finished trial never changes.
         self._recent: dict[int, FrozenTrial] = {}
         #: Per study, the completed trials' intermediate values (``completed_steps``).
-        self._steps: dict[int, _StepIndex] = {}
+        self._steps: dict[int, StepIndex] = {}
         #: Run in the transaction that creates this thread's next trial (``on_create``).
         self._on_create = threading.local()
 
-    def __getstate__(self) -> dict[Any, Any]:
-        state = super().__getstate__()
-        state.pop("_held", None)
-        state.pop("_held_lock", None)
-        state.pop("_states", None)
-        state.pop("_recent", None)
-        state.pop("_steps", None)
-        state.pop("_on_create", None)
-        return state
+    def __getstate__(self) -> dict[str, Any]:
+        return {"backend": self.backend}
 
-    def __setstate__(self, state: dict[Any, Any]) -> None:
-        super().__setstate__(state)
-        self._held = {}
-        self._held_lock = threading.Lock()
-        self._states = {}
-        self._recent = {}
-        self._steps = {}
-        self._on_create = threading.local()
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.backend = state["backend"]
+        self._init_state()
+
+    @property
+    def engine(self) -> sa.Engine:
+        """The backend's engine (the tables ``tuner.storage`` reads)."""
+        return self.backend.engine
+
+    @property
+    def url(self) -> str:
+        """The backend's database URL."""
+        return str(self.backend.url)
+
+    # -- studies: the backend's, names and directions kept (they never change) -----------
+    def create_new_study(
+        self, directions: Sequence[StudyDirection], study_name: str | None = None
+    ) -> int:
+        sid = self.backend.create_new_study(directions, study_name)
+        s = self._cache.study(sid)
+        s.directions, s.name = list(directions), self.backend.get_study_name_from_id(sid)
+        return sid
+
+    def delete_study(self, study_id: int) -> None:
+        self.backend.delete_study(study_id)
+        self._cache.drop(study_id)
+        self._steps.pop(study_id, None)
+
+    def set_study_user_attr(self, study_id: int, key: str, value: Any) -> None:
+        self.backend.set_study_user_attr(study_id, key, value)
+
+    def set_study_system_attr(self, study_id: int, key: str, value: Any) -> None:
+        self.backend.set_study_system_attr(study_id, key, value)
+
+    def get_study_id_from_name(self, study_name: str) -> int:
+        return self.backend.get_study_id_from_name(study_name)
+
+    def get_study_name_from_id(self, study_id: int) -> str:
+        s = self._cache.study(study_id) if self._cache.known(study_id) else None
+        if s is not None and s.name is not None:
+            return s.name
+        name = self.backend.get_study_name_from_id(study_id)
+        self._cache.study(study_id).name = name
+        return name
+
+    def get_study_directions(self, study_id: int) -> list[StudyDirection]:
+        s = self._cache.study(study_id) if self._cache.known(study_id) else None
+        if s is not None and s.directions is not None:
+            return list(s.directions)
+        directions = self.backend.get_study_directions(study_id)
+        self._cache.study(study_id).directions = list(directions)
+        return list(directions)
+
+    def get_study_user_attrs(self, study_id: int) -> dict[str, Any]:
+        return self.backend.get_study_user_attrs(study_id)
+
+    def get_study_system_attrs(self, study_id: int) -> dict[str, Any]:
+        return self.backend.get_study_system_attrs(study_id)
+
+    def get_all_studies(self) -> list[FrozenStudy]:
+        return self.backend.get_all_studies()
+
+    def remove_session(self) -> None:
+        self.backend.remove_session()
 
     # -- holding -------------------------------------------------------------------------
     def hold(self, trial_id: int, base: FrozenTrial | None = None) -> None:
@@ -293,14 +196,14 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         trial, except the service's reaper finishing it, which the final write notices (it
         re-reads the state, locked)."""
         if base is None or base._trial_id != trial_id or base.state != TrialState.RUNNING:
-            base = super().get_trial(trial_id)
+            base = self.backend.get_trial(trial_id)
         stored = (
             frozenset(base.user_attrs),
             frozenset(base.system_attrs),
             frozenset(base.intermediate_values),
         )
         with self._held_lock:
-            self._held.setdefault(trial_id, _Held(base=base, stored=stored))
+            self._held.setdefault(trial_id, Held(base=base, stored=stored))
 
     # -- the caller's statements in our transactions -------------------------------------
     @contextlib.contextmanager
@@ -324,35 +227,43 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         if held is not None:
             held.on_finish = fn
 
-    def _get_held(self, trial_id: int) -> _Held | None:
+    def _get_held(self, trial_id: int) -> Held | None:
         with self._held_lock:
             return self._held.get(trial_id)
 
     # -- writes --------------------------------------------------------------------------
-    def _set_trial_param(
+    def set_trial_param(
         self,
         trial_id: int,
         param_name: str,
         param_value_internal: float,
         distribution: distributions.BaseDistribution,
-        previous_distribution: distributions.BaseDistribution | None,
     ) -> None:
         held = self._get_held(trial_id)
         if held is None:
             self._stale(trial_id)
-            super()._set_trial_param(
-                trial_id, param_name, param_value_internal, distribution, previous_distribution
-            )
+            self.backend.set_trial_param(trial_id, param_name, param_value_internal, distribution)
             return
-        if previous_distribution is not None:
-            distributions.check_distribution_compatibility(previous_distribution, distribution)
+        # The study's first distribution of this parameter, as Optuna's cache checks it.
+        base = held.base
+        known = self._cache.study(self._study_of(held)).distributions if base else {}
+        previous = known.get(param_name)
+        if previous is not None:
+            distributions.check_distribution_compatibility(previous, distribution)
+        else:
+            known[param_name] = distribution
         held.params[param_name] = (param_value_internal, distribution)
+
+    def _study_of(self, held: Held) -> int:
+        assert held.base is not None
+        where = self._cache.where(held.base._trial_id)
+        return where[0] if where is not None else -1
 
     def set_trial_user_attr(self, trial_id: int, key: str, value: Any) -> None:
         held = self._get_held(trial_id)
         if held is None:
             self._stale(trial_id)
-            super().set_trial_user_attr(trial_id, key, value)
+            self.backend.set_trial_user_attr(trial_id, key, value)
         else:
             held.user_attrs[key] = copy.deepcopy(value)
 
@@ -360,7 +271,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         held = self._get_held(trial_id)
         if held is None:
             self._stale(trial_id)
-            super().set_trial_system_attr(trial_id, key, value)
+            self.backend.set_trial_system_attr(trial_id, key, value)
         else:
             held.system_attrs[key] = copy.deepcopy(value)
 
@@ -370,7 +281,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         held = self._get_held(trial_id)
         if held is None:
             self._stale(trial_id)
-            super().set_trial_intermediate_value(trial_id, step, intermediate_value)
+            self.backend.set_trial_intermediate_value(trial_id, step, intermediate_value)
         else:
             held.intermediate[step] = float(intermediate_value)
 
@@ -382,7 +293,7 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             return self._pop(trial_id)
         held = self._get_held(trial_id)
         if held is None or not state.is_finished():
-            return super().set_trial_state_values(trial_id, state, values)
+            return self.backend.set_trial_state_values(trial_id, state, values)
         done = datetime.now()  # local, as Optuna's trials carry it (stored as UTC)
         try:
             with self.engine.begin() as conn:
@@ -390,18 +301,18 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
                 # row's lock on PostgreSQL) and says whether the trial is still running,
                 # in one statement; the trial's own writes follow in the same transaction.
                 changed = conn.execute(
-                    _FINISH, {"p_tid": trial_id, "p_state": state, "p_done": _utc(done)}
+                    FINISH, {"p_tid": trial_id, "p_state": state, "p_done": _utc(done)}
                 ).rowcount
                 if changed != 1:
                     raise _NotRunningError
-                _write_held(conn, trial_id, held, values)
+                write_held(conn, trial_id, held, values)
                 if held.on_finish is not None:
                     held.on_finish(conn, state)
         except _NotRunningError:
             # Finished elsewhere (a reaped lease) or gone: nothing of ours is written. What
             # Optuna raises for each (UpdateFinishedTrialError, KeyError).
             self._drop(trial_id)
-            self.check_trial_is_updatable(trial_id, super().get_trial(trial_id).state)
+            self.check_trial_is_updatable(trial_id, self.backend.get_trial(trial_id).state)
             raise optuna.exceptions.UpdateFinishedTrialError(
                 f"Trial#{trial_id} is not running; it cannot be finished."
             ) from None
@@ -410,20 +321,22 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             raise optuna.exceptions.StorageInternalError(
                 f"finishing trial {trial_id} failed: {exc}"
             ) from exc
-        finished = self._merged(held.base) if held.base is not None else None
+        finished = held.merged(held.base) if held.base is not None else None
         self._drop(trial_id)
         if finished is not None:
             finished.state = state
             finished.values = None if values is None else [float(v) for v in values]
             finished.datetime_complete = done
             self._remember(finished, fresh=True)
+            # The cache has it as written: a refresh need not read it back.
+            where = self._cache.where(trial_id)
+            if where is not None:
+                self._cache.add(where[0], [_copied(finished)])
         return True
 
-    def _create_new_trial(
-        self, study_id: int, template_trial: FrozenTrial | None = None
-    ) -> FrozenTrial:
-        """Optuna's new trial in two prebuilt statements, numbered by the study's largest
-        number + 1 instead of a count.
+    def create_new_trial(self, study_id: int, template_trial: FrozenTrial | None = None) -> int:
+        """A new trial in two prebuilt statements, numbered by the study's largest number + 1
+        instead of a count.
 
         Why the number: Optuna numbers a new trial by counting the study's trials before it,
         a scan of the study's rows in every ``ask`` (22 ms a trial at 100,000 trials on the
@@ -434,17 +347,19 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
         before it reads the maximum), each numbered in the statement that inserts it, so the
         trials before this one are numbered 0 .. k-1 and the count is k. Why the statements:
         Optuna's ORM path cost ~3 ms of Python a trial. A trial made from a template
-        (``enqueue_trial``, ``add_trial``: rare) is left to Optuna."""
+        (``enqueue_trial``, ``add_trial``: rare) is left to the backend."""
         if template_trial is not None:
-            trial = super()._create_new_trial(study_id, template_trial)
+            tid = self.backend.create_new_trial(study_id, template_trial)
+            trial = self.backend.get_trial(tid)
             self._remember(trial)
-            return trial
+            self._cache.add(study_id, [trial])
+            return tid
         start = datetime.now()
         try:
             with self.engine.begin() as conn:
                 if conn.execute(_LOCK_STUDY, {"p_sid": study_id}).first() is None:
                     raise KeyError(f"No study with study_id {study_id} exists.")
-                trial_id, number = conn.execute(
+                tid, number = conn.execute(
                     _NEW_TRIAL, {"p_sid": study_id, "p_start": _utc(start)}
                 ).one()
                 hook = getattr(self._on_create, "fn", None)
@@ -466,10 +381,11 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             user_attrs={},
             system_attrs={},
             intermediate_values={},
-            trial_id=int(trial_id),
+            trial_id=int(tid),
         )
         self._remember(trial, fresh=True)
-        return trial
+        self._cache.add(study_id, [_copied(trial)])
+        return int(tid)
 
     def _remember(self, trial: FrozenTrial, *, fresh: bool = False) -> None:
         """Keep a trial this process just wrote; ``fresh``: built here, shared with no one
@@ -478,6 +394,31 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             self._recent[trial._trial_id] = trial if fresh else copy.deepcopy(trial)
             while len(self._recent) > 16:  # a few trials: the ones being asked and told
                 self._recent.pop(next(iter(self._recent)))
+
+    def _stale(self, trial_id: int) -> None:
+        """A trial is written other than by holding it: what ``_recent`` has of it is stale."""
+        with self._held_lock:
+            self._recent.pop(trial_id, None)
+
+    def _pop(self, trial_id: int) -> bool:
+        """WAITING -> RUNNING (how ``study.ask`` pops an enqueued trial) as one guarded
+        ``UPDATE``: True for the one process that made the change.
+
+        Why: Optuna reads the state and then writes it; PostgreSQL locks the row it read, but
+        SQLite cannot, so two processes could pop the same trial (the service serialized
+        ``ask`` with a file lock for it, which also serialized every worker's sampling). An
+        ``UPDATE ... WHERE state = 'WAITING'`` is atomic on both."""
+        with self.engine.begin() as conn:
+            changed = conn.execute(_POP, {"p_tid": trial_id, "p_start": datetime.now()}).rowcount
+        if changed == 1:
+            return True
+        # Not waiting any more: finished (Optuna raises, as its own pop expects) or running.
+        self.check_trial_is_updatable(trial_id, self.get_trial(trial_id).state)
+        return False
+
+    def _drop(self, trial_id: int) -> None:
+        with self._held_lock:
+            self._held.pop(trial_id, None)
 
     # -- reads that never touch the whole study ------------------------------------------
     def waiting_trial_ids(self, study_id: int) -> list[int]:
@@ -497,244 +438,74 @@ class BatchedRDBStorage(optuna.storages.RDBStorage):
             index = self._steps.get(study_id)
         return (index if index is not None else self.completed_steps(study_id)).best
 
-    def completed_steps(self, study_id: int) -> _StepIndex:
+    def completed_steps(self, study_id: int) -> StepIndex:
         """The intermediate values of the study's completed trials, by step, brought up to
         date by reading only the trials above the last id below which all had finished."""
         with self._held_lock:
-            index = self._steps.setdefault(study_id, _StepIndex())
-        with self.engine.connect() as conn:
-            rows = conn.execute(_ABOVE_MARK, {"p_sid": study_id, "mark": index.watermark}).all()
-        index.update(rows)
-        return index
-
-    def _stale(self, trial_id: int) -> None:
-        """A trial is written other than by holding it: what ``_recent`` has of it is stale."""
-        with self._held_lock:
-            self._recent.pop(trial_id, None)
-
-    def _pop(self, trial_id: int) -> bool:
-        """WAITING -> RUNNING (how ``study.ask`` pops an enqueued trial) as one guarded
-        ``UPDATE``: True for the one process that made the change.
-
-        Why: Optuna reads the state and then writes it; PostgreSQL locks the row it read, but
-        SQLite cannot, so two processes could pop the same trial (the service serialized
-        ``ask`` with a file lock for it, which also serialized every worker's sampling). An
-        ``UPDATE ... WHERE state = 'WAITING'`` is atomic on both."""
-        table = models.TrialModel.__table__
-        with create_scoped_session(self.scoped_session) as session:
-            changed = cast(
-                "sa.CursorResult[Any]",
-                session.execute(
-                    sa.update(table)
-                    .where(table.c.trial_id == trial_id, table.c.state == TrialState.WAITING)
-                    .values(state=TrialState.RUNNING, datetime_start=datetime.now())
-                ),
-            ).rowcount
-        if changed == 1:
-            return True
-        # Not waiting any more: finished (Optuna raises, as its own pop expects) or running.
-        self.check_trial_is_updatable(trial_id, self.get_trial(trial_id).state)
-        return False
-
-    def _drop(self, trial_id: int) -> None:
-        with self._held_lock:
-            self._held.pop(trial_id, None)
+            index = self._steps.setdefault(study_id, StepIndex())
+        return read_steps(self.engine, study_id, index)
 
     # -- reads ---------------------------------------------------------------------------
-    def _merged(self, trial: FrozenTrial) -> FrozenTrial:
-        held = self._get_held(trial._trial_id)
-        if held is None:
-            return trial
-        out = copy.copy(trial)
-        out.params = {
-            **trial.params,
-            **{n: d.to_external_repr(v) for n, (v, d) in held.params.items()},
-        }
-        out.distributions = {**trial.distributions, **{n: d for n, (_, d) in held.params.items()}}
-        # New dicts, the values shared: they were copied when set (``set_trial_user_attr``),
-        # and nothing changes an attribute's value in place (Optuna sets whole values).
-        out.user_attrs = {**trial.user_attrs, **held.user_attrs}
-        out.system_attrs = {**trial.system_attrs, **held.system_attrs}
-        out.intermediate_values = {**trial.intermediate_values, **held.intermediate}
-        return out
-
     def get_trial(self, trial_id: int) -> FrozenTrial:
         held = self._get_held(trial_id)
         if held is not None and held.base is not None:
-            return self._merged(held.base)
+            return held.merged(held.base)
         with self._held_lock:
             recent = self._recent.get(trial_id)
         if recent is not None:
             return _copied(recent)  # callers change the trials they are given
-        return self._merged(super().get_trial(trial_id))
+        finished = self._cache.finished(trial_id)
+        if finished is not None:
+            return _copied(finished)
+        return self.backend.get_trial(trial_id)
 
-    def _get_trials(
+    def get_all_trials(
         self,
         study_id: int,
-        states: Container[TrialState] | None,
-        included_trial_ids: set[int],
-        trial_id_greater_than: int,
+        deepcopy: bool = True,
+        states: Container[TrialState] | None = None,
     ) -> list[FrozenTrial]:
-        if trial_id_greater_than > -1 and states is None:
-            # An incremental read (Optuna's cache asks for the trials after the last finished
-            # one, and again for every trial it holds as unfinished): one light query says
-            # which of them are new or changed state, and only those are read in full.
-            # Why: ``ask`` and the pruner each make such a read, and a full one is six ORM
-            # queries even when nothing changed (the usual case for the second).
-            changed = self._changed(study_id, included_trial_ids, trial_id_greater_than)
-            if changed is None:
-                return []
-            included_trial_ids = changed
-        trials = self._read(study_id, states, included_trial_ids, trial_id_greater_than)
+        self._cache.refresh(self.backend, study_id)
+        trials = self._cache.trials(study_id, states)
         with self._held_lock:
-            for t in trials:
-                if t.state.is_finished():
-                    self._states.pop(t._trial_id, None)
-                else:
-                    self._states[t._trial_id] = t.state
-        return [self._merged(t) for t in trials]
+            held = {tid: h for tid, h in self._held.items() if h.base is not None}
+        if held:  # this process's running trials with what they hold
+            trials = [held[t._trial_id].merged(t) if t._trial_id in held else t for t in trials]
+        return copy.deepcopy(trials) if deepcopy else trials
 
-    def _read(
-        self,
-        study_id: int,
-        states: Container[TrialState] | None,
-        included: set[int],
-        greater: int,
-    ) -> list[FrozenTrial]:
-        """Optuna's ``_get_trials`` (the study's trials in ``states`` that are ``included`` or
-        newer than ``greater``), read with ``tuner.storage.read_trials``.
+    def get_trial_id_from_study_id_trial_number(self, study_id: int, trial_number: int) -> int:
+        tid = self._cache.trial_id(study_id, trial_number)
+        if tid is not None:
+            return tid
+        return self.backend.get_trial_id_from_study_id_trial_number(study_id, trial_number)
 
-        Why: a worker's first read of a study is all of it, and Optuna's ORM read of 20,042
-        trials took 30 s on the README's Intel machine against 9 s for ``read_trials``; a
-        worker joining a 100,000-trial study waited minutes for its first trial."""
-        table = models.TrialModel.__table__
-        studies = models.StudyModel.__table__
-        included = {i for i in included if i <= greater}
-        newer = sa.select(table.c.trial_id, table.c.state).where(table.c.study_id == study_id)
-        if greater > -1:
-            newer = newer.where(table.c.trial_id > greater)
-        with self.engine.connect() as c:
-            known = sa.select(studies.c.study_id).where(studies.c.study_id == study_id)
-            if c.execute(known).first() is None:
-                raise KeyError(f"No study with study_id {study_id} exists.")
-            rows = list(c.execute(newer).all())
-            if included:
-                # Separate from ``newer``: one OR of the two is answered by scanning the study.
-                rows += c.execute(
-                    sa.select(table.c.trial_id, table.c.state).where(
-                        table.c.study_id == study_id, table.c.trial_id.in_(included)
-                    )
-                ).all()
-        ids = [tid for tid, state in rows if states is None or TrialState[_name(state)] in states]
-        return st.read_trials(self, ids)
-
-    def _changed(self, study_id: int, included: set[int], greater: int) -> set[int] | None:
-        """Of the unfinished trials ``included``, those whose state changed since they were
-        last read here; None when that set is empty and no trial is newer than ``greater``."""
-        included = {i for i in included if i <= greater}
-        # Two primary-key reads, not one OR (which SQLite answers by scanning the study's
-        # rows: 90 ms at 66,000 trials, against 0.3 ms).
-        with self.engine.connect() as conn:
-            rows = list(conn.execute(_NEWER, {"p_sid": study_id, "p_greater": greater}))
-            if included:
-                rows += conn.execute(_STATES_OF, {"p_ids": list(included)}).all()
-        with self._held_lock:
-            # A trial never read here (or an unknown state) is read: only a known, unchanged
-            # unfinished trial is skipped.
-            changed = {
-                tid
-                for tid, state in rows
-                if tid <= greater and self._states.get(tid) != TrialState[_name(state)]
-            }
-        if not changed and not any(tid > greater for tid, _ in rows):
-            return None
-        return changed
-
-    def get_trial_user_attrs(self, trial_id: int) -> dict[str, Any]:
-        return self.get_trial(trial_id).user_attrs
-
-    def get_trial_system_attrs(self, trial_id: int) -> dict[str, Any]:
-        return self.get_trial(trial_id).system_attrs
+    def get_best_trial(self, study_id: int) -> FrozenTrial:
+        """The completed trial of the best value, kept by the cache as it reads trials (no
+        query but the refresh's; Optuna's orders the study's values in SQL, then reads the
+        trial in full)."""
+        directions = self.get_study_directions(study_id)
+        if len(directions) > 1:
+            raise RuntimeError("Best trial can be obtained only for single-objective optimization.")
+        self._cache.refresh(self.backend, study_id)
+        best = self._cache.best(study_id, directions[0] == StudyDirection.MAXIMIZE)
+        if best is None:
+            raise ValueError("No trials are completed yet.")
+        return best
 
     def get_trial_param(self, trial_id: int, param_name: str) -> float:
         held = self._get_held(trial_id)
         if held is not None and param_name in held.params:
             return held.params[param_name][0]
-        return super().get_trial_param(trial_id, param_name)
+        return self.backend.get_trial_param(trial_id, param_name)
 
+    # -- memory --------------------------------------------------------------------------
+    def forget_trial(self, trial_id: int) -> None:
+        """Drop a finished trial from this process's cache (``release``)."""
+        self._cache.forget(trial_id)
 
-def _write_held(
-    conn: sa.Connection, trial_id: int, held: _Held, values: Sequence[float] | None
-) -> None:
-    """A held trial's parameters, attributes, checkpoints and values, in the transaction that
-    finishes it (``BatchedRDBStorage.set_trial_state_values``)."""
-    if held.params:
-        conn.execute(
-            _PARAMS,
-            [
-                {
-                    "trial_id": trial_id,
-                    "param_name": name,
-                    "param_value": value,
-                    "distribution_json": distributions.distribution_to_json(dist),
-                }
-                for name, (value, dist) in held.params.items()
-            ],
-        )
-    # What the trial had before it was held (an enqueued trial's attributes) is
-    # known from then: nothing else writes a held trial (the reaper's failing it
-    # is caught by the guarded state change above).
-    user, system, steps = held.stored
-    for attrs, (update, insert), before in (
-        (held.user_attrs, _USER_ATTRS, user),
-        (held.system_attrs, _SYSTEM_ATTRS, system),
-    ):
-        if attrs:
-            # Attributes set before the trial was held (an enqueued trial's) are
-            # updated, the rest inserted.
-            _upsert(
-                conn,
-                update,
-                insert,
-                trial_id,
-                "key",
-                {k: {"value_json": json.dumps(v)} for k, v in attrs.items()},
-                before,
-            )
-    if held.intermediate:
-        stored = models.TrialIntermediateValueModel.intermediate_value_to_stored_repr
-        _upsert(
-            conn,
-            *_STEPS,
-            trial_id,
-            "step",
-            {
-                step: dict(
-                    zip(
-                        ("intermediate_value", "intermediate_value_type"),
-                        stored(v),
-                        strict=True,
-                    )
-                )
-                for step, v in held.intermediate.items()
-            },
-            steps,
-        )
-    if values is not None:
-        # Inserted: a running trial has none (Optuna writes values only with a
-        # finished state, and the guarded change above saw it running).
-        rows = []
-        for objective, v in enumerate(values):
-            value, kind = models.TrialValueModel.value_to_stored_repr(v)
-            rows.append(
-                {
-                    "trial_id": trial_id,
-                    "objective": objective,
-                    "value": value,
-                    "value_type": kind,
-                }
-            )
-        conn.execute(_VALUES, rows)
+    def cache_trial(self, study_id: int, trial: FrozenTrial) -> None:
+        """Put a trial this process popped into its cache (``pop_waiting``)."""
+        self._cache.add(study_id, [_copied(trial)])
 
 
 def _copied(trial: FrozenTrial) -> FrozenTrial:
@@ -755,22 +526,23 @@ def _copied(trial: FrozenTrial) -> FrozenTrial:
     return out
 
 
-def _name(state: Any) -> str:
-    """A state column's value as a ``TrialState`` name (the enum, or its name as text)."""
-    return state.name if isinstance(state, TrialState) else str(state)
-
-
 def forget(study: optuna.Study, trial: optuna.Trial) -> None:
     """Drop what a held trial kept (it was finished elsewhere: a reaped lease)."""
-    backend = backend_of(study)
-    if isinstance(backend, BatchedRDBStorage):
-        backend._drop(trial_id(trial))
+    batched = batched_of(study)
+    if batched is not None:
+        batched._drop(trial_id(trial))
+
+
+def batched_of(study: optuna.Study | optuna.storages.BaseStorage) -> BatchedRDBStorage | None:
+    """The study's storage (or the storage) when it is a ``BatchedRDBStorage``, else None."""
+    storage = storage_of(study) if isinstance(study, optuna.Study) else study
+    return storage if isinstance(storage, BatchedRDBStorage) else None
 
 
 def release(study: optuna.Study, trial_id: int) -> None:
-    """Drop a finished trial from Optuna's cache of ``study``, for a process whose sampler
-    and pruner never read the study's history (``Tuning.reads_history``: a service worker
-    on a ``random`` study). Why: Optuna's cache keeps every trial this process created for
+    """Drop a finished trial from the batched storage's cache of ``study``, for a process whose
+    sampler and pruner never read the study's history (``Tuning.reads_history``: a service
+    worker on a ``random`` study). Why: a cache keeps every trial this process created for
     good, with our attributes (a worker's peak grew from 242 to 309 MB over a 100,000-trial
     study on PostgreSQL, 50,000 of them its own; 241 to 277 MB with this, measured by
     ``benchmarks/study_scale.py``).
@@ -780,31 +552,31 @@ def release(study: optuna.Study, trial_id: int) -> None:
     it again from the database and gets every trial, not a cache with gaps. Only on the
     batched storage, whose median pruner reads its step index instead: on Optuna's own, the
     median pruner ranks the cached trials, and each reset would make that a whole read."""
-    if isinstance(backend_of(study), BatchedRDBStorage):
-        drop_from_cache(study, trial_id)
+    batched = batched_of(study)
+    if batched is not None:
+        batched.forget_trial(trial_id)
 
 
 def hold(study: optuna.Study, trial: optuna.Trial) -> None:
     """Hold ``trial``'s writes until it finishes, when the study's storage can (the tuner's
     ``open_storage`` and the service's workers make one that can)."""
-    backend = backend_of(study)
-    if isinstance(backend, BatchedRDBStorage):
+    batched = batched_of(study)
+    if batched is not None:
         # The trial as ``ask`` read it (Optuna's Trial keeps it): no second read.
-        backend.hold(trial_id(trial), asked_trial(trial))
+        batched.hold(trial_id(trial), asked_trial(trial))
 
 
 def pop_waiting(study: optuna.Study) -> int | None:
     """``Study._pop_waiting_trial_id`` without reading the study: Optuna's own lists every
-    trial (through its cache, which then holds the whole study in memory) to find the
-    waiting ones; this asks for the waiting ids (one indexed query) and pops them with the
-    guarded ``UPDATE`` of ``BatchedRDBStorage._pop``."""
-    backend = backend_of(study)
-    assert isinstance(backend, BatchedRDBStorage)
-    for tid in backend.waiting_trial_ids(study_id(study)):
+    trial to find the waiting ones; this asks for the waiting ids (one indexed query) and
+    pops them with the guarded ``UPDATE`` of ``BatchedRDBStorage._pop``."""
+    batched = batched_of(study)
+    assert batched is not None
+    sid = study_id(study)
+    for tid in batched.waiting_trial_ids(sid):
         try:
-            if storage_of(study).set_trial_state_values(tid, state=TrialState.RUNNING):
-                # Optuna's cache looks a running trial's study up by id on every write.
-                add_to_cache(study, backend.get_trial(tid))
+            if batched.set_trial_state_values(tid, state=TrialState.RUNNING):
+                batched.cache_trial(sid, batched.get_trial(tid))
                 return tid
         except optuna.exceptions.UpdateFinishedTrialError:
             continue
@@ -815,6 +587,5 @@ def use_light_reads(study: optuna.Study) -> None:
     """Make ``study.ask`` pop enqueued trials by ``pop_waiting`` when its storage is batched
     (the workers' and ``tune``'s). Why an instance attribute: Optuna builds the study; its
     pop is a private method that this replaces for this object only."""
-    backend = backend_of(study)
-    if isinstance(backend, BatchedRDBStorage):
+    if batched_of(study) is not None:
         replace_pop_waiting(study, lambda: pop_waiting(study))

@@ -16,8 +16,8 @@ import numpy as np
 import optuna
 from optuna.trial import FrozenTrial
 
-from tuner.optuna_adapter import backend_of, percentile, study_id
-from tuner.optuna_adapter.batched import BatchedRDBStorage
+from tuner.optuna_adapter import percentile, study_id
+from tuner.optuna_adapter.batched import batched_of
 
 
 class MedianPruner(optuna.pruners.MedianPruner):
@@ -28,8 +28,8 @@ class MedianPruner(optuna.pruners.MedianPruner):
     decisions (tested against Optuna's on the same trials)."""
 
     def prune(self, study: optuna.Study, trial: FrozenTrial) -> bool:
-        backend = backend_of(study)
-        if not isinstance(backend, BatchedRDBStorage) or len(study.directions) != 1:
+        backend = batched_of(study)
+        if backend is None or len(study.directions) != 1:
             return super().prune(study, trial)
         index = backend.completed_steps(study_id(study))
         if index.n_complete == 0 or index.n_complete < self._n_startup_trials:
