@@ -245,19 +245,14 @@ class BatchedRDBStorage(optuna.storages.BaseStorage):
             self.backend.set_trial_param(trial_id, param_name, param_value_internal, distribution)
             return
         # The study's first distribution of this parameter, as Optuna's cache checks it.
-        base = held.base
-        known = self._cache.study(self._study_of(held)).distributions if base else {}
+        where = self._cache.where(trial_id)
+        known = self._cache.study(where[0]).distributions if where is not None else {}
         previous = known.get(param_name)
         if previous is not None:
             distributions.check_distribution_compatibility(previous, distribution)
         else:
             known[param_name] = distribution
         held.params[param_name] = (param_value_internal, distribution)
-
-    def _study_of(self, held: Held) -> int:
-        assert held.base is not None
-        where = self._cache.where(held.base._trial_id)
-        return where[0] if where is not None else -1
 
     def set_trial_user_attr(self, trial_id: int, key: str, value: Any) -> None:
         held = self._get_held(trial_id)

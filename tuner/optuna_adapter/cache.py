@@ -158,7 +158,6 @@ class TrialCache:
             first = not self.known(study_id)
             s = self.study(study_id)
             greater, unfinished = s.last_finished, [i for i in s.unfinished if i <= s.last_finished]
-            cached = {t._trial_id: t.state for t in s.trials.values() if not t.state.is_finished()}
         with rdb.engine.connect() as conn:
             if first and conn.execute(_STUDY, {"p_sid": study_id}).first() is None:
                 self.drop(study_id)
@@ -167,13 +166,11 @@ class TrialCache:
             if unfinished:
                 rows += conn.execute(_STATES_OF, {"p_ids": unfinished}).all()
         states = {int(tid): TrialState[state_name(state)] for tid, state in rows}
+        # Read: what was never read here, and an unfinished trial whose state changed (a
+        # lookup per row, never a pass over the study: it is read at every ``ask``).
         with self.lock:
-            done = {t._trial_id for t in s.trials.values() if t.state.is_finished()}
-        # Read: what was never read here, and an unfinished trial whose state changed.
-        todo = [
-            tid for tid, state in states.items() if tid not in done and cached.get(tid) != state
-        ]
-        read = st.read_trials(rdb, sorted(todo)) if todo else []
+            todo = [tid for tid, state in states.items() if self._state(tid) != state]
+        read = st.read_trials(rdb, todo) if todo else []
         with self.lock:
             self.add(study_id, read)
             for t in read:
@@ -184,6 +181,14 @@ class TrialCache:
                     s.last_finished = max(s.last_finished, tid)
                 else:
                     s.unfinished.add(tid)
+
+    def _state(self, trial_id: int) -> TrialState | None:
+        """The cached trial's state (None: not cached); under the lock."""
+        where = self._where.get(trial_id)
+        if where is None:
+            return None
+        t = self._studies[where[0]].trials.get(where[1])
+        return None if t is None else t.state
 
     def best(self, study_id: int, maximize: bool) -> FrozenTrial | None:
         """The cached completed trial of the best first value (after a ``refresh``)."""
