@@ -268,3 +268,26 @@ def test_loop_options_win_over_the_scenario_and_the_gains_file() -> None:
 def test_bad_navigation_options_are_one_line(extra: tuple[str, ...], needle: str) -> None:
     proc = run_cli("simulate", "--scenario", "station", "--duration", "1", *extra)
     assert_one_line_error(proc, needle)
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("--help",),
+        ("simulate", "--scenario", "station", "--duration", "1", "--json"),
+        ("frobnicate",),
+        ("simulate", "--scenario", "station", "--delay", "0.015"),
+        ("tune", "--scenario", "station", "--trials", "0"),
+    ],
+)
+def test_the_console_script_answers_as_main_in_process(args: tuple[str, ...]) -> None:
+    # The other CLI tests call ``main`` in the test's process (``run_cli``); the console
+    # script in a process of its own gives the same exit code, output and errors.
+    real, here = run_cli(*args, process=True), run_cli(*args)
+    assert (real.returncode, real.stderr) == (here.returncode, here.stderr)
+    if args[-1] == "--json":
+        a, b = json.loads(real.stdout), json.loads(here.stdout)
+        a.pop("elapsed_s"), b.pop("elapsed_s")
+        assert a == b
+    else:
+        assert real.stdout == here.stdout
