@@ -30,7 +30,7 @@ from api.routes.service import healthz
 from api.schemas import PREFIX, Health, Problem
 from api.settings import Settings
 from tuner.export import VERSION
-from tuner.storage import engine_options
+from tuner.storage import rdb_storage
 
 #: Where Swagger UI's and ReDoc's files are served (fastapi-offline's static folder).
 DOCS_STATIC = "/static-docs"
@@ -140,19 +140,11 @@ def create_app(settings: Settings | None = None, *, dashboard: bool = True) -> F
         reads=make_engine(url, reads=True),
         # One cached storage for the process: Optuna's cache keeps finished trials (which
         # never change) between requests, so a page of a long study does not re-read it all.
-        storage=optuna.storages.get_storage(
-            optuna.storages.RDBStorage(url, engine_kwargs=engine_options(url))
-        ),
+        storage=optuna.storages.get_storage(rdb_storage(url)),
         summaries=Summaries(max_age=settings.summary_max_age),
     )
     # optuna-dashboard's own cached storage, so that what it reads can be let go (api/web.py).
-    od_storage = (
-        optuna.storages.get_storage(
-            optuna.storages.RDBStorage(url, engine_kwargs=engine_options(url))
-        )
-        if dashboard
-        else None
-    )
+    od_storage = optuna.storages.get_storage(rdb_storage(url)) if dashboard else None
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:

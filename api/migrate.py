@@ -7,15 +7,33 @@ Its own module because it needs the summaries (which need ``api.db``'s tables): 
 
 from __future__ import annotations
 
-import optuna
+import functools
+
 from alembic import command
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
 from sqlalchemy.engine import Engine
 
 from api import summaries
 from api.db import DatabaseError, check_url, first_line, is_sqlite, make_engine, setup_lock
-from api.migrations import alembic_config
+from api.migrations import VERSION_TABLE, alembic_config
 from tuner import storage as st
-from tuner.storage import engine_options
+
+
+@functools.cache
+def _head() -> str | None:
+    """Our migrations' head revision (read from their scripts once a process)."""
+    return ScriptDirectory.from_config(alembic_config("")).get_current_head()
+
+
+def _at_head(engine: Engine) -> bool:
+    """Whether the database's own tables are at our head revision already (the usual case
+    of every start but the first: ``command.upgrade`` would parse the migration scripts
+    to find that out, 0.05-0.1 s a start)."""
+    with engine.connect() as conn:
+        context = MigrationContext.configure(conn, opts={"version_table": VERSION_TABLE})
+        current = context.get_current_revision()
+    return current is not None and current == _head()
 
 
 def init_db(url: str) -> Engine:
@@ -36,10 +54,11 @@ def init_db(url: str) -> Engine:
                 with engine.connect() as conn:
                     # WAL is a property of the file: set once, every connection then uses it.
                     conn.exec_driver_sql("PRAGMA journal_mode=WAL")
-            command.upgrade(alembic_config(url), "head")
+            if not _at_head(engine):
+                command.upgrade(alembic_config(url), "head")
             # Creating Optuna's tables here, once, rather than in each starting worker: two
             # processes creating them together fail on Optuna's own alembic_version row.
-            storage = optuna.storages.RDBStorage(url, engine_kwargs=engine_options(url))
+            storage = st.rdb_storage(url)
             st.index_trials(storage.engine)
             # Studies counted before the summaries table existed get theirs, once.
             summaries.backfill(engine, storage)

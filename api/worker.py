@@ -88,9 +88,9 @@ class Worker:
         self.db = init_db(url)
         # Batched: a trial's parameters and attributes are written with its final state
         # (``batched=False``, Optuna's own storage, is for the overhead benchmark).
-        storage_cls = BatchedRDBStorage if batched else optuna.storages.RDBStorage
-        self.storage: optuna.storages.BaseStorage = storage_cls(
-            url, engine_kwargs=st.engine_options(url)
+        rdb = st.rdb_storage(url)
+        self.storage: optuna.storages.BaseStorage = (
+            BatchedRDBStorage(backend=rdb) if batched else rdb
         )
         self._tunings: dict[int, Tuning] = {}
         self._stop = threading.Event()

@@ -85,6 +85,27 @@ def engine_options(url: str) -> dict[str, Any]:
     return {"pool_pre_ping": True}
 
 
+#: The URLs whose schema this process has checked against the installed Optuna.
+_CHECKED: set[str] = set()
+
+
+def rdb_storage(url: str) -> optuna.storages.RDBStorage:
+    """Optuna's ``RDBStorage`` on ``url`` with ``engine_options``; the schema's compatibility
+    with the installed Optuna is checked the first time a process opens the URL only (the
+    check parses Optuna's migration scripts: 0.05-0.1 s a storage, and the service made three
+    at each start, a worker one more; a schema does not change under a running process).
+
+    Raises
+    ------
+    Whatever ``RDBStorage`` raises (an incompatible schema, an unreachable server).
+    """
+    storage = optuna.storages.RDBStorage(
+        url, engine_kwargs=engine_options(url), skip_compatibility_check=url in _CHECKED
+    )
+    _CHECKED.add(url)
+    return storage
+
+
 #: Our index on Optuna's ``trials`` table: a trial by its study and number (Optuna has only
 #: ``study_id``, so each lookup by number scanned the study's rows: a page or one trial of a
 #: 100,000-trial study cost a scan of 100,000 index entries).

@@ -447,7 +447,7 @@ def open_storage(url: str) -> optuna.storages.BaseStorage:
         raise TunerError("storage URL is empty")
     try:
         # Batched: a trial's parameters and attributes are written in one transaction.
-        storage = BatchedRDBStorage(url, engine_kwargs=st.engine_options(url))
+        storage = BatchedRDBStorage(backend=st.rdb_storage(url))
     except Exception as exc:  # SQLAlchemy raises many kinds; all mean "cannot open it"
         msg = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
         raise TunerError(f"cannot open storage {url!r}: {msg}") from None
