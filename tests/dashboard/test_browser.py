@@ -435,9 +435,13 @@ def test_a_20000_trial_study_page_draws_sampled_charts_and_true_figures(
 ) -> None:
     import optuna
 
+    from tuner import storage as st
+
     server, sid, url = big
-    study = optuna.load_study(study_name="big", storage=url)
-    trials = study.get_trials(deepcopy=False)
+    # The truth read with the service's own reader, which the tests hold equal to Optuna's
+    # (tests/tuner/test_trials_page.py): Optuna's ORM read of the 20,012 trials was most of
+    # this test's time (30 s on the README's Intel machine against 9 s).
+    trials, _ = st.trials_page(optuna.storages.RDBStorage(url), "big", 0, 10**9)
     assert len(trials) == 20_012
     ran = [t for t in trials if t.state.name == "COMPLETE" and "failure" not in t.user_attrs]
     best = min(ran, key=lambda t: t.value)  # type: ignore[arg-type,return-value]
