@@ -131,11 +131,6 @@ class BatchedRDBStorage(optuna.storages.BaseStorage):
         """The backend's engine (the tables ``tuner.storage`` reads)."""
         return self.backend.engine
 
-    @property
-    def url(self) -> str:
-        """The backend's database URL."""
-        return str(self.backend.url)
-
     # -- studies: the backend's, names and directions kept (they never change) -----------
     def create_new_study(
         self, directions: Sequence[StudyDirection], study_name: str | None = None
