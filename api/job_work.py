@@ -26,7 +26,7 @@ from sim_core import Gains, Scenario, simulate
 from sim_core.metrics import json_safe
 from tuner.candidate import Candidate
 from tuner.certify import report, run_part
-from tuner.conditions import ConditionsSpec, draw
+from tuner.conditions import ConditionsSpec, draw, plant_of
 from tuner.missions import build_scenario
 from tuner.objective import downsample
 from tuner.study import scenario_overrides
@@ -122,7 +122,12 @@ def run_chunk(kind: str, spec: dict[str, Any], lo: int, hi: int) -> tuple[Any, i
     if kind == JOB_CERTIFY:
         t0 = time.perf_counter()
         sc = certify_scenario(spec)
-        conds = draw(ConditionsSpec.model_validate(spec["conditions"]), spec["seed"], spec["n"])
+        conds = draw(
+            ConditionsSpec.model_validate(spec["conditions"]),
+            spec["seed"],
+            spec["n"],
+            vehicle=plant_of(sc),
+        )
         runs = {
             label: _encode(run_part(sc, candidate_of(g), conds[lo:hi]))
             for label, g in spec["gains"].items()

@@ -17,6 +17,7 @@ from typing import Any
 import click
 
 from sdre_tune.export_options import export_format_options
+from sdre_tune.identify_cli import register as register_identify_command
 from sdre_tune.mission_options import mission_options, spec_fields
 from sdre_tune.objective_options import objective_from_options, objective_options
 from sdre_tune.reports import certification_text
@@ -275,6 +276,14 @@ def cli() -> None:
     metavar="FILE",
     help="Save the trajectory: FILE.csv as CSV, otherwise .npz.",
 )
+@click.option(
+    "--save-log",
+    "log_path",
+    type=click.Path(dir_okay=False),
+    metavar="LOG.csv",
+    help="Save what the vehicle's logger would have kept (the sensors' streams at their "
+    "rates, the applied wrench): the log `sdre-tune identify` reads.",
+)
 def simulate_cmd(
     scenario_name: str | None,
     mission_file: str | None,
@@ -292,6 +301,7 @@ def simulate_cmd(
     as_json: bool,
     plot_dir: str | None,
     save_path: str | None,
+    log_path: str | None,
     **loop: Any,
 ) -> None:
     """Run one closed-loop scenario and report its errors, efforts and energy."""
@@ -319,6 +329,10 @@ def simulate_cmd(
     result = simulate(scenario, cand.gains, vehicle=model, engine=engine)
     if save_path:
         result.save(save_path)
+    if log_path:
+        from sim_core.idlog import log_of_run, log_text
+
+        Path(log_path).write_text(log_text(log_of_run(result)), encoding="utf-8")
     if plot_dir:
         from sdre_tune.plots import plot_result  # matplotlib only when asked for
 
@@ -768,6 +782,7 @@ def certify_cmd(
 
 
 register_service_commands(cli)
+register_identify_command(cli)
 
 
 def _progress(message: str) -> None:

@@ -44,16 +44,15 @@ from sim_core.vehicle import (
     _ADDED,
     _LINEAR,
     _QUADRATIC,
+    IDENTIFIABLE,
+    RESTORING,
     VehicleParams,
-    coriolis_matrix,
 )
 
 Array = NDArray[np.float64]
 
-#: The restoring terms' names: the net weight and the buoyancy's moments about the CG.
-RESTORING = ("W_minus_B", "B_xb", "B_yb", "B_zb")
 #: Every parameter ``fit`` can identify, in the order of ``regressor``'s columns.
-PARAMETERS: tuple[str, ...] = (*_ADDED, *_LINEAR, *_QUADRATIC, *RESTORING)
+PARAMETERS: tuple[str, ...] = IDENTIFIABLE
 #: A parameter is reported identified when its standard error is below this share of its
 #: value and its variance inflation (collinearity with the others) below ``MAX_VIF``.
 MAX_RELATIVE_SE = 0.5
@@ -83,12 +82,11 @@ def regressor(nu: Array, nudot: Array, eta2: Array) -> Array:
     n = len(nu)
     phi = np.zeros((n, 6, len(PARAMETERS)))
     for i in range(6):
-        e = np.zeros((6, 6))
-        e[i, i] = 1.0
+        e = np.zeros(6)
+        e[i] = 1.0
         # M_ii = rigid_i - X_idot: the added mass's share of M nu_dot + C(M) nu (C is linear
         # in M), with the sign of the SNAME derivative.
-        for k in range(n):
-            phi[k, :, i] = -(e @ nudot[k] + coriolis_matrix(e, nu[k]) @ nu[k])
+        phi[:, :, i] = -(nudot * e + coriolis_force(e, nu))
         phi[:, i, 6 + i] = -nu[:, i]  # D nu = -(X_u + X_uu |u|) u
         phi[:, i, 12 + i] = -np.abs(nu[:, i]) * nu[:, i]
     sph, cph = np.sin(eta2[:, 0]), np.cos(eta2[:, 0])
@@ -101,13 +99,28 @@ def regressor(nu: Array, nudot: Array, eta2: Array) -> Array:
     return phi
 
 
+def coriolis_force(mass: Array, nu: Array) -> Array:
+    """C(M, nu) nu for a diagonal M = diag(``mass``) (6,), at each row of ``nu`` (N, 6):
+    ``sim_core.vehicle.coriolis_matrix`` times nu, written out so that it runs on all rows
+    at once (the log's 30,000 rows took 3 s one by one)."""
+    m1, m2, m3, i1, i2, i3 = mass
+    u, v, w, p, q, r = nu.T
+    return np.column_stack(
+        (
+            m3 * w * q - m2 * v * r,
+            -m3 * w * p + m1 * u * r,
+            m2 * v * p - m1 * u * q,
+            (m3 - m2) * w * v + (i3 - i2) * r * q,
+            (m1 - m3) * u * w + (i1 - i3) * p * r,
+            (m2 - m1) * u * v + (i2 - i1) * p * q,
+        )
+    )
+
+
 def rigid_body_wrench(p: VehicleParams, nu: Array, nudot: Array) -> Array:
     """M_RB nu_dot + C_RB(nu) nu, (N, 6): the part of the wrench the rigid body takes."""
-    m_rb = np.diag([p.m, p.m, p.m, *p.inertia])
-    out = nudot @ m_rb.T
-    for k in range(len(nu)):
-        out[k] += coriolis_matrix(m_rb, nu[k]) @ nu[k]
-    return np.asarray(out)
+    rigid = np.array([p.m, p.m, p.m, *p.inertia])
+    return np.asarray(nudot * rigid + coriolis_force(rigid, nu))
 
 
 @dataclass(frozen=True)

@@ -47,6 +47,30 @@ _DOF = ("u", "v", "w", "p", "q", "r")
 _ADDED = ("X_udot", "Y_vdot", "Z_wdot", "K_pdot", "M_qdot", "N_rdot")
 _LINEAR = ("X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r")
 _QUADRATIC = ("X_uu", "Y_vv", "Z_ww", "K_pp", "M_qq", "N_rr")
+#: The restoring terms an identification fits: the net weight and the buoyancy's moments
+#: about the CG (W - B, B x_b, B y_b, B z_b; the file holds W, B and r_b).
+RESTORING = ("W_minus_B", "B_xb", "B_yb", "B_zb")
+#: Every parameter a log can identify (``sim_core.identify``), in its regressor's order.
+IDENTIFIABLE: tuple[str, ...] = (*_ADDED, *_LINEAR, *_QUADRATIC, *RESTORING)
+
+
+@dataclass(frozen=True)
+class Uncertainty:
+    """What an identification left open of a vehicle file's parameters: the covariance of
+    the fitted ones (``IDENTIFIABLE`` names), centred on the file's own values, and where
+    it came from. A robust study can draw its plants from it (``conditions.plants:
+    identified``)."""
+
+    names: tuple[str, ...]
+    covariance: tuple[tuple[float, ...], ...]
+    log: str = ""
+    method: str = ""
+
+    def matrix(self) -> NDArray[np.float64]:
+        return np.asarray(self.covariance, dtype=np.float64)
+
+    def std_errors(self) -> tuple[float, ...]:
+        return tuple(math.sqrt(max(self.covariance[i][i], 0.0)) for i in range(len(self.names)))
 
 
 def skew(v: Array) -> Array:
@@ -248,6 +272,8 @@ class VehicleParams:
     thruster_lag: tuple[float, ...] | None = None
     #: The file declares damping that injects energy (a positive derivative) on purpose.
     energy_injecting_damping: bool = False
+    #: The fitted parameters' covariance, for a file written by ``sdre-tune identify``.
+    uncertainty: Uncertainty | None = None
 
     def __post_init__(self) -> None:
         where = self.source or self.name
@@ -386,7 +412,106 @@ _KEYS = {
     "quadratic_damping",
     "thrusters",
     "size",
+    "identification",
 }
+
+
+def _uncertainty(doc: dict[str, Any], source: str) -> Uncertainty | None:
+    """The ``[identification]`` table: ``parameters`` (names), ``covariance`` (a symmetric
+    positive semi-definite matrix of their size), optional ``log`` and ``method`` text."""
+    table = doc.get("identification")
+    if table is None:
+        return None
+    w = f"{source}: identification"
+    if not isinstance(table, dict):
+        raise ParameterFileError(f"{w} must be a table")
+    unknown = sorted(set(table) - {"parameters", "covariance", "log", "method"})
+    if unknown:
+        raise ParameterFileError(f"{w}: unknown entry {unknown[0]!r}")
+    names = table.get("parameters")
+    if (
+        not isinstance(names, list)
+        or not names
+        or not all(isinstance(n, str) and n in IDENTIFIABLE for n in names)
+        or len(set(names)) != len(names)
+    ):
+        raise ParameterFileError(
+            f"{w}: parameters must be distinct names of {', '.join(IDENTIFIABLE)}"
+        )
+    cov = table.get("covariance")
+    n = len(names)
+    if not (
+        isinstance(cov, list)
+        and len(cov) == n
+        and all(isinstance(r, list) and len(r) == n for r in cov)
+        and all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            for r in cov
+            for v in r
+        )
+    ):
+        raise ParameterFileError(f"{w}: covariance must be a {n} x {n} matrix of finite numbers")
+    m = np.asarray(cov, dtype=np.float64)
+    scale = float(np.abs(m).max()) or 1.0
+    if np.abs(m - m.T).max() > 1e-9 * scale:
+        raise ParameterFileError(f"{w}: covariance must be symmetric")
+    if float(np.linalg.eigvalsh(m).min()) < -1e-9 * scale:
+        raise ParameterFileError(f"{w}: covariance must be positive semi-definite")
+    for key in ("log", "method"):
+        if not isinstance(table.get(key, ""), str):
+            raise ParameterFileError(f"{w}: {key} must be text")
+    return Uncertainty(
+        names=tuple(names),
+        covariance=tuple(tuple(float(v) for v in r) for r in cov),
+        log=str(table.get("log", "")),
+        method=str(table.get("method", "")),
+    )
+
+
+def vehicle_file_document(p: VehicleParams) -> dict[str, Any]:
+    """A vehicle file's document of ``p`` (``vehicle_toml`` writes it; ``load_params`` reads
+    it back to the same parameters)."""
+    doc: dict[str, Any] = {
+        "name": p.name,
+        "description": p.description,
+        "source": p.citation,
+        "rigid_body": {
+            "m": p.m,
+            "weight": p.weight,
+            "buoyancy": p.buoyancy,
+            "Ix": p.inertia[0],
+            "Iy": p.inertia[1],
+            "Iz": p.inertia[2],
+            "r_g": list(p.r_g),
+            "r_b": list(p.r_b),
+        },
+        "added_mass": dict(zip(_ADDED, p.added_mass, strict=True)),
+        "linear_damping": dict(zip(_LINEAR, p.linear_damping, strict=True)),
+        "quadratic_damping": dict(zip(_QUADRATIC, p.quadratic_damping, strict=True)),
+        "thrusters": {"tau_max": list(p.tau_max)},
+        "size": dict(zip(("length", "width", "height"), p.size, strict=True)),
+    }
+    if p.thruster_lag is not None:
+        doc["thrusters"]["lag"] = list(p.thruster_lag)
+    if p.energy_injecting_damping:
+        doc["energy_injecting_damping"] = True
+    u = p.uncertainty
+    if u is not None:
+        doc["identification"] = {
+            "parameters": list(u.names),
+            "covariance": [list(r) for r in u.covariance],
+            "log": u.log,
+            "method": u.method,
+        }
+    return doc
+
+
+def vehicle_toml(p: VehicleParams, header: str = "") -> str:
+    """The TOML text of ``p``'s vehicle file, after ``header`` (comment lines)."""
+    import tomli_w
+
+    lines = "".join(f"# {line}\n" if line else "#\n" for line in header.splitlines())
+    return lines + tomli_w.dumps(vehicle_file_document(p))
 
 
 def _flatten(doc: dict[str, Any], source: str) -> VehicleParams:
@@ -422,6 +547,7 @@ def _flatten(doc: dict[str, Any], source: str) -> VehicleParams:
         citation=str(doc.get("source", "")),
         thruster_lag=lag,
         energy_injecting_damping=flag,
+        uncertainty=_uncertainty(doc, source),
     )
 
 

@@ -31,7 +31,7 @@ import numpy as np
 from sim_core import Gains, Scenario
 from sim_core.simulate import simulate_conditions
 from tuner.candidate import Candidate, as_candidate
-from tuner.conditions import Condition, ConditionsSpec, draw
+from tuner.conditions import Condition, ConditionsError, ConditionsSpec, draw, plant_of
 
 #: What a spec may name: metric -> how it is read off a run's summary.
 METRICS = {
@@ -196,7 +196,10 @@ def certify(
     """
     check_n(n)
     cspec = conditions or ConditionsSpec()
-    conds = draw(cspec, seed, n)
+    try:
+        conds = draw(cspec, seed, n, vehicle=plant_of(scenario))
+    except ConditionsError as exc:
+        raise CertifyError(str(exc)) from None
     spec = check_spec(dict(spec or {}))
     t0 = time.perf_counter()
     results: dict[str, list[dict[str, Any]]] = {}

@@ -16,12 +16,16 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from sim_core.realism import PERTURBABLE, parse_assignments
+from sim_core.vehicle import VehicleParams
+
+if TYPE_CHECKING:
+    from sim_core.scenarios import Scenario
 
 #: Coefficient groups a range may name, by the vehicle file's names.
 GROUPS: dict[str, tuple[str, ...]] = {
@@ -90,6 +94,18 @@ class ConditionsSpec(BaseModel):
         description="The share of worst conditions CVaR averages, in (0, 1].",
         json_schema_extra={"x-unit": "share"},
     )
+    plants: Literal["ranges", "identified"] = Field(
+        default="ranges",
+        description="ranges: each coefficient's factor drawn from its relative range; "
+        "identified: the coefficients a log identified drawn from the vehicle file's "
+        "covariance (sdre-tune identify), the ranges applying to the others only.",
+    )
+    covariance_scale: float = Field(
+        default=1.0,
+        description="With plants = identified: the standard errors' multiplier (2: twice "
+        "as uncertain as the log says), in (0, 10].",
+        json_schema_extra={"x-unit": "x"},
+    )
 
     @field_validator("k")
     @classmethod
@@ -123,6 +139,13 @@ class ConditionsSpec(BaseModel):
     def _alpha(cls, v: float) -> float:
         if not 0.0 < v <= 1.0:
             raise ValueError("must be in (0, 1]")
+        return v
+
+    @field_validator("covariance_scale")
+    @classmethod
+    def _scale(cls, v: float) -> float:
+        if not 0.0 < v <= 10.0:
+            raise ValueError("must be in (0, 10]")
         return v
 
     def coefficient_ranges(self) -> dict[str, float]:
@@ -168,10 +191,95 @@ class Condition:
         )
 
 
-def draw(spec: ConditionsSpec, seed: int, n: int | None = None) -> list[Condition]:
-    """``n`` (default ``spec.k``) conditions drawn from ``seed``: the same seed, the same list."""
+class ConditionsError(ValueError):
+    """A condition set that cannot be drawn (one line: what to do)."""
+
+
+#: The file coefficients an identified parameter sets (its multiplier's name).
+_IDENTIFIED_COEFFICIENT = {"W_minus_B": "buoyancy", "B_xb": "x_b", "B_yb": "y_b", "B_zb": "z_b"}
+
+
+def identified_factors(
+    vehicle: VehicleParams, rng: np.random.Generator, scale: float = 1.0
+) -> list[tuple[str, float]]:
+    """One plant drawn from the vehicle file's identification: its fitted parameters from
+    N(the file's values, (scale SE)^2 with their correlations), as multipliers of the file's
+    coefficients (what a condition holds). A coefficient whose value is not clearly away
+    from 0 (within 2 standard errors) has no multiplier that moves it and is left as it is;
+    a multiplier is kept in [0.05, 20] (a damping or an added mass keeps its sign).
+
+    Raises
+    ------
+    ConditionsError
+        The file has no identification.
+    """
+    from sim_core.identification import with_parameters
+    from sim_core.identify import parameter_values
+
+    u = vehicle.uncertainty
+    if u is None:
+        raise ConditionsError(
+            f"plants = identified: the vehicle {vehicle.name!r} has no [identification] table "
+            "(fit its file to a log with sdre-tune identify, or draw plants from ranges)"
+        )
+    nominal = parameter_values(vehicle)
+    centre = np.array([nominal[n] for n in u.names])
+    cov = u.matrix() * scale**2
+    w, v = np.linalg.eigh(cov)
+    root = v * np.sqrt(np.maximum(w, 0.0))
+    drawn = centre + root @ rng.standard_normal(len(centre))
+    se = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    values = dict(zip(u.names, drawn.tolist(), strict=True))
+    # The restoring terms set the buoyancy and the centre of buoyancy together.
+    plant = with_parameters(vehicle, values)
+    out: list[tuple[str, float]] = []
+    for name, c, s in zip(u.names, centre, se, strict=True):
+        if name == "W_minus_B":
+            out.append(("buoyancy", plant.buoyancy / vehicle.buoyancy))
+            continue
+        if abs(c) <= 2.0 * s:
+            continue
+        if name in _IDENTIFIED_COEFFICIENT:
+            i = "xyz".index(_IDENTIFIED_COEFFICIENT[name][0])
+            f = plant.r_b[i] / vehicle.r_b[i]
+            out.append((_IDENTIFIED_COEFFICIENT[name], float(np.clip(f, 0.05, 20.0))))
+        else:
+            out.append((name, float(np.clip(values[name] / c, 0.05, 20.0))))
+    return out
+
+
+def plant_of(scenario: Scenario) -> str | VehicleParams:
+    """The vehicle file a scenario's conditions perturb: its plant's, else its vehicle's."""
+    return scenario.plant if scenario.plant is not None else scenario.vehicle
+
+
+def draw(
+    spec: ConditionsSpec,
+    seed: int,
+    n: int | None = None,
+    vehicle: str | VehicleParams | None = None,
+) -> list[Condition]:
+    """``n`` (default ``spec.k``) conditions drawn from ``seed``: the same seed, the same list.
+
+    ``vehicle``: the plant's file (``plant_of``), read when ``spec.plants`` is ``identified``.
+
+    Raises
+    ------
+    ConditionsError
+        ``plants = identified`` without a vehicle that carries an identification.
+    """
     rng = np.random.default_rng([seed, 0x5D2E])  # a stream of its own, apart from samplers'
     ranges = sorted(spec.coefficient_ranges().items())
+    if spec.plants == "identified":
+        if vehicle is not None and not isinstance(vehicle, VehicleParams):
+            from sim_core.vehicle import load_params
+
+            vehicle = load_params(vehicle)
+        if vehicle is None or vehicle.uncertainty is None:
+            identified_factors(vehicle or _no_vehicle(), rng)  # raises, naming the vehicle
+        assert vehicle is not None and vehicle.uncertainty is not None
+        fitted = set(vehicle.uncertainty.names) | {"buoyancy", "x_b", "y_b", "z_b"}
+        ranges = [(name, h) for name, h in ranges if name not in fitted]
     out = []
     for _ in range(spec.k if n is None else n):
         factors = []
@@ -181,13 +289,20 @@ def draw(spec: ConditionsSpec, seed: int, n: int | None = None) -> list[Conditio
             else:
                 f = 1.0 + float(np.clip(rng.normal(0.0, h / 2.0), -h, h))
             factors.append((name, float(f)))
+        if spec.plants == "identified":
+            assert isinstance(vehicle, VehicleParams)
+            factors += identified_factors(vehicle, rng, spec.covariance_scale)
         noise_seed = int(rng.integers(0, 2**31 - 1))
         cur = (0.0, 0.0, 0.0)
         if spec.current is not None:
             c = [float(rng.uniform(-m, m)) for m in spec.current]
             cur = (c[0], c[1], c[2])
-        out.append(Condition(tuple(factors), noise_seed, cur))
+        out.append(Condition(tuple(sorted(factors)), noise_seed, cur))
     return out
+
+
+def _no_vehicle() -> VehicleParams:
+    raise ConditionsError("plants = identified needs the study's vehicle file")
 
 
 def aggregate(values: Sequence[float], kind: str, alpha: float = 0.2) -> float:

@@ -45,7 +45,7 @@ from pydantic import (
 from sim_core import ModelInputError, Scenario
 from tuner import storage as st
 from tuner.candidate import CandidateError, groups_of
-from tuner.conditions import Condition, ConditionsSpec
+from tuner.conditions import Condition, ConditionsError, ConditionsSpec, plant_of
 from tuner.conditions import draw as draw_conditions
 from tuner.defaults import DEFAULT_STORAGE
 from tuner.loop import LoopSpec
@@ -492,7 +492,10 @@ def prepare(spec: StudySpec) -> Prepared:
     if spec.conditions is not None:
         # Without a seed the draw is random, once: the study stores what it drew.
         seed = spec.seed if spec.seed is not None else int(np.random.default_rng().integers(2**32))
-        conds = draw_conditions(spec.conditions, seed)
+        try:
+            conds = draw_conditions(spec.conditions, seed, vehicle=plant_of(scenarios[0]))
+        except (ConditionsError, ModelInputError) as exc:
+            raise TunerError(f"conditions: {exc}") from None
     return Prepared(scenarios, space, sampler, conds)
 
 

@@ -1,0 +1,189 @@
+"""``sdre-tune identify``: a vehicle file fitted to a log of the vehicle, and the excitation
+plan that makes such a log (``docs/how-to/identify.md``).
+
+Its own module so that ``sdre_tune.cli`` stays the command line of simulation and tuning;
+the heavy parts (SciPy's solvers, the compiled model) are imported when the command runs.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+#: ``--fit`` groups: a name for each table of the vehicle file an identification fits.
+FIT_GROUPS = {
+    "added_mass": (0, 6),
+    "linear_damping": (6, 12),
+    "quadratic_damping": (12, 18),
+    "restoring": (18, 22),
+}
+
+
+def fit_names(spec: str) -> tuple[str, ...]:
+    """The parameters ``--fit`` names: ``all``, or a comma list of groups (``FIT_GROUPS``)
+    and parameter names (``X_u``, ``W_minus_B``, ...)."""
+    from sim_core.identify import PARAMETERS, IdentificationError
+
+    out: list[str] = []
+    for item in (s.strip() for s in spec.split(",")):
+        if item == "all":
+            out += PARAMETERS
+        elif item in FIT_GROUPS:
+            lo, hi = FIT_GROUPS[item]
+            out += PARAMETERS[lo:hi]
+        elif item in PARAMETERS:
+            out.append(item)
+        else:
+            raise IdentificationError(
+                f"--fit: unknown {item!r} (all, {', '.join(FIT_GROUPS)}, or names such as X_u)"
+            )
+    return tuple(n for n in PARAMETERS if n in out)
+
+
+def _write(path: str, text: str) -> None:
+    p = Path(path)
+    p.write_text(text, encoding="utf-8")
+
+
+def _plan(vehicle: str, out: str | None, seconds: float, depth: float) -> None:
+    import yaml
+
+    from sim_core.idplan import excitation_plan
+    from sim_core.vehicle import load_params
+
+    params = load_params(vehicle)
+    doc = excitation_plan(params, vehicle, seconds=seconds, depth=depth)
+    text = yaml.safe_dump(doc, sort_keys=False, width=100)
+    if out:
+        _write(out, text)
+        click.echo(f"wrote {out}: {doc['description']}")
+    else:
+        click.echo(text, nl=False)
+
+
+def _human(report: dict[str, Any], out: str) -> str:
+    lines = [f"identified {report['vehicle']}: wrote {out}"]
+    lines.append(
+        f"  fitted on {report['fitted_seconds']:.0f} s, checked on the last "
+        f"{report['held_out_seconds']:.0f} s; {report['evaluations']} evaluations; "
+        f"{report['solver']}"
+    )
+    lines.append("  parameter      value        std error   95 % interval")
+    for p in report["parameters"]:
+        lo, hi = p["interval_95"]
+        flag = "" if p["identified"] else "   (not identified)"
+        lines.append(
+            f"  {p['name']:<12}{p['value']:>11.4g}  {p['std_error']:>11.3g}   "
+            f"[{lo:.4g}, {hi:.4g}]{flag}"
+        )
+    lines.append("  held-back part, per channel: RMS / the fit's noise estimate (1 = noise)")
+    parts = []
+    for c in report["channels"]:
+        ratio = c["held_out_rms_over_noise"]
+        parts.append(f"{c['name']} {'-' if ratio is None else format(ratio, '.2f')}")
+    lines.append("    " + ", ".join(parts))
+    lines += [f"  warning: {w}" for w in report["warnings"]]
+    return "\n".join(lines)
+
+
+@click.command("identify")
+@click.argument("log_file", metavar="LOG.csv", required=False)
+@click.option(
+    "--vehicle",
+    required=True,
+    metavar="NAME|FILE.toml",
+    help="The start: its rigid body (mass, inertia), thrusters and size are kept, and the "
+    "parameters not fitted.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "out",
+    metavar="FILE",
+    help="Where to write the fitted vehicle file (FILE.toml) or, with --plan, the mission.",
+)
+@click.option(
+    "--fit",
+    "fit_spec",
+    default="all",
+    show_default=True,
+    metavar="GROUPS|NAMES",
+    help="What to fit: all, or a comma list of added_mass, linear_damping, "
+    "quadratic_damping, restoring and parameter names (X_u, W_minus_B, ...).",
+)
+@click.option(
+    "--hold-out",
+    type=float,
+    default=0.2,
+    show_default=True,
+    metavar="SHARE",
+    help="The last share of the log, kept back to check the fit on.",
+)
+@click.option("--name", metavar="NAME", help="The fitted vehicle's name (default the start's).")
+@click.option("--report", "report_file", metavar="FILE.json", help="Write the fit report.")
+@click.option("--json", "as_json", is_flag=True, help="Print the fit report as JSON.")
+@click.option("--plan", is_flag=True, help="Write an excitation plan (a mission) instead.")
+@click.option("--seconds", type=float, default=300.0, show_default=True, help="The plan's length.")
+@click.option("--depth", type=float, default=5.0, show_default=True, help="The plan's depth, m.")
+def identify_cmd(
+    log_file: str | None,
+    vehicle: str,
+    out: str | None,
+    fit_spec: str,
+    hold_out: float,
+    name: str | None,
+    report_file: str | None,
+    as_json: bool,
+    plan: bool,
+    seconds: float,
+    depth: float,
+) -> None:
+    """Fit a vehicle file to LOG.csv (docs/reference/logs.md), or write an excitation plan."""
+    if plan:
+        if log_file:
+            raise click.UsageError("--plan writes a plan: give no LOG.csv")
+        _plan(vehicle, out, seconds, depth)
+        return
+    if not log_file:
+        raise click.UsageError("give LOG.csv (or --plan)")
+    if not out or not out.endswith(".toml"):
+        raise click.UsageError("give -o FITTED.toml: where the fitted vehicle file goes")
+    from sim_core.identification import identify_vehicle
+    from sim_core.idlog import read_log
+    from sim_core.vehicle import load_params, vehicle_toml
+
+    names = fit_names(fit_spec)
+    start = load_params(vehicle)
+    log = read_log(log_file)
+    found = identify_vehicle(
+        log, start, names, hold_out=hold_out, name=name, log_name=Path(log_file).name
+    )
+    report = found.report()
+    header = (
+        f"{found.vehicle.name}: identified by sdre-tune identify from {Path(log_file).name}\n"
+        f"start: {vehicle}; fitted: {', '.join(found.names)}\n"
+        "each fitted value +- its standard error (1 SE):\n"
+        + "\n".join(
+            f"  {n} = {v:.6g} +- {s:.3g}"
+            for n, v, s in zip(found.names, found.values, found.std_errors, strict=True)
+        )
+    )
+    # Written only now: a fit that failed above leaves no file behind.
+    _write(out, vehicle_toml(found.vehicle, header))
+    if report_file:
+        _write(report_file, json.dumps(report, indent=2, allow_nan=False))
+    if as_json:
+        click.echo(json.dumps(report, allow_nan=False))
+    else:
+        click.echo(_human(report, out))
+
+
+def register(cli: click.Group) -> None:
+    """Add ``identify`` to the ``sdre-tune`` group."""
+    cli.add_command(identify_cmd)
+
+
+__all__ = ["FIT_GROUPS", "fit_names", "identify_cmd", "register"]

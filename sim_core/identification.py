@@ -1,0 +1,359 @@
+"""A vehicle identified from its own log: the parameters with their covariance, the fit on a
+held-back part of the log, and the vehicle file that carries both (issue #41).
+
+The path (``identify_vehicle``): the log's streams filled to every row and smoothed for a
+start (inverse-dynamics least squares, ``sim_core.identify.fit``), then the output-error
+refinement (``sim_core.output_error.refine``) on the first part of the log; the last part
+(``hold_out``) is replayed with the fitted parameters to say how well the model reproduces
+motion it was not fitted to. The parameters not fitted stay as the start vehicle gives them;
+so do the rigid body (mass, inertia: weigh and measure them) and the thrusters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_core import output_error as oe
+from sim_core.identify import (
+    PARAMETERS,
+    RESTORING,
+    IdentificationError,
+    fit,
+    parameter_values,
+    smoothed,
+)
+from sim_core.idlog import MEASURED, UNITS, Log
+from sim_core.names import DOF
+from sim_core.vehicle import _ADDED, _LINEAR, _QUADRATIC, Uncertainty, VehicleParams
+
+Array = NDArray[np.float64]
+
+#: Each degree of freedom's parameters and the channel whose motion excites them.
+AXIS_PARAMETERS: dict[str, tuple[tuple[str, ...], str]] = {
+    axis: ((_ADDED[i], _LINEAR[i], _QUADRATIC[i]), MEASURED[3 + i]) for i, axis in enumerate(DOF)
+}
+#: An axis whose velocity varies by less than this (m/s or rad/s, std) was not moved.
+EXCITED_FLOOR = 1e-3
+SEGMENT_S = 10.0
+SMOOTHING_S = 0.3
+METHOD = (
+    "sdre-tune identify: inverse-dynamics least squares, then output error on 10 s segments "
+    "(scipy.optimize.least_squares), each channel weighted by its noise"
+)
+
+
+@dataclass(frozen=True)
+class Identified:
+    """What ``identify_vehicle`` found."""
+
+    vehicle: VehicleParams
+    names: tuple[str, ...]
+    values: tuple[float, ...]
+    std_errors: tuple[float, ...]
+    covariance: Array
+    correlation: Array
+    #: Parameters whose standard error is under half their size (the rest: a warning).
+    identified: tuple[bool, ...]
+    start_values: tuple[float, ...]
+    least_squares: tuple[float, ...]
+    #: Each channel's noise as the fit estimated it, and its RMS and NRMSE on the held-back
+    #: part (NaN where the channel was not logged).
+    sigma: tuple[float, ...]
+    held_out_rms: tuple[float, ...]
+    held_out_nrmse: tuple[float, ...]
+    converged: bool
+    message: str
+    evaluations: int
+    fitted_seconds: float
+    held_out_seconds: float
+    warnings: tuple[str, ...]
+
+    def report(self) -> dict[str, Any]:
+        """The fit report (``identify --report``, the REST job's result): plain data."""
+        return {
+            "vehicle": self.vehicle.name,
+            "parameters": [
+                {
+                    "name": n,
+                    "value": v,
+                    "std_error": s,
+                    "interval_95": [v - 1.96 * s, v + 1.96 * s],
+                    "start": s0,
+                    "least_squares": ls,
+                    "identified": ok,
+                }
+                for n, v, s, s0, ls, ok in zip(
+                    self.names,
+                    self.values,
+                    self.std_errors,
+                    self.start_values,
+                    self.least_squares,
+                    self.identified,
+                    strict=True,
+                )
+            ],
+            "correlation": _finite(self.correlation.tolist()),
+            "channels": [
+                {
+                    "name": c,
+                    "unit": UNITS[c],
+                    "noise": _num(s),
+                    "held_out_rms": _num(r),
+                    "held_out_nrmse": _num(e),
+                    "held_out_rms_over_noise": _num(r / s) if math.isfinite(r) else None,
+                }
+                for c, s, r, e in zip(
+                    MEASURED, self.sigma, self.held_out_rms, self.held_out_nrmse, strict=True
+                )
+            ],
+            "converged": self.converged,
+            "solver": self.message,
+            "evaluations": self.evaluations,
+            "fitted_seconds": self.fitted_seconds,
+            "held_out_seconds": self.held_out_seconds,
+            "warnings": list(self.warnings),
+        }
+
+
+def _num(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def _finite(rows: list[list[float]]) -> list[list[float | None]]:
+    return [[_num(v) for v in r] for r in rows]
+
+
+def _filled(log: Log) -> Array:
+    """Every measured channel at every row: linear between its samples (held at the ends),
+    NaN where a channel has none."""
+    out = np.full_like(log.measured, np.nan)
+    for c in range(len(MEASURED)):
+        have = np.isfinite(log.measured[:, c])
+        if have.sum() >= 2:
+            x = log.measured[have, c]
+            if c == 2:
+                x = np.unwrap(x)  # psi across +-pi
+            out[:, c] = np.interp(log.t, log.t[have], x)
+    return out
+
+
+def _check_excited(log: Log, names: Sequence[str]) -> None:
+    """Refuse a fit of an axis whose motion the log does not show (one line, named): its
+    velocity logged at too few rows, or varying by less than ``EXCITED_FLOOR``."""
+    for axis, (params, channel) in AXIS_PARAMETERS.items():
+        if not any(p in names for p in params):
+            continue
+        c = MEASURED.index(channel)
+        x = log.measured[np.isfinite(log.measured[:, c]), c]
+        fix = (
+            f"fly the plan's {axis} part (identify --plan) or fit without "
+            f"{', '.join(params)} (--fit)"
+        )
+        if len(x) < 10:
+            raise IdentificationError(
+                f"{axis} not excited: the log has no {channel} samples; {fix}"
+            )
+        spread = float(np.std(x))
+        if spread < EXCITED_FLOOR:
+            raise IdentificationError(
+                f"{axis} not excited: {channel} varies by {spread:.2g} {UNITS[channel]} (std), "
+                f"under {EXCITED_FLOOR:g}; {fix}"
+            )
+
+
+def _check_informed(ls: Any, names: Sequence[str]) -> None:
+    """Refuse a fit of an axis none of whose parameters the least-squares start pins down
+    (each one's standard error over its size): the log moved it, but not enough."""
+    for axis, (params, _) in AXIS_PARAMETERS.items():
+        fitted = [p for p in params if p in names]
+        if not fitted:
+            continue
+        rel = {
+            p: ls.std_errors[ls.names.index(p)] / max(abs(ls.values[ls.names.index(p)]), 1e-12)
+            for p in fitted
+        }
+        if all(r > 1.0 for r in rel.values()):
+            shown = ", ".join(f"{p} {100 * r:.0f} %" for p, r in rel.items())
+            raise IdentificationError(
+                f"{axis} not excited: the log leaves {shown} of their size as standard errors; "
+                f"fly the plan's {axis} part (identify --plan) or fit without them (--fit)"
+            )
+
+
+def _rigid(p: VehicleParams) -> Array:
+    return np.array([p.m, p.m, p.m, *p.inertia], dtype=np.float64)
+
+
+def with_parameters(p: VehicleParams, values: dict[str, float]) -> VehicleParams:
+    """``p`` with the identifiable parameters ``values`` (``PARAMETERS`` names) replaced; the
+    restoring terms map back to the file's buoyancy and centre of buoyancy (W stays m g)."""
+    full = parameter_values(p)
+    full.update(values)
+    buoyancy = p.weight - full["W_minus_B"]
+    if not buoyancy > 0:
+        raise IdentificationError(f"the fit gives a buoyancy of {buoyancy:g} N: not a vehicle")
+    return dataclasses.replace(
+        p,
+        added_mass=tuple(full[n] for n in _ADDED),
+        linear_damping=tuple(full[n] for n in _LINEAR),
+        quadratic_damping=tuple(full[n] for n in _QUADRATIC),
+        buoyancy=buoyancy,
+        r_b=tuple(full[n] / buoyancy for n in RESTORING[1:]),  # type: ignore[arg-type]
+    )
+
+
+def _least_squares_start(
+    part: Log, start: VehicleParams, names: Sequence[str]
+) -> tuple[Any, Array, Array]:
+    """Inverse-dynamics least squares on the smoothed, filled streams: its fit, the full
+    parameter vector it gives (the rest the start's) and the smoothed 9-state of every row
+    (where the output-error segments start)."""
+    filled = _filled(part)
+    lacking = [c for c, col in zip(MEASURED, filled.T, strict=True) if np.isnan(col).all()]
+    if lacking:
+        raise IdentificationError(
+            f"the log has no samples of {', '.join(lacking)}: every fitted axis needs its "
+            "attitude, velocities and rates"
+        )
+    att = smoothed(filled[:, :3], part.dt, SMOOTHING_S)
+    nu = smoothed(filled[:, 3:], part.dt, SMOOTHING_S)
+    eta = np.column_stack([np.zeros((len(att), 3)), att])
+    ls = fit(part.t, eta, nu, part.tau, start, names, window_s=SMOOTHING_S)
+    _check_informed(ls, names)
+    given = parameter_values(start)
+    theta0 = np.array([given[n] for n in PARAMETERS])
+    for n, v in zip(ls.names, ls.values, strict=True):
+        theta0[PARAMETERS.index(n)] = v
+    return ls, theta0, np.column_stack([nu, att])
+
+
+def identify_vehicle(
+    log: Log,
+    start: VehicleParams,
+    names: Sequence[str] = PARAMETERS,
+    *,
+    hold_out: float = 0.2,
+    name: str | None = None,
+    log_name: str = "",
+) -> Identified:
+    """Identify ``names`` from ``log``, the rest of ``start`` kept; the last ``hold_out`` of
+    the log is held back for the fit's check.
+
+    Raises
+    ------
+    IdentificationError
+        Unknown names, a hold-out outside [0.1, 0.5], an axis not excited, a least-squares
+        or output-error fit that cannot be made (one line each).
+    """
+    unknown = [n for n in names if n not in PARAMETERS]
+    if unknown or not names:
+        raise IdentificationError(
+            f"unknown parameter(s) {', '.join(unknown) or '(none given)'} "
+            f"(known: {', '.join(PARAMETERS)})"
+        )
+    if not 0.1 <= hold_out <= 0.5:
+        raise IdentificationError(f"hold_out must be between 0.1 and 0.5, got {hold_out:g}")
+    names = tuple(n for n in PARAMETERS if n in names)
+    cut_at = round(len(log.t) * (1.0 - hold_out))
+    fit_part, held = log.part(slice(0, cut_at + 1)), log.part(slice(cut_at, len(log.t)))
+    _check_excited(fit_part, names)
+    ls, theta0, states_of = _least_squares_start(fit_part, start, names)
+    given = parameter_values(start)
+    rigid = _rigid(start)
+    seg = oe.cut(fit_part.measured, fit_part.tau, log.dt, SEGMENT_S)
+    states = states_of[seg.starts]
+    # The output-error fit starts from the least-squares estimate (from the start file where
+    # that one's runs leave the model's range). In closed loop least squares can be far off
+    # (a controller feeds the sensors' noise back into the wrench: estimates off by up to 9
+    # times their size on a plan's log); the fit still converges from it to the answer the
+    # truth as a start gives, because each segment's start is fitted by Levenberg-Marquardt
+    # (a plain Gauss-Newton there stalled the search 30-260 standard errors off).
+    file_theta = np.array([given[n] for n in PARAMETERS])
+    ref = oe.refine(seg, theta0, rigid, names, states, others=[file_theta])
+    values = {n: float(ref.theta[PARAMETERS.index(n)]) for n in names}
+    vehicle = dataclasses.replace(
+        with_parameters(start, values),
+        name=name or start.name,
+        uncertainty=Uncertainty(
+            names=names,
+            covariance=tuple(tuple(float(v) for v in r) for r in ref.covariance),
+            log=log_name,
+            method=METHOD,
+        ),
+    )
+    rms, nrmse = _replay(held, ref.theta, rigid, ref.sigma)
+    se = ref.std_errors
+    ok = _identified(names, se, values, given)
+    warnings = [
+        f"{n} = {v:.4g} +- {s:.2g} (1 SE): not identified by this log (its standard error is "
+        "over half its size and over a hundredth of its kind's largest): excite its axis more, "
+        "or keep the start's value (--fit without it)"
+        for n, v, s, good in zip(names, values.values(), se, ok, strict=True)
+        if not good
+    ]
+    if not ref.converged:
+        raise IdentificationError(f"the output-error fit did not converge: {ref.message}")
+    return Identified(
+        vehicle=vehicle,
+        names=names,
+        values=tuple(values.values()),
+        std_errors=tuple(float(s) for s in se),
+        covariance=ref.covariance,
+        correlation=ref.correlation,
+        identified=ok,
+        start_values=tuple(given[n] for n in names),
+        least_squares=tuple(ls.values),
+        sigma=tuple(float(s) for s in ref.sigma),
+        held_out_rms=tuple(float(v) for v in rms),
+        held_out_nrmse=tuple(float(v) for v in nrmse),
+        converged=ref.converged,
+        message=ref.message,
+        evaluations=ref.iterations,
+        fitted_seconds=fit_part.seconds,
+        held_out_seconds=held.seconds,
+        warnings=tuple(warnings),
+    )
+
+
+def _identified(
+    names: Sequence[str], se: Array, values: dict[str, float], given: dict[str, float]
+) -> tuple[bool, ...]:
+    """Whether each fitted parameter is pinned down: its standard error under half its size,
+    or, for one near 0 (a damping the vehicle hardly has), under a hundredth of the largest
+    of its kind (added mass, linear or quadratic damping, restoring) in the start file."""
+    out = []
+    for n, s in zip(names, se, strict=True):
+        j = PARAMETERS.index(n)
+        lo = min(j // 6, 3) * 6
+        kind = [abs(given[p]) for p in PARAMETERS[lo : lo + 6]]
+        out.append(bool(s < 0.5 * abs(values[n]) or s < 0.01 * max(kind)))
+    return tuple(out)
+
+
+def _replay(held: Log, theta: Array, rigid: Array, sigma: Array) -> tuple[Array, Array]:
+    """The held-back part simulated with ``theta``, each segment from its own fitted start:
+    each channel's residual RMS and NRMSE (RMS over the channel's spread)."""
+    filled = _filled(held)
+    dt = held.dt
+    att = smoothed(filled[:, :3], dt, SMOOTHING_S)
+    nu = smoothed(filled[:, 3:], dt, SMOOTHING_S)
+    seg = oe.cut(held.measured, held.tau, dt, SEGMENT_S)
+    states = np.column_stack([nu, att])[seg.starts]
+    rep = oe.refine(seg, theta, rigid, (), states, weights=sigma)
+    meas = seg.measured[seg.row_index()]
+    spread = np.array(
+        [
+            np.std(meas[np.isfinite(meas[:, c]), c]) if np.isfinite(meas[:, c]).any() else np.nan
+            for c in range(9)
+        ]
+    )
+    have = np.isfinite(meas).any(axis=0)
+    rms = np.where(have, rep.rms, np.nan)
+    return rms, np.where(have & (spread > 0), rms / np.where(spread > 0, spread, 1.0), np.nan)

@@ -1,0 +1,279 @@
+"""The identification log: what a vehicle logged of one run, in the one format ``sdre-tune
+identify`` reads and ``sdre-tune simulate --save-log`` writes (``docs/reference/logs.md``).
+
+A CSV file with a header row and one row per logger step, at a constant step:
+
+- ``t``: time, s, increasing by a constant step (a gap in the rows is refused, not bridged).
+- ``X Y Z K M N``: the wrench the thrusters applied, body frame, at the centre of gravity, in
+  N and N m, held from its row to the next (a thruster command is). In every row.
+- The measured motion, any of: ``phi theta psi`` (rad; Euler angles zyx, NED), ``u v w``
+  (m/s, body frame) and ``p q r`` (rad/s, body frame); ``x y z`` (m, NED) may be given and
+  are checked but not fitted (the parameters act on the velocities and the attitude). A cell
+  left empty is a sensor that did not report at that row (a DVL at 10 Hz in a 100 Hz log):
+  the sensors' streams at their own rates, in one file. ``nan`` or text is refused.
+
+Any other column is refused by its name; values far outside their unit's range (an angle
+in degrees, a speed in cm/s) are refused with the column and the row.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from sim_core.identify import IdentificationError
+from sim_core.names import FORCES
+
+if TYPE_CHECKING:
+    from sim_core.result import SimulationResult
+
+Array = NDArray[np.float64]
+
+WRENCH = FORCES  # X Y Z K M N
+ATTITUDE = ("phi", "theta", "psi")
+VELOCITY = ("u", "v", "w")
+RATES = ("p", "q", "r")
+POSITION = ("x", "y", "z")
+#: The fitted channels, in ``sim_core.output_error.CHANNELS``' order.
+MEASURED = (*ATTITUDE, *VELOCITY, *RATES)
+COLUMNS = ("t", *POSITION, *MEASURED, *WRENCH)
+UNITS = {
+    "t": "s",
+    **dict.fromkeys(POSITION, "m"),
+    **dict.fromkeys(ATTITUDE, "rad"),
+    **dict.fromkeys(VELOCITY, "m/s"),
+    **dict.fromkeys(RATES, "rad/s"),
+    **dict.fromkeys(WRENCH[:3], "N"),
+    **dict.fromkeys(WRENCH[3:], "N m"),
+}
+#: The largest magnitude each column may hold in its unit, and what a larger one suggests.
+LIMITS: dict[str, tuple[float, str]] = {
+    **dict.fromkeys(POSITION, (1e5, "m")),
+    "phi": (math.pi, "rad (is it in degrees?)"),
+    "theta": (math.pi / 2, "rad, below 90 deg (is it in degrees?)"),
+    "psi": (1e3, "rad (is it in degrees?)"),
+    **dict.fromkeys(VELOCITY, (10.0, "m/s (is it in cm/s or knots?)")),
+    **dict.fromkeys(RATES, (10.0, "rad/s (is it in deg/s?)")),
+    **dict.fromkeys(WRENCH, (1e5, "N or N m")),
+}
+#: Log size bounds: a fit needs half a minute; a day at 100 Hz is more than any flight.
+MIN_SECONDS = 30.0
+MAX_ROWS = 2_000_000
+MAX_BYTES = 400 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class Log:
+    """A read log: times (n,), the measured channels (n, 9) in ``MEASURED``' order with NaN
+    where a sensor did not report, the position (n, 3) or None, and the wrench (n, 6)."""
+
+    t: Array
+    measured: Array
+    tau: Array
+    position: Array | None = None
+
+    @property
+    def dt(self) -> float:
+        return float(self.t[1] - self.t[0])
+
+    @property
+    def seconds(self) -> float:
+        return float(self.t[-1] - self.t[0])
+
+    def part(self, rows: slice) -> Log:
+        """The rows ``rows`` of the log (a held-back part, the part fitted)."""
+        pos = None if self.position is None else self.position[rows]
+        return Log(self.t[rows], self.measured[rows], self.tau[rows], pos)
+
+
+def _number(cell: str, col: str, row: int) -> float:
+    try:
+        v = float(cell)
+    except ValueError:
+        raise IdentificationError(f"row {row}, column {col}: {cell!r} is not a number") from None
+    if not math.isfinite(v):
+        raise IdentificationError(
+            f"row {row}, column {col}: {cell!r} is not finite (leave the cell empty where a "
+            "sensor did not report)"
+        )
+    return v
+
+
+def parse_log(text: str, where: str = "log") -> Log:
+    """Read a log from its CSV text.
+
+    Raises
+    ------
+    IdentificationError
+        A missing or unknown column, a value that is not a finite number, time not increasing
+        or not at a constant step (a gap), a value out of its unit's range, too short (one
+        line naming the column and the row).
+    """
+    reader = csv.reader(io.StringIO(text))
+    lines = (r for r in reader if r and not r[0].lstrip().startswith("#"))
+    header = [h.strip() for h in next(lines, [])]
+    if not header:
+        raise IdentificationError(f"{where}: empty file (a header row is needed)")
+    unknown = [h for h in header if h not in COLUMNS]
+    if unknown:
+        raise IdentificationError(
+            f"{where}: unknown column {unknown[0]!r} (known: {', '.join(COLUMNS)})"
+        )
+    if len(set(header)) != len(header):
+        raise IdentificationError(f"{where}: a column is named twice")
+    missing = [c for c in ("t", *WRENCH) if c not in header]
+    if missing:
+        raise IdentificationError(
+            f"{where}: missing column {missing[0]!r} (the wrench X Y Z K M N and t are needed)"
+        )
+    if not any(c in header for c in MEASURED):
+        raise IdentificationError(f"{where}: no measured column (any of {', '.join(MEASURED)})")
+    data = np.full((0, len(header)), np.nan)
+    rows: list[list[float]] = []
+    for i, r in enumerate(lines, start=2):
+        if len(rows) >= MAX_ROWS:
+            raise IdentificationError(f"{where}: more than {MAX_ROWS} rows")
+        if len(r) != len(header):
+            raise IdentificationError(
+                f"{where}: row {i} has {len(r)} cells, the header {len(header)}"
+            )
+        rows.append(
+            [
+                math.nan if not c.strip() else _number(c, h, i)
+                for c, h in zip(r, header, strict=True)
+            ]
+        )
+    if rows:
+        data = np.asarray(rows, dtype=np.float64)
+    col = {h: data[:, j] for j, h in enumerate(header)}
+    for c in ("t", *WRENCH):
+        empty = np.flatnonzero(np.isnan(col[c]))
+        if empty.size:
+            raise IdentificationError(
+                f"{where}: row {int(empty[0]) + 2}, column {c} is empty (needed in every row)"
+            )
+    return _checked(col, where)
+
+
+def _checked(col: dict[str, Array], where: str) -> Log:
+    t = col["t"]
+    if len(t) < 3:
+        raise IdentificationError(f"{where}: too short: {len(t)} rows")
+    steps = np.diff(t)
+    back = np.flatnonzero(steps <= 0)
+    if back.size:
+        i = int(back[0])
+        raise IdentificationError(
+            f"{where}: time must increase: row {i + 3} has t = {t[i + 1]:g} after {t[i]:g}"
+        )
+    dt = float(np.median(steps))
+    gap = np.flatnonzero(np.abs(steps - dt) > 0.01 * dt)
+    if gap.size:
+        i = int(gap[0])
+        raise IdentificationError(
+            f"{where}: the step is not constant: t goes from {t[i]:g} to {t[i + 1]:g} s at row "
+            f"{i + 3} (the log's step is {dt:g} s): a gap; cut the log there or resample it"
+        )
+    if t[-1] - t[0] < MIN_SECONDS:
+        raise IdentificationError(
+            f"{where}: too short: {t[-1] - t[0]:.1f} s (at least {MIN_SECONDS:g} s; the plan "
+            "flies 5 minutes)"
+        )
+    for c, (limit, unit) in LIMITS.items():
+        if c in col:
+            bad = np.flatnonzero(np.abs(col[c]) > limit)
+            if bad.size:
+                i = int(bad[0])
+                raise IdentificationError(
+                    f"{where}: row {i + 2}, column {c} = {col[c][i]:g} is out of range for "
+                    f"{unit}: |{c}| <= {limit:g}"
+                )
+    n = len(t)
+    meas = np.column_stack([col.get(c, np.full(n, np.nan)) for c in MEASURED])
+    pos = np.column_stack([col[c] for c in POSITION]) if all(c in col for c in POSITION) else None
+    tau = np.column_stack([col[c] for c in WRENCH])
+    return Log(t=t - t[0], measured=meas, tau=tau, position=pos)
+
+
+def read_log(path: str | Path) -> Log:
+    """Read a log file (``parse_log``), refusing one over ``MAX_BYTES``."""
+    p = Path(path)
+    try:
+        if p.stat().st_size > MAX_BYTES:
+            raise IdentificationError(f"{p}: larger than {MAX_BYTES // 2**20} MiB")
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise IdentificationError(f"{p}: no such log file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise IdentificationError(f"{p}: cannot read the log ({type(exc).__name__})") from None
+    return parse_log(text, str(p))
+
+
+def log_text(log: Log) -> str:
+    """The CSV text of a log (``parse_log`` reads it back to the same numbers at 10
+    significant digits); empty cells where a sensor did not report."""
+    cols = ["t"]
+    blocks = [log.t[:, None]]
+    if log.position is not None:
+        cols += list(POSITION)
+        blocks.append(log.position)
+    have = [j for j in range(len(MEASURED)) if np.isfinite(log.measured[:, j]).any()]
+    cols += [MEASURED[j] for j in have] + list(WRENCH)
+    blocks += [log.measured[:, have], log.tau]
+    data = np.hstack(blocks)
+    out = io.StringIO()
+    w = csv.writer(out, lineterminator="\n")
+    w.writerow(cols)
+    for row in data:
+        w.writerow(["" if math.isnan(v) else f"{v:.10g}" for v in row])
+    return out.getvalue()
+
+
+def log_of_run(result: SimulationResult) -> Log:
+    """The log a vehicle's logger would have kept of a simulated run (``simulate
+    --save-log``): the true motion plus the loop's sensor errors (the suite's, at each
+    sensor's own rate: an empty cell where it did not report; ``raw`` noise at every row;
+    none without sensor errors), and the wrench the plant was given, at the loop's step.
+
+    The suite's errors are those the controller's estimate saw (the same seeded draw); each
+    is put on the quantity its sensor measures: the DVL's on the body velocities, the
+    gyro's on the body rates, the AHRS's on the attitude, the USBL's and the depth sensor's
+    on the position.
+    """
+    from sim_core.sensors import ANG, POS, RATE, VEL
+    from sim_core.vehicle import euler_rate_matrix_inverse, rotation_matrix
+
+    x = result.x
+    n = len(x)
+    eta, eta_dot = x[:, 0::2], x[:, 1::2]
+    nu = np.empty((n, 6))
+    for k in range(n):
+        nu[k, :3] = rotation_matrix(eta[k, 3:]).T @ eta_dot[k, :3]
+        nu[k, 3:] = euler_rate_matrix_inverse(eta[k, 3:]) @ eta_dot[k, 3:]
+    err = result.scenario.measurement_errors()
+    if err is None:
+        err = np.zeros((n, 12))
+    err = err[:n]
+    meas = np.column_stack(
+        [
+            eta[:, 3:] + err[:, list(ANG)],
+            nu[:, :3] + err[:, list(VEL)],
+            nu[:, 3:] + err[:, list(RATE)],
+        ]
+    )
+    pos: Array | None = eta[:, :3] + err[:, list(POS)]
+    if pos is not None and np.isnan(pos).any():
+        pos = None  # the fixes are too sparse to be a column of their own: left out
+    return Log(
+        t=np.asarray(result.t, dtype=np.float64),
+        measured=meas,
+        tau=result.tau[:n].copy(),
+        position=pos,
+    )
