@@ -62,6 +62,7 @@ nav:
       - how-to/index.md
       - Tune, certify and export the BlueROV2 Heavy (ROS 2): how-to/bluerov2-ros2.md
       - Your own vehicle and mission: how-to/own-vehicle.md
+      - Identify your vehicle from its log: how-to/identify.md
       - Tune from the command line: how-to/tune.md
       - A robust study and its certification: how-to/robust.md
       - Run the service: how-to/service.md
@@ -77,6 +78,7 @@ nav:
       - Python API: reference/python.md
       - Files (gains, export, sensors): reference/files.md
       - Vehicle files: reference/vehicles.md
+      - Identification logs: reference/logs.md
       - Mission files: reference/missions.md
       - Scenarios and metrics: reference/scenarios.md
   - Results:
@@ -84,6 +86,7 @@ nav:
       - Reproducing the paper: results/paper.md
       - The realistic loop: results/realistic-loop.md
       - The navigation loop: results/navigation.md
+      - Identification from a log: results/identification.md
       - Samplers compared: results/samplers.md
       - Studies of 100,000 trials: results/scale.md
       - Scale history: results/scale-history.md

@@ -65,25 +65,33 @@ class ServerTiming:
         await self.app(scope, receive, timed)
 
 
+#: Paths that take larger bodies than ``MAX_BODY``: an identification's log (its own bound,
+#: ``api.schemas.MAX_LOG_BYTES``, is checked by its model; this one leaves room for JSON's
+#: escapes around it).
+LARGE_BODIES = {"/api/v1/identify": 40 * 1024 * 1024}
+
+
 class BodyLimit:
-    """ASGI middleware: refuse bodies over ``MAX_BODY`` with a 413, chunked ones included."""
+    """ASGI middleware: refuse bodies over ``MAX_BODY`` (``LARGE_BODIES`` for their paths)
+    with a 413, chunked ones included."""
 
     def __init__(self, app: ASGIApp, limit: int = MAX_BODY) -> None:
         self.app = app
-        self.limit = limit
+        self.default = limit
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http":
             await self.app(scope, receive, send)
             return
+        limit = LARGE_BODIES.get(scope.get("path", ""), self.default)
         for k, v in scope.get("headers", []):
             if k == b"content-length":
                 try:
-                    too_big = int(v) > self.limit
+                    too_big = int(v) > limit
                 except ValueError:
                     too_big = False
                 if too_big:
-                    await self._reject(scope, receive, send)
+                    await self._reject(scope, receive, send, limit)
                     return
         # Read the (small) body up front, so a chunked body over the limit is refused before
         # any route sees it; then replay it to the app.
@@ -96,8 +104,8 @@ class BodyLimit:
                 break
             chunk = msg.get("body", b"")
             seen += len(chunk)
-            if seen > self.limit:
-                await self._reject(scope, receive, send)
+            if seen > limit:
+                await self._reject(scope, receive, send, limit)
                 return
             chunks.append(chunk)
             more = msg.get("more_body", False)
@@ -113,10 +121,8 @@ class BodyLimit:
 
         await self.app(scope, replay, send)
 
-    async def _reject(self, scope: Scope, receive: Receive, send: Send) -> None:
-        resp = JSONResponse(
-            {"detail": f"request body larger than {self.limit} bytes"}, status_code=413
-        )
+    async def _reject(self, scope: Scope, receive: Receive, send: Send, limit: int) -> None:
+        resp = JSONResponse({"detail": f"request body larger than {limit} bytes"}, status_code=413)
         await resp(scope, receive, send)
 
 

@@ -43,9 +43,10 @@ ACTIVE_STATES = (QUEUED, RUNNING)
 #: budget; ``lost`` when its worker stopped renewing it (the slot goes back to the budget).
 CLAIM_ACTIVE, CLAIM_DONE, CLAIM_LOST = "active", "done", "lost"
 
-#: Job kinds (``api.jobs``): one closed-loop run, a certification on held-out conditions.
-JOB_SIMULATE, JOB_CERTIFY = "simulate", "certify"
-JOB_KINDS = (JOB_SIMULATE, JOB_CERTIFY)
+#: Job kinds (``api.jobs``): one closed-loop run, a certification on held-out conditions, a
+#: vehicle identified from an uploaded log.
+JOB_SIMULATE, JOB_CERTIFY, JOB_IDENTIFY = "simulate", "certify", "identify"
+JOB_KINDS = (JOB_SIMULATE, JOB_CERTIFY, JOB_IDENTIFY)
 
 #: Chunk states: ``queued`` (any worker may take it), ``claimed`` (a worker holds its lease),
 #: ``done`` (its result is stored).

@@ -18,7 +18,7 @@ from typing import Any
 
 from sqlalchemy.orm import Session
 
-from api.db import JOB_CERTIFY, JOB_SIMULATE
+from api.db import JOB_CERTIFY, JOB_IDENTIFY, JOB_SIMULATE
 from api.schemas import MAX_SIMULATE_DURATION, SimulateIn
 from api.specs import spec_of
 from api.uploads import resolve_mission_ref, resolve_vehicle_ref
@@ -133,12 +133,37 @@ def run_chunk(kind: str, spec: dict[str, Any], lo: int, hi: int) -> tuple[Any, i
             for label, g in spec["gains"].items()
         }
         return {"runs": runs, "seconds": time.perf_counter() - t0}, hi - lo
+    if kind == JOB_IDENTIFY:
+        return identify_run(spec), 1
     raise ValueError(f"unknown job kind {kind!r}")
+
+
+def identify_run(spec: dict[str, Any]) -> dict[str, Any]:
+    """An identification job's work: the fit report and the fitted vehicle file's text."""
+    from sim_core.identification import identify_vehicle
+    from sim_core.idlog import parse_log
+    from sim_core.vehicle import load_params, params_from_document, vehicle_toml
+
+    v = spec["vehicle"]
+    start = load_params(v) if isinstance(v, str) else params_from_document(v, "<upload>")
+    found = identify_vehicle(
+        parse_log(spec["log"], "log"),
+        start,
+        spec["names"],
+        hold_out=spec["hold_out"],
+        name=spec.get("name"),
+        log_name=spec.get("log_name", "uploaded log"),
+        max_evaluations=spec["max_evaluations"],
+    )
+    out: dict[str, Any] = json_safe(
+        {"report": found.report(), "vehicle_toml": vehicle_toml(found.vehicle)}
+    )
+    return out
 
 
 def assemble(kind: str, spec: dict[str, Any], parts: list[Any], seconds: float) -> dict[str, Any]:
     """A job's result from its chunks' (in chunk order); ``seconds`` since it started."""
-    if kind == JOB_SIMULATE:
+    if kind in (JOB_SIMULATE, JOB_IDENTIFY):
         out: dict[str, Any] = parts[0]
         return out
     runs: dict[str, list[dict[str, Any]]] = {label: [] for label in spec["gains"]}

@@ -49,6 +49,7 @@ from api.db import (
     COMPLETED,
     FAILED,
     JOB_CERTIFY,
+    JOB_IDENTIFY,
     JOB_SIMULATE,
     QUEUED,
     RUNNING,
@@ -74,7 +75,7 @@ INLINE_MAX_STEPS = 6000
 RETRY_AFTER_MIN = 2
 
 #: Priorities of the kinds (higher first).
-PRIORITY = {JOB_SIMULATE: 1, JOB_CERTIFY: 0}
+PRIORITY = {JOB_SIMULATE: 1, JOB_CERTIFY: 0, JOB_IDENTIFY: 0}
 
 #: ``submit``'s count and insert are one step per process (the bound is exact for one API
 #: process; with several, each checks what is committed, so a burst may pass it by a few).
@@ -113,7 +114,7 @@ def owner_of(token: str | None) -> str:
 def chunk_ranges(kind: str, total: int) -> list[tuple[int, int]]:
     """The chunks of a job of ``total`` units: one for a simulation, ranges of whole lane
     groups of about ``CHUNK_CONDITIONS`` for a certification."""
-    if kind == JOB_SIMULATE:
+    if kind in (JOB_SIMULATE, JOB_IDENTIFY):
         return [(0, 1)]
     from tuner.certify import split
 

@@ -430,7 +430,7 @@ class JobOut(BaseModel):
     """A job: a simulation or a certification the workers run (``api.jobs``)."""
 
     id: int
-    kind: Literal["simulate", "certify"]
+    kind: Literal["simulate", "certify", "identify"]
     state: Literal["queued", "running", "completed", "failed", "cancelled"]
     priority: int = Field(description="Higher first among queued jobs (then the oldest).")
     url: str = Field(description="Where to poll it.")
@@ -455,6 +455,33 @@ class JobPage(BaseModel):
     total: int
     offset: int
     limit: int
+
+
+#: The largest log an identification takes over REST: a 5-minute log at 100 Hz is ~5 MB of CSV.
+MAX_LOG_BYTES = 32 * 1024 * 1024
+
+
+class IdentifyIn(BaseModel):
+    """Identify a vehicle from an uploaded log (``docs/reference/logs.md``): the fit of
+    ``sdre-tune identify`` as a job the workers run; its result holds the report and the
+    fitted vehicle file (POST it to /vehicles to fly it)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    log: str = Field(max_length=MAX_LOG_BYTES, description="The log's CSV text.")
+    vehicle: str = Field(
+        pattern=r"^[A-Za-z0-9._-]{1,80}$",
+        description="The start: a bundled vehicle or an uploaded one (name or hash).",
+    )
+    fit: str = Field(
+        default="all",
+        max_length=2000,
+        description="all, or a comma list of added_mass, linear_damping, quadratic_damping, "
+        "restoring and parameter names.",
+    )
+    hold_out: float = Field(default=0.2, ge=0.1, le=0.5, description="The share kept back.")
+    name: str | None = Field(default=None, pattern=r"^[A-Za-z0-9._-]{1,80}$")
+    max_evaluations: int = Field(default=60, ge=2, le=1000)
 
 
 class CertifyRunIn(RunIn):

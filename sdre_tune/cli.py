@@ -692,6 +692,11 @@ def groups_cmd(as_json: bool) -> None:
 )
 @click.option("--perturb-range", metavar="GROUP=H,...", help="Ranges of the plants (default set).")
 @click.option("--current-range", metavar="VX,VY,VZ", help="Largest current per axis, m/s.")
+@click.option(
+    "--plants",
+    metavar="ranges|identified[:SCALE]",
+    help="The plants from the ranges (default) or the vehicle file's identification.",
+)
 @click.option("--duration", type=float, metavar="S", help="Override the scenario's horizon.")
 @click.option("--jobs", type=click.IntRange(1, 64), default=1, show_default=True)
 @click.option(
@@ -711,6 +716,7 @@ def certify_cmd(
     spec_text: str | None,
     perturb_range: str | None,
     current_range: str | None,
+    plants: str | None,
     duration: float | None,
     jobs: int,
     server: str | None,
@@ -734,7 +740,7 @@ def certify_cmd(
     try:
         spec = parse_spec(spec_text) if spec_text else {}
         cspec = ConditionsSpec.model_validate(
-            spec_from_options(16, perturb_range, current_range, None) or {}
+            spec_from_options(16, perturb_range, current_range, None, plants) or {}
         )
     except (ValueError, CertifyError) as exc:
         raise click.BadParameter(str(exc).splitlines()[0]) from None

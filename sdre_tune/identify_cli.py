@@ -13,35 +13,6 @@ from typing import Any
 
 import click
 
-#: ``--fit`` groups: a name for each table of the vehicle file an identification fits.
-FIT_GROUPS = {
-    "added_mass": (0, 6),
-    "linear_damping": (6, 12),
-    "quadratic_damping": (12, 18),
-    "restoring": (18, 22),
-}
-
-
-def fit_names(spec: str) -> tuple[str, ...]:
-    """The parameters ``--fit`` names: ``all``, or a comma list of groups (``FIT_GROUPS``)
-    and parameter names (``X_u``, ``W_minus_B``, ...)."""
-    from sim_core.identify import PARAMETERS, IdentificationError
-
-    out: list[str] = []
-    for item in (s.strip() for s in spec.split(",")):
-        if item == "all":
-            out += PARAMETERS
-        elif item in FIT_GROUPS:
-            lo, hi = FIT_GROUPS[item]
-            out += PARAMETERS[lo:hi]
-        elif item in PARAMETERS:
-            out.append(item)
-        else:
-            raise IdentificationError(
-                f"--fit: unknown {item!r} (all, {', '.join(FIT_GROUPS)}, or names such as X_u)"
-            )
-    return tuple(n for n in PARAMETERS if n in out)
-
 
 def _write(path: str, text: str) -> None:
     p = Path(path)
@@ -122,6 +93,15 @@ def _human(report: dict[str, Any], out: str) -> str:
     metavar="SHARE",
     help="The last share of the log, kept back to check the fit on.",
 )
+@click.option(
+    "--max-evaluations",
+    type=click.IntRange(2, 1000),
+    default=60,
+    show_default=True,
+    metavar="N",
+    help="The output-error search's budget of evaluations per solve (a fit that needs more "
+    "is refused, not written).",
+)
 @click.option("--name", metavar="NAME", help="The fitted vehicle's name (default the start's).")
 @click.option("--report", "report_file", metavar="FILE.json", help="Write the fit report.")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit report as JSON.")
@@ -134,6 +114,7 @@ def identify_cmd(
     out: str | None,
     fit_spec: str,
     hold_out: float,
+    max_evaluations: int,
     name: str | None,
     report_file: str | None,
     as_json: bool,
@@ -151,7 +132,7 @@ def identify_cmd(
         raise click.UsageError("give LOG.csv (or --plan)")
     if not out or not out.endswith(".toml"):
         raise click.UsageError("give -o FITTED.toml: where the fitted vehicle file goes")
-    from sim_core.identification import identify_vehicle
+    from sim_core.identification import fit_names, identify_vehicle
     from sim_core.idlog import read_log
     from sim_core.vehicle import load_params, vehicle_toml
 
@@ -159,7 +140,13 @@ def identify_cmd(
     start = load_params(vehicle)
     log = read_log(log_file)
     found = identify_vehicle(
-        log, start, names, hold_out=hold_out, name=name, log_name=Path(log_file).name
+        log,
+        start,
+        names,
+        hold_out=hold_out,
+        name=name,
+        log_name=Path(log_file).name,
+        max_evaluations=max_evaluations,
     )
     report = found.report()
     header = (
@@ -186,4 +173,4 @@ def register(cli: click.Group) -> None:
     cli.add_command(identify_cmd)
 
 
-__all__ = ["FIT_GROUPS", "fit_names", "identify_cmd", "register"]
+__all__ = ["identify_cmd", "register"]

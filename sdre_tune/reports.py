@@ -5,12 +5,25 @@ from __future__ import annotations
 from typing import Any
 
 
+def _plants_line(cspec: dict[str, Any]) -> str:
+    """Where the conditions' plants came from (the identified covariance, or the ranges)."""
+    if cspec.get("plants") == "identified":
+        scale = cspec.get("covariance_scale", 1.0)
+        return (
+            f"plants: drawn from the vehicle file's identification (standard errors x {scale:g});"
+            " the coefficients it does not cover keep their ranges"
+        )
+    ranges = ", ".join(f"{k} +-{v:g}" for k, v in sorted((cspec.get("ranges") or {}).items()))
+    return f"plants: relative ranges {ranges or '(none)'}"
+
+
 def certification_text(report: dict[str, Any]) -> str:
     """A certification report as a table: one column per gain set."""
     labels = list(report["gains"])
     lines = [
         f"certification on {report['conditions']} held-out conditions of {report['scenario']} "
         f"(seed {report['seed']}; {report['seconds']:.0f} s)",
+        _plants_line(report.get("conditions_spec") or {}),
         f"{'':28}" + "".join(f"{lb[:24]:>26}" for lb in labels),
     ]
     for metric in ("position", "yaw", "variation", "applied_variation"):

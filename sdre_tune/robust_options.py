@@ -29,6 +29,12 @@ def robust_options(f: Any) -> Any:
                 "--current-range", metavar="VX,VY,VZ", help="Largest current per axis, m/s."
             ),
             click.option(
+                "--plants",
+                metavar="ranges|identified[:SCALE]",
+                help="Where the plants come from: the ranges (default), or the vehicle file's "
+                "identification (sdre-tune identify), its standard errors times SCALE.",
+            ),
+            click.option(
                 "--aggregate",
                 metavar="mean|worst|cvar:ALPHA",
                 help="Across conditions (default cvar:0.2, the mean of the worst 20 %).",
@@ -49,6 +55,7 @@ def conditions_from_options(options: dict[str, Any]) -> dict[str, Any] | None:
             options.pop("perturb_range"),
             options.pop("current_range"),
             options.pop("aggregate"),
+            options.pop("plants"),
         )
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from None

@@ -49,6 +49,34 @@ METHOD = (
 )
 
 
+#: ``--fit`` groups: a name for each table of the vehicle file an identification fits.
+FIT_GROUPS = {
+    "added_mass": (0, 6),
+    "linear_damping": (6, 12),
+    "quadratic_damping": (12, 18),
+    "restoring": (18, 22),
+}
+
+
+def fit_names(spec: str) -> tuple[str, ...]:
+    """The parameters ``--fit`` names: ``all``, or a comma list of groups (``FIT_GROUPS``)
+    and parameter names (``X_u``, ``W_minus_B``, ...)."""
+    out: list[str] = []
+    for item in (s.strip() for s in spec.split(",")):
+        if item == "all":
+            out += PARAMETERS
+        elif item in FIT_GROUPS:
+            lo, hi = FIT_GROUPS[item]
+            out += PARAMETERS[lo:hi]
+        elif item in PARAMETERS:
+            out.append(item)
+        else:
+            raise IdentificationError(
+                f"--fit: unknown {item!r} (all, {', '.join(FIT_GROUPS)}, or names such as X_u)"
+            )
+    return tuple(n for n in PARAMETERS if n in out)
+
+
 @dataclass(frozen=True)
 class Identified:
     """What ``identify_vehicle`` found."""
@@ -144,7 +172,7 @@ def _filled(log: Log) -> Array:
     return out
 
 
-def _check_excited(log: Log, names: Sequence[str]) -> None:
+def check_excited(log: Log, names: Sequence[str]) -> None:
     """Refuse a fit of an axis whose motion the log does not show (one line, named): its
     velocity logged at too few rows, or varying by less than ``EXCITED_FLOOR``."""
     for axis, (params, channel) in AXIS_PARAMETERS.items():
@@ -169,21 +197,26 @@ def _check_excited(log: Log, names: Sequence[str]) -> None:
 
 
 def _check_informed(ls: Any, names: Sequence[str]) -> None:
-    """Refuse a fit of an axis none of whose parameters the least-squares start pins down
-    (each one's standard error over its size): the log moved it, but not enough."""
+    """Refuse a fit of an axis none of whose parameters the least-squares start pins down:
+    each one's standard error both over its size and moving more than a tenth of the axis's
+    force (the log moved the axis, but not enough to tell its parameters)."""
     for axis, (params, _) in AXIS_PARAMETERS.items():
         fitted = [p for p in params if p in names]
         if not fitted:
             continue
-        rel = {
-            p: ls.std_errors[ls.names.index(p)] / max(abs(ls.values[ls.names.index(p)]), 1e-12)
-            for p in fitted
-        }
-        if all(r > 1.0 for r in rel.values()):
-            shown = ", ".join(f"{p} {100 * r:.0f} %" for p, r in rel.items())
+        idx = [ls.names.index(p) for p in fitted]
+        loose = [
+            ls.std_errors[i] > abs(ls.values[i]) and ls.std_errors[i] * ls.influence[i] > 0.1
+            for i in idx
+        ]
+        if all(loose):
+            shown = ", ".join(
+                f"{ls.names[i]} +-{100 * ls.std_errors[i] * ls.influence[i]:.0f} %" for i in idx
+            )
             raise IdentificationError(
-                f"{axis} not excited: the log leaves {shown} of their size as standard errors; "
-                f"fly the plan's {axis} part (identify --plan) or fit without them (--fit)"
+                f"{axis} not excited: the log leaves {shown} of the {axis} force to its "
+                f"parameters' uncertainty; fly the plan's {axis} part (identify --plan) or fit "
+                "without them (--fit)"
             )
 
 
@@ -242,6 +275,7 @@ def identify_vehicle(
     hold_out: float = 0.2,
     name: str | None = None,
     log_name: str = "",
+    max_evaluations: int = 60,
 ) -> Identified:
     """Identify ``names`` from ``log``, the rest of ``start`` kept; the last ``hold_out`` of
     the log is held back for the fit's check.
@@ -263,7 +297,7 @@ def identify_vehicle(
     names = tuple(n for n in PARAMETERS if n in names)
     cut_at = round(len(log.t) * (1.0 - hold_out))
     fit_part, held = log.part(slice(0, cut_at + 1)), log.part(slice(cut_at, len(log.t)))
-    _check_excited(fit_part, names)
+    check_excited(fit_part, names)
     ls, theta0, states_of = _least_squares_start(fit_part, start, names)
     given = parameter_values(start)
     rigid = _rigid(start)
@@ -276,7 +310,15 @@ def identify_vehicle(
     # truth as a start gives, because each segment's start is fitted by Levenberg-Marquardt
     # (a plain Gauss-Newton there stalled the search 30-260 standard errors off).
     file_theta = np.array([given[n] for n in PARAMETERS])
-    ref = oe.refine(seg, theta0, rigid, names, states, others=[file_theta])
+    ref = oe.refine(
+        seg, theta0, rigid, names, states, others=[file_theta], max_nfev=max_evaluations
+    )
+    if not ref.converged:
+        raise IdentificationError(
+            f"the output-error fit did not converge in {max_evaluations} evaluations "
+            f"({ref.message}): give it more (--max-evaluations), a start file nearer the "
+            "vehicle, or a longer log"
+        )
     values = {n: float(ref.theta[PARAMETERS.index(n)]) for n in names}
     vehicle = dataclasses.replace(
         with_parameters(start, values),
@@ -290,16 +332,14 @@ def identify_vehicle(
     )
     rms, nrmse = _replay(held, ref.theta, rigid, ref.sigma)
     se = ref.std_errors
-    ok = _identified(names, se, values, given)
+    ok = _identified(names, se, values, ls.influence)
     warnings = [
         f"{n} = {v:.4g} +- {s:.2g} (1 SE): not identified by this log (its standard error is "
-        "over half its size and over a hundredth of its kind's largest): excite its axis more, "
+        "over half its size and moves over 1 % of its axis's force): excite its axis more, "
         "or keep the start's value (--fit without it)"
         for n, v, s, good in zip(names, values.values(), se, ok, strict=True)
         if not good
     ]
-    if not ref.converged:
-        raise IdentificationError(f"the output-error fit did not converge: {ref.message}")
     return Identified(
         vehicle=vehicle,
         names=names,
@@ -323,18 +363,15 @@ def identify_vehicle(
 
 
 def _identified(
-    names: Sequence[str], se: Array, values: dict[str, float], given: dict[str, float]
+    names: Sequence[str], se: Array, values: dict[str, float], influence: Sequence[float]
 ) -> tuple[bool, ...]:
     """Whether each fitted parameter is pinned down: its standard error under half its size,
-    or, for one near 0 (a damping the vehicle hardly has), under a hundredth of the largest
-    of its kind (added mass, linear or quadratic damping, restoring) in the start file."""
-    out = []
-    for n, s in zip(names, se, strict=True):
-        j = PARAMETERS.index(n)
-        lo = min(j // 6, 3) * 6
-        kind = [abs(given[p]) for p in PARAMETERS[lo : lo + 6]]
-        out.append(bool(s < 0.5 * abs(values[n]) or s < 0.01 * max(kind)))
-    return tuple(out)
+    or (for one near 0: a damping the vehicle hardly has) moving less than 1 % of its axis's
+    force (``sim_core.identify.Fit.influence``)."""
+    return tuple(
+        bool(s < 0.5 * abs(values[n]) or s * f < 0.01)
+        for n, s, f in zip(names, se, influence, strict=True)
+    )
 
 
 def _replay(held: Log, theta: Array, rigid: Array, sigma: Array) -> tuple[Array, Array]:

@@ -135,6 +135,10 @@ class Fit:
     correlation: Array
     nrmse: tuple[float, ...]
     samples: int
+    #: Each fitted parameter's share of the wrench per unit of it: the largest over the axes
+    #: of its regressor column's RMS over the axis's wrench RMS. A standard error times it is
+    #: how much of an axis's force the parameter's uncertainty moves (unit-free).
+    influence: tuple[float, ...] = ()
 
     def interval(self, name: str, k: float = 3.0) -> tuple[float, float]:
         """``value -/+ k`` standard errors of a fitted parameter."""
@@ -271,6 +275,12 @@ def fit(
         bool(math.isfinite(s) and s < MAX_RELATIVE_SE * abs(v) and f < MAX_VIF)
         for s, v, f in zip(se, theta, vif, strict=True)
     )
+    wrench = np.sqrt((tau_k**2).mean(axis=0))
+    col = np.sqrt((a**2).mean(axis=0))  # (6, p): each column's RMS on each axis
+    influence = tuple(
+        float(np.max(np.where(wrench > 0, col[:, j] / np.where(wrench > 0, wrench, 1.0), 0.0)))
+        for j in range(a.shape[2])
+    )
     spread = tau_k.std(axis=0)
     nrmse = tuple(
         float(np.sqrt((res[:, i] ** 2).mean()) / spread[i]) if spread[i] > 0 else math.nan
@@ -284,6 +294,7 @@ def fit(
         correlation=corr,
         nrmse=nrmse,
         samples=len(y),
+        influence=influence,
     )
 
 

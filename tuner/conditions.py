@@ -342,16 +342,29 @@ def spec_from_options(
     perturb_range: str | None = None,
     current_range: str | None = None,
     aggregate_text: str | None = None,
+    plants: str | None = None,
 ) -> dict[str, Any] | None:
     """The ``conditions`` of a study spec from the CLI's options (None: not robust).
 
     ``perturb_range`` is ``added_mass=0.2,damping=0.3`` (groups or coefficient names; the
     defaults when omitted), ``current_range`` ``VX,VY,VZ`` and ``aggregate_text`` ``mean``,
-    ``worst`` or ``cvar:ALPHA``. Validation is the model's (``ConditionsSpec``).
+    ``worst`` or ``cvar:ALPHA``, ``plants`` ``ranges`` or ``identified[:SCALE]``.
+    Validation is the model's (``ConditionsSpec``).
     """
-    if k is None and perturb_range is None and current_range is None and aggregate_text is None:
+    given = (perturb_range, current_range, aggregate_text, plants)
+    if k is None and all(v is None for v in given):
         return None
     out: dict[str, Any] = {"k": 16 if k is None else k}
+    if plants is not None:
+        kind, _, raw = plants.partition(":")
+        if kind not in ("ranges", "identified") or (raw and kind != "identified"):
+            raise ValueError(f"plants: expected ranges or identified[:SCALE], got {plants!r}")
+        out["plants"] = kind
+        if raw:
+            try:
+                out["covariance_scale"] = float(raw)
+            except ValueError:
+                raise ValueError(f"plants: the scale is not a number: {raw!r}") from None
     if perturb_range is not None:
         # ScenarioError is a ValueError: the CLI reports it as one line.
         out["ranges"] = parse_assignments(perturb_range, "perturb range", "HALF_WIDTH")

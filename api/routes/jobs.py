@@ -10,13 +10,14 @@ from fastapi import APIRouter, Path, Query, Request
 from fastapi.responses import JSONResponse
 
 from api import jobs
-from api.db import JOB_CERTIFY, JOB_KINDS, STATES, JobRow
+from api.db import JOB_CERTIFY, JOB_IDENTIFY, JOB_KINDS, STATES, JobRow
 from api.deps import AUTH, MAX_ID, Ctx, Db, Limit, Offset, loop_session
 from api.errors import InputError
 from api.job_requests import QUEUED, accepted, submit
 from api.job_work import candidate_json, resolve_run, run_scenario
 from api.responses import job_out
-from api.schemas import CertifyRunIn, JobOut, JobPage
+from api.schemas import CertifyRunIn, IdentifyIn, JobOut, JobPage
+from api.uploads import resolve_vehicle_ref
 from tuner.candidate import CandidateError, candidate_of, group_names, with_defaults
 from tuner.certify import CertifyError, check_spec
 from tuner.conditions import ConditionsSpec
@@ -100,3 +101,38 @@ def certify_gains(s: Db, ctx: Ctx, request: Request, body: CertifyRunIn) -> JSON
         "target": None,
     }
     return accepted(submit(s, ctx, request, JOB_CERTIFY, spec, body.conditions))
+
+
+@router.post("/identify", status_code=202, responses=QUEUED, dependencies=[AUTH])
+def identify(s: Db, ctx: Ctx, request: Request, body: IdentifyIn) -> JSONResponse:
+    """Identify a vehicle from an uploaded log, as a job (``sdre-tune identify``'s fit). The
+    log's format, the start vehicle, the parameters and each fitted axis's excitation are
+    checked now (422, one line); a fit that cannot be made fails the job with its reason."""
+    from sim_core.errors import ParameterFileError
+    from sim_core.identification import check_excited, fit_names
+    from sim_core.identify import IdentificationError
+    from sim_core.idlog import parse_log
+    from sim_core.vehicle import load_params, params_from_document
+
+    vehicle = resolve_vehicle_ref(s, body.vehicle)
+    try:
+        names = fit_names(body.fit)
+        log = parse_log(body.log, "log")
+        if isinstance(vehicle, str):
+            load_params(vehicle)
+        else:
+            params_from_document(vehicle, body.vehicle)
+        cut_at = round(len(log.t) * (1.0 - body.hold_out))
+        check_excited(log.part(slice(0, cut_at + 1)), names)
+    except (IdentificationError, ParameterFileError) as exc:
+        raise InputError(str(exc)) from None
+    spec = {
+        "log": body.log,
+        "log_name": "uploaded log",
+        "vehicle": vehicle,
+        "names": list(names),
+        "hold_out": body.hold_out,
+        "name": body.name,
+        "max_evaluations": body.max_evaluations,
+    }
+    return accepted(submit(s, ctx, request, JOB_IDENTIFY, spec, 1))

@@ -60,7 +60,27 @@ def warm(duration: float = 0.5) -> list[tuple[str, float]]:
     t0 = time.perf_counter()
     realism.led(np.ones((3, 6)), np.ones(6))
     out.append(("the command sent with a lead", time.perf_counter() - t0))
+    t0 = time.perf_counter()
+    _warm_identification()
+    out.append(("identification's output-error kernels", time.perf_counter() - t0))
     return out
+
+
+def _warm_identification() -> None:
+    """One tiny output-error fit (``sim_core.output_error``): its kernels compile in ~30 s."""
+    from sim_core import output_error as oe
+    from sim_core.identify import PARAMETERS, parameter_values
+    from sim_core.vehicle import load_params
+
+    p = load_params("bluerov2-heavy")
+    theta = np.array([parameter_values(p)[n] for n in PARAMETERS])
+    n = 40
+    meas = np.zeros((n, 9))
+    tau = np.zeros((n, 6))
+    tau[:, 0] = np.sin(np.arange(n) * 0.3)
+    seg = oe.cut(meas, tau, 0.05, 1.0)
+    rigid = np.array([p.m, p.m, p.m, *p.inertia])
+    oe.refine(seg, theta, rigid, ("X_u",), np.zeros((len(seg.starts), 9)), max_nfev=2)
 
 
 def main() -> None:

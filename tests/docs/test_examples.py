@@ -62,6 +62,11 @@ def _commands(console: str) -> list[str]:
 #: must find its text, so an edit of the page cannot leave a full-size flight in the suite.
 SHORTER: dict[str, dict[str, str]] = {
     "how-to/bluerov2-ros2.md": {"--trials 120": "--trials 8", "--conditions 200": "--conditions 6"},
+    "how-to/identify.md": {
+        "-o plan.yaml": "--seconds 90 -o plan.yaml",
+        "--trials 40": "--trials 6",
+        "--conditions 100": "--conditions 6",
+    },
 }
 
 

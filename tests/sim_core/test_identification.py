@@ -1,0 +1,213 @@
+"""A vehicle identified from its own log, end to end through the command line (issue #41):
+the excitation plan, the simulator's log of it on a hidden vehicle (the bundled BlueROV2's
+water parameters each scaled by a seeded factor in [1/2, 2]), ``identify`` writing a vehicle
+file with its covariance; the fit's model against the simulator's plant; bad logs refused in
+one line with no file written; the identification table of a vehicle file; robust
+conditions drawn from it.
+
+The 95 % coverage over 20 hidden vehicles is measured by ``benchmarks/identify.py`` (5-minute
+logs, minutes of work); here one 2-minute log, with bounds any seed meets.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim_core import output_error as oe
+from sim_core.errors import ParameterFileError
+from sim_core.identify import PARAMETERS, parameter_values
+from sim_core.vehicle import load_params, params_from_toml, vehicle_toml
+from tests.cli.conftest import run_cli
+from tests.sim_core.test_identify import excitation_log, hidden_vehicle
+from tuner.conditions import ConditionsError, ConditionsSpec, draw
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
+    """The plan, the hidden vehicle's log of it and the fit, made with the CLI."""
+    d = tmp_path_factory.mktemp("identify")
+    hidden = dataclasses.replace(hidden_vehicle(21), name="hidden21")
+    (d / "hidden.toml").write_text(vehicle_toml(hidden), encoding="utf-8")
+    r = run_cli("identify", "--plan", "--vehicle", "bluerov2-heavy", "--seconds", "120",
+                "-o", "plan.yaml", cwd=d)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    r = run_cli("simulate", "--mission", "plan.yaml", "--plant", "hidden.toml",
+                "--save-log", "log.csv", cwd=d)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    r = run_cli("identify", "log.csv", "--vehicle", "bluerov2-heavy", "-o", "fitted.toml",
+                "--report", "report.json", cwd=d)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    return {"dir": d, "hidden": hidden, "stdout": r.stdout}
+
+
+def test_the_plan_flown_on_a_hidden_vehicle_identifies_it(flown: dict[str, object]) -> None:
+    d = flown["dir"]
+    assert isinstance(d, Path)
+    hidden = flown["hidden"]
+    fitted = load_params(d / "fitted.toml")
+    report = json.loads((d / "report.json").read_text())
+    truth = parameter_values(hidden)  # type: ignore[arg-type]
+    z = {p["name"]: (p["value"] - truth[p["name"]]) / p["std_error"] for p in report["parameters"]}
+    assert set(z) == set(PARAMETERS)
+    # Every parameter within 3 standard errors but at most two (of 22); the 95 % interval's
+    # coverage is the benchmark's figure, over 20 vehicles.
+    assert sum(abs(v) < 3.0 for v in z.values()) >= 20, z
+    # The held-back part reproduced to within twice the noise on every logged channel.
+    ratios = [c["held_out_rms_over_noise"] for c in report["channels"]]
+    assert all(r is not None and r < 2.0 for r in ratios), ratios
+    # The file holds the fitted values, with their covariance.
+    got = parameter_values(fitted)
+    for p in report["parameters"]:
+        assert got[p["name"]] == pytest.approx(p["value"], rel=1e-9, abs=1e-12)
+    u = fitted.uncertainty
+    assert u is not None and u.names == PARAMETERS
+    se = dict(zip(u.names, u.std_errors(), strict=True))
+    assert all(se[p["name"]] == pytest.approx(p["std_error"]) for p in report["parameters"])
+    assert np.linalg.eigvalsh(u.matrix()).min() > 0
+    # The rigid body, thrusters and size are the start's.
+    start = load_params("bluerov2-heavy")
+    assert (fitted.m, fitted.inertia, fitted.tau_max) == (start.m, start.inertia, start.tau_max)
+    assert "X_uu" in str(flown["stdout"]) and "held-back part" in str(flown["stdout"])
+
+
+def test_the_fits_model_is_the_simulators_plant() -> None:
+    # The plant of sim_core.vehicle integrated open loop (Earth-frame rates) against the
+    # fit's own integration (body frame): the same model, to RK4's error at 0.01 s.
+    p = hidden_vehicle(3)
+    t, eta, nu, tau = excitation_log(p, 20.0, 3)
+    theta = np.array([parameter_values(p)[n] for n in PARAMETERS])
+    rigid = np.array([p.m, p.m, p.m, *p.inertia])
+    out = np.empty((len(t), 9))
+    s0 = np.concatenate([nu[0], eta[0, 3:]])
+    oe._run(theta, rigid, np.ascontiguousarray(tau), 0.01, 0, len(t), s0, out)
+    assert np.abs(out[:, 3:] - nu).max() < 1e-6
+    assert np.abs(out[:, :3] - eta[:, 3:]).max() < 1e-6
+    assert np.abs(nu).max() > 0.05  # it moved
+
+
+def _log_lines(flown: dict[str, object]) -> list[str]:
+    d = flown["dir"]
+    assert isinstance(d, Path)
+    return (d / "log.csv").read_text().splitlines()
+
+
+def _cells(lines: list[str], column: str, fn: object) -> list[str]:
+    head = lines[0].split(",")
+    j = head.index(column)
+    out = [lines[0]]
+    for i, line in enumerate(lines[1:]):
+        c = line.split(",")
+        c[j] = fn(i, c[j])  # type: ignore[operator]
+        out.append(",".join(c))
+    return out
+
+
+def _bad_logs(lines: list[str]) -> list[tuple[str, list[str], list[str]]]:
+    """(case, log lines, identify's extra options) for each kind of bad input."""
+    head = lines[0].split(",")
+    swapped = list(lines)
+    swapped[100], swapped[101] = lines[101], lines[100]
+    no_x = [",".join(c for k, c in enumerate(r.split(",")) if head[k] != "X") for r in lines]
+    return [
+        ("not finite", _cells(lines, "u", lambda i, c: "nan" if i == 500 else c), []),
+        ("a gap", lines[:2000] + lines[2050:], []),
+        ("time must increase", swapped, []),
+        ("too short", lines[:1001], []),
+        ("missing column 'X'", no_x, []),
+        ("unknown column 'surge'", [lines[0].replace(",u,", ",surge,"), *lines[1:]], []),
+        ("degrees", _cells(lines, "phi", lambda i, c: f"{float(c) * 57.3 + 20:g}"), []),
+        ("sway not excited", _cells(lines, "v", lambda i, c: c and "0.0"), []),
+        ("did not converge in 2 evaluations", lines, ["--max-evaluations", "2"]),
+    ]
+
+
+def test_bad_logs_are_refused_in_one_line_and_write_nothing(
+    flown: dict[str, object], tmp_path: Path
+) -> None:
+    lines = _log_lines(flown)
+    for case, bad, extra in _bad_logs(lines):
+        (tmp_path / "bad.csv").write_text("\n".join(bad) + "\n")
+        r = run_cli("identify", "bad.csv", "--vehicle", "bluerov2-heavy", "-o", "out.toml",
+                    *extra, cwd=tmp_path)  # fmt: skip
+        assert r.returncode != 0, case
+        err = r.stderr.strip()
+        assert case in err and "\n" not in err and "Traceback" not in err, (case, err)
+        assert not (tmp_path / "out.toml").exists(), case
+    r = run_cli("identify", "nowhere.csv", "--vehicle", "bluerov2-heavy", "-o", "o.toml",
+                cwd=tmp_path)  # fmt: skip
+    assert r.returncode != 0 and "no such log file" in r.stderr
+    r = run_cli("identify", "x.csv", "--vehicle", "bluerov2-heavy", "-o", "o.toml", "--fit",
+                "X_u,Q_zz", cwd=tmp_path)  # fmt: skip
+    assert r.returncode != 0 and "--fit: unknown 'Q_zz'" in r.stderr
+
+
+def test_a_fit_of_some_parameters_keeps_the_others(
+    flown: dict[str, object], tmp_path: Path
+) -> None:
+    d = flown["dir"]
+    assert isinstance(d, Path)
+    r = run_cli("identify", str(d / "log.csv"), "--vehicle", "bluerov2-heavy", "-o", "f.toml",
+                "--fit", "linear_damping,W_minus_B", "--json", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    report = json.loads(r.stdout)
+    names = [p["name"] for p in report["parameters"]]
+    assert names == ["X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r", "W_minus_B"]
+    fitted, start = load_params(tmp_path / "f.toml"), load_params("bluerov2-heavy")
+    assert fitted.added_mass == start.added_mass
+    assert fitted.quadratic_damping == start.quadratic_damping
+    assert fitted.uncertainty is not None and list(fitted.uncertainty.names) == names
+
+
+def _identified_text(names: list[str], cov: list[list[float]]) -> str:
+    base = vehicle_toml(load_params("bluerov2-heavy"))
+    rows = ", ".join("[" + ", ".join(str(v) for v in r) + "]" for r in cov)
+    return base + f"\n[identification]\nparameters = {names!r}\ncovariance = [{rows}]\n".replace(
+        "'", '"'
+    )
+
+
+def test_a_vehicle_file_carries_its_identification() -> None:
+    p = params_from_toml(_identified_text(["X_u", "Z_w"], [[4.0, 1.0], [1.0, 9.0]]))
+    assert p.uncertainty is not None and p.uncertainty.std_errors() == (2.0, 3.0)
+    again = params_from_toml(vehicle_toml(p))
+    assert again == dataclasses.replace(p, source=again.source)
+    for names, cov, needle in (
+        (["X_u", "Q"], [[1.0, 0.0], [0.0, 1.0]], "parameters must be distinct names"),
+        (["X_u"], [[1.0, 0.0]], "covariance must be a 1 x 1 matrix"),
+        (["X_u", "Z_w"], [[1.0, 2.0], [0.0, 1.0]], "must be symmetric"),
+        (["X_u", "Z_w"], [[1.0, 2.0], [2.0, 1.0]], "positive semi-definite"),
+    ):
+        with pytest.raises(ParameterFileError) as err:
+            params_from_toml(_identified_text(names, cov))
+        assert needle in str(err.value) and "\n" not in str(err.value)
+
+
+def test_robust_conditions_draw_plants_from_the_identification() -> None:
+    base = load_params("bluerov2-heavy")
+    cov = np.diag([0.5**2, 1.5**2, 0.02**2])
+    p = params_from_toml(
+        _identified_text(["X_u", "Z_w", "W_minus_B"], cov.tolist()).replace(
+            'name = "bluerov2-heavy"', 'name = "fitted"'
+        )
+    )
+    spec = ConditionsSpec(k=256, plants="identified", ranges={"inertia": 0.1, "damping": 0.3})
+    a, b = draw(spec, 5, vehicle=p), draw(spec, 5, vehicle=p)
+    assert a == b  # the same seed, the same plants
+    f = {name: np.array([dict(c.perturb)[name] for c in a]) for name in ("X_u", "Z_w", "Ix")}
+    # Each factor's spread is its standard error over its value (a range no longer applies to
+    # a coefficient the log identified; the inertia, given, keeps its range).
+    assert np.std(f["X_u"]) == pytest.approx(0.5 / abs(base.linear_damping[0]), rel=0.15)
+    assert np.std(f["Z_w"]) == pytest.approx(1.5 / abs(base.linear_damping[2]), rel=0.15)
+    assert np.abs(f["Ix"] - 1).max() <= 0.1 and np.std(f["Ix"]) > 0.03
+    buoy = np.array([dict(c.perturb)["buoyancy"] for c in a]) * base.buoyancy
+    assert np.std(buoy) == pytest.approx(0.02, rel=0.15)  # W - B's standard error, in N
+    twice = draw(spec.model_copy(update={"covariance_scale": 2.0}), 5, vehicle=p)
+    f2 = np.array([dict(c.perturb)["X_u"] for c in twice])
+    assert np.std(f2) == pytest.approx(2 * np.std(f["X_u"]), rel=0.15)
+    with pytest.raises(ConditionsError, match="no \\[identification\\] table"):
+        draw(spec, 5, vehicle=base)
