@@ -158,7 +158,7 @@ def smoothed(x: Array, dt: float, window_s: float) -> Array:
     return np.asarray(savgol_filter(x, w, 3, axis=0))
 
 
-def _effective_share(res: Array) -> float:
+def effective_share(res: Array) -> float:
     """n_eff / n of a residual series (Bartlett: 1 / (1 + 2 sum rho_k) over the lags until
     the autocorrelation first falls below zero), in (0, 1]."""
     r = res - res.mean()
@@ -193,7 +193,7 @@ def _solve(a: Array, y: Array) -> tuple[Array, Array, Array, Array]:
     weight = np.zeros(6)
     for i in range(6):
         var = float((res[:, i] ** 2).sum() / max(n - p / 6.0, 1.0))
-        weight[i] = _effective_share(res[:, i]) / var if var > 0.0 else 0.0
+        weight[i] = effective_share(res[:, i]) / var if var > 0.0 else 0.0
     root = np.sqrt(weight)
     wa, wy = (a * root[None, :, None]).reshape(6 * n, p), (y * root).reshape(6 * n)
     theta = np.linalg.lstsq(wa, wy, rcond=None)[0]

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from sim_core.identify import IdentificationError
-from sim_core.names import FORCES
+from sim_core.names import AXES, BODY_VELOCITIES, FORCES, POSITION_AXES
 
 if TYPE_CHECKING:
     from sim_core.result import SimulationResult
@@ -37,10 +37,10 @@ if TYPE_CHECKING:
 Array = NDArray[np.float64]
 
 WRENCH = FORCES  # X Y Z K M N
-ATTITUDE = ("phi", "theta", "psi")
-VELOCITY = ("u", "v", "w")
-RATES = ("p", "q", "r")
-POSITION = ("x", "y", "z")
+ATTITUDE = AXES[3:]
+VELOCITY = BODY_VELOCITIES[:3]
+RATES = BODY_VELOCITIES[3:]
+POSITION = POSITION_AXES
 #: The fitted channels, in ``sim_core.output_error.CHANNELS``' order.
 MEASURED = (*ATTITUDE, *VELOCITY, *RATES)
 COLUMNS = ("t", *POSITION, *MEASURED, *WRENCH)

@@ -15,6 +15,8 @@ AXES: tuple[str, ...] = ("x", "y", "z", "phi", "theta", "psi")
 POSITION_AXES: tuple[str, ...] = AXES[:3]
 #: The controller's 12 states (eq. 10): each axis and its rate, interleaved.
 STATES: tuple[str, ...] = tuple(n for a in AXES for n in (a, a + "dot"))
+#: The body-frame velocities nu (m/s) and rates (rad/s), SNAME's names, in the same order.
+BODY_VELOCITIES: tuple[str, ...] = ("u", "v", "w", "p", "q", "r")
 #: The six degrees of freedom by their motion, in the same order (reports of identification).
 DOF: tuple[str, ...] = ("surge", "sway", "heave", "roll", "pitch", "yaw")
 #: The six generalized forces and moments of tau (N, N m), SNAME's names.

@@ -37,13 +37,14 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import NDArray
 
-from sim_core.identify import PARAMETERS, IdentificationError
+from sim_core.identify import PARAMETERS, IdentificationError, effective_share
+from sim_core.names import AXES, BODY_VELOCITIES
 
 Array = NDArray[np.float64]
 
 #: The channels the fit compares, in the order of ``predict``'s columns: the attitude (rad),
 #: the body velocities (m/s) and the body rates (rad/s).
-CHANNELS = ("phi", "theta", "psi", "u", "v", "w", "p", "q", "r")
+CHANNELS = (*AXES[3:], *BODY_VELOCITIES)
 #: Where each parameter group starts in the full parameter vector (``PARAMETERS``' order).
 _ADD, _LIN, _QUAD, _RES = 0, 6, 12, 18
 N_STATE = 9  # a segment's start: nu (6) and eta2 (3)
@@ -551,11 +552,9 @@ def _first_sigmas(meas: Array, mask: NDArray[np.bool_]) -> Array:
 
 
 def _channel_share(d: Array, m: NDArray[np.bool_]) -> float:
-    """n_eff / n of one channel's residuals (Bartlett's, as ``identify._effective_share``)."""
-    from sim_core.identify import _effective_share
-
+    """n_eff / n of one channel's residuals (Bartlett's, as ``identify.effective_share``)."""
     x = d[m]
-    return _effective_share(x) if len(x) > 10 else 1.0
+    return effective_share(x) if len(x) > 10 else 1.0
 
 
 def _parameter_covariance(jac: Array) -> Array:

@@ -60,6 +60,7 @@ LABELS = (
     "GET /api/v1/jobs/{job_id}",
     "POST /api/v1/jobs/{job_id}/cancel",
     "POST /api/v1/certify",
+    "POST /api/v1/identify",
 )
 
 #: Operations whose valid cases queue jobs: fewer cases (each valid one is a job, refused
@@ -67,6 +68,7 @@ LABELS = (
 FEWER = {
     "POST /api/v1/studies/{study_id}/trials/{number}/certify": 20,
     "POST /api/v1/certify": 40,
+    "POST /api/v1/identify": 20,
 }
 
 
