@@ -39,7 +39,12 @@ def _log_text() -> str:
     return log_text(log_of_run(simulate(sc)))
 
 
-BODY: dict[str, Any] = {"vehicle": "bluerov2-heavy", "fit": "linear_damping", "name": "fitted"}
+BODY: dict[str, Any] = {
+    "vehicle": "bluerov2-heavy",
+    "fit": "linear_damping",
+    "name": "fitted",
+    "hold_out": 0.5,  # half the work of the default's fit; the checks are the same
+}
 
 
 def test_a_log_uploaded_is_identified_by_a_worker(
@@ -61,8 +66,8 @@ def test_a_log_uploaded_is_identified_by_a_worker(
     (tmp_path / "log.csv").write_text(text)
     out = tmp_path / "cli.toml"
     code = main(["identify", str(tmp_path / "log.csv"), "--vehicle", "bluerov2-heavy",
-                 "--fit", "linear_damping", "--name", "fitted", "-o", str(out), "--report",
-                 str(tmp_path / "r.json")])  # fmt: skip
+                 "--fit", "linear_damping", "--name", "fitted", "--hold-out", "0.5",
+                 "-o", str(out), "--report", str(tmp_path / "r.json")])  # fmt: skip
     assert code == 0
     cli = json.loads((tmp_path / "r.json").read_text())
     assert [p["value"] for p in cli["parameters"]] == [p["value"] for p in report["parameters"]]

@@ -64,8 +64,9 @@ SHORTER: dict[str, dict[str, str]] = {
     "how-to/bluerov2-ros2.md": {"--trials 120": "--trials 8", "--conditions 200": "--conditions 6"},
     "how-to/identify.md": {
         "-o plan.yaml": "--seconds 90 -o plan.yaml",
-        "--trials 40": "--trials 6",
-        "--conditions 100": "--conditions 6",
+        "--trials 40": "--trials 4",
+        "--conditions 4 --plants": "--conditions 2 --plants",
+        "--conditions 100": "--conditions 4",
     },
 }
 

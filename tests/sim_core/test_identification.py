@@ -152,9 +152,11 @@ def test_a_fit_of_some_parameters_keeps_the_others(
     d = flown["dir"]
     assert isinstance(d, Path)
     r = run_cli("identify", str(d / "log.csv"), "--vehicle", "bluerov2-heavy", "-o", "f.toml",
-                "--fit", "linear_damping,W_minus_B", "--json", cwd=tmp_path)  # fmt: skip
+                "--fit", "linear_damping,W_minus_B", "--hold-out", "0.5", "--json",
+                cwd=tmp_path)  # fmt: skip
     assert r.returncode == 0, r.stderr
     report = json.loads(r.stdout)
+    assert report["held_out_seconds"] == pytest.approx(0.5 * 120.0, abs=0.1)
     names = [p["name"] for p in report["parameters"]]
     assert names == ["X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r", "W_minus_B"]
     fitted, start = load_params(tmp_path / "f.toml"), load_params("bluerov2-heavy")
