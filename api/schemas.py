@@ -440,7 +440,8 @@ class JobOut(BaseModel):
     )
     result: dict[str, Any] | None = Field(
         default=None,
-        description="When completed: what POST /simulate answers, or the certification report.",
+        description="When completed: what POST /simulate answers, the certification report, "
+        "or an identification's report and fitted vehicle file (its page: /fits/{id}).",
     )
     error: str | None = None
     created_at: dt.datetime

@@ -153,6 +153,11 @@ def install(app: FastAPI, storage: Any, token: str | None) -> None:
         # The page asks the API for the study and shows its 404 itself.
         return FileResponse(ASSETS / "study.html", media_type="text/html")
 
+    @app.get("/fits/{job_id}", include_in_schema=False)
+    def fit_page(job_id: int) -> FileResponse:
+        # An identification job's page; it asks the API for the job (its 404 too).
+        return FileResponse(ASSETS / "fit.html", media_type="text/html")
+
     @app.get("/assets/{name}", include_in_schema=False)
     def asset(name: str) -> FileResponse:
         path = ASSETS / name

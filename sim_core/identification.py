@@ -42,6 +42,8 @@ AXIS_PARAMETERS: dict[str, tuple[tuple[str, ...], str]] = {
 #: An axis whose velocity varies by less than this (m/s or rad/s, std) was not moved.
 EXCITED_FLOOR = 1e-3
 SEGMENT_S = 10.0
+#: Most samples of each channel the report's held-back trace keeps (the fit page's plots).
+TRACE_POINTS = 600
 SMOOTHING_S = 0.3
 METHOD = (
     "sdre-tune identify: inverse-dynamics least squares, then output error on 10 s segments "
@@ -96,6 +98,9 @@ class Identified:
     sigma: tuple[float, ...]
     held_out_rms: tuple[float, ...]
     held_out_nrmse: tuple[float, ...]
+    #: Per channel, the held-back part's logged samples and the identified model's run at
+    #: them (``t``, ``logged``, ``simulated``; thinned to ``TRACE_POINTS``).
+    held_out_trace: dict[str, Any]
     converged: bool
     message: str
     evaluations: int
@@ -141,6 +146,7 @@ class Identified:
                     MEASURED, self.sigma, self.held_out_rms, self.held_out_nrmse, strict=True
                 )
             ],
+            "held_out_trace": self.held_out_trace,
             "converged": self.converged,
             "solver": self.message,
             "evaluations": self.evaluations,
@@ -330,7 +336,7 @@ def identify_vehicle(
             method=METHOD,
         ),
     )
-    rms, nrmse = _replay(held, ref.theta, rigid, ref.sigma)
+    rms, nrmse, trace = _replay(held, ref.theta, rigid, ref.sigma)
     se = ref.std_errors
     ok = _identified(names, se, values, ls.influence)
     warnings = [
@@ -353,6 +359,7 @@ def identify_vehicle(
         sigma=tuple(float(s) for s in ref.sigma),
         held_out_rms=tuple(float(v) for v in rms),
         held_out_nrmse=tuple(float(v) for v in nrmse),
+        held_out_trace=trace,
         converged=ref.converged,
         message=ref.message,
         evaluations=ref.iterations,
@@ -374,9 +381,12 @@ def _identified(
     )
 
 
-def _replay(held: Log, theta: Array, rigid: Array, sigma: Array) -> tuple[Array, Array]:
+def _replay(
+    held: Log, theta: Array, rigid: Array, sigma: Array
+) -> tuple[Array, Array, dict[str, Any]]:
     """The held-back part simulated with ``theta``, each segment from its own fitted start:
-    each channel's residual RMS and NRMSE (RMS over the channel's spread)."""
+    each channel's residual RMS and NRMSE (RMS over the channel's spread), and the logged
+    and simulated channels (``_trace``)."""
     filled = _filled(held)
     dt = held.dt
     att = smoothed(filled[:, :3], dt, SMOOTHING_S)
@@ -393,4 +403,23 @@ def _replay(held: Log, theta: Array, rigid: Array, sigma: Array) -> tuple[Array,
     )
     have = np.isfinite(meas).any(axis=0)
     rms = np.where(have, rep.rms, np.nan)
-    return rms, np.where(have & (spread > 0), rms / np.where(spread > 0, spread, 1.0), np.nan)
+    nrmse = np.where(have & (spread > 0), rms / np.where(spread > 0, spread, 1.0), np.nan)
+    return rms, nrmse, _trace(held.t[seg.row_index()], meas, meas + rep.residuals)
+
+
+def _trace(t: Array, logged: Array, simulated: Array) -> dict[str, Any]:
+    """Each channel's logged samples and the model's run at them (the held-back part), at
+    most ``TRACE_POINTS`` of each (evenly thinned): what the fit page plots. A segment's
+    first row is where its next one starts (``output_error.cut``): kept once."""
+    out: dict[str, Any] = {}
+    for c, name in enumerate(MEASURED):
+        rows = np.flatnonzero(np.isfinite(logged[:, c]))
+        rows = rows[np.unique(t[rows], return_index=True)[1]]
+        if len(rows) > TRACE_POINTS:
+            rows = rows[np.linspace(0, len(rows) - 1, TRACE_POINTS).round().astype(int)]
+        out[name] = {
+            "t": [round(float(v), 3) for v in t[rows]],
+            "logged": [float(v) for v in logged[rows, c]],
+            "simulated": [float(v) for v in simulated[rows, c]],
+        }
+    return out

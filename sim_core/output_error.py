@@ -47,7 +47,6 @@ Array = NDArray[np.float64]
 CHANNELS = (*AXES[3:], *BODY_VELOCITIES)
 #: Where each parameter group starts in the full parameter vector (``PARAMETERS``' order).
 _ADD, _LIN, _QUAD, _RES = 0, 6, 12, 18
-N_STATE = 9  # a segment's start: nu (6) and eta2 (3)
 #: The final solve's tolerances (cost, step, gradient): 1e-10 and 1e-12 move no estimate by more
 #: than 0.02 of its standard error (measured on a 5-minute log, 2026-12-24).
 TOL = 1e-8
@@ -349,7 +348,9 @@ class Refined:
     converged: bool
     message: str
     iterations: int
-    share: Array
+    #: Each stacked row's residuals (simulated minus measured, in each channel's unit; an
+    #: angle's wrapped), NaN where the channel was not measured: the fit page's traces.
+    residuals: Array
 
 
 def _wrap(d: Array) -> Array:
@@ -508,7 +509,7 @@ def refine(
         converged=converged,
         message=message,
         iterations=n_fev,
-        share=share,
+        residuals=d,
     )
 
 

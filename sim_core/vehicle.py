@@ -33,7 +33,6 @@ from numpy.typing import NDArray
 
 from sim_core.errors import EulerSingularityError, ParameterFileError
 from sim_core.names import AXES as _AXES
-from sim_core.names import BODY_VELOCITIES as _BODY_VELOCITIES
 
 Array = NDArray[np.float64]
 
@@ -44,7 +43,6 @@ PITCH_LIMIT = math.radians(89.0)
 #: Names of the six degrees of freedom, in the order of eta, nu and tau (``sim_core.names``).
 AXES = _AXES
 
-_DOF = _BODY_VELOCITIES
 _ADDED = ("X_udot", "Y_vdot", "Z_wdot", "K_pdot", "M_qdot", "N_rdot")
 _LINEAR = ("X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r")
 _QUADRATIC = ("X_uu", "Y_vv", "Z_ww", "K_pp", "M_qq", "N_rr")

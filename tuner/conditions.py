@@ -215,6 +215,7 @@ def identified_factors(
     """
     from sim_core.identification import with_parameters
     from sim_core.identify import parameter_values
+    from sim_core.vehicle import RESTORING
 
     u = vehicle.uncertainty
     if u is None:
@@ -230,8 +231,10 @@ def identified_factors(
     drawn = centre + root @ rng.standard_normal(len(centre))
     se = np.sqrt(np.maximum(np.diag(cov), 0.0))
     values = dict(zip(u.names, drawn.tolist(), strict=True))
-    # The restoring terms set the buoyancy and the centre of buoyancy together.
-    plant = with_parameters(vehicle, values)
+    # The restoring terms set the buoyancy and the centre of buoyancy together; only they go
+    # through a plant: a draw of a parameter near 0 (a damping bounded at 0) may cross it,
+    # and such a parameter gets no multiplier below anyway.
+    plant = with_parameters(vehicle, {n: values[n] for n in RESTORING if n in values})
     out: list[tuple[str, float]] = []
     for name, c, s in zip(u.names, centre, se, strict=True):
         if name == "W_minus_B":

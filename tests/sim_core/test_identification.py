@@ -213,3 +213,17 @@ def test_robust_conditions_draw_plants_from_the_identification() -> None:
     assert np.std(f2) == pytest.approx(2 * np.std(f["X_u"]), rel=0.15)
     with pytest.raises(ConditionsError, match="no \\[identification\\] table"):
         draw(spec, 5, vehicle=base)
+
+
+def test_a_parameter_fitted_at_zero_is_drawn_without_building_an_impossible_plant() -> None:
+    # The bundled BlueROV2's Y_v is 0 and a fit leaves it at its bound with a standard error:
+    # half the draws of Y_v are positive (energy-injecting) values. They must not stop the
+    # draw (found flying benchmarks/identify_e2e.py): Y_v, within 2 SE of 0, gets no
+    # multiplier, and the other parameters are drawn as before.
+    cov = np.diag([0.004**2, 0.5**2, 0.02**2])
+    p = params_from_toml(_identified_text(["Y_v", "X_u", "W_minus_B"], cov.tolist()))
+    assert p.linear_damping[1] == 0.0
+    conds = draw(ConditionsSpec(k=64, plants="identified", ranges={}), 3, vehicle=p)
+    factors = [dict(c.perturb) for c in conds]
+    assert all("Y_v" not in f and "X_u" in f and "buoyancy" in f for f in factors)
+    assert len({f["X_u"] for f in factors}) == 64
