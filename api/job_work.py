@@ -141,7 +141,7 @@ def run_chunk(kind: str, spec: dict[str, Any], lo: int, hi: int) -> tuple[Any, i
 def identify_run(spec: dict[str, Any]) -> dict[str, Any]:
     """An identification job's work: the fit report and the fitted vehicle file's text."""
     from sim_core.identification import identify_vehicle
-    from sim_core.idlog import parse_log
+    from sim_core.idlog import actuators_of, parse_log
     from sim_core.vehicle import load_params, params_from_document, vehicle_toml
 
     v = spec["vehicle"]
@@ -154,6 +154,7 @@ def identify_run(spec: dict[str, Any]) -> dict[str, Any]:
         name=spec.get("name"),
         log_name=spec.get("log_name", "uploaded log"),
         max_evaluations=spec["max_evaluations"],
+        actuators=actuators_of(spec.get("actuators")),
     )
     out: dict[str, Any] = json_safe(
         {"report": found.report(), "vehicle_toml": vehicle_toml(found.vehicle)}

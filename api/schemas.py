@@ -462,6 +462,28 @@ class JobPage(BaseModel):
 MAX_LOG_BYTES = 32 * 1024 * 1024
 
 
+class ActuatorsIn(BaseModel):
+    """The actuator model of a log of commands (``X_cmd .. N_cmd``): what takes them to the
+    wrench applied (``sim_core.idlog.Actuators``; the loop settings' bounds)."""
+
+    model_config = ConfigDict(extra="forbid", allow_inf_nan=False)
+
+    delay: float = Field(default=0.0, description="s, a multiple of the log's step.")
+    thruster_lag: list[float] = Field(
+        default_factory=lambda: [0.0],
+        min_length=1,
+        max_length=6,
+        description="The first-order lag, s: one value or six.",
+    )
+    thruster_rate_limit: list[float] | None = Field(
+        default=None,
+        min_length=1,
+        max_length=6,
+        description="The largest change per second, N/s and N m/s: one value or six.",
+    )
+    saturation: bool = Field(default=True, description="Clipped at the start's thrust limits.")
+
+
 class IdentifyIn(BaseModel):
     """Identify a vehicle from an uploaded log (``docs/reference/logs.md``): the fit of
     ``sdre-tune identify`` as a job the workers run; its result holds the report and the
@@ -483,6 +505,9 @@ class IdentifyIn(BaseModel):
     hold_out: float = Field(default=0.2, ge=0.1, le=0.5, description="The share kept back.")
     name: str | None = Field(default=None, pattern=r"^[A-Za-z0-9._-]{1,80}$")
     max_evaluations: int = Field(default=60, ge=2, le=1000)
+    actuators: ActuatorsIn | None = Field(
+        default=None, description="Needed for a log of commands, refused for one of the wrench."
+    )
 
 
 class CertifyRunIn(RunIn):

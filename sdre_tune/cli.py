@@ -18,7 +18,7 @@ import click
 
 from sdre_tune.export_options import export_format_options
 from sdre_tune.identify_cli import register as register_identify_command
-from sdre_tune.mission_options import mission_options, spec_fields
+from sdre_tune.mission_options import mission_options, numbers, spec_fields
 from sdre_tune.objective_options import objective_from_options, objective_options
 from sdre_tune.reports import certification_text
 from sdre_tune.robust_options import conditions_from_options, robust_options
@@ -61,20 +61,6 @@ def _parse_window(value: str | None) -> tuple[float, float] | None:
     return (t0, t1)
 
 
-def _numbers(value: str | None, option: str, counts: tuple[int, ...]) -> list[float] | None:
-    """``1,2,3`` as floats, with a count in ``counts``; a one-line error otherwise."""
-    if value is None:
-        return None
-    try:
-        out = [float(p) for p in value.split(",")]
-    except ValueError:
-        raise click.BadParameter(f"expected numbers separated by commas, got {value!r}") from None
-    if len(out) not in counts:
-        want = " or ".join(str(c) for c in counts)
-        raise click.BadParameter(f"{option} takes {want} numbers, got {len(out)}")
-    return out
-
-
 def _loop_spec(opts: dict[str, Any]) -> tuple[dict[str, Any], str | None, str | None]:
     """The realistic-loop options as the mapping ``tuner.loop.LoopSpec`` takes (the REST
     API's ``loop``; only the options given), and the plant and sensors when they were given
@@ -99,17 +85,17 @@ def _loop_spec(opts: dict[str, Any]) -> tuple[dict[str, Any], str | None, str | 
                 ("pos", "vel", "ang", "rate"), parse_groups(sensor_bias, "sensor bias"), strict=True
             )
         )
-    spec["thruster_lag"] = _numbers(opts.pop("thruster_lag"), "--thruster-lag", (1, 6))
+    spec["thruster_lag"] = numbers(opts.pop("thruster_lag"), "--thruster-lag", (1, 6))
     rate = opts.pop("thruster_rate_limit")
-    spec["thruster_rate_limit"] = _numbers(rate, "--thruster-rate-limit", (1, 6))
-    spec["current"] = _numbers(opts.pop("current"), "--current", (3,))
+    spec["thruster_rate_limit"] = numbers(rate, "--thruster-rate-limit", (1, 6))
+    spec["current"] = numbers(opts.pop("current"), "--current", (3,))
     perturb = opts.pop("perturb")
     if perturb is not None:
         spec["perturb"] = parse_perturb(perturb)
     for s in PLUGIN_SETTINGS:  # a plug-in's numbers (its number, integer or choice: below)
         if s.shape in ("axes", "vector3"):
             counts = (1, 6) if s.shape == "axes" else (3,)
-            spec[s.name] = _numbers(opts.pop(s.name), s.option, counts)
+            spec[s.name] = numbers(opts.pop(s.name), s.option, counts)
     spec.update(opts)  # the settings of one number or one name, as they are
     plant_file = plant if plant is not None and plant.endswith(".toml") else None
     if plant is not None and plant_file is None:
@@ -284,6 +270,14 @@ def cli() -> None:
     help="Save what the vehicle's logger would have kept (the sensors' streams at their "
     "rates, the applied wrench): the log `sdre-tune identify` reads.",
 )
+@click.option(
+    "--log-wrench",
+    type=click.Choice(["applied", "commands", "both"]),
+    default="applied",
+    show_default=True,
+    help="What --save-log writes of the thrust: the wrench applied (X .. N), the commands "
+    "sent to the thrusters (X_cmd .. N_cmd), or both.",
+)
 def simulate_cmd(
     scenario_name: str | None,
     mission_file: str | None,
@@ -302,6 +296,7 @@ def simulate_cmd(
     plot_dir: str | None,
     save_path: str | None,
     log_path: str | None,
+    log_wrench: str,
     **loop: Any,
 ) -> None:
     """Run one closed-loop scenario and report its errors, efforts and energy."""
@@ -332,7 +327,7 @@ def simulate_cmd(
     if log_path:
         from sim_core.idlog import log_of_run, log_text
 
-        Path(log_path).write_text(log_text(log_of_run(result)), encoding="utf-8")
+        Path(log_path).write_text(log_text(log_of_run(result, log_wrench)), encoding="utf-8")
     if plot_dir:
         from sdre_tune.plots import plot_result  # matplotlib only when asked for
 

@@ -9,9 +9,12 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
+
+if TYPE_CHECKING:
+    from sim_core.idlog import Actuators
 
 
 def _write(path: str, text: str) -> None:
@@ -102,6 +105,28 @@ def _human(report: dict[str, Any], out: str) -> str:
     help="The output-error search's budget of evaluations per solve (a fit that needs more "
     "is refused, not written).",
 )
+@click.option(
+    "--delay",
+    type=float,
+    metavar="S",
+    help="A log of commands (X_cmd .. N_cmd): the delay between a command and its thrusters "
+    "(s, a multiple of the log's step).",
+)
+@click.option(
+    "--thruster-lag",
+    metavar="T[,T x5]",
+    help="A log of commands: the thrusters' first-order lag (s, one value or six).",
+)
+@click.option(
+    "--thruster-rate-limit",
+    metavar="R[,R x5]",
+    help="A log of commands: the largest change of the applied wrench per second (N/s, N m/s).",
+)
+@click.option(
+    "--no-saturation",
+    is_flag=True,
+    help="A log of commands: the thrusters do not clip them at the start file's limits.",
+)
 @click.option("--name", metavar="NAME", help="The fitted vehicle's name (default the start's).")
 @click.option("--report", "report_file", metavar="FILE.json", help="Write the fit report.")
 @click.option("--json", "as_json", is_flag=True, help="Print the fit report as JSON.")
@@ -115,6 +140,10 @@ def identify_cmd(
     fit_spec: str,
     hold_out: float,
     max_evaluations: int,
+    delay: float | None,
+    thruster_lag: str | None,
+    thruster_rate_limit: str | None,
+    no_saturation: bool,
     name: str | None,
     report_file: str | None,
     as_json: bool,
@@ -139,6 +168,7 @@ def identify_cmd(
     names = fit_names(fit_spec)
     start = load_params(vehicle)
     log = read_log(log_file)
+    actuators = _actuators(delay, thruster_lag, thruster_rate_limit, no_saturation)
     found = identify_vehicle(
         log,
         start,
@@ -147,6 +177,7 @@ def identify_cmd(
         name=name,
         log_name=Path(log_file).name,
         max_evaluations=max_evaluations,
+        actuators=actuators,
     )
     report = found.report()
     header = (
@@ -166,6 +197,25 @@ def identify_cmd(
         click.echo(json.dumps(report, allow_nan=False))
     else:
         click.echo(_human(report, out))
+
+
+def _actuators(
+    delay: float | None, lag: str | None, rate: str | None, no_saturation: bool
+) -> Actuators | None:
+    """The actuator model of a log of commands from the options (None when none is given)."""
+    from sdre_tune.mission_options import numbers  # the loop options' own parser
+    from sim_core.idlog import actuators_of
+
+    if delay is None and lag is None and rate is None and not no_saturation:
+        return None
+    return actuators_of(
+        {
+            "delay": delay or 0.0,
+            "thruster_lag": numbers(lag, "--thruster-lag", (1, 6)),
+            "thruster_rate_limit": numbers(rate, "--thruster-rate-limit", (1, 6)),
+            "saturation": not no_saturation,
+        }
+    )
 
 
 def register(cli: click.Group) -> None:

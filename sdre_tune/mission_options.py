@@ -1,5 +1,6 @@
 """The ``--mission`` and ``--vehicle`` options of ``tune``, ``studies create`` and
-``certify``, and the study-spec fields they become (``tuner.missions``)."""
+``certify``, the study-spec fields they become (``tuner.missions``), and the parser of the
+loop options' comma-separated numbers (``simulate``'s and ``identify``'s)."""
 
 from __future__ import annotations
 
@@ -49,4 +50,18 @@ def spec_fields(options: dict[str, Any], names: list[str]) -> dict[str, Any]:
         out["vehicle"] = vehicle_from_file(vehicle)
     if not out["scenarios"]:
         raise click.UsageError("name a scenario (--scenario) or give a mission (--mission)")
+    return out
+
+
+def numbers(value: str | None, option: str, counts: tuple[int, ...]) -> list[float] | None:
+    """``1,2,3`` as floats, with a count in ``counts``; a one-line error otherwise."""
+    if value is None:
+        return None
+    try:
+        out = [float(p) for p in value.split(",")]
+    except ValueError:
+        raise click.BadParameter(f"expected numbers separated by commas, got {value!r}") from None
+    if len(out) not in counts:
+        want = " or ".join(str(c) for c in counts)
+        raise click.BadParameter(f"{option} takes {want} numbers, got {len(out)}")
     return out

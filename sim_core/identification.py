@@ -29,7 +29,7 @@ from sim_core.identify import (
     parameter_values,
     smoothed,
 )
-from sim_core.idlog import MEASURED, UNITS, Log
+from sim_core.idlog import MEASURED, UNITS, Actuators, Log, with_applied
 from sim_core.names import DOF
 from sim_core.vehicle import _ADDED, _LINEAR, _QUADRATIC, Uncertainty, VehicleParams
 
@@ -282,9 +282,12 @@ def identify_vehicle(
     name: str | None = None,
     log_name: str = "",
     max_evaluations: int = 60,
+    actuators: Actuators | None = None,
 ) -> Identified:
     """Identify ``names`` from ``log``, the rest of ``start`` kept; the last ``hold_out`` of
-    the log is held back for the fit's check.
+    the log is held back for the fit's check. A log of the commands sent (not the applied
+    wrench) needs ``actuators``, the model that takes them to the wrench (with the start's
+    thrust limits).
 
     Raises
     ------
@@ -301,6 +304,7 @@ def identify_vehicle(
     if not 0.1 <= hold_out <= 0.5:
         raise IdentificationError(f"hold_out must be between 0.1 and 0.5, got {hold_out:g}")
     names = tuple(n for n in PARAMETERS if n in names)
+    log = with_applied(log, start.tau_max, actuators)
     cut_at = round(len(log.t) * (1.0 - hold_out))
     fit_part, held = log.part(slice(0, cut_at + 1)), log.part(slice(cut_at, len(log.t)))
     check_excited(fit_part, names)

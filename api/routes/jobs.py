@@ -111,13 +111,15 @@ def identify(s: Db, ctx: Ctx, request: Request, body: IdentifyIn) -> JSONRespons
     from sim_core.errors import ParameterFileError
     from sim_core.identification import check_excited, fit_names
     from sim_core.identify import IdentificationError
-    from sim_core.idlog import parse_log
+    from sim_core.idlog import actuators_of, check_wrench, parse_log
     from sim_core.vehicle import load_params, params_from_document
 
     vehicle = resolve_vehicle_ref(s, body.vehicle)
     try:
         names = fit_names(body.fit)
         log = parse_log(body.log, "log")
+        actuators = body.actuators.model_dump() if body.actuators else None
+        check_wrench(log, actuators_of(actuators))
         if isinstance(vehicle, str):
             load_params(vehicle)
         else:
@@ -134,5 +136,6 @@ def identify(s: Db, ctx: Ctx, request: Request, body: IdentifyIn) -> JSONRespons
         "hold_out": body.hold_out,
         "name": body.name,
         "max_evaluations": body.max_evaluations,
+        "actuators": actuators,
     }
     return accepted(submit(s, ctx, request, JOB_IDENTIFY, spec, 1))

@@ -102,3 +102,49 @@ def test_bad_identifications_are_422_in_one_line(client: TestClient) -> None:
     r = client.post(f"{V1}/certify", json={"scenario": "station", "Q": [1] * 12, "R": [1] * 6,
                                            "label": big})  # fmt: skip
     assert r.status_code == 413  # the other routes keep their bound
+
+
+def _commands_log(text: str) -> str:
+    """The log with its wrench columns renamed to the commands'. Not the commands the loop
+    sent, but a log of that shape: what the checks read."""
+    head, _, rest = text.partition("\n")
+    cols = [c + "_cmd" if c in ("X", "Y", "Z", "K", "M", "N") else c for c in head.split(",")]
+    return ",".join(cols) + "\n" + rest
+
+
+def test_a_log_of_commands_needs_its_actuator_model(client: TestClient, db_url: str) -> None:
+    text = _log_text()
+    cmd = _commands_log(text)
+    lag = {"thruster_lag": [0.1], "delay": 0.02}
+    for change, needle in (
+        ({"log": cmd}, "give the actuator model"),
+        ({"log": cmd, "actuators": {"delay": 0.015}}, "not a whole number of the log's steps"),
+        ({"log": cmd, "actuators": {"thruster_lag": [20]}}, "thruster_lag must be between"),
+        ({"log": cmd, "actuators": {"thruster_lag": [0.1, 0.1]}}, "a lag and a rate limit"),
+        ({"log": text, "actuators": lag}, "for a log of commands only"),
+        ({"log": cmd, "actuators": {"lag": 0.1}}, "extra_forbidden"),
+    ):
+        r = client.post(f"{V1}/identify", json={**BODY, **change})
+        assert r.status_code == 422, (needle, r.text)
+        assert needle in json.dumps(r.json()), (needle, r.text)
+    r = client.post(f"{V1}/identify", json={**BODY, "log": cmd, "actuators": lag})
+    assert r.status_code == 202, r.text
+    if not db_url.startswith("sqlite"):
+        return  # the worker's fit is the same on either database: run once
+    run_worker(db_url)
+    done = client.get(r.json()["url"]).json()
+    assert done["state"] == "completed", done
+    # The worker's fit is the library's on the same log with the same actuator model.
+    from sim_core.identification import identify_vehicle
+    from sim_core.idlog import Actuators, parse_log
+    from sim_core.vehicle import load_params
+
+    want = identify_vehicle(
+        parse_log(cmd),
+        load_params("bluerov2-heavy"),
+        ("X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r"),
+        hold_out=0.5,
+        actuators=Actuators(delay=0.02, lag=(0.1,) * 6),
+    )
+    got = [p["value"] for p in done["result"]["report"]["parameters"]]
+    assert got == list(want.values)

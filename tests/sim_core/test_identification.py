@@ -14,6 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -146,16 +147,24 @@ def test_bad_logs_are_refused_in_one_line_and_write_nothing(
     assert r.returncode != 0 and "--fit: unknown 'Q_zz'" in r.stderr
 
 
-def test_a_fit_of_some_parameters_keeps_the_others(
-    flown: dict[str, object], tmp_path: Path
-) -> None:
+#: A fit of some parameters (on half the log: the other half held back).
+SOME = ["--vehicle", "bluerov2-heavy", "--fit", "linear_damping,W_minus_B", "--hold-out", "0.5"]
+
+
+@pytest.fixture(scope="module")
+def some_fit(flown: dict[str, object]) -> tuple[dict[str, Any], Path]:
+    """``SOME`` fitted to the flown log (its report, and the folder holding f.toml)."""
     d = flown["dir"]
     assert isinstance(d, Path)
-    r = run_cli("identify", str(d / "log.csv"), "--vehicle", "bluerov2-heavy", "-o", "f.toml",
-                "--fit", "linear_damping,W_minus_B", "--hold-out", "0.5", "--json",
-                cwd=tmp_path)  # fmt: skip
+    r = run_cli("identify", "log.csv", "-o", "f.toml", *SOME, "--json", cwd=d)
     assert r.returncode == 0, r.stderr
-    report = json.loads(r.stdout)
+    return json.loads(r.stdout), d
+
+
+def test_a_fit_of_some_parameters_keeps_the_others(
+    some_fit: tuple[dict[str, Any], Path],
+) -> None:
+    report, tmp_path = some_fit
     assert report["held_out_seconds"] == pytest.approx(0.5 * 120.0, abs=0.1)
     names = [p["name"] for p in report["parameters"]]
     assert names == ["X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r", "W_minus_B"]
@@ -227,3 +236,49 @@ def test_a_parameter_fitted_at_zero_is_drawn_without_building_an_impossible_plan
     factors = [dict(c.perturb) for c in conds]
     assert all("Y_v" not in f and "X_u" in f and "buoyancy" in f for f in factors)
     assert len({f["X_u"] for f in factors}) == 64
+
+
+def test_a_log_of_commands_with_the_loops_actuator_model_fits_as_the_log_of_the_wrench(
+    flown: dict[str, object], some_fit: tuple[dict[str, Any], Path], tmp_path: Path
+) -> None:
+    from sim_core.idlog import Actuators, read_log
+    from sim_core.mission import load_mission
+    from sim_core.simulate import simulate
+
+    d = flown["dir"]
+    assert isinstance(d, Path)
+    # The plan's loop: a 0.02 s delay, a 0.1 s lag, the thrust limits. Its commands through
+    # that model are the wrench the plant was given (the engines' own command path).
+    sc = load_mission(str(d / "plan.yaml")).with_overrides(plant=str(d / "hidden.toml"))
+    run = simulate(sc)
+    model = Actuators(delay=0.02, lag=(0.1,) * 6)
+    start = load_params("bluerov2-heavy")
+    assert np.abs(model.applied(run.tau_cmd, sc.dt, start.tau_max) - run.tau).max() < 1e-9
+    assert np.abs(Actuators().applied(run.tau_cmd, sc.dt, start.tau_max) - run.tau).max() > 1.0
+    # Through the files: the same flight logged with its commands only, fitted with the
+    # model, gives the applied log's fit (to the CSV's 10 digits).
+    r = run_cli("simulate", "--mission", str(d / "plan.yaml"), "--plant", str(d / "hidden.toml"),
+                "--save-log", "cmd.csv", "--log-wrench", "commands", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    log = read_log(tmp_path / "cmd.csv")
+    assert log.commands is not None and not log.has_wrench
+    fit = [*SOME, "--json"]
+    b = run_cli("identify", "cmd.csv", "-o", "b.toml", *fit, "--delay", "0.02",
+                "--thruster-lag", "0.1", cwd=tmp_path)  # fmt: skip
+    assert b.returncode == 0, b.stderr
+    va = [p["value"] for p in some_fit[0]["parameters"]]
+    vb = [p["value"] for p in json.loads(b.stdout)["parameters"]]
+    assert vb == pytest.approx(va, rel=1e-5, abs=1e-7)
+    # A log of commands needs the model, a log of the wrench refuses one, and the model's
+    # values are the loop settings' (one line each, nothing written).
+    for log_file, extra, needle in (
+        ("cmd.csv", [], "give the actuator model"),
+        (str(d / "log.csv"), ["--thruster-lag", "0.1"], "for a log of commands only"),
+        ("cmd.csv", ["--delay", "0.015"], "not a whole number of the log's steps"),
+        ("cmd.csv", ["--thruster-lag", "20"], "thruster_lag must be between 0 and 10"),
+        ("cmd.csv", ["--thruster-lag", "0.1,0.1"], "--thruster-lag takes 1 or 6 numbers"),
+    ):
+        r = run_cli("identify", log_file, "-o", "c.toml", *fit, *extra, cwd=tmp_path)
+        err = r.stderr.strip()
+        assert r.returncode != 0 and needle in err and "\n" not in err, (extra, err)
+        assert not (tmp_path / "c.toml").exists()
