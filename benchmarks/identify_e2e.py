@@ -62,11 +62,18 @@ def _args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--held-out", type=int, default=200, help="held-out conditions")
     ap.add_argument("--scale", type=float, default=1.0, help="the covariance's scale")
     ap.add_argument("--current", type=float, default=0.05, help="held-out current, m/s")
+    ap.add_argument(
+        "--tune-current", type=float, default=0.0, help="the studies' current range, m/s"
+    )
     ap.add_argument("--sampler", default="tpe")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     a = ap.parse_args(argv)
     if a.vehicles < 1 or a.trials < 2 or a.k < 1 or a.held_out < 1:
         ap.error("--vehicles, --k and --held-out must be at least 1, --trials at least 2")
+    if not 0.0 < a.scale <= 10.0:
+        ap.error("--scale must be in (0, 10]")
+    if not (0.0 <= a.current <= 5.0 and 0.0 <= a.tune_current <= 5.0):
+        ap.error("--current and --tune-current must be between 0 and 5 m/s")
     return a
 
 
@@ -125,6 +132,9 @@ def tune(
         "--jobs", "2", "--storage", f"sqlite:///{folder / 'studies.db'}", "--study", study,
         "--export", str(export), "--no-progress",
     ]  # fmt: skip
+    if a.tune_current > 0:
+        c = f"{a.tune_current:g}"
+        cmd += ["--current-range", f"{c},{c},0"]
     t0 = time.perf_counter()
     done = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
     if done.returncode != 0:
@@ -223,7 +233,16 @@ def main(argv: list[str] | None = None) -> int:
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
         "settings": {
             k: getattr(a, k)
-            for k in ("vehicles", "first_seed", "trials", "k", "held_out", "scale", "current")
+            for k in (
+                "vehicles",
+                "first_seed",
+                "trials",
+                "k",
+                "held_out",
+                "scale",
+                "current",
+                "tune_current",
+            )
         }
         | {"sampler": a.sampler, "held_out_seed": HELD_OUT_SEED},
         "bundled_tune_seconds": round(bundled_s, 1),

@@ -42,6 +42,8 @@ AXIS_PARAMETERS: dict[str, tuple[tuple[str, ...], str]] = {
 #: An axis whose velocity varies by less than this (m/s or rad/s, std) was not moved.
 EXCITED_FLOOR = 1e-3
 SEGMENT_S = 10.0
+#: The first search's segments (``output_error.refine``'s ``coarse``), s.
+COARSE_SEGMENT_S = 2.5
 #: Most samples of each channel the report's held-back trace keeps (the fit page's plots).
 TRACE_POINTS = 600
 SMOOTHING_S = 0.3
@@ -311,24 +313,7 @@ def identify_vehicle(
     ls, theta0, states_of = _least_squares_start(fit_part, start, names)
     given = parameter_values(start)
     rigid = _rigid(start)
-    seg = oe.cut(fit_part.measured, fit_part.tau, log.dt, SEGMENT_S)
-    states = states_of[seg.starts]
-    # The output-error fit starts from the least-squares estimate (from the start file where
-    # that one's runs leave the model's range). In closed loop least squares can be far off
-    # (a controller feeds the sensors' noise back into the wrench: estimates off by up to 9
-    # times their size on a plan's log); the fit still converges from it to the answer the
-    # truth as a start gives, because each segment's start is fitted by Levenberg-Marquardt
-    # (a plain Gauss-Newton there stalled the search 30-260 standard errors off).
-    file_theta = np.array([given[n] for n in PARAMETERS])
-    ref = oe.refine(
-        seg, theta0, rigid, names, states, others=[file_theta], max_nfev=max_evaluations
-    )
-    if not ref.converged:
-        raise IdentificationError(
-            f"the output-error fit did not converge in {max_evaluations} evaluations "
-            f"({ref.message}): give it more (--max-evaluations), a start file nearer the "
-            "vehicle, or a longer log"
-        )
+    ref = _output_error(fit_part, theta0, states_of, start, names, max_evaluations)
     values = {n: float(ref.theta[PARAMETERS.index(n)]) for n in names}
     vehicle = dataclasses.replace(
         with_parameters(start, values),
@@ -371,6 +356,54 @@ def identify_vehicle(
         held_out_seconds=held.seconds,
         warnings=tuple(warnings),
     )
+
+
+def _output_error(
+    fit_part: Log,
+    theta0: Array,
+    states_of: Array,
+    start: VehicleParams,
+    names: Sequence[str],
+    max_evaluations: int,
+) -> oe.Refined:
+    """The output-error fit of ``names`` on the fitted part, from the least-squares start
+    ``theta0`` and the smoothed states ``states_of`` (each row's: the segments' starts).
+
+    Raises
+    ------
+    IdentificationError
+        The fit did not converge in ``max_evaluations``.
+    """
+    given = parameter_values(start)
+    rigid = _rigid(start)
+    dt = fit_part.dt
+    seg = oe.cut(fit_part.measured, fit_part.tau, dt, SEGMENT_S)
+    states = states_of[seg.starts]
+    # The output-error fit starts from the least-squares estimate (from the start file where
+    # that one's runs leave the model's range). In closed loop least squares can be far off
+    # (a controller feeds the sensors' noise back into the wrench: estimates off by up to 9
+    # times their size on a plan's log); the fit still converges from it to the answer the
+    # truth as a start gives, because each segment's start is fitted by Levenberg-Marquardt
+    # (a plain Gauss-Newton there stalled the search 30-260 standard errors off).
+    file_theta = np.array([given[n] for n in PARAMETERS])
+    short = oe.cut(fit_part.measured, fit_part.tau, dt, COARSE_SEGMENT_S)
+    ref = oe.refine(
+        seg,
+        theta0,
+        rigid,
+        names,
+        states,
+        others=[file_theta],
+        max_nfev=max_evaluations,
+        coarse=(short, states_of[short.starts]),
+    )
+    if not ref.converged:
+        raise IdentificationError(
+            f"the output-error fit did not converge in {max_evaluations} evaluations "
+            f"({ref.message}): give it more (--max-evaluations), a start file nearer the "
+            "vehicle, or a longer log"
+        )
+    return ref
 
 
 def _identified(

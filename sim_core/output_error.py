@@ -439,6 +439,7 @@ def refine(
     weights: Array | None = None,
     others: Sequence[Array] = (),
     max_nfev: int = 60,
+    coarse: tuple[Segments, Array] | None = None,
 ) -> Refined:
     """Refine the parameters ``names`` of the full vector ``theta0`` (the rest kept) and the
     segments' ``start_states`` (n_segments, 9) on the measured channels of ``seg``.
@@ -475,6 +476,16 @@ def refine(
             "the start vehicle's simulated runs leave the model's range: check the start file"
         )
     n_fev, converged, message = 0, True, "starts fitted"
+    if n_free and weights is None and coarse is not None:
+        # To the basin on shorter segments first (``coarse``: the same rows, each with its
+        # own start): an open-loop run of a model far off drifts less over a short span,
+        # so the problem is nearer linear there and the search takes long steps, where on
+        # the full segments it crawls (up to 50 steps from a biased least-squares start).
+        near = _Projected(coarse[0], pb.full(x), rigid, names, coarse[1]).solve(
+            x, w, 1e-4, max_nfev
+        )
+        n_fev += int(near.nfev)
+        x = near.x
     if n_free and weights is None:
         first = pb.solve(x, w, 1e-4, max_nfev)  # to the basin: the weights are a guess
         n_fev += int(first.nfev)

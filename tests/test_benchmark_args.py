@@ -82,3 +82,16 @@ def test_solve_period_rejects_bad_arguments(args: list[str], message: str) -> No
 )
 def test_suite_time_rejects_bad_arguments(args: list[str], message: str) -> None:
     _refused([sys.executable, "benchmarks/suite_time.py", *args], message)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--vehicles", "0"], "--vehicles, --k and --held-out must be at least 1"),
+        (["--trials", "1"], "--trials at least 2"),
+        (["--scale", "0"], "--scale must be in (0, 10]"),
+        (["--tune-current", "-1"], "--current and --tune-current must be between 0 and 5"),
+    ],
+)
+def test_identify_e2e_rejects_bad_arguments(args: list[str], message: str) -> None:
+    _refused([sys.executable, "benchmarks/identify_e2e.py", *args], message)
