@@ -33,6 +33,7 @@ from numpy.typing import NDArray
 
 from sim_core.errors import EulerSingularityError, ParameterFileError
 from sim_core.names import AXES as _AXES
+from sim_core.thrusters import Thrusters, thrusters_from_list
 
 Array = NDArray[np.float64]
 
@@ -273,6 +274,9 @@ class VehicleParams:
     energy_injecting_damping: bool = False
     #: The fitted parameters' covariance, for a file written by ``sdre-tune identify``.
     uncertainty: Uncertainty | None = None
+    #: The thrusters, when the file describes them (``sim_core.thrusters``); ``tau_max`` is
+    #: then their per-axis capacity.
+    thrusters: Thrusters | None = None
 
     def __post_init__(self) -> None:
         where = self.source or self.name
@@ -360,6 +364,7 @@ class VehicleParams:
             "quadratic_damping": dict(zip(_QUADRATIC, self.quadratic_damping, strict=True)),
             "mass_diagonal": list(self.mass_diagonal),
             "tau_max": list(self.tau_max),
+            "thrusters": self.thrusters.document() if self.thrusters is not None else None,
             "thruster_lag": list(self.thruster_lag) if self.thruster_lag is not None else None,
             "size": dict(zip(("length", "width", "height"), self.size, strict=True)),
             "energy_injecting_damping": self.energy_injecting_damping,
@@ -487,7 +492,11 @@ def vehicle_file_document(p: VehicleParams) -> dict[str, Any]:
         "added_mass": dict(zip(_ADDED, p.added_mass, strict=True)),
         "linear_damping": dict(zip(_LINEAR, p.linear_damping, strict=True)),
         "quadratic_damping": dict(zip(_QUADRATIC, p.quadratic_damping, strict=True)),
-        "thrusters": {"tau_max": list(p.tau_max)},
+        "thrusters": (
+            {"unit": p.thrusters.document()}
+            if p.thrusters is not None
+            else {"tau_max": list(p.tau_max)}
+        ),
         "size": dict(zip(("length", "width", "height"), p.size, strict=True)),
     }
     if p.thruster_lag is not None:
@@ -540,20 +549,41 @@ def _flatten(doc: dict[str, Any], source: str) -> VehicleParams:
         added_mass=tuple(_number(doc, f"added_mass.{k}", source) for k in _ADDED),
         linear_damping=tuple(_number(doc, f"linear_damping.{k}", source) for k in _LINEAR),
         quadratic_damping=tuple(_number(doc, f"quadratic_damping.{k}", source) for k in _QUADRATIC),
-        tau_max=_numbers(doc, "thrusters.tau_max", 6, source),
+        tau_max=(acts := _actuators(doc, source))[1],  # checked in the file's order
         size=tuple(_number(doc, f"size.{k}", source) for k in ("length", "width", "height")),  # type: ignore[arg-type]
         source=source,
         citation=str(doc.get("source", "")),
         thruster_lag=lag,
         energy_injecting_damping=flag,
         uncertainty=_uncertainty(doc, source),
+        thrusters=acts[0],
     )
+
+
+def _actuators(doc: dict[str, Any], source: str) -> tuple[Thrusters | None, tuple[float, ...]]:
+    """The file's thrusters (``[[thrusters.unit]]``) and the box they stand for, or no
+    thrusters and the file's box (``thrusters.tau_max``): one or the other."""
+    table = doc.get("thrusters")
+    if not isinstance(table, dict) or "unit" not in table:
+        return None, _numbers(doc, "thrusters.tau_max", 6, source)
+    for key in ("tau_max", "lag"):
+        if key in table:
+            raise ParameterFileError(
+                f"{source}: thrusters.{key} with thrusters.unit: a file gives either its "
+                "thrusters (each with its limits and time constant) or the box"
+            )
+    unknown = sorted(set(table) - {"unit"})
+    if unknown:
+        raise ParameterFileError(f"{source}: unknown entry thrusters.{unknown[0]}")
+    units = thrusters_from_list(table["unit"], source)
+    return units, units.capacity()
 
 
 def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
     out = dict(base)
     for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
+        # A file's thrusters replace its base's whole: a box and thrusters do not mix.
+        if isinstance(value, dict) and isinstance(out.get(key), dict) and key != "thrusters":
             out[key] = _merge(out[key], value)
         else:
             out[key] = value
