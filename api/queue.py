@@ -429,13 +429,19 @@ def reap(engine: Engine, storage: optuna.storages.BaseStorage, lease: float) -> 
     n = 0
     for cid, sid, number, name in stale:
         told = _told_trial(storage, name, number)
+        # The trial is failed before its slot is taken back: its worker may still tell it
+        # meanwhile (a slow worker, not a dead one), and then its result stands and counts.
+        if told is None and number is not None:
+            told = _fail_lost_trial(engine, storage, name, number, lease)
         if told is not None:
-            # The worker died after telling Optuna but before counting: the trial is done,
-            # so count it rather than run its slot again.
+            # The worker told Optuna but did not count (it died, or it is counting now: one
+            # of the two guarded counts wins): the trial is done, so count it rather than
+            # run its slot again.
+            ours = bool(told.user_attrs.get(st.LOST))  # our marks, written before its tell
             if finish(
                 engine,
                 Claim(cid, sid, name, {}),
-                state=TrialState.FAIL if st.is_failure(told) else told.state,
+                state=TrialState.FAIL if st.is_failure(told) and not ours else told.state,
                 values=told.values,
                 number=told.number,
                 paper=st.is_paper(told),
@@ -464,8 +470,6 @@ def reap(engine: Engine, storage: optuna.storages.BaseStorage, lease: float) -> 
             )
         n += 1
         log.warning("study %s: claim %s expired (trial %s); slot returned", sid, cid, number)
-        if number is not None:
-            _fail_lost_trial(engine, storage, name, number, lease)
     # Running trials that no active claim knows: a worker died between ask() and recording
     # the trial, or ask() created the trial and then failed (a database outage). Studies
     # touched recently only: an orphan appears while its study is being worked on.
@@ -530,23 +534,36 @@ def _fail_lost_trial(
     study_name: str,
     number: int,
     lease: float,
-) -> None:
+) -> FrozenTrial | None:
+    """Mark a lost claim's running trial failed (the reason, the lost mark, the state);
+    returns the trial instead when its worker told it while this ran (its result stands),
+    None otherwise."""
     try:
         study_id = storage.get_study_id_from_name(study_name)
         trial_id = storage.get_trial_id_from_study_id_trial_number(study_id, number)
         trial = storage.get_trial(trial_id)
     except KeyError:
-        return
+        return None
     if trial.state != TrialState.RUNNING:
-        return
-    storage.set_trial_user_attr(
-        trial_id, st.FAILURE, f"worker lost: no heartbeat for {lease:g} s; the trial is run again"
-    )
-    storage.set_trial_user_attr(trial_id, st.LOST, True)
-    storage.set_trial_state_values(trial_id, TrialState.FAIL)
+        return None
+    try:
+        storage.set_trial_user_attr(
+            trial_id,
+            st.FAILURE,
+            f"worker lost: no heartbeat for {lease:g} s; the trial is run again",
+        )
+        storage.set_trial_user_attr(trial_id, st.LOST, True)
+        storage.set_trial_state_values(trial_id, TrialState.FAIL)
+    except optuna.exceptions.UpdateFinishedTrialError:
+        now = storage.get_trial(trial_id)
+        # Finished by its worker (told), or failed by another worker's reaper (lost): the
+        # first is counted by the caller, the second is that reaper's.
+        lost_elsewhere = now.state == TrialState.FAIL and bool(now.user_attrs.get(st.LOST))
+        return None if lost_elsewhere else now
     if st.is_paper(trial):
         study = optuna.load_study(study_name=study_name, storage=storage)
         with Session(engine) as s:
             stored = s.scalar(sa.select(StudyRow.spec).where(StudyRow.name == study_name))
         if stored is not None:  # (a study the service did not make has no paper to redo)
             enqueue_paper(study, prepare(spec_of(stored)))
+    return None

@@ -54,6 +54,7 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from concurrent.futures import ProcessPoolExecutor  # noqa: E402
 from multiprocessing import get_context  # noqa: E402
+from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
@@ -64,6 +65,7 @@ from sim_core.realism import SENSOR_PRESETS  # noqa: E402
 from sim_core.simulate import evaluate_chunk, simulate_batch  # noqa: E402
 
 SCENARIOS = ("spiral", "station-dist")
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _candidates(name: str, n: int, seed: int = 0) -> list[Gains]:
@@ -370,6 +372,39 @@ def _conditions_cost(repeats: int) -> dict[str, Any]:
     }
 
 
+def _allocation_cost(repeats: int) -> dict[str, Any]:
+    """Fast-engine time of a 60 s run of the BlueROV2 survey flying the Heavy's eight
+    thrusters (``allocation`` scale and lsq) against the same run on the box of the same
+    file (its per-axis capacity, the same 0.1 s lag per axis), and the share of steps with a
+    thruster at its limit (how often lsq leaves its unconstrained fast path)."""
+    import dataclasses
+
+    from sim_core.mission import load_mission
+
+    base = dataclasses.replace(
+        load_mission(str(ROOT / "examples" / "bluerov2-survey.yaml")),
+        vehicle="bluerov2-heavy-thrusters",
+        duration=60.0,
+    )
+    flights = {
+        "box": base,
+        "scale": dataclasses.replace(base, allocation="scale", thruster_lag=(0.0,) * 6),
+        "lsq": dataclasses.replace(base, allocation="lsq", thruster_lag=(0.0,) * 6),
+    }
+    out: dict[str, Any] = {}
+    for label, sc in flights.items():
+        simulate(sc)  # compile or load the cache
+        runs = [simulate(sc) for _ in range(repeats)]
+        out[label] = {
+            "s_per_run": statistics.median(r.elapsed_s for r in runs),
+            "saturated_fraction": runs[0].metrics.saturated_fraction,
+            "saturation_counts": runs[0].metrics.saturation_counts,
+        }
+    for label in ("scale", "lsq"):
+        out[f"{label}_cost_ratio"] = out[label]["s_per_run"] / out["box"]["s_per_run"]
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--json", action="store_true", help="print one JSON object")
@@ -431,6 +466,8 @@ def main() -> None:
     realism = _realism(max(args.repeats, 5))
     log("a robust trial (K = 16) ...")
     robust = _conditions_cost(max(args.repeats, 3))
+    log("thrust allocation on the BlueROV2 survey (60 s) ...")
+    allocation = _allocation_cost(max(args.repeats, 5))
     log("peak memory of a fresh process running the batch ...")
     rss = _rss_child("spiral", args.batch)
 
@@ -469,6 +506,7 @@ def main() -> None:
         "realism": realism,
         "conditions_cost_ratio": robust["conditions_cost_ratio"],
         "conditions": robust,
+        "allocation": allocation,
         "scenarios": per,
     }
     if args.json:
@@ -550,6 +588,13 @@ def main() -> None:
         f"conditions_cost_ratio {robust['conditions_cost_ratio']:.1f} (median of "
         f"{robust['pairs']} pairs, {robust['ratio_min_max'][0]:.1f} to "
         f"{robust['ratio_min_max'][1]:.1f})"
+    )
+    al = allocation
+    print(
+        f"thrust allocation (BlueROV2 survey, 60 s, 8 thrusters): box {al['box']['s_per_run']:.3f}"
+        f" s, scale x{al['scale_cost_ratio']:.2f}, lsq x{al['lsq_cost_ratio']:.2f} (a thruster "
+        f"at its limit on {al['scale']['saturated_fraction']:.0%} and "
+        f"{al['lsq']['saturated_fraction']:.0%} of steps)"
     )
     print()
     print(

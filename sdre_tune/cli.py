@@ -438,10 +438,10 @@ def vehicle_check_cmd(vehicle: str, as_json: bool) -> None:
         "  linear damping   " + ", ".join(f"{k} {v:g}" for k, v in info["linear_damping"].items()),
         "  quadratic damping "
         + ", ".join(f"{k} {v:g}" for k, v in info["quadratic_damping"].items()),
-        "  thruster limits  "
-        + ", ".join(f"{a} {v:g}" for a, v in zip(FORCES, p.tau_max, strict=True))
+        ("  axis capacity    " if p.thrusters is not None else "  thruster limits  ")
+        + ", ".join(f"{a} {v:.4g}" for a, v in zip(FORCES, p.tau_max, strict=True))
         + " (N, N m)",
-        f"  thruster lag     {list(p.thruster_lag) if p.thruster_lag else '(not given)'}",
+        *_thruster_lines(p),
         "  size             "
         + " x ".join(f"{v:g}" for v in p.size)
         + " m (length x width x height)",
@@ -449,6 +449,22 @@ def vehicle_check_cmd(vehicle: str, as_json: bool) -> None:
     if p.energy_injecting_damping:
         lines.append("  note: damping that injects energy is declared on purpose")
     click.echo("\n".join(lines))
+
+
+def _thruster_lines(p: Any) -> list[str]:
+    """``vehicle check``'s lines of the thrusters (or of the box's lag)."""
+    if p.thrusters is None:
+        return [f"  thruster lag     {list(p.thruster_lag) if p.thruster_lag else '(not given)'}"]
+    out = [f"  thrusters        {len(p.thrusters.units)} (allocation: scale or lsq flies them)"]
+    for t in p.thrusters.units:
+        extra = f", rate {t.rate_limit:g} N/s" if t.rate_limit is not None else ""
+        extra += ", curve" if t.curve is not None else ""
+        out.append(
+            f"    {t.name}: at {list(t.position)} m, along "
+            f"[{', '.join(f'{v:.4g}' for v in t.direction)}], {t.reverse:g}..{t.forward:g} N, "
+            f"dead band {t.dead_band:g} N, lag {t.time_constant:g} s{extra}"
+        )
+    return out
 
 
 @cli.group("mission")

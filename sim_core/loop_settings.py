@@ -372,6 +372,18 @@ BUILTIN_SETTINGS: tuple[LoopSetting, ...] = (
         metavar="T",
         step_multiple=True,
     ),
+    LoopSetting(
+        "allocation",
+        "-",
+        "choice",
+        "box",
+        "How the command reaches the water: box (each axis clipped at the vehicle's "
+        "thrusters.tau_max, then the per-axis lag and rate limit); scale or lsq (a vehicle "
+        "file with [[thrusters.unit]]: the pseudo-inverse mix scaled down together, or the "
+        "bounded least-squares thrusts; then each thruster's dead band, lag and rate limit; "
+        "sim_core.engines._allocation)",
+        choices=("box", "scale", "lsq"),
+    ),
 )
 
 #: The shapes a plug-in's setting may have (the others need the project's own handling).

@@ -40,7 +40,8 @@ class Metrics:
         Peak |tau| per axis of the applied tau (N, N m).
     saturated_fraction : float
         Fraction of steps in which the commanded tau exceeded a thruster limit on some axis
-        (those steps were clipped when saturation is on).
+        (those steps were clipped when saturation is on); with thrusters, the fraction of
+        steps with some thruster's demand at its limit (``saturation_counts`` says which).
     tau_variation : tuple of 6 floats
         Total variation per second of the command the controller sends, per axis:
         sum_k |s[k+1] - s[k]| / T, with s the command clipped to the limits when saturation is
@@ -53,6 +54,13 @@ class Metrics:
         What the controller was given against the true state over the window, per group
         (pos m, vel m/s, ang rad, rate rad/s): ``{"rms": ..., "max": ...}``; None when it
         was given the true state.
+    saturation_counts : str
+        What ``saturated_fraction`` counts: ``axes`` (the command's, against ``tau_max``) or
+        ``thrusters``.
+    thrusters : dict or None
+        With thrusters (:func:`thruster_metrics`): their names, per thruster the fraction of
+        steps at its limit and the peak thrust (N), and per axis the wrench error, the RMS of
+        the command sent less the wrench the allocation's demands give (N, N m).
     """
 
     window: tuple[float, float]
@@ -67,6 +75,8 @@ class Metrics:
     tau_applied_variation: tuple[float, ...] = (0.0,) * 6
     saturated_axes: tuple[float, ...] = (0.0,) * 6
     estimation_error: dict[str, dict[str, float]] | None = None
+    saturation_counts: str = "axes"
+    thrusters: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain-Python form for JSON, with NaN turned into None."""
@@ -171,6 +181,36 @@ def compute_metrics(
         saturated_axes=sat_axes,
         estimation_error=_estimation_error(x, x_est, in_win if reached else None, ahead),
     )
+
+
+def thruster_metrics(
+    thrust: Array,
+    demand: Array,
+    lo: Array,
+    hi: Array,
+    names: tuple[str, ...],
+    sent: Array,
+    B: Array,
+    delay: int,
+) -> dict[str, Any]:
+    """The thrusters' figures of a run: per thruster the fraction of steps whose demand was
+    at its limit (the allocation held it there) and the peak |thrust| (N); the fraction with
+    any at its limit; per axis the wrench error, the RMS of the command sent at step
+    k - ``delay`` less the wrench ``B`` times the demands at step k."""
+    held = slice(0, max(thrust.shape[0] - 1, 0))
+    d = demand[held]
+    at = (d >= hi * (1.0 - 1e-9)) | (d <= lo * (1.0 - 1e-9))
+    wrench = demand[delay:] @ B.T
+    err = sent[: wrench.shape[0]] - wrench if wrench.size else np.zeros((0, 6))
+    rms = np.sqrt(np.mean(err**2, axis=0)) if err.size else np.zeros(6)
+    zeros = [0.0] * len(names)
+    return {
+        "names": list(names),
+        "saturated_fraction": float(np.mean(np.any(at, axis=1))) if at.size else 0.0,
+        "saturated": [float(v) for v in np.mean(at, axis=0)] if at.size else zeros,
+        "peak": [float(v) for v in np.max(np.abs(thrust), axis=0)] if thrust.size else zeros,
+        "wrench_error": [float(v) for v in rms],
+    }
 
 
 #: The state entries of each sensor group (x = [x, xdot, y, ydot, ..., psidot]).

@@ -36,7 +36,7 @@ import numpy as np
 from numba.extending import register_jitable
 from numpy.typing import NDArray
 
-from sim_core.engines._command import command_path
+from sim_core.engines._command import NO_THRUSTERS, T_N, command_path, thruster_path
 from sim_core.engines._frames import body_velocity, earth_velocity
 from sim_core.engines._kernels import N_PRM, P_TAUMAX, derivative
 from sim_core.estimators import Estimator
@@ -44,15 +44,17 @@ from sim_core.estimators import Estimator
 Array = NDArray[np.float64]
 
 #: The memory of the filters: estimate (12), covariance (144, row-major), started flag, the
-#: applied force and moment it reckons (6).
-S0, P0, STARTED, TAU0 = 0, 12, 156, 157
-N_STATE = 163
+#: applied force and moment it reckons (6), and with thrusters the thrusts it reckons (up to
+#: 12) and the allocation's last demand of them (up to 12).
+S0, P0, STARTED, TAU0, THR0, DEM0 = 0, 12, 156, 157, 163, 175
+N_STATE = 187
 #: Settings: q_lin, q_ang, prediction steps, r_scale, the 12 entries' sigmas and their
 #: sensors' latencies in steps; then what it knows of the loop for its prediction: whether it
 #: uses the model, the delay in steps, saturation, the lag's coefficients (6), the lead's
 #: T / dt (6); whether the velocities sampled are a DVL's in the body frame (1) or the
 #: 12-state's own Earth-frame rates (0: the ``raw`` preset); and the controller's model
-#: (``engines._packing.vehicle_vector``).
+#: (``engines._packing.vehicle_vector``); then the vehicle's thrusters as the command path
+#: reads them (``engines._command.pack_thrusters``, from ``PRM0 + N_PRM``).
 Q_LIN, Q_ANG, PRED, R_SCALE, SIG0, LAT0 = 0, 1, 2, 3, 4, 16
 MODEL, DELAY, SAT, LAG0, LEAD0, BODY_VEL, PRM0 = 28, 29, 30, 31, 37, 43, 44
 VEL = (1, 3, 5)
@@ -104,24 +106,34 @@ def _acceleration(k: int, cmd: Array, state: Array, params: Array, acc: Array) -
     """The accelerations of the last step (6) by the controller's model at the estimate,
     under the force and moment the thrusters applied as the filter reckons them: the command
     of step k - 1 - delay with its lead, saturated, through the lag (the actuate stage's
-    arithmetic, ``engines._command.command_path``; a rate limit is not modelled). No
-    disturbance: it is the model's error."""
-    prm = params[PRM0:]
+    arithmetic, ``engines._command.command_path``; a rate limit is not modelled), or with
+    thrusters allocated and through each thruster (``engines._command.thruster_path``, the
+    rate limits included). No disturbance: it is the model's error."""
+    prm = params[PRM0 : PRM0 + N_PRM]
     applied = state[TAU0 : TAU0 + 6]
-    command_path(
-        cmd,
-        k - 1 - int(params[DELAY]),
-        params[LEAD0 : LEAD0 + 6],
-        True,
-        params[SAT] != 0.0,
-        prm[P_TAUMAX : P_TAUMAX + 6],
-        True,
-        params[LAG0 : LAG0 + 6],
-        False,
-        applied,
-        applied,
-        applied,
-    )
+    tp = params[PRM0 + N_PRM :]
+    if tp[T_N] > 0:
+        # The thrusters' path, from the thrusts it reckoned last (THR0).
+        n = int(tp[T_N])
+        thrust = state[THR0 : THR0 + n]
+        demand = state[DEM0 : DEM0 + n]
+        kd = k - 1 - int(params[DELAY])
+        thruster_path(cmd, kd, params[LEAD0 : LEAD0 + 6], True, tp, thrust, demand, thrust, applied)
+    else:
+        command_path(
+            cmd,
+            k - 1 - int(params[DELAY]),
+            params[LEAD0 : LEAD0 + 6],
+            True,
+            params[SAT] != 0.0,
+            prm[P_TAUMAX : P_TAUMAX + 6],
+            True,
+            params[LAG0 : LAG0 + 6],
+            False,
+            applied,
+            applied,
+            applied,
+        )
     xdot = np.empty(12)
     zero = np.zeros(6)
     derivative(
@@ -267,11 +279,14 @@ def ekf_stage(
     latency: NDArray[np.int64] | None = None,
     model: tuple[Array, bool, Array, Array] | None = None,
     body_velocity: bool = True,
+    thrusters: Array = NO_THRUSTERS,
 ) -> Estimator:
     """The filter for a suite of these ``sigmas`` (12) and sample ``latency`` (steps, 12),
     predicting ``pred_steps`` (the control delay) ahead. ``model``: the controller's model
     (``engines._packing.vehicle_vector``), saturation, the lag's coefficients and the lead's
-    T / dt, for a prediction by the commands sent (None: constant velocity).
+    T / dt, for a prediction by the commands sent (None: constant velocity); ``thrusters``:
+    the vehicle's thrusters and allocation (``engines._command.pack_thrusters``) when the loop
+    flies them, whose path the prediction's applied force follows.
     ``body_velocity``: the velocities are a DVL's, in the body frame (False: the ``raw``
     preset's noisy Earth-frame rates of the 12-state, fused as they are)."""
     lat = np.zeros(12) if latency is None else np.asarray(latency, dtype=np.float64)
@@ -291,5 +306,6 @@ def ekf_stage(
         *(float(v) for v in loop),
         1.0 if body_velocity else 0.0,
         *(float(v) for v in prm),
+        *(float(v) for v in thrusters),
     )
     return Estimator(ekf, N_STATE, params, "ekf")

@@ -58,6 +58,9 @@ class SimulationResult:
     x_est : ndarray or None
         (n+1, 12) The estimate the controller was given at each step (the estimate stage's:
         ``sim_core.estimators``).
+    thrust, thrust_cmd : ndarray or None
+        (n+1, n_thr) With thrusters (``Scenario.allocation`` not ``box``): each thruster's
+        thrust and the allocation's demand of it at each step, N; None on the box.
     """
 
     scenario: Scenario
@@ -76,6 +79,8 @@ class SimulationResult:
     engine_stats: dict[str, int] | None = None
     stopped: bool = False
     x_est: Array | None = None
+    thrust: Array | None = None
+    thrust_cmd: Array | None = None
 
     def summary(self) -> dict[str, Any]:
         """The JSON object of ``sdre-tune simulate --json``."""

@@ -24,6 +24,7 @@ from sim_core.estimators import IDENTITY, Estimator
 from sim_core.gains import Gains
 from sim_core.loop_settings import LOOP, LOOP_SETTINGS, PLUGIN_SETTINGS, LoopSetting
 from sim_core.references import Helix, Lawnmower, Reference, Samples, Setpoint
+from sim_core.thrusters import Thrusters
 from sim_core.vehicle import (
     Vehicle,
     VehicleParams,
@@ -119,6 +120,12 @@ class Scenario:
         Time between the controller's Riccati solves, s (:attr:`solve_steps`): P is held
         between them, the gains re-formed each step from the estimate's A(x), B(x); 0 solves
         at every step.
+    allocation : {"box", "scale", "lsq"}
+        How the command reaches the water: the box on each axis (``tau_max``), or the
+        vehicle's thrusters (its file's ``[[thrusters.unit]]``) with the pseudo-inverse mix
+        scaled down together or the bounded least-squares allocation
+        (``sim_core.engines._allocation``), then each thruster's dead band, lag and rate
+        limit (:meth:`packed_thrusters`).
     plugin_settings : ((name, value), ...)
         The values of plug-in settings (``sim_core.loop_settings``: an installed package's
         rows, which have no field of their own), sorted by name; a setting left out is at
@@ -157,6 +164,7 @@ class Scenario:
     lead_time: float | None = None
     feedforward: float = 0.0
     solve_period: float = 0.0
+    allocation: str = "box"
     plugin_settings: tuple[tuple[str, Any], ...] = ()
     description: str = field(default="", compare=False)
     #: Where the baseline gains come from: "given" (the mission's, the paper's) or "bryson".
@@ -286,6 +294,27 @@ class Scenario:
                 sensors.load_suite(self.sensor_suite)
             except ScenarioError as exc:
                 raise bad(str(exc)) from None
+        why = self._allocation_problem()
+        if why is not None:
+            raise bad(why)
+
+    def _allocation_problem(self) -> str | None:
+        """Why the thrusters cannot be flown as set (None when they can, or on the box)."""
+        if self.allocation == "box":
+            return None
+        if load_params(self.vehicle).thrusters is None:
+            return (
+                f"allocation {self.allocation} needs a vehicle with thrusters "
+                "([[thrusters.unit]] in its file); this one gives the box (tau_max)"
+            )
+        if not self.saturation:
+            return f"allocation {self.allocation} flies the thrusters' limits: limits must be on"
+        if any(v > 0.0 for v in self.thruster_lag) or self.thruster_rate_limit is not None:
+            return (
+                "thruster_lag and thruster_rate_limit are the box's; with thrusters each "
+                "thruster's time_constant and rate_limit in the vehicle file apply"
+            )
+        return None
 
     def _loop_problem(self, s: LoopSetting) -> str | None:
         """What is wrong with the loop setting ``s``'s value, by its row of the table (shape,
@@ -381,6 +410,7 @@ class Scenario:
             or self.command != "plain"
             or self.feedforward != 0.0
             or self.solve_steps > 1
+            or self.allocation != "box"
             or bool(self.plugin_settings)
         )
 
@@ -438,16 +468,36 @@ class Scenario:
         return sensors.measured(x, k, meas, self.sensor_latency_steps(), True)
 
     def lead_steps(self) -> Array:
-        """T / dt of the command's lead per axis (zeros for the plain command), (6,)."""
+        """T / dt of the command's lead per axis (zeros for the plain command), (6,): the
+        lead time, else each axis's thruster lag (with thrusters, their largest time
+        constant on every axis)."""
         if self.command != "lead":
             return np.zeros(6)
         lead = self.thruster_lag if self.lead_time is None else (self.lead_time,) * 6
+        units = self.thrusters()
+        if self.lead_time is None and units is not None:
+            lead = (max(t.time_constant for t in units.units),) * 6
         return np.array(lead, dtype=np.float64) / self.dt
+
+    def thrusters(self) -> Thrusters | None:
+        """The vehicle's thrusters when the loop flies them (``allocation`` not ``box``)."""
+        return None if self.allocation == "box" else load_params(self.vehicle).thrusters
+
+    def packed_thrusters(self) -> Array:
+        """The thrusters and allocation as the engines' command path reads them
+        (``engines._command.pack_thrusters``; size 0 on the box)."""
+        from sim_core.engines._command import NO_THRUSTERS, pack_thrusters
+
+        units = self.thrusters()
+        if units is None:
+            return NO_THRUSTERS
+        return pack_thrusters(units, self.allocation, self.dt)
 
     def estimator_stage(self, vehicle: Vehicle | None = None) -> Estimator:
         """The estimate stage this scenario's loop flies (``sim_core.estimators``); an EKF
         predicts with ``vehicle`` (the controller's model) and the commands sent."""
         if self.estimator == "ekf":
+            from sim_core.engines._command import NO_THRUSTERS
             from sim_core.engines._packing import vehicle_vector
             from sim_core.navigation import ekf_stage
 
@@ -469,6 +519,7 @@ class Scenario:
                 self.sensor_latency_steps(),
                 model,
                 body_velocity=self.sensor_suite is not None,
+                thrusters=self.packed_thrusters() if model is not None else NO_THRUSTERS,
             )
         if self.sensor_suite is not None:
             from sim_core.navigation import hold_stage

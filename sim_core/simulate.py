@@ -15,7 +15,9 @@ arrays, on one or several processes.
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
+import math
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor, ProcessPoolExecutor
@@ -31,9 +33,10 @@ from sim_core.errors import EulerSingularityError, ModelInputError, RiccatiError
 from sim_core.estimators import Estimator
 from sim_core.gains import Gains
 from sim_core.loop_settings import ForceStage
-from sim_core.metrics import compute_metrics
+from sim_core.metrics import compute_metrics, thruster_metrics
 from sim_core.result import SimulationResult
 from sim_core.scenarios import Scenario
+from sim_core.thrusters import Thrusters
 from sim_core.vehicle import Vehicle
 
 Array = NDArray[np.float64]
@@ -95,6 +98,50 @@ def _delivered(
     return tk
 
 
+class _ReferenceThrusters:
+    """The reference engine's thrusters: the allocation of ``engines._allocation`` (checked
+    against SciPy by its own tests), then each thruster's dead band or curve, lag and rate
+    limit and the configuration matrix, written apart from ``engines._command.thruster_path``
+    on purpose (this loop is the oracle the compiled one is checked against)."""
+
+    def __init__(self, units: Thrusters, allocation: str, dt: float, n: int) -> None:
+        self.thrust = np.zeros((n + 1, len(units.units)))
+        self.demand = np.zeros((n + 1, len(units.units)))
+        self.B = units.matrix
+        self.pinv = np.asarray(np.linalg.pinv(self.B), dtype=np.float64)
+        self.lo, self.hi = units.lower, units.upper
+        self.lsq = allocation == "lsq"
+        self.units = units.units
+        self.a = np.array([math.exp(-dt / t.time_constant) if t.time_constant > 0 else 0.0
+                           for t in self.units])  # fmt: skip
+        self.step_limit = np.array(
+            [t.rate_limit * dt if t.rate_limit is not None else np.inf for t in self.units]
+        )
+
+    def step(self, k: int, u: Array) -> Array:
+        """The wrench of step k from the command ``u`` (6) sent then (the thrusts and the
+        demands of step k recorded)."""
+        from sim_core.engines._allocation import lsq_mix, scale_mix
+
+        prev = self.thrust[k - 1] if k > 0 else np.zeros(len(self.units))
+        demand = self.demand[k]
+        if self.lsq:
+            lsq_mix(u, self.B, self.pinv, self.lo, self.hi, demand)
+        else:
+            scale_mix(u, self.pinv, self.lo, self.hi, demand)
+        out = np.empty_like(demand)
+        for i, t in enumerate(self.units):
+            d = float(demand[i])
+            if t.curve is not None:
+                c = np.clip(d / t.forward if d >= 0 else -d / t.reverse, -1.0, 1.0)
+                out[i] = np.interp(c, [p[0] for p in t.curve], [p[1] for p in t.curve])
+            else:
+                out[i] = 0.0 if abs(d) <= t.dead_band else d
+        f = self.a * prev + (1.0 - self.a) * out
+        self.thrust[k] = prev + np.clip(f - prev, -self.step_limit, self.step_limit)
+        return np.asarray(self.B @ self.thrust[k])
+
+
 def _run_reference(
     scenario: Scenario,
     gains: Gains,
@@ -123,6 +170,8 @@ def _run_reference(
     current = np.array(scenario.current) if scenario.has_current else None
     dt = scenario.dt
     n = scenario.n_steps
+    units = scenario.thrusters()
+    thr = _ReferenceThrusters(units, scenario.allocation, dt, n) if units is not None else None
     t = np.arange(n + 1, dtype=np.float64) * dt
     x = np.empty((n + 1, 12))
     tau = np.empty((n + 1, 6))
@@ -172,8 +221,10 @@ def _run_reference(
                 cmd = cmd + lead * (tau_cmd[k - delay] - tau_cmd[k - delay - 1])  # u + T du/dt
             sent = saturate(cmd, vehicle.tau_max) if scenario.saturation else cmd
         else:
-            sent = np.zeros(6)  # the first command has not arrived yet
-        if scenario.has_actuator_dynamics:
+            cmd = sent = np.zeros(6)  # the first command has not arrived yet
+        if thr is not None:
+            tau[k] = thr.step(k, cmd)
+        elif scenario.has_actuator_dynamics:
             prev = tau[k - 1] if k > 0 else np.zeros(6)
             tau[k] = realism.apply_actuators(sent, prev, lag, rate, dt)
         else:
@@ -187,7 +238,9 @@ def _run_reference(
                 last = k
                 break
     elapsed = time.perf_counter() - start
-    return EngineRun(x, tau, tau_cmd, last, reason, elapsed, stopped, x_est=x_est)
+    thrust, demand = (thr.thrust, thr.demand) if thr is not None else (None, None)
+    return EngineRun(x, tau, tau_cmd, last, reason, elapsed, stopped, x_est=x_est,
+                     thrust=thrust, thrust_cmd=demand)  # fmt: skip
 
 
 def _check_engine(engine: str) -> None:
@@ -284,6 +337,7 @@ def _assemble(
     # The command sent: the law's, with its lead when the command has one.
     sent = realism.led(run.tau_cmd[keep], scenario.lead_steps())
     x_est = run.x_est[keep] if run.x_est is not None else None
+    thrusts = [a[keep] for a in (run.thrust, run.thrust_cmd) if a is not None]
     metrics = compute_metrics(
         t[keep],
         run.x[keep],
@@ -298,9 +352,21 @@ def _assemble(
         x_est=x_est,
         ahead=scenario.ahead_steps,
     )
+    units = scenario.thrusters()
+    if units is not None and thrusts:
+        figures = thruster_metrics(
+            thrusts[0], thrusts[1], units.lower, units.upper, units.names, sent,
+            units.matrix, scenario.delay_steps,
+        )  # fmt: skip
+        metrics = dataclasses.replace(
+            metrics,
+            saturated_fraction=figures["saturated_fraction"],
+            saturation_counts="thrusters",
+            thrusters=figures,
+        )
     # Views, not copies: a batch's candidates share one t and z, and no array is doubled.
     arrays = [a[keep] for a in (t, run.x, z, run.tau)] + [sent]
-    for a in [*arrays, *([x_est] if x_est is not None else [])]:
+    for a in [*arrays, *([x_est] if x_est is not None else []), *thrusts]:
         a.flags.writeable = False
     return SimulationResult(
         scenario=scenario,
@@ -319,6 +385,8 @@ def _assemble(
         engine_stats=run.stats,
         stopped=run.stopped,
         x_est=x_est,
+        thrust=thrusts[0] if thrusts else None,
+        thrust_cmd=thrusts[1] if thrusts else None,
     )
 
 

@@ -38,6 +38,9 @@ class EngineRun:
     x_est : ndarray or None
         The estimate the controller was given at every step (n+1, 12) (the estimate stage's,
         ``sim_core.estimators``); rows after ``last`` are not valid.
+    thrust, thrust_cmd : ndarray or None
+        With thrusters (``Scenario.allocation`` not ``box``): each thruster's thrust and the
+        allocation's demand of it at every step (n+1, n_thr), N; None on the box.
     """
 
     x: NDArray[np.float64]
@@ -49,3 +52,5 @@ class EngineRun:
     stopped: bool = False
     stats: dict[str, int] | None = None
     x_est: NDArray[np.float64] | None = None
+    thrust: NDArray[np.float64] | None = None
+    thrust_cmd: NDArray[np.float64] | None = None

@@ -20,12 +20,14 @@ the same :func:`divergence_code` the kernels use).
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numba import njit
 from numba.extending import register_jitable
 from numpy.typing import NDArray
 
+from sim_core.engines._allocation import lsq_mix, scale_mix
 from sim_core.engines._cache import use_source_keyed_cache
 from sim_core.vehicle import PITCH_LIMIT
 
@@ -124,3 +126,109 @@ def led_commands(cmd: F, lead: F) -> F:
     for k in range(cmd.shape[0]):
         command_path(cmd, k, lead, True, False, none, False, none, False, none, none, out[k])
     return out
+
+
+#: Where each part of a packed thruster set starts (``pack_thrusters``): its size n, the
+#: allocation (1 scale, 2 lsq), whether a rate limit applies, the curves' points m; then B
+#: (6 x n, row-major), B^+ (n x 6), the limits lo and hi, the dead bands, the lags'
+#: coefficients, the rate limits per step, whether each thruster has a curve, the curves'
+#: commands and thrusts (n x m each).
+T_N, T_MODE, T_RATE, T_M, T_HEAD = 0, 1, 2, 3, 4
+#: A run without thrusters (the box on the wrench): a packed set of size 0.
+NO_THRUSTERS = np.zeros(T_HEAD)
+#: The allocations by their packed code.
+ALLOCATIONS = {"scale": 1, "lsq": 2}
+
+
+def pack_thrusters(thrusters: Any, allocation: str, dt: float) -> F:
+    """A vehicle's thrusters (``sim_core.thrusters.Thrusters``) and the loop's allocation as
+    the one flat array the command path, the compiled loops and the filter's reckoning read
+    (the layout above)."""
+    units = thrusters.units
+    n = len(units)
+    m = max((len(t.curve) for t in units if t.curve is not None), default=0)
+    B = thrusters.matrix
+    rate = [t.rate_limit for t in units]
+    head = [n, ALLOCATIONS[allocation], float(any(r is not None for r in rate)), m]
+    curve_c = np.zeros((n, m))
+    curve_f = np.zeros((n, m))
+    for i, t in enumerate(units):
+        if t.curve is not None:
+            # A shorter curve is padded with its last point (the interpolation never reaches it).
+            pts = list(t.curve) + [t.curve[-1]] * (m - len(t.curve))
+            curve_c[i], curve_f[i] = zip(*pts, strict=True)
+    parts = [
+        np.array(head, dtype=np.float64),
+        B.ravel(),
+        np.linalg.pinv(B).ravel(),
+        thrusters.lower,
+        thrusters.upper,
+        np.array([t.dead_band for t in units]),
+        np.array([math.exp(-dt / t.time_constant) if t.time_constant > 0 else 0.0 for t in units]),
+        np.array([r * dt if r is not None else math.inf for r in rate]),
+        np.array([1.0 if t.curve is not None else 0.0 for t in units]),
+        curve_c.ravel(),
+        curve_f.ravel(),
+    ]
+    return np.ascontiguousarray(np.concatenate(parts))
+
+
+@register_jitable
+def thrust_of(demand: float, lo: float, hi: float, dead: float, curved: bool, c: F, f: F) -> float:
+    """The thrust a thruster gives for a demand (N) within its limits: none inside its dead
+    band; with a curve, the curve's thrust at the command the demand is sent as (the demand
+    over the limit on its side, as ArduSub's linear output)."""
+    if not curved:
+        return 0.0 if abs(demand) <= dead else demand
+    u = demand / hi if demand >= 0.0 else -demand / lo
+    u = min(max(u, -1.0), 1.0)
+    return float(np.interp(u, c, f))
+
+
+@register_jitable
+def thruster_path(
+    cmd: F, kd: int, lead: F, lead_on: bool, tp: F, prev: F, demand: F, thrust: F, out: F
+) -> None:
+    """The wrench applied (into ``out``, 6) by a vehicle's thrusters (``tp``, packed by
+    :func:`pack_thrusters`) from the commands ``cmd``: the command of step ``kd`` with its
+    lead (as :func:`command_path`), allocated to thrust demands (``demand``, n: ``scale`` or
+    ``lsq``, ``engines._allocation``), then per thruster its dead band or curve, its lag from
+    the last thrust ``prev`` and its rate limit (``thrust``, n; may be ``prev`` itself), and
+    the configuration matrix to the body wrench."""
+    n = int(tp[T_N])
+    m = int(tp[T_M])
+    o = T_HEAD
+    B = tp[o : o + 6 * n].reshape((6, n))
+    o += 6 * n
+    pinv = tp[o : o + 6 * n].reshape((n, 6))
+    o += 6 * n
+    lo, hi = tp[o : o + n], tp[o + n : o + 2 * n]
+    dead = tp[o + 2 * n : o + 3 * n]
+    lag_a = tp[o + 3 * n : o + 4 * n]
+    rate = tp[o + 4 * n : o + 5 * n]
+    curved = tp[o + 5 * n : o + 6 * n]
+    o += 6 * n
+    cc = tp[o : o + n * m].reshape((n, m))
+    cf = tp[o + n * m : o + 2 * n * m].reshape((n, m))
+    u = np.zeros(6)
+    for a in range(6):
+        u[a] = cmd[kd, a] if kd >= 0 else 0.0
+        if lead_on and kd >= 1:
+            u[a] += lead[a] * (cmd[kd, a] - cmd[kd - 1, a])
+    if int(tp[T_MODE]) == 1:
+        scale_mix(u, pinv, lo, hi, demand)
+    else:
+        lsq_mix(u, B, pinv, lo, hi, demand)
+    rate_on = tp[T_RATE] != 0.0
+    for i in range(n):
+        v = thrust_of(demand[i], lo[i], hi[i], dead[i], curved[i] != 0.0, cc[i], cf[i])
+        p = prev[i]
+        v = lag_a[i] * p + (1.0 - lag_a[i]) * v
+        if rate_on:
+            v = p + min(max(v - p, -rate[i]), rate[i])
+        thrust[i] = v
+    for a in range(6):
+        s = 0.0
+        for i in range(n):
+            s += B[a, i] * thrust[i]
+        out[a] = s

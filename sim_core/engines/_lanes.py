@@ -777,7 +777,7 @@ def _advance_lane(
     ffk = law.ff[j if law.ff_share > 0.0 else 0]
     if not control(Pl, A, Bv, G, yk, traj.z[j], traj.df[2 * k], ffk, law, veh.prm, tau_cmd[k], ws):
         return K.NEED_SOLVE
-    actuate(tau_cmd, tau, k, loop, veh.prm)
+    actuate(tau_cmd, tau, k, loop, veh.prm, traj.thrust[lane], traj.thrust_cmd[lane])
     if k == loop.n_steps:
         return K.DONE
     hc = veh.has_cur[lane] != 0

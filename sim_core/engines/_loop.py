@@ -128,7 +128,7 @@ def run(
         ffk = law.ff[j if law.ff_share > 0.0 else 0]
         if not control(P, A, Bv, G, yk, z[j], df[2 * k], ffk, law, veh.prm, traj.tau_cmd[k], ws):
             return NEED_SOLVE, k
-        actuate(traj.tau_cmd, traj.tau, k, loop, veh.prm)
+        actuate(traj.tau_cmd, traj.tau, k, loop, veh.prm, traj.thrust, traj.thrust_cmd)
         if k == loop.n_steps:
             break
         ex = loop.extra

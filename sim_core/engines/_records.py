@@ -45,6 +45,7 @@ LoopRec = namedtuple(
         "ahead",
         "hold",
         "extra",
+        "thr",
     ],
 )
 #: A plug-in setting's stage (``sim_core.loop_settings.ForceStage``; ``LoopRec.extra``):
@@ -52,8 +53,11 @@ LoopRec = namedtuple(
 #: first in the lanes loop). Off, the plant receives the actuators' output as it is.
 PluginRec = namedtuple("PluginRec", ["on", "fn", "params", "state", "out"])
 #: The run's arrays: state, reference, Delta_f on the half-step grid, applied and commanded
-#: forces, sensor errors, the estimates the controller was given.
-TrajectoryRec = namedtuple("TrajectoryRec", ["x", "z", "df", "tau", "tau_cmd", "meas", "x_est"])
+#: forces, sensor errors, the estimates the controller was given, and with thrusters each
+#: thruster's thrust and the allocation's demand of it ((n + 1, n_thr); (1, 1) without).
+TrajectoryRec = namedtuple(
+    "TrajectoryRec", ["x", "z", "df", "tau", "tau_cmd", "meas", "x_est", "thrust", "thrust_cmd"]
+)
 #: The estimate stage (``sim_core.estimators``): its compiled function, its memory and
 #: settings, and the last step it has estimated (-1 before the first), so that a step the
 #: loop re-enters after a hand-back or a pause is estimated once.

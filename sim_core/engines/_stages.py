@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from sim_core.engines._command import command_path, divergence_code, ok_pitch
+from sim_core.engines._command import T_N, command_path, divergence_code, ok_pitch, thruster_path
 from sim_core.engines._frames import body_velocity
 from sim_core.engines._kernels import (
     I64,
@@ -226,10 +226,19 @@ def control(
 
 
 @njit(cache=True, inline="always")
-def actuate(tau_cmd: F, tau: F, k: int, loop: LoopRec, prm: F) -> None:
+def actuate(tau_cmd: F, tau: F, k: int, loop: LoopRec, prm: F, thrust: F, thrust_cmd: F) -> None:
     """tau[k]: the command of step k - ``delay`` (none before), with its lead when the
-    command compensates the lag, saturated, through the lag and the rate limit
-    (``sim_core.realism``): ``_command.command_path``."""
+    command compensates the lag; on the box, saturated, through the lag and the rate limit
+    (``_command.command_path``); with thrusters (``loop.thr``), allocated, through each
+    thruster's dead band, lag and rate limit and its configuration matrix
+    (``_command.thruster_path``: ``thrust[k]`` and ``thrust_cmd[k]``)."""
+    if loop.thr[T_N] > 0:
+        prev_f = thrust[k - 1] if k > 0 else np.zeros(thrust.shape[1])
+        thruster_path(
+            tau_cmd, k - loop.delay, loop.lead, loop.lead_on, loop.thr, prev_f,
+            thrust_cmd[k], thrust[k], tau[k],
+        )  # fmt: skip
+        return
     # Before the first step the thrusters were at rest: a zero row stands for tau[-1].
     prev = tau[k - 1] if k > 0 else np.zeros(6)
     lim = prm[P_TAUMAX : P_TAUMAX + 6]

@@ -208,6 +208,7 @@ def loop_record(
         ahead=scenario.ahead_steps,
         hold=scenario.solve_steps,
         extra=plugin_record([scenario] if lanes is None else lanes, lanes is not None),
+        thr=scenario.packed_thrusters(),
     )
 
 
@@ -243,6 +244,18 @@ def _estimated(
     return out
 
 
+def _thrusts(loop: LoopRec, thrust: Array, thrust_cmd: Array) -> dict[str, Array | None]:
+    """The run's thrust arrays for its ``EngineRun`` (None on the box)."""
+    on = loop.thr[0] > 0
+    return {"thrust": thrust if on else None, "thrust_cmd": thrust_cmd if on else None}
+
+
+def _thruster_count(scenario: Scenario) -> int:
+    """The thrusters the loop flies (0 on the box)."""
+    units = scenario.thrusters()
+    return 0 if units is None else len(units.units)
+
+
 def _scalar_records(
     scenario: Scenario, vehicle: Vehicle, z: Array, df: Array | None
 ) -> tuple[VehicleRec, LoopRec, TrajectoryRec]:
@@ -259,6 +272,7 @@ def _scalar_records(
     meas = scenario.measurement_errors()
     x = np.empty((n + 1, 12))
     x[0] = scenario.initial_state()
+    nt = _thruster_count(scenario)
     traj = TrajectoryRec(
         x,
         z,
@@ -267,6 +281,8 @@ def _scalar_records(
         np.empty((n + 1, 6)),
         np.zeros((1, 12)) if meas is None else meas,
         np.empty((n + 1, 12)),
+        np.zeros((n + 1, nt) if nt else (1, 1)),
+        np.zeros((n + 1, nt) if nt else (1, 1)),
     )
     return veh, loop_record(scenario, meas is not None), traj
 
@@ -369,6 +385,7 @@ def run_fast(
         stopped=stopped,
         stats=FastStats.of(sol[2], full).to_dict(),
         x_est=traj.x_est,
+        **_thrusts(loop, traj.thrust, traj.thrust_cmd),
     )
 
 
@@ -461,6 +478,7 @@ class _Group:
         x = np.empty((L, n + 1, 12))
         for lane, sc in enumerate(scenarios):
             x[lane, 0] = sc.initial_state()
+        nt = _thruster_count(first)
         traj = TrajectoryRec(
             x,
             z,
@@ -469,6 +487,8 @@ class _Group:
             np.empty((L, n + 1, 6)),
             meas,
             np.empty((L, n + 1, 12)),
+            np.zeros((L, n + 1, nt) if nt else (L, 1, 1)),
+            np.zeros((L, n + 1, nt) if nt else (L, 1, 1)),
         )
         done = np.full(L, KL.RUNNING, dtype=np.int64)
         done[used:] = K.DONE
@@ -562,6 +582,7 @@ class _Group:
             elapsed_s=elapsed / self.used,
             stopped=halted,
             x_est=self.traj.x_est[lane],
+            **_thrusts(self.loop, self.traj.thrust[lane], self.traj.thrust_cmd[lane]),
             stats=FastStats.of(self.sol[3][lane], int(self.full[lane])).to_dict()
             | {
                 "group_lanes": self.used,

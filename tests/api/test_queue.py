@@ -308,19 +308,26 @@ def test_a_seeded_hill_study_is_reproducible_with_one_worker(tmp_path: Path) -> 
     assert runs[0] == runs[1] and len(runs[0]) == 6
 
 
+def _claimed_paper_trial(client: TestClient, db_url: str, name: str) -> tuple[Any, ...]:
+    """A two-trial study whose first slot a worker claimed and whose paper trial it asked
+    for: (study row, claim, Optuna study, trial, storage)."""
+    s = post_study(client, name, n_trials=2)
+    engine = make_engine(db_url)
+    c = queue.claim(engine, "worker")
+    assert c is not None
+    study = _study(db_url, name)
+    trial = study.ask()
+    queue.set_trial(engine, c.id, trial.number)
+    trial.set_user_attr("paper", True)
+    return s, c, study, trial, optuna.storages.RDBStorage(db_url)
+
+
 def test_a_trial_told_but_not_counted_is_counted_by_the_reaper(
     client: TestClient, db_url: str
 ) -> None:
     # The worker died between study.tell() and counting the trial in the queue.
-    s = post_study(client, "told", n_trials=2)
+    s, _, study, trial, storage = _claimed_paper_trial(client, db_url, "told")
     engine = make_engine(db_url)
-    storage = optuna.storages.RDBStorage(db_url)
-    c = queue.claim(engine, "ghost")
-    assert c is not None
-    study = _study(db_url, "told")
-    trial = study.ask()
-    queue.set_trial(engine, c.id, trial.number)
-    trial.set_user_attr("paper", True)
     study.tell(trial, 1.5)
     time.sleep(1.1)
     assert queue.reap(engine, storage, lease=1.0) == 0  # nothing lost
@@ -329,6 +336,38 @@ def test_a_trial_told_but_not_counted_is_counted_by_the_reaper(
     assert row.best_value == 1.5 and row.paper_value == 1.5
     run_worker(db_url)
     assert len(_study(db_url, "told").get_trials()) == 2  # the budget, not one more
+
+
+def test_a_slow_worker_telling_while_it_is_reaped_keeps_its_trial_and_the_budget(
+    client: TestClient, db_url: str
+) -> None:
+    """The race the four-worker test met under load: a claim's lease expires, the reaper
+    sees its trial running, and the slow (not dead) worker tells it before the reaper has
+    marked it failed. The reaper neither crashes nor takes the slot back: the trial's result
+    stands and counts once, and the study runs its budget, not one trial more."""
+    s, c, study, trial, storage = _claimed_paper_trial(client, db_url, "race")
+    engine = make_engine(db_url)
+    time.sleep(1.1)
+    write = storage.set_trial_user_attr
+
+    def tell_first(trial_id: int, key: str, value: object) -> None:
+        # The slow worker's tell lands between the reaper's look and its first write.
+        storage.set_trial_user_attr = write  # type: ignore[method-assign]
+        study.tell(trial, 2.5)
+        write(trial_id, key, value)
+
+    storage.set_trial_user_attr = tell_first  # type: ignore[method-assign]
+    assert queue.reap(engine, storage, lease=1.0) == 0  # no slot taken back
+    # The worker's own count comes second and is refused (counted once).
+    how = {"state": TrialState.COMPLETE, "values": (2.5,), "number": trial.number,
+           "paper": True, "weights": None}  # fmt: skip
+    assert not queue.finish(engine, c, **how)  # type: ignore[arg-type]
+    row = _row(db_url, s["id"])
+    assert (row.n_done, row.n_claimed, row.n_lost, row.n_complete) == (1, 1, 0, 1)
+    assert row.best_value == 2.5
+    run_worker(db_url)
+    trials = _study(db_url, "race").get_trials()
+    assert len(trials) == 2 and trials[0].state == TrialState.COMPLETE
 
 
 def test_a_worker_killed_in_a_20000_trial_study_loses_only_its_trial(
