@@ -118,7 +118,8 @@ def _acceleration(k: int, cmd: Array, state: Array, params: Array, acc: Array) -
         thrust = state[THR0 : THR0 + n]
         demand = state[DEM0 : DEM0 + n]
         kd = k - 1 - int(params[DELAY])
-        thruster_path(cmd, kd, params[LEAD0 : LEAD0 + 6], True, tp, thrust, demand, thrust, applied)
+        lead = params[LEAD0 : LEAD0 + 6]
+        thruster_path(cmd, kd, lead, True, tp, thrust, demand, demand, thrust, applied)
     else:
         command_path(
             cmd,

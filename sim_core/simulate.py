@@ -126,7 +126,8 @@ class _ReferenceThrusters:
         prev = self.thrust[k - 1] if k > 0 else np.zeros(len(self.units))
         demand = self.demand[k]
         if self.lsq:
-            lsq_mix(u, self.B, self.pinv, self.lo, self.hi, demand)
+            last = self.demand[k - 1] if k > 0 else np.zeros(len(self.units))
+            lsq_mix(u, self.B, self.pinv, self.lo, self.hi, last, demand)
         else:
             scale_mix(u, self.pinv, self.lo, self.hi, demand)
         out = np.empty_like(demand)

@@ -102,6 +102,85 @@ def _columns(B: F, status: I64) -> tuple[F, I64]:
 
 
 @register_jitable
+def _chol_solve(G: F, b: F) -> tuple[bool, F]:
+    """Solve G y = b for a symmetric positive definite G (k x k, small) by Cholesky; False
+    when G is singular to working precision (a pivot below 1e-12 of the diagonal's largest),
+    so that the caller falls back to the SVD."""
+    k = G.shape[0]
+    L = np.zeros((k, k))
+    big = 0.0
+    for i in range(k):
+        big = max(big, G[i, i])
+    for j in range(k):
+        d = G[j, j]
+        for p in range(j):
+            d -= L[j, p] * L[j, p]
+        if d <= 1e-12 * big:
+            return False, b
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, k):
+            v = G[i, j]
+            for p in range(j):
+                v -= L[i, p] * L[j, p]
+            L[i, j] = v / L[j, j]
+    y = np.empty(k)
+    for i in range(k):
+        v = b[i]
+        for p in range(i):
+            v -= L[i, p] * y[p]
+        y[i] = v / L[i, i]
+    for i in range(k - 1, -1, -1):
+        v = y[i]
+        for p in range(i + 1, k):
+            v -= L[p, i] * y[p]
+        y[i] = v / L[i, i]
+    return True, y
+
+
+@register_jitable
+def _pinv_times(A: F, b: F) -> F:
+    """A^+ b for a small A (m x k): by the normal equations of its smaller side when A has
+    full rank there (A^T (A A^T)^-1 b, or (A^T A)^-1 A^T b), else by the SVD. The same
+    least-norm least-squares solution, without an SVD in the common case (loops, not BLAS:
+    at these sizes a library call costs more than the arithmetic)."""
+    m, k = A.shape
+    wide = k >= m
+    s = m if wide else k
+    G = np.empty((s, s))
+    rhs = np.empty(s)
+    for i in range(s):
+        for j in range(i + 1):
+            v = 0.0
+            if wide:
+                for c in range(k):
+                    v += A[i, c] * A[j, c]
+            else:
+                for r in range(m):
+                    v += A[r, i] * A[r, j]
+            G[i, j] = v
+            G[j, i] = v
+        if wide:
+            rhs[i] = b[i]
+        else:
+            v = 0.0
+            for r in range(m):
+                v += A[r, i] * b[r]
+            rhs[i] = v
+    ok, y = _chol_solve(G, rhs)
+    if not ok:
+        return np.linalg.pinv(A) @ b
+    if not wide:
+        return y
+    out = np.zeros(k)
+    for c in range(k):
+        v = 0.0
+        for r in range(m):
+            v += A[r, c] * y[r]
+        out[c] = v
+    return out
+
+
+@register_jitable
 def _step_to(f: F, x: F, idx: I64, lo: F, hi: F, status: I64, tol: float) -> bool:
     """Move the free thrusts ``f[idx]`` towards ``x`` as far as the bounds allow; a thrust
     that meets its bound is fixed there. True when ``x`` was reached (no bound met)."""
@@ -174,7 +253,7 @@ def _closest(B: F, tau: F, lo: F, hi: F, f: F, status: I64, tol: float) -> None:
         if idx.shape[0] > 0:
             # The least change of the free thrusts that best closes the residual B f - tau.
             _residual(B, f, tau, res)
-            d = np.linalg.pinv(cols) @ res
+            d = _pinv_times(cols, res)
             x = np.empty(idx.shape[0])
             for j in range(idx.shape[0]):
                 x[j] = f[idx[j]] - d[j]
@@ -196,51 +275,71 @@ def _least_thrust(B: F, lo: F, hi: F, f: F, status: I64, tol: float) -> None:
         ff = np.empty(nf)
         for j in range(nf):
             ff[j] = f[idx[j]]
-        pc = np.linalg.pinv(cols)
         if nf > 0:
-            # The free thrusts' least-norm point on the wrench kept: P ff, P = B_F^+ B_F.
-            x = pc @ (cols @ ff)
+            # The free thrusts' least-norm point on the wrench kept: B_F^+ (B_F ff).
+            x = _pinv_times(cols, cols @ ff)
             if not _step_to(f, x, idx, lo, hi, status, tol):
                 continue
             for j in range(nf):
                 ff[j] = f[idx[j]]
-        # The multipliers: nu from f_F = B_F^T nu, a bound's f_i - (B^T nu)_i: h = f - B^T nu.
-        if not _release(B, -(pc.T @ ff), f, 1.0, status, tol):
+        # The multipliers: nu from f_F = B_F^T nu (least squares), a bound's f_i - (B^T nu)_i:
+        # h = f - B^T nu.
+        nu = _pinv_times(np.ascontiguousarray(cols.T), ff) if nf > 0 else np.zeros(6)
+        if not _release(B, -nu, f, 1.0, status, tol):
             return
 
 
 @register_jitable
-def lsq_mix(tau: F, B: F, pinv: F, lo: F, hi: F, out: F) -> None:
+def lsq_mix(tau: F, B: F, pinv: F, lo: F, hi: F, start: F, out: F) -> None:
     """The thrusts (into ``out``) within ``lo``..``hi`` whose wrench ``B f`` is closest to
-    ``tau``, the least sum of squares among them (the module's docstring)."""
-    _mix(pinv, tau, out)
-    if _within(out, lo, hi):
-        return
+    ``tau``, the least sum of squares among them (the module's docstring). ``start``: the
+    last step's thrusts (may be ``out`` itself; zeros: none), whose bounds the active sets
+    start from: in flight the same thrusters stay saturated from one step to the next, so
+    the search then ends in one or two iterations."""
     n = B.shape[1]
+    mix = np.empty(n)
+    _mix(pinv, tau, mix)
+    if _within(mix, lo, hi):
+        for i in range(n):
+            out[i] = mix[i]
+        return
     scale = 0.0
     for i in range(n):
         scale = max(scale, hi[i], -lo[i])
     tol = 1e-12 * scale
     status = np.zeros(n, dtype=np.int64)
-    # A feasible start: the mix clipped to the bounds, the clipped thrusts fixed.
+    f = np.empty(n)
+    held = 0
     for i in range(n):
-        if out[i] >= hi[i]:
-            out[i], status[i] = hi[i], 1
-        elif out[i] <= lo[i]:
-            out[i], status[i] = lo[i], -1
-    _closest(B, tau, lo, hi, out, status, tol)
-    _least_thrust(B, lo, hi, out, status, tol)
+        f[i] = min(max(start[i], lo[i]), hi[i])
+        if f[i] >= hi[i] - tol:
+            f[i], status[i] = hi[i], 1
+            held += 1
+        elif f[i] <= lo[i] + tol:
+            f[i], status[i] = lo[i], -1
+            held += 1
+    if held == 0:
+        # No bound to start from: the mix clipped to the bounds, the clipped thrusts fixed.
+        for i in range(n):
+            f[i] = min(max(mix[i], lo[i]), hi[i])
+            status[i] = 1 if mix[i] >= hi[i] else (-1 if mix[i] <= lo[i] else 0)
+    _closest(B, tau, lo, hi, f, status, tol)
+    _least_thrust(B, lo, hi, f, status, tol)
+    for i in range(n):
+        out[i] = f[i]
 
 
 @njit(cache=True)
-def allocate_many(taus: F, B: F, lo: F, hi: F, lsq: bool) -> F:
+def allocate_many(taus: F, B: F, lo: F, hi: F, lsq: bool, warm: bool = False) -> F:
     """The thrusts (rows) of each wrench of ``taus`` (rows) by :func:`lsq_mix` or, without
-    ``lsq``, :func:`scale_mix` (the tests' and the benchmark's batches)."""
+    ``lsq``, :func:`scale_mix` (the tests' and the benchmark's batches); ``warm``: each
+    wrench's search starts from the one before's thrusts, as in flight."""
     pinv = np.asarray(np.linalg.pinv(B), dtype=np.float64)
     out = np.empty((taus.shape[0], B.shape[1]))
+    none = np.zeros(B.shape[1])
     for k in range(taus.shape[0]):
         if lsq:
-            lsq_mix(taus[k], B, pinv, lo, hi, out[k])
+            lsq_mix(taus[k], B, pinv, lo, hi, out[k - 1] if warm and k > 0 else none, out[k])
         else:
             scale_mix(taus[k], pinv, lo, hi, out[k])
     return out

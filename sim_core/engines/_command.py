@@ -187,12 +187,22 @@ def thrust_of(demand: float, lo: float, hi: float, dead: float, curved: bool, c:
 
 @register_jitable
 def thruster_path(
-    cmd: F, kd: int, lead: F, lead_on: bool, tp: F, prev: F, demand: F, thrust: F, out: F
+    cmd: F,
+    kd: int,
+    lead: F,
+    lead_on: bool,
+    tp: F,
+    prev: F,
+    last: F,
+    demand: F,
+    thrust: F,
+    out: F,
 ) -> None:
     """The wrench applied (into ``out``, 6) by a vehicle's thrusters (``tp``, packed by
     :func:`pack_thrusters`) from the commands ``cmd``: the command of step ``kd`` with its
     lead (as :func:`command_path`), allocated to thrust demands (``demand``, n: ``scale`` or
-    ``lsq``, ``engines._allocation``), then per thruster its dead band or curve, its lag from
+    ``lsq``, ``engines._allocation``, the search from the last step's demands ``last``, which
+    may be ``demand`` itself), then per thruster its dead band or curve, its lag from
     the last thrust ``prev`` and its rate limit (``thrust``, n; may be ``prev`` itself), and
     the configuration matrix to the body wrench."""
     n = int(tp[T_N])
@@ -218,7 +228,7 @@ def thruster_path(
     if int(tp[T_MODE]) == 1:
         scale_mix(u, pinv, lo, hi, demand)
     else:
-        lsq_mix(u, B, pinv, lo, hi, demand)
+        lsq_mix(u, B, pinv, lo, hi, last, demand)
     rate_on = tp[T_RATE] != 0.0
     for i in range(n):
         v = thrust_of(demand[i], lo[i], hi[i], dead[i], curved[i] != 0.0, cc[i], cf[i])

@@ -234,8 +234,9 @@ def actuate(tau_cmd: F, tau: F, k: int, loop: LoopRec, prm: F, thrust: F, thrust
     (``_command.thruster_path``: ``thrust[k]`` and ``thrust_cmd[k]``)."""
     if loop.thr[T_N] > 0:
         prev_f = thrust[k - 1] if k > 0 else np.zeros(thrust.shape[1])
+        last = thrust_cmd[k - 1] if k > 0 else np.zeros(thrust.shape[1])
         thruster_path(
-            tau_cmd, k - loop.delay, loop.lead, loop.lead_on, loop.thr, prev_f,
+            tau_cmd, k - loop.delay, loop.lead, loop.lead_on, loop.thr, prev_f, last,
             thrust_cmd[k], thrust[k], tau[k],
         )  # fmt: skip
         return

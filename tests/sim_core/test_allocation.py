@@ -91,6 +91,9 @@ def test_lsq_comes_as_close_as_scipy_and_never_worse_than_scale(name: str) -> No
     ])  # fmt: skip
     assert np.abs(err_lsq - err_scipy).max() < 1e-9
     assert np.all(err_lsq <= err_scale + 1e-9)
+    # Started from the last wrench's thrusts (as in flight), the same unique answer.
+    f_warm = allocate_many(taus, B, lo, hi, True, True)
+    assert np.abs(f_warm - f_lsq).max() < 1e-7
     # Not a vacuous check: a good share of the wrenches is beyond the thrusters, and there
     # lsq delivers strictly more than scale on many.
     assert (err_scipy > 1e-6).mean() > 0.3

@@ -116,15 +116,16 @@ def test_the_thruster_path_delivers_its_dead_band_and_rate_limit() -> None:
     cmd[:, 0] = 2.0
     assert np.abs(pinv @ cmd[0]).max() < 2.0
     prev, demand, thrust, out = np.zeros(8), np.zeros(8), np.zeros(8), np.zeros(6)
-    thruster_path(cmd, 1, np.zeros(6), False, tp, prev, demand, thrust, out)
+    last = np.zeros(8)
+    thruster_path(cmd, 1, np.zeros(6), False, tp, prev, last, demand, thrust, out)
     assert np.allclose(demand, pinv @ cmd[1]) and not thrust.any() and not out.any()
     # A large one: each thrust moves at most 100 N/s * 0.01 s = 1 N from rest.
     cmd[:, 0] = 100.0
-    thruster_path(cmd, 1, np.zeros(6), False, tp, prev, demand, thrust, out)
+    thruster_path(cmd, 1, np.zeros(6), False, tp, prev, last, demand, thrust, out)
     assert np.abs(thrust).max() == pytest.approx(1.0)
     # No rate limit: the lag's first step, (1 - exp(-dt/T)) of the demand.
     tp2 = pack_thrusters(load_params(HEAVY).thrusters, "lsq", 0.01)
-    thruster_path(cmd, 1, np.zeros(6), False, tp2, prev, demand, thrust, out)
+    thruster_path(cmd, 1, np.zeros(6), False, tp2, prev, last, demand, thrust, out)
     a = np.exp(-0.01 / 0.1)
     np.testing.assert_allclose(thrust, (1 - a) * demand, rtol=1e-12)
 
