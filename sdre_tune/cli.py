@@ -400,6 +400,9 @@ def _loop_line(sc: Scenario) -> str:
         parts.append(f"thruster lag {lags} s")
     if sc.thruster_rate_limit is not None:
         parts.append("rate limit " + ", ".join(f"{v:g}" for v in sc.thruster_rate_limit))
+    units = sc.thrusters()
+    if units is not None:
+        parts.append(f"allocation {sc.allocation} on {len(units.units)} thrusters")
     if sc.plant is not None:
         parts.append(f"plant {sc.plant}")
     if sc.perturb:

@@ -100,6 +100,8 @@ class SimulationResult:
             "peak_tau": m["peak_tau"],
             "energy": m["energy"],
             "saturated_fraction": m["saturated_fraction"],
+            "saturation_counts": m["saturation_counts"],
+            "thrusters": m["thrusters"],
             "tau_variation": m["tau_variation"],
             "tau_applied_variation": m["tau_applied_variation"],
             "saturated_axes": m["saturated_axes"],

@@ -420,6 +420,8 @@ def _compact(metrics: dict[str, dict[str, Any]]) -> dict[str, Any]:
         "energy",
         "peak_tau",
         "saturated_fraction",
+        "saturation_counts",
+        "thrusters",
         "tau_variation",
         "tau_applied_variation",
         "window",

@@ -165,3 +165,51 @@ def test_the_metrics_count_the_thrusters() -> None:
         assert m.thrusters["wrench_error"] == pytest.approx(list(rms))
     box = simulate(dataclasses.replace(load_mission(SURVEY), duration=3.0))
     assert box.metrics.saturation_counts == "axes" and box.metrics.thrusters is None
+
+
+def test_a_study_tuned_certified_and_exported_with_the_thrusters(tmp_path: object) -> None:
+    """``tune`` and ``certify`` take the allocation as any loop setting (here from the
+    mission's ``loop:``), and the export's provenance carries the thrusters' figures."""
+    from pathlib import Path
+
+    import yaml
+
+    from sdre_tune.cli import main
+
+    d = Path(str(tmp_path))
+    doc = yaml.safe_load(Path(SURVEY).read_text())
+    doc.update(name="survey-thrusters", vehicle=HEAVY)
+    doc["loop"] = {k: v for k, v in doc["loop"].items() if k != "thruster_lag"}
+    doc["loop"]["allocation"] = "lsq"
+    mission = d / "m.yaml"
+    mission.write_text(yaml.safe_dump(doc))
+    out = d / "g.yaml"
+    code = main(["tune", "--mission", str(mission), "--sampler", "hill", "--trials", "3",
+                 "--seed", "1", "--duration", "8", "--storage", f"sqlite:///{d / 's.db'}",
+                 "--study", "thr", "--export", str(out)])  # fmt: skip
+    assert code == 0
+    prov = yaml.safe_load(out.read_text())["provenance"]
+    m = prov["metrics"]["survey-thrusters"]
+    assert m["saturation_counts"] == "thrusters"
+    assert m["thrusters"]["names"] == [f"T{i}" for i in range(1, 9)]
+    import contextlib
+    import io
+    import json
+
+    def certified(path: Path) -> dict[str, object]:
+        text = io.StringIO()
+        with contextlib.redirect_stdout(text):
+            code = main(["certify", str(out), "--mission", str(path), "--conditions", "2",
+                         "--duration", "8", "--json"])  # fmt: skip
+        assert code == 0
+        report: dict[str, object] = json.loads(text.getvalue())["gains"][out.name]
+        return report
+
+    with_thrusters = certified(mission)
+    # The same mission on the box of the same file: the certification flew the thrusters.
+    doc["loop"]["allocation"] = "box"
+    box = d / "box.yaml"
+    box.write_text(yaml.safe_dump(doc))
+    on_box = certified(box)
+    assert with_thrusters["diverged"] == 0
+    assert with_thrusters["metrics"] != on_box["metrics"]
