@@ -294,8 +294,8 @@ def lsq_mix(tau: F, B: F, pinv: F, lo: F, hi: F, start: F, out: F) -> None:
     """The thrusts (into ``out``) within ``lo``..``hi`` whose wrench ``B f`` is closest to
     ``tau``, the least sum of squares among them (the module's docstring). ``start``: the
     last step's thrusts (may be ``out`` itself; zeros: none), whose bounds the active sets
-    start from: in flight the same thrusters stay saturated from one step to the next, so
-    the search then ends in one or two iterations."""
+    start from (measured on the BlueROV2 survey: about nine solves a step either way, so
+    the start saves little; the answer is the same, it is unique)."""
     n = B.shape[1]
     mix = np.empty(n)
     _mix(pinv, tau, mix)
