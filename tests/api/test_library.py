@@ -43,9 +43,11 @@ def test_upload_list_fetch_vehicle(client: TestClient) -> None:
     assert again.status_code == 200 and again.json()["hash"] == v["hash"]  # one row
     items = client.get(f"{V1}/vehicles").json()["items"]
     names = [i["name"] for i in items]
-    assert names[:3] == ["bluerov2-heavy", "proteo", "proteo-paper-literal"] and names[3:] == [
-        "my-rov"
-    ]
+    from sim_core.vehicle import bundled_parameter_sets
+
+    bundled_names = bundled_parameter_sets()  # the bundled first, by name, then the uploads
+    assert "proteo" in bundled_names and "bluerov2-heavy-thrusters" in bundled_names
+    assert names == [*bundled_names, "my-rov"]
     for ref in (v["hash"], "my-rov"):
         got = client.get(f"{V1}/vehicles/{ref}").json()
         assert got["hash"] == v["hash"] and got["document"]["rigid_body"]["m"] == 13.5
