@@ -644,6 +644,13 @@ def _resolve_base(doc: dict[str, Any], source: str) -> dict[str, Any]:
     return doc
 
 
+def document_with_base(doc: dict[str, Any], source: str = "<document>") -> dict[str, Any]:
+    """A vehicle document with its ``base`` chain merged in, as the loader merges it (a
+    table overrides its base's entry by entry; ``[thrusters]`` replaces the base's whole);
+    not validated. An upload is stored this way, complete."""
+    return _resolve_base(dict(doc), source)
+
+
 def params_from_document(doc: dict[str, Any], source: str = "<document>") -> VehicleParams:
     """Validate a vehicle document (a parsed TOML file, its base already merged)."""
     if not isinstance(doc, dict):

@@ -27,6 +27,7 @@ from sim_core.errors import ParameterFileError
 from sim_core.mission import bundled_missions, read_mission_text, scenario_from_mission
 from sim_core.vehicle import (
     bundled_parameter_sets,
+    document_with_base,
     params_from_document,
     vehicle_document,
 )
@@ -64,23 +65,13 @@ def _vehicle_doc_from_toml(text: str) -> dict[str, Any]:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"vehicle: not valid TOML ({exc})") from None
-    base = doc.pop("base", None)
-    if base is not None:
-        # A file that builds on a bundled vehicle is stored complete: its meaning must not
-        # change if the bundled file does.
-        if not isinstance(base, str):
-            raise InputError("vehicle: base must name a bundled vehicle")
-        try:
-            merged = vehicle_document(base)
-        except ParameterFileError as exc:
-            raise InputError(f"vehicle: {exc}") from None
-        for key, value in doc.items():
-            if isinstance(value, dict) and isinstance(merged.get(key), dict):
-                merged[key] = {**merged[key], **value}
-            else:
-                merged[key] = value
-        doc = merged
-    return doc
+    # A file that builds on a bundled vehicle is stored complete: its meaning must not
+    # change if the bundled file does. Merged as the loader merges (sim_core.vehicle).
+    try:
+        return document_with_base(doc, "vehicle")
+    except ParameterFileError as exc:
+        msg = str(exc)
+        raise InputError(msg if msg.startswith("vehicle:") else f"vehicle: {msg}") from None
 
 
 def _vehicle_out(

@@ -24,6 +24,12 @@ V1 = "/api/v1"
 ROOT = Path(__file__).parents[2]
 ROV = (ROOT / "sim_core" / "data" / "bluerov2-heavy.toml").read_text()
 MY_ROV = ROV.replace('name = "bluerov2-heavy"', 'name = "my-rov"')
+#: An upload with thrusters: the bundled thruster file under another name.
+THRUSTERS = (
+    (ROOT / "sim_core" / "data" / "bluerov2-heavy-thrusters.toml")
+    .read_text()
+    .replace('name = "bluerov2-heavy-thrusters"', 'name = "my-thrusters"')
+)
 SURVEY = (ROOT / "examples" / "bluerov2-survey.yaml").read_text()
 
 
@@ -73,6 +79,18 @@ def test_upload_list_fetch_vehicle(client: TestClient) -> None:
         ("name = [", "not valid TOML"),
         (ROV, "a bundled vehicle's name"),
         (MY_ROV.replace('name = "my-rov"', 'name = "my rov!"'), "use 1-100 letters"),
+        (
+            THRUSTERS.replace("direction = [-0.7071, -0.7071, 0.0]", "direction = [0.5, 0, 0]"),
+            "thruster 'T3': direction must be a unit vector, its length is 0.5",
+        ),
+        (
+            THRUSTERS.replace("thrust = [-40.2, 51.5]", "thrust = [51.5, -40.2]", 1),
+            "thruster 'T1': thrust must be [reverse, forward] with reverse < 0 < forward",
+        ),
+        (
+            THRUSTERS.replace("time_constant = 0.1", "time_constant = -0.1", 1),
+            "thruster 'T1': time_constant must be between 0 and 10 s",
+        ),
     ],
 )
 def test_bad_vehicles_are_422_and_nothing_is_stored(
@@ -81,6 +99,14 @@ def test_bad_vehicles_are_422_and_nothing_is_stored(
     _problem(client.post(f"{V1}/vehicles", json={"toml": text}), 422, needle)
     items = client.get(f"{V1}/vehicles").json()["items"]
     assert all(i["bundled"] for i in items)
+
+
+def test_a_vehicle_with_thrusters_uploads_and_lists_them(client: TestClient) -> None:
+    r = client.post(f"{V1}/vehicles", json={"toml": THRUSTERS})
+    assert r.status_code == 201, r.text
+    summary = r.json()["summary"]
+    assert [t["name"] for t in summary["thrusters"]] == [f"T{i}" for i in range(1, 9)]
+    assert summary["tau_max"][0] == pytest.approx(129.68, abs=0.01)  # the surge capacity
 
 
 def test_upload_mission_on_an_uploaded_vehicle(client: TestClient) -> None:
