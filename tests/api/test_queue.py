@@ -37,9 +37,11 @@ def _row(db_url: str, sid: int) -> StudyRow:
 
 
 def _start_workers(
-    db_url: str, n: int, tmp_path: Path, *, idle_exit: bool = True
+    db_url: str, n: int, tmp_path: Path, *, idle_exit: bool = True, lease: float = 2.0
 ) -> list[subprocess.Popen[str]]:
-    args = ["worker", "--db", db_url, "--lease", "2", *(["--exit-when-idle"] if idle_exit else [])]
+    # A 2 s lease lets the kill tests see a lost claim reaped quickly.
+    args = ["worker", "--db", db_url, "--lease", f"{lease:g}"]
+    args += ["--exit-when-idle"] if idle_exit else []
     return [
         subprocess.Popen(
             [*sdre_tune_command(), *args],
@@ -61,8 +63,11 @@ def test_four_worker_processes_keep_the_budget_exact(
     client: TestClient, db_url: str, tmp_path: Path
 ) -> None:
     # All four running before the study exists, so that each takes part however slowly
-    # one of them starts; they stop on SIGTERM once the study is done.
-    procs = _start_workers(db_url, 4, tmp_path, idle_exit=False)
+    # one of them starts; they stop on SIGTERM once the study is done. No worker dies
+    # here, so the lease is long: with 2 s, four workers on two loaded cores sometimes
+    # missed a heartbeat and a live trial was reaped (n_lost 1), which is the kill tests'
+    # subject, not this one's.
+    procs = _start_workers(db_url, 4, tmp_path, idle_exit=False, lease=60.0)
     deadline = time.monotonic() + 120
     while client.get("/healthz").json()["workers"] < 4:
         assert time.monotonic() < deadline, "workers did not start"
@@ -281,7 +286,8 @@ def test_a_study_that_cannot_run_fails_with_its_reason(
 
 def test_worker_sigterm_finishes_its_trial(db_url: str, client: TestClient, tmp_path: Path) -> None:
     s = post_study(client, "term", n_trials=200, scenarios=["spiral"], duration=20.0)
-    (p,) = _start_workers(db_url, 1, tmp_path)
+    # No worker dies here either: a long lease, so a late heartbeat is not a lost trial.
+    (p,) = _start_workers(db_url, 1, tmp_path, lease=60.0)
     deadline = time.monotonic() + 120
     while client.get(f"{V1}/studies/{s['id']}").json()["n_done"] < 2:
         assert time.monotonic() < deadline
