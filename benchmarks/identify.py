@@ -58,11 +58,11 @@ def one(seed: int, seconds: float, folder: Path) -> dict[str, Any]:
     from sim_core.vehicle import load_params, vehicle_toml
     from tests.sim_core.test_identify import hidden_vehicle
 
-    start = load_params("bluerov2-heavy")
+    start = load_params("bluerov2-heavy-box")
     hidden = dataclasses.replace(hidden_vehicle(seed), name=f"hidden-{seed}")
     path = folder / f"hidden-{seed}.toml"
     path.write_text(vehicle_toml(hidden), encoding="utf-8")
-    plan = excitation_plan(start, "bluerov2-heavy", seconds=seconds)
+    plan = excitation_plan(start, "bluerov2-heavy-box", seconds=seconds)
     sc = scenario_from_mission(plan).with_overrides(plant=str(path), noise_seed=seed)
     run = simulate(sc)
     log = parse_log(log_text(log_of_run(run)))  # through the file format, as the CLI reads it

@@ -49,6 +49,8 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+#: The vehicle the survey is flown on: the box, as identification models the thrusters.
+BOX = "bluerov2-heavy-box"
 #: The held-out draw's seed: no study below draws from it.
 HELD_OUT_SEED = 90_001
 
@@ -81,8 +83,12 @@ def mission(folder: Path) -> Path:
     """The survey in the navigation loop, with the model's feedforward."""
     doc = yaml.safe_load((ROOT / "examples" / "bluerov2-survey.yaml").read_text("utf-8"))
     doc["name"] = "bluerov2-survey-nav"
+    # Flown on the box, as identification models the thrusters (docs/reference/logs.md): the
+    # start is bluerov2-heavy-box, and the survey's own allocation needs thrusters.
+    doc["vehicle"] = BOX
     doc["loop"] = {
-        **doc.get("loop", {}),
+        **{k: v for k, v in doc.get("loop", {}).items() if k != "allocation"},
+        "thruster_lag": 0.1,
         "sensors": "typical",
         "estimator": "ekf",
         "command": "lead",
@@ -103,11 +109,11 @@ def identified(seed: int, folder: Path) -> tuple[Path, Path, dict[str, Any]]:
     from sim_core.vehicle import load_params, vehicle_toml
     from tests.sim_core.test_identify import hidden_vehicle
 
-    start = load_params("bluerov2-heavy")
+    start = load_params(BOX)
     hidden = dataclasses.replace(hidden_vehicle(seed), name=f"hidden-{seed}")
     hidden_path = folder / f"hidden-{seed}.toml"
     hidden_path.write_text(vehicle_toml(hidden), encoding="utf-8")
-    plan = excitation_plan(start, "bluerov2-heavy")
+    plan = excitation_plan(start, BOX)
     run = simulate(
         scenario_from_mission(plan).with_overrides(plant=str(hidden_path), noise_seed=seed)
     )
@@ -189,17 +195,17 @@ def main(argv: list[str] | None = None) -> int:
         survey = mission(folder)
         held = ConditionsSpec(k=a.held_out, ranges={}, current=[a.current, a.current, 0.0])
         conds = draw(held, HELD_OUT_SEED, a.held_out)
-        bundled_export, bundled_s = tune(a, survey, "bluerov2-heavy", "ranges", "bundled", folder)
+        bundled_export, bundled_s = tune(a, survey, BOX, "ranges", "bundled", folder)
         bundled = load_candidate(str(bundled_export))
-        bundled_base = baselines(survey, "bluerov2-heavy", bundled.groups)
+        bundled_base = baselines(survey, BOX, bundled.groups)
         for seed in range(a.first_seed, a.first_seed + a.vehicles):
             hidden, fit, row = identified(seed, folder)
             plants = "identified" if a.scale == 1.0 else f"identified:{a.scale:g}"
             export, tune_s = tune(a, survey, str(fit), plants, f"identified-{seed}", folder)
             tuned = load_candidate(str(export))
             sets = {
-                "bundled_bryson": ("bluerov2-heavy", bundled_base),
-                "bundled_tuned": ("bluerov2-heavy", bundled),
+                "bundled_bryson": (BOX, bundled_base),
+                "bundled_tuned": (BOX, bundled),
                 "identified_bryson": (str(fit), baselines(survey, str(fit), tuned.groups)),
                 "identified_tuned": (str(fit), tuned),
             }

@@ -1,7 +1,10 @@
 # A lawnmower survey for the BlueROV2 Heavy: three 8 m legs 2 m apart at 5 m depth, joined by
 # semicircular turns of 1 m radius, flown at 0.3 m/s with the heading along the path, in the
-# loop a real vehicle sees. At 0.3 m/s the surge drag is 13.7 * 0.3 + 141 * 0.3^2 = 16.8 N,
-# well inside the vehicle file's 37.9 N surge limit.
+# loop a real vehicle sees, on the vehicle's eight thrusters. At 0.3 m/s the surge drag is
+# 13.7 * 0.3 + 141 * 0.3^2 = 16.8 N, well inside what the thrusters give in surge (129.7 N
+# alone, 37.9 N whatever the sway and yaw demands). The allocation is ArduSub's kind (scale:
+# the pseudo-inverse mix, scaled down together when a thruster would pass its limit), the
+# one the vehicle's own autopilot flies; each thruster lags 0.1 s (the vehicle file).
 name: bluerov2-survey
 description: BlueROV2 Heavy lawnmower survey at 5 m depth, 0.3 m/s, realistic loop
 vehicle: bluerov2-heavy
@@ -22,7 +25,7 @@ saturation: true
 loop:
   sensors: raw
   delay: 0.02
-  thruster_lag: 0.1
+  allocation: scale
 # No baseline gains are published for this vehicle: Bryson's rule on the thruster limits and
 # these tolerances gives the starting point the tuner has to beat.
 baseline:

@@ -51,14 +51,14 @@ def fit_log() -> str:
     from sim_core.simulate import simulate
     from sim_core.vehicle import load_params
 
-    plan = excitation_plan(load_params("bluerov2-heavy"), "bluerov2-heavy", seconds=120.0)
+    plan = excitation_plan(load_params("bluerov2-heavy-box"), "bluerov2-heavy-box", seconds=120.0)
     plant = str(ROOT / "examples" / "my-rov.toml")
     return log_text(log_of_run(simulate(scenario_from_mission(plan).with_overrides(plant=plant))))
 
 
 def fit_shot(url: str, out: Path) -> None:
     """Identify ``fit_log`` on the service and shoot its fit page."""
-    body = {"vehicle": "bluerov2-heavy", "name": "my-rov", "hold_out": 0.25, "log": fit_log()}
+    body = {"vehicle": "bluerov2-heavy-box", "name": "my-rov", "hold_out": 0.25, "log": fit_log()}
     job = httpx.post(url + "/api/v1/identify", json=body, timeout=60).raise_for_status().json()
     while httpx.get(f"{url}/api/v1/jobs/{job['id']}", timeout=30).json()["state"] in (
         "queued",

@@ -29,7 +29,7 @@ from sim_core.identify import (
     parameter_values,
     smoothed,
 )
-from sim_core.idlog import MEASURED, UNITS, Actuators, Log, with_applied
+from sim_core.idlog import MEASURED, UNITS, Actuators, Log, check_box, with_applied
 from sim_core.names import DOF
 from sim_core.vehicle import _ADDED, _LINEAR, _QUADRATIC, Uncertainty, VehicleParams
 
@@ -306,6 +306,7 @@ def identify_vehicle(
     if not 0.1 <= hold_out <= 0.5:
         raise IdentificationError(f"hold_out must be between 0.1 and 0.5, got {hold_out:g}")
     names = tuple(n for n in PARAMETERS if n in names)
+    check_box(log, start.thrusters is not None, start.name)
     log = with_applied(log, start.tau_max, actuators)
     cut_at = round(len(log.t) * (1.0 - hold_out))
     fit_part, held = log.part(slice(0, cut_at + 1)), log.part(slice(cut_at, len(log.t)))

@@ -213,6 +213,19 @@ def check_wrench(log: Log, actuators: Actuators | None) -> None:
     actuators.delay_steps(log.dt)
 
 
+def check_box(log: Log, thrusters: bool, vehicle: str) -> None:
+    """Refuse a log of commands for a start vehicle that flies thrusters: the actuator model
+    here is the box's (each axis clipped at ``tau_max``, lagged), not an allocation over
+    thrusters, so it would reckon a wrench the thrusters did not give (``IdentificationError``,
+    one line: what to give instead)."""
+    if thrusters and not log.has_wrench:
+        raise IdentificationError(
+            f"vehicle {vehicle!r} flies thrusters ([[thrusters.unit]]): a log of commands "
+            "(X_cmd .. N_cmd) is modelled through a box only; log the applied wrench "
+            "(X .. N), or start from a box file (such as bluerov2-heavy-box)"
+        )
+
+
 def with_applied(log: Log, limits: Sequence[float], actuators: Actuators | None) -> Log:
     """``log`` with its applied wrench: its own, or its commands through ``actuators``
     (``check_wrench``'s errors)."""

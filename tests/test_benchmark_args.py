@@ -95,3 +95,14 @@ def test_suite_time_rejects_bad_arguments(args: list[str], message: str) -> None
 )
 def test_identify_e2e_rejects_bad_arguments(args: list[str], message: str) -> None:
     _refused([sys.executable, "benchmarks/identify_e2e.py", *args], message)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--trials", "1"], "--trials must be at least 2"),
+        (["--seeds", "0"], "--seeds between 1 and 20"),
+    ],
+)
+def test_thrusters_rejects_bad_arguments(args: list[str], message: str) -> None:
+    _refused([sys.executable, "benchmarks/thrusters.py", *args], message)

@@ -25,7 +25,7 @@ async function fillVehicles() {
   const lib = await api("/vehicles");
   select.replaceChildren(...lib.items.map((v) => el("option", {
     value: v.bundled ? v.name : v.hash, text: v.bundled ? v.name : `${v.name} (uploaded)` })));
-  const blue = lib.items.find((v) => v.name === "bluerov2-heavy");
+  const blue = lib.items.find((v) => v.name === "bluerov2-heavy-box");
   if (blue) select.value = blue.name;
 }
 

@@ -325,10 +325,33 @@ function errorTable(best, paper, scenario) {
   });
   const extra = [["control energy ∫τᵀτ dt (N² s)", mb.energy, mp.energy],
     ["peak |τ| X, Y, Z (N)", Math.max(...mb.peak_tau.slice(0, 3)), Math.max(...mp.peak_tau.slice(0, 3))],
-    ["saturated steps (%)", 100 * mb.saturated_fraction, 100 * mp.saturated_fraction]].map(([k, x, y]) =>
+    [`saturated steps (%), ${mb.saturation_counts === "thrusters" ? "any thruster at its limit" : "command axes at the box"}`,
+      100 * mb.saturated_fraction, 100 * mp.saturated_fraction]].map(([k, x, y]) =>
     el("tr", {}, el("td", { text: k }), el("td", { class: "num", text: fmt(x) }), el("td", { class: "num", text: fmt(y) }),
       el("td", { class: "num", text: y ? fmt(x / y, 3) : "–" })));
   table.replaceChildren(el("thead", {}, head), el("tbody", {}, ...rows, ...extra));
+  thrusterTable(mb, mp);
+}
+
+// Where the loop flies the vehicle's thrusters (allocation scale or lsq): per thruster, the
+// share of steps the allocation held it at its limit and its peak thrust, best against the
+// baseline. Hidden for a box loop, which has no thrusters to show.
+function thrusterTable(mb, mp) {
+  const table = document.getElementById("thruster-table");
+  const tb = mb.thrusters, tp = mp.thrusters;
+  table.hidden = !tb;
+  if (!tb) { table.replaceChildren(); return; }
+  const cap = el("caption", { text: `The best trial's thrusters: ${fmt(100 * tb.saturated_fraction)} % of steps with some thruster at its limit` +
+    (tp ? ` (${baseName()}'s gains ${fmt(100 * tp.saturated_fraction)} %)` : "") });
+  const head = el("tr", {}, el("th", { text: "thruster" }),
+    el("th", { class: "num", text: "at its limit, best (%)" }), el("th", { class: "num", text: `at its limit, ${baseName()} (%)` }),
+    el("th", { class: "num", text: "peak, best (N)" }), el("th", { class: "num", text: `peak, ${baseName()} (N)` }));
+  const rows = tb.names.map((n, i) => el("tr", {}, el("td", { text: n }),
+    el("td", { class: "num", text: fmt(100 * tb.saturated[i]) }),
+    el("td", { class: "num", text: tp ? fmt(100 * tp.saturated[i]) : "–" }),
+    el("td", { class: "num", text: fmt(tb.peak[i]) }),
+    el("td", { class: "num", text: tp ? fmt(tp.peak[i]) : "–" })));
+  table.replaceChildren(cap, el("thead", {}, head), el("tbody", {}, ...rows));
 }
 
 // Robust studies: per-condition distributions (box plots) of the best trial against the

@@ -111,7 +111,7 @@ def identify(s: Db, ctx: Ctx, request: Request, body: IdentifyIn) -> JSONRespons
     from sim_core.errors import ParameterFileError
     from sim_core.identification import check_excited, fit_names
     from sim_core.identify import IdentificationError
-    from sim_core.idlog import actuators_of, check_wrench, parse_log
+    from sim_core.idlog import actuators_of, check_box, check_wrench, parse_log
     from sim_core.vehicle import load_params, params_from_document
 
     vehicle = resolve_vehicle_ref(s, body.vehicle)
@@ -120,10 +120,12 @@ def identify(s: Db, ctx: Ctx, request: Request, body: IdentifyIn) -> JSONRespons
         log = parse_log(body.log, "log")
         actuators = body.actuators.model_dump() if body.actuators else None
         check_wrench(log, actuators_of(actuators))
-        if isinstance(vehicle, str):
+        start = (
             load_params(vehicle)
-        else:
-            params_from_document(vehicle, body.vehicle)
+            if isinstance(vehicle, str)
+            else params_from_document(vehicle, body.vehicle)
+        )
+        check_box(log, start.thrusters is not None, start.name)
         cut_at = round(len(log.t) * (1.0 - body.hold_out))
         check_excited(log.part(slice(0, cut_at + 1)), names)
     except (IdentificationError, ParameterFileError) as exc:

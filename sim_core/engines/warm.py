@@ -72,7 +72,7 @@ def _warm_identification() -> None:
     from sim_core.identify import PARAMETERS, parameter_values
     from sim_core.vehicle import load_params
 
-    p = load_params("bluerov2-heavy")
+    p = load_params("bluerov2-heavy-box")
     theta = np.array([parameter_values(p)[n] for n in PARAMETERS])
     n = 40
     meas = np.zeros((n, 9))

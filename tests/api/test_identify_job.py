@@ -34,13 +34,13 @@ def _log_text() -> str:
 
     d = Path(tempfile.mkdtemp())
     (d / "h.toml").write_text(vehicle_toml(dataclasses.replace(hidden_vehicle(4), name="h4")))
-    plan = excitation_plan(load_params("bluerov2-heavy"), "bluerov2-heavy", seconds=90.0)
+    plan = excitation_plan(load_params("bluerov2-heavy-box"), "bluerov2-heavy-box", seconds=90.0)
     sc = scenario_from_mission(plan).with_overrides(plant=str(d / "h.toml"), noise_seed=4)
     return log_text(log_of_run(simulate(sc)))
 
 
 BODY: dict[str, Any] = {
-    "vehicle": "bluerov2-heavy",
+    "vehicle": "bluerov2-heavy-box",
     "fit": "linear_damping",
     "name": "fitted",
     "hold_out": 0.5,  # half the work of the default's fit; the checks are the same
@@ -65,7 +65,7 @@ def test_a_log_uploaded_is_identified_by_a_worker(
     # The same fit as the command line's, on the same log.
     (tmp_path / "log.csv").write_text(text)
     out = tmp_path / "cli.toml"
-    code = main(["identify", str(tmp_path / "log.csv"), "--vehicle", "bluerov2-heavy",
+    code = main(["identify", str(tmp_path / "log.csv"), "--vehicle", "bluerov2-heavy-box",
                  "--fit", "linear_damping", "--name", "fitted", "--hold-out", "0.5",
                  "-o", str(out), "--report", str(tmp_path / "r.json")])  # fmt: skip
     assert code == 0
@@ -123,6 +123,8 @@ def test_a_log_of_commands_needs_its_actuator_model(client: TestClient, db_url: 
         ({"log": cmd, "actuators": {"thruster_lag": [0.1, 0.1]}}, "a lag and a rate limit"),
         ({"log": text, "actuators": lag}, "for a log of commands only"),
         ({"log": cmd, "actuators": {"lag": 0.1}}, "extra_forbidden"),
+        # The actuator model is the box's: a start that flies thrusters takes the wrench.
+        ({"log": cmd, "actuators": lag, "vehicle": "bluerov2-heavy"}, "flies thrusters"),
     ):
         r = client.post(f"{V1}/identify", json={**BODY, **change})
         assert r.status_code == 422, (needle, r.text)
@@ -141,7 +143,7 @@ def test_a_log_of_commands_needs_its_actuator_model(client: TestClient, db_url: 
 
     want = identify_vehicle(
         parse_log(cmd),
-        load_params("bluerov2-heavy"),
+        load_params("bluerov2-heavy-box"),
         ("X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r"),
         hold_out=0.5,
         actuators=Actuators(delay=0.02, lag=(0.1,) * 6),

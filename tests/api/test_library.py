@@ -23,12 +23,14 @@ from tests.api.test_api import _problem
 V1 = "/api/v1"
 ROOT = Path(__file__).parents[2]
 ROV = (ROOT / "sim_core" / "data" / "bluerov2-heavy.toml").read_text()
+#: An upload with thrusters: the bundled file under another name.
+THRUSTERS = ROV.replace('name = "bluerov2-heavy"', 'name = "my-thrusters"')
 MY_ROV = ROV.replace('name = "bluerov2-heavy"', 'name = "my-rov"')
-#: An upload with thrusters: the bundled thruster file under another name.
-THRUSTERS = (
-    (ROOT / "sim_core" / "data" / "bluerov2-heavy-thrusters.toml")
+#: A file on a base: the bundled box variant, whose box replaces its base's thrusters.
+ON_A_BASE = (
+    (ROOT / "sim_core" / "data" / "bluerov2-heavy-box.toml")
     .read_text()
-    .replace('name = "bluerov2-heavy-thrusters"', 'name = "my-thrusters"')
+    .replace('name = "bluerov2-heavy-box"', 'name = "my-box"')
 )
 SURVEY = (ROOT / "examples" / "bluerov2-survey.yaml").read_text()
 
@@ -44,7 +46,7 @@ def test_upload_list_fetch_vehicle(client: TestClient) -> None:
     assert r.status_code == 201, r.text
     v = r.json()
     assert v["name"] == "my-rov" and len(v["hash"]) == 16 and not v["bundled"]
-    assert v["summary"]["tau_max"] == [37.9, 37.9, 53.6, 11.7, 6.4, 10.1]
+    assert v["summary"]["tau_max"][0] == pytest.approx(129.68, abs=0.01)  # its thrusters'
     again = client.post(f"{V1}/vehicles", json={"toml": MY_ROV})
     assert again.status_code == 200 and again.json()["hash"] == v["hash"]  # one row
     items = client.get(f"{V1}/vehicles").json()["items"]
@@ -52,7 +54,7 @@ def test_upload_list_fetch_vehicle(client: TestClient) -> None:
     from sim_core.vehicle import bundled_parameter_sets
 
     bundled_names = bundled_parameter_sets()  # the bundled first, by name, then the uploads
-    assert "proteo" in bundled_names and "bluerov2-heavy-thrusters" in bundled_names
+    assert "proteo" in bundled_names and "bluerov2-heavy-box" in bundled_names
     assert names == [*bundled_names, "my-rov"]
     for ref in (v["hash"], "my-rov"):
         got = client.get(f"{V1}/vehicles/{ref}").json()
@@ -107,6 +109,11 @@ def test_a_vehicle_with_thrusters_uploads_and_lists_them(client: TestClient) -> 
     summary = r.json()["summary"]
     assert [t["name"] for t in summary["thrusters"]] == [f"T{i}" for i in range(1, 9)]
     assert summary["tau_max"][0] == pytest.approx(129.68, abs=0.01)  # the surge capacity
+    # A box on a base with thrusters replaces them whole (as the loader merges).
+    r = client.post(f"{V1}/vehicles", json={"toml": ON_A_BASE})
+    assert r.status_code == 201, r.text
+    assert r.json()["summary"]["tau_max"] == [37.9, 37.9, 53.6, 11.7, 6.4, 10.1]
+    assert not r.json()["summary"]["thrusters"]
 
 
 def test_upload_mission_on_an_uploaded_vehicle(client: TestClient) -> None:

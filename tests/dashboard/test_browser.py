@@ -138,6 +138,9 @@ def test_study_page_plots_and_yaml(
     for plot in ("path", "pos-errors", "ang-errors", "forces", "moments"):
         points = plot_points(p, plot)
         assert points and all(n >= 40 for n in points), (plot, points)  # 20 s at 2 Hz
+    # A box loop has no thrusters to show; its saturation row says it counts the axes.
+    assert p.locator("#thruster-table").is_hidden()
+    assert "command axes at the box" in p.locator("#error-table").inner_text()
     # The thruster limits are drawn on the forces plot.
     assert p.evaluate("document.getElementById('forces').layout.shapes.length") == 6
     table = p.locator("#error-table").inner_text()
@@ -365,6 +368,22 @@ def test_mission_study_page_draws_the_path_and_depth(
     assert all(abs(z - 5.0) < 1e-9 for z in depth)
     facts = p.locator("#facts").inner_text()
     assert "rov-survey-mission" in facts and "baseline's gains" in facts
+    # The survey flies the Heavy's eight thrusters: the best trial's per-thruster saturation
+    # and peak thrust, beside the baseline's, are the ones the service stored.
+    best = live.get(f"/api/v1/studies/{s['id']}/best").json()
+    figures = best["metrics"]["rov-survey-mission"]["thrusters"]
+    table = p.locator("#thruster-table")
+    table.wait_for()
+    cells = p.evaluate(
+        """[...document.querySelectorAll('#thruster-table tbody tr')]
+            .map(tr => [...tr.children].map(td => td.textContent))"""
+    )
+    assert [c[0] for c in cells] == figures["names"] == [f"T{i}" for i in range(1, 9)]
+    for row, at, peak in zip(cells, figures["saturated"], figures["peak"], strict=True):
+        assert float(row[1]) == pytest.approx(100 * at, rel=5e-3, abs=1e-6)
+        assert float(row[3]) == pytest.approx(peak, rel=5e-3)
+    assert "some thruster at its limit" in table.locator("caption").inner_text()
+    assert "any thruster at its limit" in p.locator("#error-table").inner_text()
 
 
 def test_study_page_polls_only_what_changed(live: LocalService, page: tuple[Page, Console]) -> None:

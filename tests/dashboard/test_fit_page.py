@@ -18,7 +18,7 @@ from sdre_tune.local import LocalService, start_service
 from tests.api.test_identify_job import _log_text
 from tests.dashboard.conftest import Console, plot_points
 
-FIT = {"vehicle": "bluerov2-heavy", "fit": "linear_damping", "hold_out": 0.5, "name": "fitted"}
+FIT = {"vehicle": "bluerov2-heavy-box", "fit": "linear_damping", "hold_out": 0.5, "name": "fitted"}
 
 
 def _job(server: LocalService, job_id: int, timeout: float = 180.0) -> dict[str, Any]:
@@ -129,7 +129,8 @@ def test_the_index_lists_the_fits_and_its_form_uploads_a_log(
     p.wait_for_url(f"**/fits/{jobs['done']['id']}")
     p.goto(server.url + "/")
     form = p.locator("#identify-form")
-    form.locator("select[name=vehicle] option[value='bluerov2-heavy']").wait_for(state="attached")
+    box = "select[name=vehicle] option[value='bluerov2-heavy-box']"
+    form.locator(box).wait_for(state="attached")
     form.locator("[name=log]").set_input_files(str(jobs["log"]))
     form.locator("[name=fit]").fill("linear_damping")
     form.locator("[name=hold_out]").fill("0.5")
@@ -159,7 +160,8 @@ def test_the_form_shows_the_services_one_line_refusal(
     )
     p.goto(server.url + "/")
     form = p.locator("#identify-form")
-    form.locator("select[name=vehicle] option[value='bluerov2-heavy']").wait_for(state="attached")
+    box = "select[name=vehicle] option[value='bluerov2-heavy-box']"
+    form.locator(box).wait_for(state="attached")
     form.locator("[name=log]").set_input_files(str(bad))
     form.locator("button[type=submit]").click()
     p.wait_for_selector("#identify-msg.error")

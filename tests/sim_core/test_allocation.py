@@ -195,7 +195,7 @@ def test_the_heavys_thrusters_give_its_matrix_and_capacity() -> None:
 
 
 def _file(units: list[dict[str, Any]], **extra: Any) -> str:
-    doc: dict[str, Any] = {"base": "bluerov2-heavy", "name": "t", "thrusters": {"unit": units}}
+    doc: dict[str, Any] = {"base": "bluerov2-heavy-box", "name": "t", "thrusters": {"unit": units}}
     doc["thrusters"].update(extra)
     return tomli_w.dumps(doc)
 
@@ -209,8 +209,11 @@ def test_a_vehicle_file_with_thrusters_round_trips() -> None:
     assert p.tau_max == p.thrusters.capacity()
     again = params_from_toml(vehicle_toml(p))
     assert again.thrusters == p.thrusters and again.tau_max == p.tau_max
-    # A file's thrusters replace its base's box whole.
-    assert load_params("bluerov2-heavy").thrusters is None
+    # A file's thrusters replace its base's box whole, and a box its base's thrusters.
+    assert load_params("bluerov2-heavy-box").thrusters is None
+    assert load_params("bluerov2-heavy-box").tau_max == (37.9, 37.9, 53.6, 11.7, 6.4, 10.1)
+    heavy = load_params("bluerov2-heavy")
+    assert heavy.thrusters is not None and heavy.tau_max == heavy.thrusters.capacity()
 
 
 def _bad(units: list[dict[str, Any]], **extra: Any) -> str:

@@ -34,13 +34,13 @@ def flown(tmp_path_factory: pytest.TempPathFactory) -> dict[str, object]:
     d = tmp_path_factory.mktemp("identify")
     hidden = dataclasses.replace(hidden_vehicle(21), name="hidden21")
     (d / "hidden.toml").write_text(vehicle_toml(hidden), encoding="utf-8")
-    r = run_cli("identify", "--plan", "--vehicle", "bluerov2-heavy", "--seconds", "120",
+    r = run_cli("identify", "--plan", "--vehicle", "bluerov2-heavy-box", "--seconds", "120",
                 "-o", "plan.yaml", cwd=d)  # fmt: skip
     assert r.returncode == 0, r.stderr
     r = run_cli("simulate", "--mission", "plan.yaml", "--plant", "hidden.toml",
                 "--save-log", "log.csv", cwd=d)  # fmt: skip
     assert r.returncode == 0, r.stderr
-    r = run_cli("identify", "log.csv", "--vehicle", "bluerov2-heavy", "-o", "fitted.toml",
+    r = run_cli("identify", "log.csv", "--vehicle", "bluerov2-heavy-box", "-o", "fitted.toml",
                 "--report", "report.json", cwd=d)  # fmt: skip
     assert r.returncode == 0, r.stderr
     return {"dir": d, "hidden": hidden, "stdout": r.stdout}
@@ -71,7 +71,7 @@ def test_the_plan_flown_on_a_hidden_vehicle_identifies_it(flown: dict[str, objec
     assert all(se[p["name"]] == pytest.approx(p["std_error"]) for p in report["parameters"])
     assert np.linalg.eigvalsh(u.matrix()).min() > 0
     # The rigid body, thrusters and size are the start's.
-    start = load_params("bluerov2-heavy")
+    start = load_params("bluerov2-heavy-box")
     assert (fitted.m, fitted.inertia, fitted.tau_max) == (start.m, start.inertia, start.tau_max)
     assert "X_uu" in str(flown["stdout"]) and "held-back part" in str(flown["stdout"])
 
@@ -133,22 +133,31 @@ def test_bad_logs_are_refused_in_one_line_and_write_nothing(
     lines = _log_lines(flown)
     for case, bad, extra in _bad_logs(lines):
         (tmp_path / "bad.csv").write_text("\n".join(bad) + "\n")
-        r = run_cli("identify", "bad.csv", "--vehicle", "bluerov2-heavy", "-o", "out.toml",
+        r = run_cli("identify", "bad.csv", "--vehicle", "bluerov2-heavy-box", "-o", "out.toml",
                     *extra, cwd=tmp_path)  # fmt: skip
         assert r.returncode != 0, case
         err = r.stderr.strip()
         assert case in err and "\n" not in err and "Traceback" not in err, (case, err)
         assert not (tmp_path / "out.toml").exists(), case
-    r = run_cli("identify", "nowhere.csv", "--vehicle", "bluerov2-heavy", "-o", "o.toml",
+    # A log of commands for a start that flies thrusters: the actuator model is the box's.
+    head, _, rest = "\n".join(lines).partition("\n")
+    cmd = [c + "_cmd" if c in ("X", "Y", "Z", "K", "M", "N") else c for c in head.split(",")]
+    (tmp_path / "cmd.csv").write_text(",".join(cmd) + "\n" + rest + "\n")
+    r = run_cli("identify", "cmd.csv", "--vehicle", "bluerov2-heavy", "--delay", "0.02",
+                "--thruster-lag", "0.1", "-o", "out.toml", cwd=tmp_path)  # fmt: skip
+    err = r.stderr.strip()
+    assert r.returncode != 0 and "flies thrusters" in err and "\n" not in err, err
+    assert not (tmp_path / "out.toml").exists()
+    r = run_cli("identify", "nowhere.csv", "--vehicle", "bluerov2-heavy-box", "-o", "o.toml",
                 cwd=tmp_path)  # fmt: skip
     assert r.returncode != 0 and "no such log file" in r.stderr
-    r = run_cli("identify", "x.csv", "--vehicle", "bluerov2-heavy", "-o", "o.toml", "--fit",
+    r = run_cli("identify", "x.csv", "--vehicle", "bluerov2-heavy-box", "-o", "o.toml", "--fit",
                 "X_u,Q_zz", cwd=tmp_path)  # fmt: skip
     assert r.returncode != 0 and "--fit: unknown 'Q_zz'" in r.stderr
 
 
 #: A fit of some parameters (on half the log: the other half held back).
-SOME = ["--vehicle", "bluerov2-heavy", "--fit", "linear_damping,W_minus_B", "--hold-out", "0.5"]
+SOME = ["--vehicle", "bluerov2-heavy-box", "--fit", "linear_damping,W_minus_B", "--hold-out", "0.5"]
 
 
 @pytest.fixture(scope="module")
@@ -168,14 +177,14 @@ def test_a_fit_of_some_parameters_keeps_the_others(
     assert report["held_out_seconds"] == pytest.approx(0.5 * 120.0, abs=0.1)
     names = [p["name"] for p in report["parameters"]]
     assert names == ["X_u", "Y_v", "Z_w", "K_p", "M_q", "N_r", "W_minus_B"]
-    fitted, start = load_params(tmp_path / "f.toml"), load_params("bluerov2-heavy")
+    fitted, start = load_params(tmp_path / "f.toml"), load_params("bluerov2-heavy-box")
     assert fitted.added_mass == start.added_mass
     assert fitted.quadratic_damping == start.quadratic_damping
     assert fitted.uncertainty is not None and list(fitted.uncertainty.names) == names
 
 
 def _identified_text(names: list[str], cov: list[list[float]]) -> str:
-    base = vehicle_toml(load_params("bluerov2-heavy"))
+    base = vehicle_toml(load_params("bluerov2-heavy-box"))
     rows = ", ".join("[" + ", ".join(str(v) for v in r) + "]" for r in cov)
     return base + f"\n[identification]\nparameters = {names!r}\ncovariance = [{rows}]\n".replace(
         "'", '"'
@@ -199,11 +208,11 @@ def test_a_vehicle_file_carries_its_identification() -> None:
 
 
 def test_robust_conditions_draw_plants_from_the_identification() -> None:
-    base = load_params("bluerov2-heavy")
+    base = load_params("bluerov2-heavy-box")
     cov = np.diag([0.5**2, 1.5**2, 0.02**2])
     p = params_from_toml(
         _identified_text(["X_u", "Z_w", "W_minus_B"], cov.tolist()).replace(
-            'name = "bluerov2-heavy"', 'name = "fitted"'
+            'name = "bluerov2-heavy-box"', 'name = "fitted"'
         )
     )
     spec = ConditionsSpec(k=256, plants="identified", ranges={"inertia": 0.1, "damping": 0.3})
@@ -252,7 +261,7 @@ def test_a_log_of_commands_with_the_loops_actuator_model_fits_as_the_log_of_the_
     sc = load_mission(str(d / "plan.yaml")).with_overrides(plant=str(d / "hidden.toml"))
     run = simulate(sc)
     model = Actuators(delay=0.02, lag=(0.1,) * 6)
-    start = load_params("bluerov2-heavy")
+    start = load_params("bluerov2-heavy-box")
     assert np.abs(model.applied(run.tau_cmd, sc.dt, start.tau_max) - run.tau).max() < 1e-9
     assert np.abs(Actuators().applied(run.tau_cmd, sc.dt, start.tau_max) - run.tau).max() > 1.0
     # Through the files: the same flight logged with its commands only, fitted with the

@@ -27,7 +27,7 @@ Array = np.ndarray
 def hidden_vehicle(seed: int) -> VehicleParams:
     """The bundled BlueROV2 with its water's parameters each scaled by a factor in [1/2, 2]
     (its rigid body kept: the fit is given it)."""
-    p = load_params("bluerov2-heavy")
+    p = load_params("bluerov2-heavy-box")
     rng = np.random.default_rng(seed)
 
     def scaled(v: tuple[float, ...]) -> tuple[float, ...]:
@@ -86,7 +86,7 @@ def test_a_noise_free_log_gives_the_hidden_vehicle(
     clean: tuple[VehicleParams, tuple[Array, Array, Array, Array]],
 ) -> None:
     p, (t, eta, nu, tau) = clean
-    start = load_params("bluerov2-heavy")  # the fit starts from the bundled, wrong, one
+    start = load_params("bluerov2-heavy-box")  # the fit starts from the bundled, wrong, one
     got = fit(t, eta, nu, tau, start)
     truth = parameter_values(p)
     for name, value, se in zip(got.names, got.values, got.std_errors, strict=True):
@@ -113,7 +113,7 @@ def test_bad_logs_are_refused_in_one_line(
     clean: tuple[VehicleParams, tuple[Array, Array, Array, Array]],
 ) -> None:
     _, (t, eta, nu, tau) = clean
-    start = load_params("bluerov2-heavy")
+    start = load_params("bluerov2-heavy-box")
     bad_nu = nu.copy()
     bad_nu[40, 2] = np.nan
     back = t.copy()

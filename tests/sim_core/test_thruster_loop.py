@@ -17,18 +17,21 @@ from sim_core.vehicle import load_params
 from tests.sim_core.agreement import assert_engines_and_lanes_agree
 
 SURVEY = "examples/bluerov2-survey.yaml"
-HEAVY = "bluerov2-heavy-thrusters"
+BOX_SURVEY = "examples/bluerov2-survey-box.yaml"
+HEAVY = "bluerov2-heavy"
 
 
 def _survey(allocation: str, seconds: float = 3.0, **over: object) -> object:
+    """The survey on the thrusters, flown with the box variant's Bryson gains. Its own
+    (from the thrusters' capacity, R twelve times smaller) saturate harder: the engines'
+    commands then differ by about 2e-7 N from the Riccati solves' tolerance at equal states
+    (1e-12), and lsq's active set carries that to 1e-5 in the state within 3 s (measured);
+    these tests check the allocation path, so they fly the gains at which that does not
+    happen."""
     sc = load_mission(SURVEY)
+    gains = load_mission(BOX_SURVEY).paper_gains
     return dataclasses.replace(
-        sc,
-        vehicle=HEAVY,
-        allocation=allocation,
-        thruster_lag=(0.0,) * 6,
-        duration=seconds,
-        **over,
+        sc, allocation=allocation, duration=seconds, paper_gains=gains, **over
     )
 
 
@@ -82,7 +85,7 @@ def _vehicle() -> object:
 
 
 def test_the_box_is_as_it_was() -> None:
-    sc = load_mission(SURVEY)
+    sc = load_mission(BOX_SURVEY)
     a = simulate(dataclasses.replace(sc, duration=5.0))
     b = simulate(dataclasses.replace(sc, duration=5.0, allocation="box"))
     assert a.thrust is None and b.thrust is None
@@ -99,7 +102,7 @@ def test_the_thruster_path_delivers_its_dead_band_and_rate_limit() -> None:
     from sim_core.vehicle import params_from_toml
 
     doc = {
-        "base": "bluerov2-heavy-thrusters",
+        "base": "bluerov2-heavy",
         "name": "dyn",
         "thrusters": {
             "unit": [
@@ -131,7 +134,7 @@ def test_the_thruster_path_delivers_its_dead_band_and_rate_limit() -> None:
 
 
 def test_settings_that_do_not_fit_the_thrusters_are_refused() -> None:
-    sc = load_mission(SURVEY)
+    sc = load_mission(BOX_SURVEY)
     with pytest.raises(ScenarioError, match="allocation lsq needs a vehicle with thrusters"):
         dataclasses.replace(sc, allocation="lsq")
     with pytest.raises(ScenarioError, match="thruster_lag and thruster_rate_limit are the box"):
@@ -163,7 +166,7 @@ def test_the_metrics_count_the_thrusters() -> None:
         err = sent[: len(sent) - dl] - np.asarray(r.thrust_cmd)[dl:] @ B.T
         rms = np.sqrt((err**2).mean(axis=0))
         assert m.thrusters["wrench_error"] == pytest.approx(list(rms))
-    box = simulate(dataclasses.replace(load_mission(SURVEY), duration=3.0))
+    box = simulate(dataclasses.replace(load_mission(BOX_SURVEY), duration=3.0))
     assert box.metrics.saturation_counts == "axes" and box.metrics.thrusters is None
 
 

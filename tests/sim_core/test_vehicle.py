@@ -141,10 +141,16 @@ def test_bluerov2_heavy_is_read_with_its_source() -> None:
         1000 * 9.82 * 0.0134
     )
     assert "von Benzon" in p.citation and not p.energy_injecting_damping
-    # The thruster box is a third of each group's single-axis reach with 40.2 N per T200.
+    # It flies its eight thrusters; tau_max is what they give on each axis alone.
+    assert p.thrusters is not None and len(p.thrusters.names) == 8
+    assert p.tau_max == p.thrusters.capacity()
+    # The box variant: the same hull, and a box a third of each group's single-axis reach
+    # with 40.2 N per T200.
+    box = load_params("bluerov2-heavy-box")
+    assert box.thrusters is None and box.added_mass == p.added_mass and box.m == p.m
     reach = (4 * 0.707 * 40.2, 4 * 0.707 * 40.2, 4 * 40.2, 4 * 0.218 * 40.2, 4 * 0.12 * 40.2)
-    assert p.tau_max[:5] == pytest.approx(tuple(r / 3 for r in reach), abs=0.06)
-    assert p.tau_max[5] == pytest.approx(4 * 0.1888 * 40.2 / 3, abs=0.06)
+    assert box.tau_max[:5] == pytest.approx(tuple(r / 3 for r in reach), abs=0.06)
+    assert box.tau_max[5] == pytest.approx(4 * 0.1888 * 40.2 / 3, abs=0.06)
 
 
 def test_rotation_is_orthonormal_with_unit_determinant() -> None:
