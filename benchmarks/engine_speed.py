@@ -382,14 +382,12 @@ def _allocation_cost(repeats: int) -> dict[str, Any]:
     from sim_core.mission import load_mission
 
     base = dataclasses.replace(
-        load_mission(str(ROOT / "examples" / "bluerov2-survey.yaml")),
-        vehicle="bluerov2-heavy-thrusters",
-        duration=60.0,
+        load_mission(str(ROOT / "examples" / "bluerov2-survey.yaml")), duration=60.0
     )
     flights = {
-        "box": base,
-        "scale": dataclasses.replace(base, allocation="scale", thruster_lag=(0.0,) * 6),
-        "lsq": dataclasses.replace(base, allocation="lsq", thruster_lag=(0.0,) * 6),
+        "box": dataclasses.replace(base, allocation="box", thruster_lag=(0.1,) * 6),
+        "scale": dataclasses.replace(base, allocation="scale"),
+        "lsq": dataclasses.replace(base, allocation="lsq"),
     }
     out: dict[str, Any] = {}
     for label, sc in flights.items():

@@ -11,13 +11,13 @@ Three ways of flying the same hull (``examples/bluerov2-survey.yaml`` and its bo
   pseudo-inverse, scaled down together when a thruster would pass its limit);
 - ``lsq``: the same thrusters, the bounded least-squares allocation.
 
-For each, a study tunes the gains (``sdre-tune tune``, TPE, every seed in ``--seeds``, two
-worker processes), and every set (each way's Bryson baseline and each study's export) is
-flown on every way. Printed per set and way: the largest position-axis error and the yaw
-error over the survey's second half, the share of steps with the command past some axis's
-limit (the box's, or the thrusters' capacity), the share with some thruster at its limit,
-and the command's variation (N/s, the largest of X, Y, Z). Each study runs through the CLI in
-its own process, as a user runs it.
+For each, a study tunes the gains (``sdre-tune tune``, TPE, every seed in ``--seeds``, one
+process, so that a seed gives the same study exactly), and every set (each way's Bryson
+baseline and each study's export) is flown on every way. Printed per set and way: the
+largest position-axis error and the yaw error over the survey's second half, the share of
+steps with the command past some axis's limit (the box's, or the thrusters' capacity), the
+share with some thruster at its limit, and the command's variation (N/s, the largest of X,
+Y, Z). Each study runs through the CLI in its own process, as a user runs it.
 """
 
 from __future__ import annotations
@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+import re
 import statistics
 import subprocess
 import sys
@@ -65,21 +66,29 @@ def scenario(way: str) -> Any:
     return sc if sc.allocation == allocation else sc.with_overrides(allocation=allocation)
 
 
-def tune(a: argparse.Namespace, way: str, seed: int, folder: Path) -> tuple[Path, float]:
-    """One study of ``way`` through the CLI; (its export, its seconds)."""
+def tune(
+    a: argparse.Namespace, way: str, seed: int, folder: Path
+) -> tuple[Path, float, dict[str, int]]:
+    """One study of ``way`` through the CLI; (its export, its seconds, its trials' counts:
+    complete, pruned, failed, as the CLI's summary says them)."""
     path, allocation = WAYS[way]
     export = folder / f"{way}-{seed}.yaml"
     cmd = [
         sys.executable, "-m", "sdre_tune", "tune", "--mission", str(ROOT / path),
         "--allocation", allocation, "--sampler", a.sampler, "--trials", str(a.trials),
-        "--seed", str(seed), "--jobs", "2", "--storage", f"sqlite:///{folder / 'studies.db'}",
+        "--seed", str(seed), "--jobs", "1", "--storage", f"sqlite:///{folder / 'studies.db'}",
         "--study", f"{way}-{seed}", "--export", str(export), "--no-progress",
     ]  # fmt: skip
     t0 = time.perf_counter()
     done = subprocess.run(cmd, cwd=folder, capture_output=True, text=True)
     if done.returncode != 0:
         raise SystemExit(f"tune {way} {seed} failed: {done.stderr.strip() or done.stdout.strip()}")
-    return export, time.perf_counter() - t0
+    took = time.perf_counter() - t0
+    found = re.search(r"(\d+) complete, (\d+) pruned, (\d+) failed", done.stdout)
+    if found is None:
+        raise SystemExit(f"tune {way} {seed}: no trial counts in its output")
+    counts = dict(zip(("complete", "pruned", "failed"), map(int, found.groups()), strict=True))
+    return export, took, counts
 
 
 def figures(way: str, gains: Any) -> dict[str, Any]:
@@ -132,21 +141,28 @@ def main(argv: list[str] | None = None) -> int:
     seeds = list(range(1, a.seeds + 1))
     table: dict[str, dict[str, Any]] = {}
     seconds: dict[str, list[float]] = {}
+    per_seed: dict[str, dict[str, list[dict[str, Any]]]] = {}
+    trials: dict[str, list[dict[str, int]]] = {}
     with tempfile.TemporaryDirectory() as d:
         folder = Path(d)
         for way in WAYS:
             base = with_defaults(scenario(way).paper_gains)
             table[f"{way} baseline"] = {w: figures(w, base) for w in WAYS}
             runs: dict[str, list[dict[str, Any]]] = {w: [] for w in WAYS}
-            seconds[way] = []
+            seconds[way], trials[way] = [], []
             for seed in seeds:
-                export, took = tune(a, way, seed, folder)
+                export, took, counts = tune(a, way, seed, folder)
                 seconds[way].append(round(took, 1))
+                trials[way].append(counts)
                 tuned = load_candidate(str(export))
                 for w in WAYS:
                     runs[w].append(figures(w, tuned))
             table[f"{way} tuned"] = {w: _median(r) for w, r in runs.items()}
+            per_seed[f"{way} tuned"] = runs
             if not a.json:
+                print(f"{way} studies' trials (complete, pruned, failed): "
+                      + "; ".join(f"{c['complete']}, {c['pruned']}, {c['failed']}"
+                                  for c in trials[way]), flush=True)  # fmt: skip
                 for name in (f"{way} baseline", f"{way} tuned"):
                     for w, f in table[name].items():
                         print(_line(name, w, f), flush=True)
@@ -154,8 +170,10 @@ def main(argv: list[str] | None = None) -> int:
         "machine": {"python": platform.python_version(), "platform": platform.platform()},
         "settings": {"trials": a.trials, "seeds": seeds, "sampler": a.sampler},
         "tune_seconds": seconds,
+        "trials": trials,
         "seconds": round(time.perf_counter() - t_all, 1),
         "table": table,
+        "per_seed": per_seed,
     }
     done = f"done in {out['seconds']:.0f} s (tuned: the median of seeds {seeds})"
     print(json.dumps(out) if a.json else done)

@@ -458,7 +458,13 @@ def _thruster_lines(p: Any) -> list[str]:
     """``vehicle check``'s lines of the thrusters (or of the box's lag)."""
     if p.thrusters is None:
         return [f"  thruster lag     {list(p.thruster_lag) if p.thruster_lag else '(not given)'}"]
-    out = [f"  thrusters        {len(p.thrusters.units)} (allocation: scale or lsq flies them)"]
+    box = p.thrusters.deliverable()
+    out = [
+        "  always given     "
+        + ", ".join(f"{a} {v:.4g}" for a, v in zip(FORCES, box, strict=True))
+        + " (N, N m: the box they give in any mix of axes; Bryson's rule takes it)",
+        f"  thrusters        {len(p.thrusters.units)} (allocation: scale or lsq flies them)",
+    ]
     for t in p.thrusters.units:
         extra = f", rate {t.rate_limit:g} N/s" if t.rate_limit is not None else ""
         extra += ", curve" if t.curve is not None else ""

@@ -296,13 +296,19 @@ def bryson_gains(vehicle: VehicleParams, tolerances: Mapping[str, float] | None 
     x_max is the largest acceptable error of each state (position, velocity, angle and rate,
     the same for the three axes of each group); tau_max is the vehicle's thruster limit per
     axis, so that a full-scale error costs as much as a full-scale command (Bryson and Ho,
-    Applied Optimal Control, 1975, sec. 5.4; Franklin, Powell and Emami-Naeini, ch. 7).
+    Applied Optimal Control, 1975, sec. 5.4; Franklin, Powell and Emami-Naeini, ch. 7). With
+    thrusters it is the box they give in every combination of axes
+    (``Thrusters.deliverable``), not each axis's capacity alone: the command the rule calls
+    full scale must be one the vehicle can always give (on the BlueROV2 Heavy 0.36 of the
+    capacity; from the capacity, weights 7.7 times smaller, a 60-trial study on the survey
+    with ``allocation: lsq`` found nothing better than that baseline, measured).
     """
     tol = {**BRYSON_DEFAULTS, **(tolerances or {})}
     pos, vel = tol["position"], tol["velocity"]
     ang, rate = math.radians(tol["angle_deg"]), math.radians(tol["rate_deg"])
     q = (1 / pos**2, 1 / vel**2) * 3 + (1 / ang**2, 1 / rate**2) * 3
-    r = tuple(1.0 / t**2 for t in vehicle.tau_max)
+    full = vehicle.tau_max if vehicle.thrusters is None else vehicle.thrusters.deliverable()
+    r = tuple(1.0 / t**2 for t in full)
     return Gains(q, r)
 
 

@@ -123,6 +123,13 @@ class Thrusters:
         of the two directions (N, N m)."""
         return axis_capacity(self.matrix, self.lower, self.upper)
 
+    def deliverable(self) -> tuple[float, ...]:
+        """The box the thrusters give in every combination of its axes: the capacity scaled
+        down by the largest factor for which each of the box's 64 corners is a wrench the
+        thrusters can give (N, N m). On the BlueROV2 Heavy about a third of the capacity,
+        since three axes share each group of four thrusters."""
+        return deliverable_box(self.matrix, self.lower, self.upper)
+
     def document(self) -> list[dict[str, Any]]:
         return [t.document() for t in self.units]
 
@@ -290,3 +297,37 @@ def thrusters_from_list(units: Any, source: str) -> Thrusters:
             "(the controller commands all six axes)"
         )
     return out
+
+
+def deliverable_box(B: Array, lo: Array, hi: Array) -> tuple[float, ...]:
+    """The largest ``s`` times the per-axis capacity whose every corner ``B f`` reaches with
+    ``lo <= f <= hi``: one linear program (HiGHS) over ``s`` and a thrust vector per corner.
+    The wrenches the thrusters give are a convex set (the image of their box), so its corners
+    inside means the whole box is."""
+    key = (B.tobytes(), B.shape, lo.tobytes(), hi.tobytes())
+    return _deliverable(key)
+
+
+@functools.lru_cache(maxsize=64)
+def _deliverable(key: tuple[bytes, tuple[int, ...], bytes, bytes]) -> tuple[float, ...]:
+    import itertools
+
+    from scipy.optimize import linprog
+    from scipy.sparse import block_diag, hstack
+
+    B = np.frombuffer(key[0]).reshape(key[1])
+    lo, hi = np.frombuffer(key[2]), np.frombuffer(key[3])
+    cap = np.array(_capacity(key))
+    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=6)))
+    n, m = B.shape[1], len(corners)
+    # Variables (f_1 .. f_m, s): maximise s subject to B f_j - s (cap * corner_j) = 0.
+    a_eq = hstack([block_diag([B] * m), -(corners * cap).reshape(-1, 1)]).tocsc()
+    r = linprog(
+        np.r_[np.zeros(n * m), -1.0],
+        A_eq=a_eq,
+        b_eq=np.zeros(6 * m),
+        bounds=[*zip(np.tile(lo, m), np.tile(hi, m), strict=True), (0.0, 1.0)],
+        method="highs",
+    )
+    s = float(r.x[-1]) if r.status == 0 and r.x is not None else 0.0
+    return tuple(float(c) * s for c in cap)

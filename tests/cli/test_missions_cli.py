@@ -20,7 +20,7 @@ def test_vehicle_check_prints_what_it_read() -> None:
     p = run_cli("vehicle", "check", "bluerov2-heavy")
     assert p.returncode == 0, p.stderr
     assert "von Benzon" in p.stdout and "X 129.7" in p.stdout and "net -0.982 N" in p.stdout
-    assert "thrusters        8" in p.stdout
+    assert "thrusters        8" in p.stdout and "always given     X 46.71" in p.stdout
     box = run_cli("vehicle", "check", "bluerov2-heavy-box")
     assert box.returncode == 0 and "thruster limits  X 37.9" in box.stdout
     assert "axis capacity" not in box.stdout

@@ -5,6 +5,7 @@ file's bad input refused by name."""
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 from typing import Any
 
@@ -279,3 +280,26 @@ def test_the_cli_refuses_a_bad_thruster_in_one_line(tmp_path: Path) -> None:
     assert code != 0
     lines = err.getvalue().strip().splitlines()
     assert len(lines) == 1 and "thruster 'T3': direction must be a unit vector" in lines[0]
+
+
+def test_the_deliverable_box_is_the_largest_the_thrusters_always_give() -> None:
+    """Every corner of the deliverable box is a wrench the thrusters give exactly (SciPy's
+    bounded least squares finds no residual); 1 % more and some corner is not."""
+    t = load_params("bluerov2-heavy").thrusters
+    assert t is not None
+    d, cap = np.array(t.deliverable()), np.array(t.capacity())
+    assert np.allclose(d / cap, d[0] / cap[0]) and 0.3 < d[0] / cap[0] < 0.4
+    corners = np.array(list(itertools.product((-1.0, 1.0), repeat=6)))
+
+    def worst(box: np.ndarray) -> float:
+        return max(
+            float(np.linalg.norm(t.matrix @ lsq_linear(t.matrix, c * box, (t.lower, t.upper),
+                                                         tol=1e-12).x - c * box))
+            for c in corners
+        )  # fmt: skip
+
+    assert worst(d) < 1e-6
+    assert worst(1.01 * d) > 1e-3
+    # The box file's hand-derived limits are inside it (a third of each group's reach with
+    # the smaller, reverse, thrust).
+    assert np.all(np.array(load_params("bluerov2-heavy-box").tau_max) <= d)

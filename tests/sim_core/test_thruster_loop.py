@@ -22,17 +22,13 @@ HEAVY = "bluerov2-heavy"
 
 
 def _survey(allocation: str, seconds: float = 3.0, **over: object) -> object:
-    """The survey on the thrusters, flown with the box variant's Bryson gains. Its own
-    (from the thrusters' capacity, R twelve times smaller) saturate harder: the engines'
-    commands then differ by about 2e-7 N from the Riccati solves' tolerance at equal states
-    (1e-12), and lsq's active set carries that to 1e-5 in the state within 3 s (measured);
-    these tests check the allocation path, so they fly the gains at which that does not
-    happen."""
+    """The survey on the thrusters, with its own Bryson gains (from the box the thrusters
+    always give). From each axis's capacity alone, 7.7 times smaller weights, the engines'
+    commands differed by about 2e-7 N (the Riccati solves' tolerance, at states equal to
+    1e-12) and lsq's active set carried that to 1e-5 in the state within 3 s (measured); at
+    these gains the two agree to 2e-7."""
     sc = load_mission(SURVEY)
-    gains = load_mission(BOX_SURVEY).paper_gains
-    return dataclasses.replace(
-        sc, allocation=allocation, duration=seconds, paper_gains=gains, **over
-    )
+    return dataclasses.replace(sc, allocation=allocation, duration=seconds, **over)
 
 
 @pytest.mark.parametrize("allocation", ["scale", "lsq"])
