@@ -137,16 +137,26 @@ class Thrusters:
 def axis_capacity(B: Array, lo: Array, hi: Array) -> tuple[float, ...]:
     """Per axis i, the smaller of the largest t with ``B f = +t e_i`` and with ``-t e_i``,
     ``lo <= f <= hi`` (two linear programs per axis, SciPy's HiGHS)."""
-    key = (B.tobytes(), B.shape, lo.tobytes(), hi.tobytes())
-    return _capacity(key)
+    return _capacity(_key(B, lo, hi))
+
+
+#: A thruster set as an ``lru_cache`` key: the matrix's bytes and shape, the limits' bytes.
+Key = tuple[bytes, tuple[int, ...], bytes, bytes]
+
+
+def _key(B: Array, lo: Array, hi: Array) -> Key:
+    return (B.tobytes(), B.shape, lo.tobytes(), hi.tobytes())
+
+
+def _unkey(key: Key) -> tuple[Array, Array, Array]:
+    return np.frombuffer(key[0]).reshape(key[1]), np.frombuffer(key[2]), np.frombuffer(key[3])
 
 
 @functools.lru_cache(maxsize=64)
-def _capacity(key: tuple[bytes, tuple[int, ...], bytes, bytes]) -> tuple[float, ...]:
+def _capacity(key: Key) -> tuple[float, ...]:
     from scipy.optimize import linprog
 
-    B = np.frombuffer(key[0]).reshape(key[1])
-    lo, hi = np.frombuffer(key[2]), np.frombuffer(key[3])
+    B, lo, hi = _unkey(key)
     n = B.shape[1]
     out = []
     for i in range(6):
@@ -304,19 +314,17 @@ def deliverable_box(B: Array, lo: Array, hi: Array) -> tuple[float, ...]:
     ``lo <= f <= hi``: one linear program (HiGHS) over ``s`` and a thrust vector per corner.
     The wrenches the thrusters give are a convex set (the image of their box), so its corners
     inside means the whole box is."""
-    key = (B.tobytes(), B.shape, lo.tobytes(), hi.tobytes())
-    return _deliverable(key)
+    return _deliverable(_key(B, lo, hi))
 
 
 @functools.lru_cache(maxsize=64)
-def _deliverable(key: tuple[bytes, tuple[int, ...], bytes, bytes]) -> tuple[float, ...]:
+def _deliverable(key: Key) -> tuple[float, ...]:
     import itertools
 
     from scipy.optimize import linprog
     from scipy.sparse import block_diag, hstack
 
-    B = np.frombuffer(key[0]).reshape(key[1])
-    lo, hi = np.frombuffer(key[2]), np.frombuffer(key[3])
+    B, lo, hi = _unkey(key)
     cap = np.array(_capacity(key))
     corners = np.array(list(itertools.product((-1.0, 1.0), repeat=6)))
     n, m = B.shape[1], len(corners)
