@@ -208,11 +208,13 @@ def thruster_path(
     n = int(tp[T_N])
     m = int(tp[T_M])
     o = T_HEAD
-    B = tp[o : o + 6 * n].reshape((6, n))
+    # Contiguous copies (a few hundred bytes): numba types a slice of ``tp`` as of any
+    # layout, and the allocation's loops over B and its pseudo-inverse compile slower so.
+    B = np.ascontiguousarray(tp[o : o + 6 * n]).reshape((6, n))
     o += 6 * n
-    pinv = tp[o : o + 6 * n].reshape((n, 6))
+    pinv = np.ascontiguousarray(tp[o : o + 6 * n]).reshape((n, 6))
     o += 6 * n
-    lo, hi = tp[o : o + n], tp[o + n : o + 2 * n]
+    lo, hi = np.ascontiguousarray(tp[o : o + n]), np.ascontiguousarray(tp[o + n : o + 2 * n])
     dead = tp[o + 2 * n : o + 3 * n]
     lag_a = tp[o + 3 * n : o + 4 * n]
     rate = tp[o + 4 * n : o + 5 * n]
