@@ -277,7 +277,11 @@ def _least_thrust(B: F, lo: F, hi: F, f: F, status: I64, tol: float) -> None:
             ff[j] = f[idx[j]]
         if nf > 0:
             # The free thrusts' least-norm point on the wrench kept: B_F^+ (B_F ff).
-            x = _pinv_times(cols, cols @ ff)
+            w = np.zeros(6)  # B_F ff by loops: numba's ``@`` is a BLAS call, dearer here
+            for m in range(6):
+                for j in range(nf):
+                    w[m] += cols[m, j] * ff[j]
+            x = _pinv_times(cols, w)
             if not _step_to(f, x, idx, lo, hi, status, tol):
                 continue
             for j in range(nf):
