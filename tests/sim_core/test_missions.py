@@ -280,7 +280,13 @@ def test_bryson_baseline() -> None:
     assert g.q[0] == pytest.approx(25.0) and g.q[1] == pytest.approx(4.0)
     assert g.q[6] == pytest.approx(1 / math.radians(5.0) ** 2)
     assert g.q[7] == pytest.approx(1 / math.radians(20.0) ** 2)
-    assert g.r == pytest.approx(tuple(1 / v**2 for v in p.tau_max))
+    # With thrusters, full scale is the box they give in any mix of axes, not each axis's
+    # capacity alone; on a box, the box.
+    assert p.thrusters is not None
+    assert g.r == pytest.approx(tuple(1 / v**2 for v in p.thrusters.deliverable()))
+    assert all(a > b for a, b in zip(g.r, (1 / v**2 for v in p.tau_max), strict=True))
+    box = load_params("bluerov2-heavy-box")
+    assert bryson_gains(box).r == pytest.approx(tuple(1 / v**2 for v in box.tau_max))
     sc = load_mission(EXAMPLE)
     assert sc.baseline == "bryson" and sc.paper_gains.r == pytest.approx(g.r)
 
