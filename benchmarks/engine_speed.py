@@ -390,13 +390,19 @@ def _allocation_cost(repeats: int) -> dict[str, Any]:
         "lsq": dataclasses.replace(base, allocation="lsq"),
     }
     out: dict[str, Any] = {}
-    for label, sc in flights.items():
-        simulate(sc)  # compile or load the cache
-        runs = [simulate(sc) for _ in range(repeats)]
+    first = {label: simulate(sc) for label, sc in flights.items()}  # compile or load the cache
+    # Rounds of the three, interleaved: the machine's speed drifts between minutes (measured:
+    # the box's run 0.243 s in one run of this row, 0.369 s in the next), which one loop
+    # timed after another would read as the allocation's cost.
+    times: dict[str, list[float]] = {label: [] for label in flights}
+    for _ in range(repeats):
+        for label, sc in flights.items():
+            times[label].append(simulate(sc).elapsed_s)
+    for label, run in first.items():
         out[label] = {
-            "s_per_run": statistics.median(r.elapsed_s for r in runs),
-            "saturated_fraction": runs[0].metrics.saturated_fraction,
-            "saturation_counts": runs[0].metrics.saturation_counts,
+            "s_per_run": statistics.median(times[label]),
+            "saturated_fraction": run.metrics.saturated_fraction,
+            "saturation_counts": run.metrics.saturation_counts,
         }
     for label in ("scale", "lsq"):
         out[f"{label}_cost_ratio"] = out[label]["s_per_run"] / out["box"]["s_per_run"]
