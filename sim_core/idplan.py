@@ -108,12 +108,16 @@ def excitation_plan(
         5: math.radians(90.0),
     }
     envelope: list[tuple[str, float, str, float]] = []
+    # Full scale: the box, or with thrusters the box they give in any mix of axes (every axis
+    # is excited at once; each axis's capacity alone is not there when the others pull too).
+    thr = vehicle.thrusters
+    full = vehicle.tau_max if thr is None else thr.deliverable()
     for i in range(6):
         harmonics = [1 + i + 6 * k for k in range(TONES)]  # 1..24 of a 50 s period: 0.02-0.48 Hz
         v = _speed_limit(
             vehicle.linear_damping[i],
             vehicle.quadratic_damping[i],
-            vehicle.tau_max[i],
+            full[i],
             thrust_share,
         )
         v = min(v, 1.0 if i < 3 else math.radians(60.0))
@@ -149,7 +153,9 @@ def excitation_plan(
             "estimator": "ekf",
             "command": "lead",
             "delay": 0.02,
-            "thruster_lag": 0.1,
+            # The box lagged 0.1 s, or the vehicle's own thrusters (each its own lag), mixed
+            # as ArduSub mixes them; the log then holds the wrench they gave.
+            **({"thruster_lag": 0.1} if thr is None else {"allocation": "scale"}),
         },
         "baseline": {"rule": "bryson"},
     }

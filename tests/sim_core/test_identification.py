@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import yaml
 
 from sim_core import output_error as oe
 from sim_core.errors import ParameterFileError
@@ -291,3 +292,23 @@ def test_a_log_of_commands_with_the_loops_actuator_model_fits_as_the_log_of_the_
         err = r.stderr.strip()
         assert r.returncode != 0 and needle in err and "\n" not in err, (extra, err)
         assert not (tmp_path / "c.toml").exists()
+
+
+def test_a_plan_for_a_vehicle_with_thrusters_flies_them_and_identifies(tmp_path: Path) -> None:
+    """``identify --plan`` on a vehicle with thrusters: the plan flies them (scale, each
+    thruster's own lag), sized to the box they give in any mix of axes; its log holds the
+    wrench they gave, which fits a start with thrusters."""
+    r = run_cli("identify", "--plan", "--vehicle", "bluerov2-heavy", "--seconds", "60",
+                "-o", "plan.yaml", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    loop = yaml.safe_load((tmp_path / "plan.yaml").read_text())["loop"]
+    assert loop["allocation"] == "scale" and "thruster_lag" not in loop
+    r = run_cli("simulate", "--mission", "plan.yaml", "--save-log", "log.csv", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    r = run_cli("identify", "log.csv", "--vehicle", "bluerov2-heavy", "--fit", "linear_damping",
+                "--hold-out", "0.5", "-o", "fit.toml", "--json", cwd=tmp_path)  # fmt: skip
+    assert r.returncode == 0, r.stderr
+    fitted = load_params(tmp_path / "fit.toml")
+    assert fitted.thrusters == load_params("bluerov2-heavy").thrusters
+    ratios = [c["held_out_rms_over_noise"] for c in json.loads(r.stdout)["channels"]]
+    assert all(x is not None and x < 2.0 for x in ratios), ratios
