@@ -458,7 +458,7 @@ def _thruster_lines(p: Any) -> list[str]:
     """``vehicle check``'s lines of the thrusters (or of the box's lag)."""
     if p.thrusters is None:
         return [f"  thruster lag     {list(p.thruster_lag) if p.thruster_lag else '(not given)'}"]
-    box = p.thrusters.deliverable()
+    box = p.full_scale
     out = [
         "  always given     "
         + ", ".join(f"{a} {v:.4g}" for a, v in zip(FORCES, box, strict=True))

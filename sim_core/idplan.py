@@ -108,10 +108,9 @@ def excitation_plan(
         5: math.radians(90.0),
     }
     envelope: list[tuple[str, float, str, float]] = []
-    # Full scale: the box, or with thrusters the box they give in any mix of axes (every axis
-    # is excited at once; each axis's capacity alone is not there when the others pull too).
-    thr = vehicle.thrusters
-    full = vehicle.tau_max if thr is None else thr.deliverable()
+    # Every axis is excited at once: each axis's capacity alone is not there when the others
+    # pull too.
+    thr, full = vehicle.thrusters, vehicle.full_scale
     for i in range(6):
         harmonics = [1 + i + 6 * k for k in range(TONES)]  # 1..24 of a 50 s period: 0.02-0.48 Hz
         v = _speed_limit(

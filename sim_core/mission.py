@@ -307,8 +307,7 @@ def bryson_gains(vehicle: VehicleParams, tolerances: Mapping[str, float] | None 
     pos, vel = tol["position"], tol["velocity"]
     ang, rate = math.radians(tol["angle_deg"]), math.radians(tol["rate_deg"])
     q = (1 / pos**2, 1 / vel**2) * 3 + (1 / ang**2, 1 / rate**2) * 3
-    full = vehicle.tau_max if vehicle.thrusters is None else vehicle.thrusters.deliverable()
-    r = tuple(1.0 / t**2 for t in full)
+    r = tuple(1.0 / t**2 for t in vehicle.full_scale)
     return Gains(q, r)
 
 

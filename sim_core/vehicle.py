@@ -341,6 +341,13 @@ class VehicleParams:
             )
 
     @property
+    def full_scale(self) -> tuple[float, ...]:
+        """The largest command the vehicle can give on every axis at once (N, N m): the box,
+        or with thrusters the box they give in any mix of axes (``Thrusters.deliverable``),
+        not each axis's capacity alone. Bryson's rule and the excitation plan size by it."""
+        return self.tau_max if self.thrusters is None else self.thrusters.deliverable()
+
+    @property
     def mass_diagonal(self) -> tuple[float, ...]:
         """Diagonal of M = diag(m - X_udot, ..., I_z - N_rdot)."""
         rigid = (self.m, self.m, self.m, *self.inertia)
