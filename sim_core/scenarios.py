@@ -11,6 +11,7 @@ code that reads a user's mission.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, fields, replace
 from typing import Any, Literal
@@ -302,7 +303,7 @@ class Scenario:
         """Why the thrusters cannot be flown as set (None when they can, or on the box)."""
         if self.allocation == "box":
             return None
-        if load_params(self.vehicle).thrusters is None:
+        if self._thrusters is None:
             return (
                 f"allocation {self.allocation} needs a vehicle with thrusters "
                 "([[thrusters.unit]] in its file); this one gives the box (tau_max)"
@@ -481,17 +482,26 @@ class Scenario:
 
     def thrusters(self) -> Thrusters | None:
         """The vehicle's thrusters when the loop flies them (``allocation`` not ``box``)."""
-        return None if self.allocation == "box" else load_params(self.vehicle).thrusters
+        return None if self.allocation == "box" else self._thrusters
+
+    @functools.cached_property
+    def _thrusters(self) -> Thrusters | None:
+        # Read once per scenario (its fields are frozen): a run asks for them five times,
+        # and reading a vehicle file costs about 2 ms (measured).
+        return load_params(self.vehicle).thrusters
 
     def packed_thrusters(self) -> Array:
         """The thrusters and allocation as the engines' command path reads them
         (``engines._command.pack_thrusters``; size 0 on the box)."""
-        from sim_core.engines._command import NO_THRUSTERS, pack_thrusters
+        from sim_core.engines._command import NO_THRUSTERS
 
-        units = self.thrusters()
-        if units is None:
-            return NO_THRUSTERS
-        return pack_thrusters(units, self.allocation, self.dt)
+        return NO_THRUSTERS if self.thrusters() is None else self._packed
+
+    @functools.cached_property
+    def _packed(self) -> Array:
+        from sim_core.engines._command import pack_thrusters
+
+        return pack_thrusters(self.thrusters(), self.allocation, self.dt)
 
     def estimator_stage(self, vehicle: Vehicle | None = None) -> Estimator:
         """The estimate stage this scenario's loop flies (``sim_core.estimators``); an EKF
