@@ -25,7 +25,7 @@ from api.uploads import resolve_mission_ref, resolve_vehicle_ref
 from sim_core import Gains, Scenario, simulate
 from sim_core.metrics import json_safe
 from tuner.candidate import Candidate
-from tuner.certify import report, run_part
+from tuner.certify import report, run_part, worst_cases
 from tuner.conditions import ConditionsSpec, draw, plant_of
 from tuner.missions import build_scenario
 from tuner.objective import downsample
@@ -171,14 +171,23 @@ def assemble(kind: str, spec: dict[str, Any], parts: list[Any], seconds: float) 
     for part in parts:
         for label, rs in part["runs"].items():
             runs[label].extend(_decode(rs))
+    sc = certify_scenario(spec)
+    cspec = ConditionsSpec.model_validate(spec["conditions"])
+    budget = int(spec.get("worst_case") or 0)
+    # The worst-case search is small (its budget per gain set): run where the job assembles.
+    worst = (
+        worst_cases(
+            {label: candidate_of(g) for label, g in spec["gains"].items()},
+            sc,
+            cspec,
+            budget,
+            spec["seed"],
+        )
+        if budget
+        else None
+    )
     rep = report(
-        runs,
-        certify_scenario(spec).name,
-        spec["n"],
-        spec["seed"],
-        ConditionsSpec.model_validate(spec["conditions"]),
-        spec["spec"],
-        seconds,
+        runs, sc.name, spec["n"], spec["seed"], cspec, spec["spec"], seconds, worst
     ).to_json()
     target = spec.get("target")
     if target is not None:

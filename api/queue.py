@@ -46,7 +46,7 @@ from api.db import (
 )
 from api.specs import spec_of
 from tuner import storage as st
-from tuner.study import StudySpec, create_study, enqueue_paper, prepare
+from tuner.study import StudySpec, create_study, enqueue_paper, prepare, resolve_starts
 
 log = logging.getLogger("sdre_tune.queue")
 
@@ -80,7 +80,7 @@ def submit(session: Session, storage: optuna.storages.BaseStorage, spec: StudySp
     ConflictError
         A study of that name exists (in the queue or in the Optuna storage).
     """
-    prepared = prepare(spec)
+    prepared = resolve_starts(spec, storage, prepare(spec))
     if session.scalar(sa.select(StudyRow.id).where(StudyRow.name == spec.name)) is not None:
         raise ConflictError(f"a study named {spec.name!r} exists; choose another name")
     if any(s.study_name == spec.name for s in storage.get_all_studies()):
@@ -272,6 +272,17 @@ def record_trial(conn: Connection, claim_id: int, number: int) -> None:
     conn.execute(_SET_TRIAL, {"p_cid": claim_id, "p_number": number})
 
 
+def reset_best(engine: Engine, study_id: int) -> None:
+    """Forget a study's best (an adversarial study grew its condition set: the trials that
+    flew the smaller one no longer compare; the next trial on the grown set is its best)."""
+    with engine.begin() as conn:
+        conn.execute(
+            sa.update(StudyRow)
+            .where(StudyRow.id == study_id)
+            .values(best_value=None, best_trial=None, updated_at=utcnow())
+        )
+
+
 class Counted(TypedDict):
     """How a told trial counts (``finish``, ``count``)."""
 
@@ -283,6 +294,9 @@ class Counted(TypedDict):
     number: int
     paper: bool
     weights: NotRequired[Sequence[float] | None]
+    #: Whether its value may be the study's best (False: an adversarial study's trial that
+    #: flew a smaller set than the study's now).
+    comparable: NotRequired[bool]
 
 
 def finish(engine: Engine, claim: Claim, **how: Unpack[Counted]) -> bool:
@@ -302,6 +316,8 @@ def count(conn: Connection, claim: Claim, **how: Unpack[Counted]) -> bool:
     state, values, number, paper = how["state"], how["values"], how["number"], how["paper"]
     weights = how.get("weights")
     value = float(values[0]) if values is not None and len(values) == 1 else None
+    if not how.get("comparable", True):
+        value = None  # counted, never the best
     now = utcnow()
     ok = conn.execute(_CLAIM_DONE, {"p_cid": claim.id, "p_now": now}).rowcount
     if ok != 1:
@@ -566,4 +582,8 @@ def _fail_lost_trial(
             stored = s.scalar(sa.select(StudyRow.spec).where(StudyRow.name == study_name))
         if stored is not None:  # (a study the service did not make has no paper to redo)
             enqueue_paper(study, prepare(spec_of(stored)))
+    elif st.START in trial.user_attrs:
+        # A lost start (known good, warm) is tried again, as the paper's is.
+        study = optuna.load_study(study_name=study_name, storage=storage)
+        study.enqueue_trial(trial.params, user_attrs={st.START: trial.user_attrs[st.START]})
     return None

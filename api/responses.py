@@ -121,6 +121,7 @@ def trial_out(t: FrozenTrial) -> TrialOut:
         failure=ua.get(st.FAILURE),
         condition_runs=ua.get(st.CONDITION_RUNS),
         paper=st.is_paper(t),
+        start=ua.get(st.START),
         has_trajectory=st.TRAJECTORY in ua,
         started_at=t.datetime_start.astimezone() if t.datetime_start else None,
         completed_at=t.datetime_complete.astimezone() if t.datetime_complete else None,

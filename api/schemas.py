@@ -77,6 +77,12 @@ class StudyOut(BaseModel):
         description="The candidate's entries in the order of a summary line's ``weights``: "
         "the 18 gains, then ``<group>.<entry>`` of each group the study tunes.",
     )
+    added_conditions: list[dict[str, Any]] | None = Field(
+        default=None,
+        description="An adversarial study's conditions found so far, in order: each its "
+        "condition, score, search runs, the trial that searched and the one searched against "
+        "(GET /studies/{id} only; null for other studies).",
+    )
 
 
 def _study_in_fields() -> dict[str, Any]:
@@ -195,6 +201,12 @@ class TrialOut(BaseModel):
     #: A robust trial's condition runs flown, in whole horizons (None without conditions).
     condition_runs: float | None = None
     paper: bool
+    #: Where an enqueued start came from (tuner.starts), None for a sampled trial.
+    start: dict[str, Any] | None = Field(
+        default=None,
+        description='An enqueued start: {"kind": "known-good", "groups": [...]} or {"kind": '
+        '"warm", "study": name, "trial": number}; null for a trial the sampler drew.',
+    )
     has_trajectory: bool
     started_at: dt.datetime | None
     completed_at: dt.datetime | None
@@ -218,6 +230,17 @@ class TrialPage(BaseModel):
 MAX_CERTIFY_CONDITIONS = 10_000
 
 
+def _worst_case() -> Any:
+    """The ``worst_case`` field of both certification requests (``tuner.certify``)."""
+    return Field(
+        default=0,
+        ge=0,
+        le=1024,
+        description="Runs of a search for each gain set's worst case within the conditions' "
+        "ranges, reported beside the percentiles (0: none; else 2 .. 1024).",
+    )
+
+
 class CertifyIn(BaseModel):
     """Certify a trial's gains, beside the paper's, on held-out conditions."""
 
@@ -233,6 +256,7 @@ class CertifyIn(BaseModel):
     spec: dict[str, float] = Field(
         default_factory=dict, description='Limits, e.g. {"position": 0.03, "yaw": 0.03}.'
     )
+    worst_case: int = _worst_case()
 
 
 class BestOut(BaseModel):
@@ -527,6 +551,7 @@ class CertifyRunIn(RunIn):
     spec: dict[str, float] = Field(
         default_factory=dict, description='Limits, e.g. {"position": 0.03, "yaw": 0.03}.'
     )
+    worst_case: int = _worst_case()
     conditions_spec: ConditionsSpec | None = Field(
         default=None, description="How conditions are drawn (default: the robust defaults)."
     )

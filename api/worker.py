@@ -255,6 +255,9 @@ class Worker:
                 engine=self.sim_engine,
                 storage=self.storage,
             )
+            if t.adversarial is not None:
+                sid = c.study_id
+                t.on_grow = lambda: self._retry(lambda: queue.reset_best(self.db, sid))
             self._tunings[c.study_id] = t
         return t
 
@@ -298,6 +301,9 @@ class Worker:
             "paper": bool(attrs.get(st.PAPER)),
             "weights": summaries.weights_of(attrs),
         }
+        if tuning.adversarial is not None and st.CONDITION_SET in attrs:
+            flown = attrs[st.CONDITION_SET]
+            how["comparable"] = flown >= self._retry(tuning.condition_set)
         counts: list[bool] = []  # what the count in the trial's own commit said (the last try)
         if not outage and isinstance(self.storage, BatchedRDBStorage):
             # Counted in the transaction that writes the trial's final state: one commit.

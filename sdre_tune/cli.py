@@ -18,7 +18,7 @@ import click
 
 from sdre_tune.export_options import export_format_options
 from sdre_tune.identify_cli import register as register_identify_command
-from sdre_tune.mission_options import mission_options, numbers, spec_fields
+from sdre_tune.mission_options import mission_options, numbers, spec_fields, warm_start_option
 from sdre_tune.objective_options import objective_from_options, objective_options
 from sdre_tune.reports import certification_text
 from sdre_tune.robust_options import conditions_from_options, robust_options
@@ -628,6 +628,7 @@ def reproduce_cmd(vehicle: str, duration: float | None, engine: str, as_json: bo
     help="Also tune this parameter group with the gains (see 'sdre-tune groups'); repeatable.",
 )
 @click.option("--duration", type=float, metavar="S", help="Override the scenarios' horizon.")
+@warm_start_option
 @robust_options
 @click.option(
     "--export",
@@ -725,6 +726,14 @@ def groups_cmd(as_json: bool) -> None:
     help="Run it as a job of the service at URL (its workers, in chunks; a progress bar "
     "follows it) instead of here; --mission FILE is uploaded first.",
 )
+@click.option(
+    "--worst-case",
+    "worst_case",
+    type=int,
+    default=0,
+    metavar="RUNS",
+    help="Also search each gain set's worst case within the ranges in RUNS runs (2 .. 1024).",
+)
 @click.option("--json", "as_json", is_flag=True, help="Print the report as JSON.")
 def certify_cmd(
     gains_file: str,
@@ -740,13 +749,14 @@ def certify_cmd(
     duration: float | None,
     jobs: int,
     server: str | None,
+    worst_case: int,
     as_json: bool,
 ) -> None:
     """Certify gains on held-out conditions, beside the paper's gains (here on ``--jobs``
     processes, or on a service's workers with ``--server``: the same report)."""
     import yaml
 
-    from tuner.certify import CertifyError, certify, parse_spec
+    from tuner.certify import CertifyError, certify, check_worst_case, parse_spec
     from tuner.conditions import ConditionsSpec, spec_from_options
 
     gains = load_candidate(gains_file)
@@ -758,6 +768,7 @@ def certify_cmd(
     if duration:
         sc = sc.with_overrides(duration=duration)
     try:
+        check_worst_case(worst_case)
         spec = parse_spec(spec_text) if spec_text else {}
         cspec = ConditionsSpec.model_validate(
             spec_from_options(16, perturb_range, current_range, None, plants) or {}
@@ -785,6 +796,7 @@ def certify_cmd(
             spec=spec,
             cspec=cspec.model_dump(mode="json"),
             quiet=as_json,
+            worst_case=worst_case,
         )
         click.echo(json.dumps(report, indent=2) if as_json else certification_text(report))
         return
@@ -800,6 +812,7 @@ def certify_cmd(
             spec=spec,
             conditions=cspec,
             processes=jobs,
+            worst_case=worst_case,
         )
     except CertifyError as exc:
         raise click.ClickException(str(exc)) from None

@@ -1,6 +1,7 @@
 """The ``--mission`` and ``--vehicle`` options of ``tune``, ``studies create`` and
-``certify``, the study-spec fields they become (``tuner.missions``), and the parser of the
-loop options' comma-separated numbers (``simulate``'s and ``identify``'s)."""
+``certify``, the study-spec fields they become (``tuner.missions``), the ``--warm-start``
+option of ``tune`` and ``studies create`` (``tuner.starts``), and the parser of the loop
+options' comma-separated numbers (``simulate``'s and ``identify``'s)."""
 
 from __future__ import annotations
 
@@ -31,6 +32,19 @@ def mission_options(f: Any) -> Any:
     ):
         f = option(f)
     return f
+
+
+def warm_start_option(f: Any) -> Any:
+    """``--warm-start STUDY[:N]`` (checked by the study's spec and, against the storage, when
+    the study is made)."""
+    return click.option(
+        "--warm-start",
+        "warm_start",
+        metavar="STUDY[:N]",
+        default=None,
+        help="Start from the N best candidates (default 10) of another study on the same "
+        "storage (another scenario, mission or vehicle allowed).",
+    )(f)
 
 
 def spec_fields(options: dict[str, Any], names: list[str]) -> dict[str, Any]:

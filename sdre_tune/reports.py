@@ -36,6 +36,15 @@ def certification_text(report: dict[str, Any]) -> str:
     lines.append(
         f"{'diverged':28}" + "".join(f"{report['gains'][lb]['diverged']:>26}" for lb in labels)
     )
+    worst = [report["gains"][lb].get("worst_case") for lb in labels]
+    if all(w is not None for w in worst):
+        runs = worst[0]["runs"]
+        lines.append(f"worst case found (a search of {runs} runs within the ranges):")
+        for metric in ("position", "yaw"):
+            cells = [
+                f"{'diverged' if w['diverged'] else format(w[metric], '.4g'):>26}" for w in worst
+            ]
+            lines.append(f"{'  ' + metric:28}" + "".join(cells))
     if report["spec"]:
         spec = ", ".join(f"{k}<={v:g}" for k, v in report["spec"].items())
         lines.append(f"spec {spec}; confidence {report['confidence']:.0%}:")

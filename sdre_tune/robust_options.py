@@ -39,6 +39,12 @@ def robust_options(f: Any) -> Any:
                 metavar="mean|worst|cvar:ALPHA",
                 help="Across conditions (default cvar:0.2, the mean of the worst 20 %).",
             ),
+            click.option(
+                "--adversarial",
+                metavar="EVERY[,BUDGET[,MAX]]",
+                help="Grow the conditions with the worst cases found: a search of BUDGET "
+                "runs (16) every EVERY trials against the best, at most MAX added (4).",
+            ),
         ]
     ):
         f = option(f)
@@ -49,8 +55,9 @@ def conditions_from_options(options: dict[str, Any]) -> dict[str, Any] | None:
     """Pop the robust options into a study spec's ``conditions`` (a one-line error if bad)."""
     from tuner.conditions import spec_from_options
 
+    adversarial = options.pop("adversarial")
     try:
-        return spec_from_options(
+        out = spec_from_options(
             options.pop("n_conditions"),
             options.pop("perturb_range"),
             options.pop("current_range"),
@@ -59,3 +66,14 @@ def conditions_from_options(options: dict[str, Any]) -> dict[str, Any] | None:
         )
     except ValueError as exc:
         raise click.BadParameter(str(exc)) from None
+    if adversarial is not None:
+        parts = [p.strip() for p in adversarial.split(",")]
+        if not 1 <= len(parts) <= 3 or not all(p.isdigit() for p in parts):
+            raise click.BadParameter(
+                f"expected EVERY[,BUDGET[,MAX]] (whole numbers), got {adversarial!r}",
+                param_hint="--adversarial",
+            )
+        keys = ("every", "budget", "max_added")[: len(parts)]
+        found = dict(zip(keys, map(int, parts), strict=True))
+        out = {**(out or {"k": 16}), "adversarial": found}
+    return out

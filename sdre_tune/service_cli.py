@@ -19,7 +19,7 @@ import click
 from api.client import Client
 from api.settings import Settings
 from sdre_tune.export_options import export_format_options
-from sdre_tune.mission_options import mission_options, spec_fields
+from sdre_tune.mission_options import mission_options, spec_fields, warm_start_option
 from sdre_tune.objective_options import objective_from_options, objective_options
 from sdre_tune.robust_options import conditions_from_options, robust_options
 
@@ -260,6 +260,7 @@ def show_cmd(study_id: int, url: str | None, as_json: bool) -> None:
 @click.option(
     "--group", "groups", multiple=True, metavar="NAME", help="Also tune this parameter group."
 )
+@warm_start_option
 @robust_options
 @_url_option
 @_json_option
@@ -302,6 +303,9 @@ def create_cmd(
         body["space"] = read_space_file(space_file)
     if groups:
         body["groups"] = list(groups)
+    warm = robust.pop("warm_start", None)
+    if warm is not None:
+        body["warm_start"] = warm
     # Checked here first, as the service will: a bad value (NaN from a YAML file, say) is a
     # one-line error before anything is sent; what is sent is the validated spec.
     spec = StudySpec.parse(body)
@@ -485,6 +489,7 @@ def certify_on_server(
     spec: dict[str, float],
     cspec: dict[str, Any],
     quiet: bool,
+    worst_case: int = 0,
 ) -> dict[str, Any]:
     """``certify --server``: submit the certification as a job (``POST /certify``), follow
     it, and return its report. The baseline is labelled ``baseline`` by the service."""
@@ -498,6 +503,7 @@ def certify_on_server(
         "seed": seed,
         "spec": spec,
         "conditions_spec": cspec,
+        "worst_case": worst_case,
     }
     if mission_file is not None:
         text = Path(mission_file).read_text(encoding="utf-8")

@@ -57,6 +57,7 @@ def run_tune_command(
     conditions: dict[str, Any] | None = None,
     groups: Sequence[str] = (),
     loop: dict[str, Any] | None = None,
+    warm_start: str | None = None,
 ) -> None:
     """Validate, open (or resume), run, summarize and optionally export."""
     name = (
@@ -79,6 +80,7 @@ def run_tune_command(
             "conditions": conditions,
             "groups": list(groups),
             "loop": loop,
+            "warm_start": warm_start,
         }
     )
     # Failed and pruned trials are recorded in the study and summarized below; Optuna's own
@@ -127,6 +129,15 @@ def run_tune_command(
         click.echo(f"exported the best gains to {export_file}")
 
 
+def _start_text(start: dict[str, Any] | None) -> str:
+    """What a best trial that was an enqueued start was (``tuner.starts``), or ""."""
+    if not start:
+        return ""
+    if start.get("kind") == "known-good":
+        return f"; the known good start of {', '.join(start.get('groups', []))}"
+    return f"; warm start: trial {start.get('trial')} of {start.get('study')}"
+
+
 def _summary(tuning: Any, seconds: float, url: str) -> str:
     study = tuning.study
     trials = study.get_trials(deepcopy=False)
@@ -147,6 +158,7 @@ def _summary(tuning: Any, seconds: float, url: str) -> str:
         lines.append(
             f"  best: trial {b.number}, value {b.value:.4g}"
             + (f" ({b.value / paper.value:.1%} of the {base}'s)" if paper else "")
+            + _start_text(b.user_attrs.get(st.START))
         )
         for sc, m in (b.user_attrs.get("metrics") or {}).items():
             e = m["max_error"]

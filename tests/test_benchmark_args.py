@@ -106,3 +106,16 @@ def test_identify_e2e_rejects_bad_arguments(args: list[str], message: str) -> No
 )
 def test_thrusters_rejects_bad_arguments(args: list[str], message: str) -> None:
     _refused([sys.executable, "benchmarks/thrusters.py", *args], message)
+
+
+@pytest.mark.parametrize(
+    ("command", "args", "message"),
+    [
+        ("warm_start.py", ["--cold", "1"], "trials must be at least 2"),
+        ("warm_start.py", ["--n", "100", "--warm", "100"], "--n must be at least 1 and below"),
+        ("robust_defaults.py", ["--k", "0"], "--k 1..256"),
+        ("robust_defaults.py", ["--space", "wide"], "invalid choice: 'wide'"),
+    ],
+)
+def test_start_benchmarks_reject_bad_arguments(command: str, args: list[str], message: str) -> None:
+    _refused([sys.executable, f"benchmarks/{command}", *args], message)

@@ -105,10 +105,22 @@ class Group:
     title: str
     entries: tuple[Entry, ...]
     apply: Callable[[Scenario, Mapping[str, float]], Scenario] = field(compare=False)
+    #: The group's known good point for a scenario, if it has one: entries' values a study
+    #: always tries (enqueued after the baseline, ``tuner.starts``), with ``why`` saying why
+    #: they are known good. Entries it leaves out take their defaults.
+    recommend: Callable[[Scenario], Mapping[str, float]] | None = field(default=None, compare=False)
+    why: str = ""
 
     def defaults(self) -> dict[str, float]:
         """Every entry's default value."""
         return {e.name: e.default for e in self.entries}
+
+    def recommended(self, scenario: Scenario) -> dict[str, float] | None:
+        """Every entry's value at the group's known good point for ``scenario`` (None when
+        the group declares none)."""
+        if self.recommend is None:
+            return None
+        return {**self.defaults(), **{k: float(v) for k, v in self.recommend(scenario).items()}}
 
     def to_json(self) -> dict[str, Any]:
         """What ``/meta`` shows of it."""
@@ -116,6 +128,7 @@ class Group:
             "name": self.name,
             "title": self.title,
             "entries": [e.to_json() for e in self.entries],
+            "recommended": self.why or None,
         }
 
 

@@ -31,7 +31,14 @@ import numpy as np
 from sim_core import Gains, Scenario
 from sim_core.simulate import simulate_conditions
 from tuner.candidate import Candidate, as_candidate
-from tuner.conditions import Condition, ConditionsError, ConditionsSpec, draw, plant_of
+from tuner.conditions import (
+    MAX_BUDGET,
+    Condition,
+    ConditionsError,
+    ConditionsSpec,
+    draw,
+    plant_of,
+)
 
 #: What a spec may name: metric -> how it is read off a run's summary.
 METRICS = {
@@ -177,6 +184,45 @@ class Certification:
         return self.report
 
 
+def worst_cases(
+    gains: dict[str, Gains | Candidate],
+    scenario: Scenario,
+    cspec: ConditionsSpec,
+    budget: int,
+    seed: int,
+) -> dict[str, dict[str, Any]]:
+    """The worst-case part of a certification: for every gain set, the condition of the
+    conditions' space under which its position error is the largest that a search of
+    ``budget`` runs finds (``tuner.adversary.search``, seeded by the held-out seed: every set
+    searched from the same draws), with its figures (``figures``), its condition and its cost.
+    Percentiles say how often; this says how bad it can get within the ranges."""
+    from sim_core.vehicle import load_params
+    from tuner.adversary import search
+
+    vehicle = None
+    if cspec.plants == "identified":
+        p = plant_of(scenario)
+        vehicle = load_params(p) if isinstance(p, str) else p
+    out: dict[str, dict[str, Any]] = {}
+    for label, g in gains.items():
+        found = search(scenario, as_candidate(g), cspec, budget, [seed, 1], vehicle=vehicle)
+        figs = figures(found.summary) if not found.summary.get("diverged") else {}
+        out[label] = {
+            **found.to_json(),
+            "position": figs.get("position"),
+            "yaw": figs.get("yaw"),
+        }
+    return out
+
+
+def check_worst_case(budget: int) -> None:
+    """Refuse a worst-case budget out of range (``CertifyError``): 0 (none) or 2 .. 1024."""
+    if budget != 0 and not 2 <= budget <= MAX_BUDGET:
+        raise CertifyError(
+            f"the worst-case search takes 0 (none) or 2 to {MAX_BUDGET} runs, got {budget}"
+        )
+
+
 def certify(
     gains: dict[str, Gains | Candidate],
     scenario: Scenario,
@@ -186,15 +232,18 @@ def certify(
     spec: dict[str, float] | None = None,
     conditions: ConditionsSpec | None = None,
     processes: int = 1,
+    worst_case: int = 0,
 ) -> Certification:
-    """Run every gain set on the same ``n`` held-out conditions and report (see module).
+    """Run every gain set on the same ``n`` held-out conditions and report (see module);
+    ``worst_case`` > 0 adds each set's worst case found in that many runs (``worst_cases``).
 
     Raises
     ------
     CertifyError
-        n out of range.
+        n or the worst-case budget out of range.
     """
     check_n(n)
+    check_worst_case(worst_case)
     cspec = conditions or ConditionsSpec()
     try:
         conds = draw(cspec, seed, n, vehicle=plant_of(scenario))
@@ -220,7 +269,8 @@ def certify(
     else:
         for label, g in gains.items():
             results[label] = run_part(scenario, g, conds)
-    return report(results, scenario.name, n, seed, cspec, spec, time.perf_counter() - t0)
+    worst = worst_cases(gains, scenario, cspec, worst_case, seed) if worst_case else None
+    return report(results, scenario.name, n, seed, cspec, spec, time.perf_counter() - t0, worst)
 
 
 def report(
@@ -231,8 +281,10 @@ def report(
     cspec: ConditionsSpec,
     spec: dict[str, float],
     seconds: float,
+    worst: dict[str, dict[str, Any]] | None = None,
 ) -> Certification:
-    """The report of every gain set's ``n`` runs (``run_part``'s, in the conditions' order)."""
+    """The report of every gain set's ``n`` runs (``run_part``'s, in the conditions' order),
+    with each set's ``worst_cases`` when given."""
     out: dict[str, Any] = {
         "scenario": scenario,
         "conditions": n,
@@ -247,6 +299,8 @@ def report(
         if len(runs) != n:
             raise CertifyError(f"{label}: {len(runs)} runs for {n} conditions")
         out["gains"][label] = _summarize(runs, spec, n)
+        if worst is not None:
+            out["gains"][label]["worst_case"] = worst[label]
     return Certification(out)
 
 

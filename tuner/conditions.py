@@ -49,6 +49,65 @@ DEFAULT_RANGES: dict[str, float] = {
 MAX_CONDITIONS = 256
 
 
+#: Bounds of an adversarial study's settings (``AdversarialSpec``) and of a certification's
+#: worst-case budget.
+MAX_EVERY = 10_000
+MAX_BUDGET = 1024
+MAX_ADDED = 32
+
+
+class AdversarialSpec(BaseModel):
+    """How a robust study grows its conditions with the worst cases it finds."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+    every: int = Field(
+        default=20,
+        description=f"Trials between two searches (1 .. {MAX_EVERY}); the first at that trial.",
+        json_schema_extra={"x-unit": "trials"},
+    )
+    budget: int = Field(
+        default=16,
+        description=f"Condition runs of one search (4 .. {MAX_BUDGET}).",
+        json_schema_extra={"x-unit": "runs"},
+    )
+    max_added: int = Field(
+        default=4,
+        description=f"Most conditions the searches add to the set (1 .. {MAX_ADDED}).",
+        json_schema_extra={"x-unit": "conditions"},
+    )
+
+    @field_validator("every")
+    @classmethod
+    def _every(cls, v: int) -> int:
+        if not 1 <= v <= MAX_EVERY:
+            raise ValueError(f"must be between 1 and {MAX_EVERY}")
+        return v
+
+    @field_validator("budget")
+    @classmethod
+    def _budget(cls, v: int) -> int:
+        check_budget(v, low=4)
+        return v
+
+    @field_validator("max_added")
+    @classmethod
+    def _added(cls, v: int) -> int:
+        if not 1 <= v <= MAX_ADDED:
+            raise ValueError(f"must be between 1 and {MAX_ADDED}")
+        return v
+
+    def searches_due(self, trial: int) -> int:
+        """How many searches a study has run by the start of trial ``trial``."""
+        return min(self.max_added, trial // self.every)
+
+
+def check_budget(budget: int, low: int = 0) -> None:
+    """Refuse a search budget out of range (ValueError, one line)."""
+    if not low <= budget <= MAX_BUDGET:
+        raise ValueError(f"the worst-case budget must be between {low} and {MAX_BUDGET} runs")
+
+
 class ConditionsSpec(BaseModel):
     """How a study's evaluation set is drawn and aggregated.
 
@@ -99,6 +158,12 @@ class ConditionsSpec(BaseModel):
         description="ranges: each coefficient's factor drawn from its relative range; "
         "identified: the coefficients a log identified drawn from the vehicle file's "
         "covariance (sdre-tune identify), the ranges applying to the others only.",
+    )
+    adversarial: AdversarialSpec | None = Field(
+        default=None,
+        description="Grow the set with the worst cases found: every so many trials, a small "
+        "search over the conditions' space for the condition under which the current best "
+        "does worst, added to the set every later trial flies (unset: the K drawn alone).",
     )
     covariance_scale: float = Field(
         default=1.0,

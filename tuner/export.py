@@ -86,6 +86,9 @@ def provenance_of(
         "vehicle": flown_vehicle_label(spec),
         "missions": [mission_label(m) for m in spec.get("missions") or []],
         "objective": spec.get("objective", {}).get("kind"),
+        # A warm-started study names its source; a start trial says which it was.
+        "warm_start": spec.get("warm_start"),
+        "start": trial.user_attrs.get(st.START),
         "values": list(trial.values or []),
         "paper_values": list(paper.values) if paper is not None and paper.values else None,
         "metrics": trial.user_attrs.get(st.METRICS),

@@ -11,6 +11,14 @@ a nimble vehicle), the measurement variances a decade either side of the sensors
 sigmas squared, the lead from a twentieth to five times the 0.1 s lag of the ``-nav``
 scenarios (a longer lead only amplifies the noise left); the feedforward's share uniform
 over 0 (the paper's law, its default) .. 1.
+
+The command group declares a known good point (``Group.recommend``), which every study that
+tunes it tries after its baseline: the model's feedforward at 1 and the lead at the
+thrusters' lag. Why: measured (``docs/results/navigation.md``), the paper's gains with the
+feedforward at 1, untuned, reach 0.24 times the paper's p99 position error on the spiral,
+and the tuned sets all end near a feedforward of 1; a lead equal to a first-order lag undoes
+it to first order (the lead's own design, ``sim_core.realism.led``). The filter declares
+none: its defaults are already its known point.
 """
 
 from __future__ import annotations
@@ -47,6 +55,20 @@ def _command(sc: Scenario, v: Mapping[str, float]) -> Scenario:
     )
 
 
+def _lag(sc: Scenario) -> float:
+    """The largest first-order lag between command and thrust: the thrusters' (their
+    largest time constant) when the loop flies them, else the box's per-axis lag."""
+    units = sc.thrusters()
+    if units is not None:
+        return max((t.time_constant for t in units.units), default=0.0)
+    return max(sc.thruster_lag, default=0.0)
+
+
+def _command_known_good(sc: Scenario) -> dict[str, float]:
+    # A loop without lag gets the entry's smallest lead (the space clips it into its bounds).
+    return {"feedforward": 1.0, "lead_time": _lag(sc)}
+
+
 FILTER = register(
     Group(
         "filter",
@@ -69,5 +91,8 @@ COMMAND = register(
             _entry("feedforward", "feedforward", 0.0, 1.0, 0.0, log=False),
         ),
         apply=_command,
+        recommend=_command_known_good,
+        why="the model's feedforward at 1 and the lead at the thrusters' lag: the law's "
+        "known good corner (untuned, 0.24 times the paper's p99 position error on the spiral)",
     )
 )

@@ -338,6 +338,7 @@ class SdreObjective:
         engine: str = "fast",
         conditions: Sequence[Condition] | None = None,
         aggregation: tuple[str, float] = ("cvar", 0.2),
+        extra_conditions: int = 0,
     ) -> None:
         if not scenarios:
             raise ValueError("an objective needs at least one scenario")
@@ -346,19 +347,17 @@ class SdreObjective:
         self.engine = engine
         self.conditions = list(conditions or [])
         self.aggregation = aggregation
+        #: A condition's steps are numbered per scenario in strides of K plus the conditions
+        #: the set may grow by (``extra_conditions``: an adversarial study's), so that a step
+        #: means one condition in every trial however many the set had when it flew.
+        self.stride = len(self.conditions) + extra_conditions
         self._vehicles = {s.vehicle: Vehicle.load(s.vehicle) for s in self.scenarios}
         #: Conditions run together (index ranges), without and with a pruner: the fast
         #: engine's lockstep groups, narrow ones under a pruner (one at a time on the
         #: reference engine, which has no lanes). Why narrow: a pruned candidate stops at
         #: a group's pause or end, and K = 16 as one wide group costs 1.7 times the first
         #: narrow group of 8 that would have pruned it (``sim_core.engines._lanes``).
-        one_by_one = [(c, c + 1) for c in range(len(self.conditions))]
-        self.groups = {False: one_by_one, True: one_by_one}
-        if engine == "fast":
-            from sim_core.engines._lanes import group_ranges
-
-            k = len(self.conditions)
-            self.groups = {False: group_ranges(k), True: group_ranges(k, wide=False)}
+        self._group()
         if self.conditions:
             # The paper's gains on every condition: each condition's terms are normalized by
             # the paper's on the same condition, so a hard condition does not dominate.
@@ -370,6 +369,47 @@ class SdreObjective:
             ]
         self.baselines = [Baseline.of(s, self.spec.checkpoints, engine) for s in self.scenarios]
         self._partial_base: dict[tuple[int, int, int], Terms] = {}
+
+    def _group(self) -> None:
+        """The lockstep groups of the conditions (see ``__init__``)."""
+        k = len(self.conditions)
+        one_by_one = [(c, c + 1) for c in range(k)]
+        self.groups = {False: one_by_one, True: one_by_one}
+        if self.engine == "fast":
+            from sim_core.engines._lanes import group_ranges
+
+            self.groups = {False: group_ranges(k), True: group_ranges(k, wide=False)}
+
+    def add_conditions(self, conditions: Sequence[Condition]) -> None:
+        """Grow the evaluation set (an adversarial study's found worst cases): the paper's
+        gains fly each new condition once, its normalizer.
+
+        Raises
+        ------
+        ValueError
+            No set to grow (a nominal objective), or more than its stride allows.
+        """
+        new = list(conditions)
+        if not new:
+            return
+        if not self.conditions or len(self.conditions) + len(new) > self.stride:
+            raise ValueError("the condition set cannot grow beyond its stride")
+        self.conditions += new
+        for si, s in enumerate(self.scenarios):
+            variants = [s.with_overrides(**c.overrides()) for c in new]
+            self.variants[si] += variants
+            self.condition_baselines[si] += [Baseline.of(v, 0, self.engine) for v in variants]
+        self._group()
+
+    def condition_score(self, res: SimulationResult, si: int = 0) -> float:
+        """How bad a run is, comparable across conditions: its scalar value over the paper's
+        nominal run of scenario ``si`` (inf for a diverged run). What an adversarial search
+        maximizes (``tuner.adversary``)."""
+        if res.diverged:
+            return math.inf
+        sc = self.scenarios[si]
+        terms = Terms.of(res, self._vehicles[sc.vehicle].tau_max)
+        return self.scalar(self.normalize(terms, self.baselines[si].terms))
 
     @property
     def n_checkpoints(self) -> int:
@@ -520,7 +560,7 @@ class SdreObjective:
         pruner; None when the trial ends on it (``ev.failure`` or ``ev.pruned`` set)."""
         sc = self.scenarios[si]
         vehicle = self._vehicles[sc.vehicle]
-        k, n_sc = len(self.conditions), len(self.scenarios)
+        n_sc = len(self.scenarios)
         t_check = round(CONDITION_CHECKPOINT * sc.duration / sc.dt) * sc.dt
         state = {"pruned": False}
 
@@ -531,7 +571,7 @@ class SdreObjective:
                 value = self.scalar(
                     self.normalize(partial_terms(res, vehicle), self._paper_so_far(si, ci, res))
                 )
-                if report(value, (n_sc + si) * k + ci):
+                if report(value, (n_sc + si) * self.stride + ci):
                     state["pruned"] = True
                     return False
             return True
@@ -599,7 +639,8 @@ class SdreObjective:
                     norm = self.normalize(terms, self.condition_baselines[si][ci].terms)
                     norms[ci], results[ci] = norm, res
                     figs[ci] = _condition_figures(res, self.scalar(norm))
-                    if report is not None and report(figs[ci]["value"], si * k + ci) and not last:
+                    step = si * self.stride + ci
+                    if report is not None and report(figs[ci]["value"], step) and not last:
                         ev.pruned = True
                         return ev
             agg = {t: aggregate([norms[c][t] for c in range(k)], kind, alpha) for t in norms[0]}

@@ -12,6 +12,7 @@ seeded study run by one worker is reproducible.
 from __future__ import annotations
 
 import math
+import warnings
 from collections import OrderedDict
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -503,12 +504,19 @@ class SobolSampler(BaseSampler):
 
 
 def make_sampler(
-    name: str, *, seed: int | None = None, n_objectives: int = 1, population_size: int | None = None
+    name: str,
+    *,
+    seed: int | None = None,
+    n_objectives: int = 1,
+    population_size: int | None = None,
+    source_trials: list[FrozenTrial] | None = None,
 ) -> BaseSampler:
     """A sampler by name; raises SamplerError for unknown names or impossible combinations.
 
     Every sampler draws a trial's candidate from (``seed``, the trial number) and the stored
-    history: ours (ga, hill, qmc) by design, Optuna's through ``TrialSeeded``."""
+    history: ours (ga, hill, qmc) by design, Optuna's through ``TrialSeeded``.
+    ``source_trials``: a warm start's carried candidates, CMA-ES's prior (``tuner.starts``;
+    the other samplers learn from the enqueued trials instead)."""
     if name not in SAMPLERS:
         raise SamplerError(f"unknown sampler {name!r} (known: {', '.join(SAMPLERS)})")
     if n_objectives > 1 and name in SINGLE_OBJECTIVE_ONLY:
@@ -529,16 +537,26 @@ def make_sampler(
             raise SamplerError(
                 "the gp sampler needs PyTorch (pip install 'sdre-tune[gp]')"
             ) from None
-    return TrialSeeded(lambda s: _optuna_sampler(name, s, population_size), seed)
+    return TrialSeeded(lambda s: _optuna_sampler(name, s, population_size, source_trials), seed)
 
 
-def _optuna_sampler(name: str, seed: int, population_size: int | None) -> BaseSampler:
+def _optuna_sampler(
+    name: str,
+    seed: int,
+    population_size: int | None,
+    source_trials: list[FrozenTrial] | None = None,
+) -> BaseSampler:
     """One of Optuna's samplers, as the tuner configures it."""
     s = optuna.samplers
     if name == "tpe":
         return s.TPESampler(seed=seed, multivariate=True, constant_liar=True)
     if name == "cmaes":
-        return s.CmaEsSampler(seed=seed, warn_independent_sampling=False)
+        with warnings.catch_warnings():
+            # source_trials is "experimental" in Optuna 5.1; its use is ours to choose.
+            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+            return s.CmaEsSampler(
+                seed=seed, warn_independent_sampling=False, source_trials=source_trials
+            )
     if name == "gp":
         return s.GPSampler(seed=seed)
     if name == "nsga2":

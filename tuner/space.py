@@ -45,6 +45,15 @@ ENTRY_NAMES: tuple[str, ...] = GAIN_ENTRIES
 #: Name of the overall Q scale parameter.
 SCALE_PARAM = "q_scale"
 
+#: The space a robust study searches unless its spec says otherwise (``StudySpec`` fills the
+#: keys its ``space`` leaves out): each weight within x/÷10 of the baseline's, and an overall
+#: Q scale in 0.1 .. 1000. Why: measured, a robust study (spiral-path-nav, filter and command,
+#: TPE, 40 trials, K = 8, Wilcoxon) over the nominal default (x/÷1000) failed 23 of its 40
+#: trials, too stiff on some condition: one condition is enough to fail a candidate, and the
+#: wide space is mostly stiff corners. This is the space the results pages' robust studies
+#: use (docs/results/navigation.md); a nominal study keeps the wide one.
+ROBUST_SPACE: dict[str, Any] = {"factor": 10.0, "scale": [0.1, 1000.0]}
+
 
 class SearchSpaceError(ValueError):
     """A search-space description is invalid; the message names the problem in one line."""
@@ -58,8 +67,8 @@ class SearchSpaceSpec(BaseModel):
     factor: float = Field(
         default=1000.0,
         description="Each weight is searched log-uniformly in [w / factor, w * factor] around "
-        "the paper's (or baseline) weight w (> 1).",
-        json_schema_extra={"x-unit": "x"},
+        "the paper's (or baseline) weight w (> 1). A robust study's default: 10.",
+        json_schema_extra={"x-unit": "x", "x-robust-default": ROBUST_SPACE["factor"]},
     )
     bounds: dict[str, tuple[float, float]] = Field(
         default={},
@@ -76,8 +85,8 @@ class SearchSpaceSpec(BaseModel):
     scale: tuple[float, float] | None = Field(
         default=None,
         description="An overall factor on Q searched in [low, high], e.g. [0.01, 100] "
-        "(unset: none).",
-        json_schema_extra={"x-unit": "x"},
+        "(unset: none). A robust study's default: [0.1, 1000].",
+        json_schema_extra={"x-unit": "x", "x-robust-default": ROBUST_SPACE["scale"]},
     )
 
     @field_validator("factor")
@@ -360,17 +369,27 @@ class SearchSpace:
         r = tuple(out[n] for n in ENTRY_NAMES[12:])
         return Gains(q, r)
 
-    def params_for(self, gains: Gains) -> dict[str, float]:
-        """Parameter values that reproduce ``gains`` as closely as the space allows.
+    def params_for(
+        self,
+        gains: Gains,
+        groups: Mapping[str, Mapping[str, float]] | None = None,
+        *,
+        clip: bool = True,
+    ) -> dict[str, float]:
+        """Parameter values that reproduce ``gains`` (and ``groups``' values) as closely as
+        the space allows.
 
-        Used to enqueue the paper's weights: each parameter takes its first entry's value
-        (clipped into its bounds); the scale, if any, is 1 (or its nearest bound); an extra
-        group's entry takes its default.
+        Used to enqueue the baseline and the starts (``tuner.starts``): each parameter takes
+        its first entry's value (clipped into its bounds unless ``clip`` is False); the
+        scale, if any, is 1 (or its nearest bound); an extra group's entry takes its value in
+        ``groups``, else its default.
         """
         values = dict(zip(ENTRY_NAMES, (*gains.q, *gains.r), strict=True))
-        values |= {f"{g.name}.{e.name}": e.default for g in self.groups for e in g.entries}
+        for g in self.groups:
+            given = (groups or {}).get(g.name, {})
+            values |= {f"{g.name}.{e.name}": float(given.get(e.name, e.default)) for e in g.entries}
         out = {}
         for p in self.parameters:
             v = 1.0 if p.name == SCALE_PARAM else values[p.entries[0]]
-            out[p.name] = min(max(v, p.low), p.high)
+            out[p.name] = min(max(v, p.low), p.high) if clip else v
         return out

@@ -25,6 +25,9 @@ from tuner.optuna_adapter import CachedStorage, backend_of, models
 # -- trial user attributes -------------------------------------------------------------------
 #: The enqueued trial with the paper's gains (True): the study's baseline.
 PAPER = "paper"
+#: Where an enqueued start came from ({"kind": "known-good", "groups": [...]} or {"kind":
+#: "warm", "study": name, "trial": number}; ``tuner.starts``).
+START = "start"
 #: Why a candidate failed (diverged, Riccati failure, worker lost, database outage).
 FAILURE = "failure"
 #: True when the trial was lost with its worker or a database outage and its slot run again.
@@ -34,6 +37,9 @@ Q, R = "Q", "R"
 #: The extra parameter groups' values ({group: {entry: value}}, ``tuner.candidate``); absent
 #: when the study tunes the gains alone.
 GROUPS = "groups"
+#: How many conditions a robust trial flew (an adversarial study's set grows: its trials
+#: are compared, and its best chosen, among those that flew the largest set).
+CONDITION_SET = "condition_set"
 #: Compact per-scenario metrics and the objective's normalized terms.
 METRICS = "metrics"
 #: A robust trial's condition runs flown, in whole horizons (pruned and failed ones too).
@@ -52,6 +58,27 @@ STUDY_SPEC = "sdre_tune_spec"
 STUDY_N_TRIALS = "n_trials"
 #: A robust study's conditions, drawn once (``tuner.conditions.Condition.to_json`` each).
 STUDY_CONDITIONS = "sdre_tune_conditions"
+
+#: A warm-started study's carried candidates (``tuner.starts.WarmStart.to_json``), stored at
+#: its creation so that no later process reads the source study again.
+STUDY_WARM_START = "sdre_tune_warm_start"
+
+#: An adversarial study's found conditions, one study attribute per search (this prefix and
+#: the search's number, 1, 2, ...; ``tuner.adversary.Found.to_json`` with the trial that ran
+#: the search and the trial it was run against).
+ADDED_CONDITION_PREFIX = "sdre_tune_added_condition_"
+
+
+def added_conditions_of(attrs: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """An adversarial study's found conditions among its user attributes, in the order
+    found (``ADDED_CONDITION_PREFIX``); [] for any other study."""
+    found = [
+        (int(k[len(ADDED_CONDITION_PREFIX) :]), v)
+        for k, v in attrs.items()
+        if k.startswith(ADDED_CONDITION_PREFIX)
+    ]
+    return [v for _, v in sorted(found)]
+
 
 #: Seconds a SQLite connection waits for a lock before "database is locked".
 SQLITE_BUSY_TIMEOUT = 30.0

@@ -42,16 +42,22 @@ from pydantic import (
     model_validator,
 )
 
-from sim_core import ModelInputError, Scenario
+from sim_core import Gains, ModelInputError, Scenario
 from tuner import storage as st
 from tuner.candidate import CandidateError, groups_of
-from tuner.conditions import Condition, ConditionsError, ConditionsSpec, plant_of
+from tuner.conditions import (
+    AdversarialSpec,
+    Condition,
+    ConditionsError,
+    ConditionsSpec,
+    plant_of,
+)
 from tuner.conditions import draw as draw_conditions
 from tuner.defaults import DEFAULT_STORAGE
 from tuner.loop import LoopSpec
 from tuner.missions import build_scenario, check_missions
 from tuner.objective import CandidateFailed, ObjectiveSpec, SdreObjective, downsample
-from tuner.optuna_adapter import study_id
+from tuner.optuna_adapter import storage_of, study_id
 from tuner.optuna_adapter.batched import BatchedRDBStorage, batched_of, use_light_reads
 from tuner.optuna_adapter.batched import hold as hold_trial
 from tuner.optuna_adapter.pruners import MedianPruner, WilcoxonPruner
@@ -62,7 +68,9 @@ from tuner.samplers import (
     make_sampler,
     sampler_names,
 )
-from tuner.space import SearchSpace, SearchSpaceError, SearchSpaceSpec
+from tuner.space import ROBUST_SPACE, SearchSpace, SearchSpaceError, SearchSpaceSpec
+from tuner.starts import StartError, WarmStart, carry, parse_warm, room_for_warm
+from tuner.starts import enqueue as enqueue_starts
 from tuner.storage import trial_gains
 from tuner.validation import one_line
 
@@ -165,7 +173,8 @@ class StudySpec(BaseModel):
     )
     space: SearchSpaceSpec = Field(
         default=SearchSpaceSpec(),
-        description="Where the gains are searched, around the paper's (or baseline) gains.",
+        description="Where the gains are searched, around the paper's (or baseline) gains "
+        "(a robust study's defaults: factor 10, scale [0.1, 1000]).",
         json_schema_extra=_ui("search"),
     )
     pruner: Literal["median", "halving", "wilcoxon", "none"] = Field(
@@ -204,6 +213,24 @@ class StudySpec(BaseModel):
         description="Parameter groups tuned with the gains (filter, command, a plugin's).",
         json_schema_extra=_ui("tune"),
     )
+    #: Another study's best candidates enqueued after the baseline (``tuner.starts``).
+    warm_start: str | None = Field(
+        default=None,
+        description="STUDY[:N]: start from the N best candidates (default 10) of another "
+        "study on this storage (another scenario, mission or vehicle allowed: weights carried "
+        "relative to each study's baseline). Unset: a cold start.",
+        json_schema_extra=_ui("search"),
+    )
+
+    @field_validator("warm_start")
+    @classmethod
+    def _warm_start(cls, v: str | None) -> str | None:
+        if v is not None:
+            try:
+                parse_warm(v)
+            except StartError as exc:
+                raise ValueError(str(exc)) from None
+        return v
 
     @field_validator("name")
     @classmethod
@@ -216,6 +243,22 @@ class StudySpec(BaseModel):
 
     @model_validator(mode="before")
     @classmethod
+    def _robust_space(cls, data: Any) -> Any:
+        # A robust study's space defaults to the narrower one (``tuner.space.ROBUST_SPACE``):
+        # the keys its space leaves out are filled (a key given, even null, is the user's),
+        # so the stored spec says the space it searched.
+        if isinstance(data, dict) and data.get("conditions") is not None:
+            space = data.get("space")
+            if space is None:
+                space = {}
+            if isinstance(space, SearchSpaceSpec):
+                space = space.model_dump(include=space.model_fields_set)
+            if isinstance(space, dict):
+                data = {**data, "space": {**ROBUST_SPACE, **space}}
+        return data
+
+    @model_validator(mode="before")
+    @classmethod
     def _default_scenarios(cls, data: Any) -> Any:
         # A study of its own missions need not list them again.
         if isinstance(data, dict) and not data.get("scenarios") and data.get("missions"):
@@ -225,7 +268,16 @@ class StudySpec(BaseModel):
         return data
 
     @model_validator(mode="after")
+    def _adversarial(self) -> StudySpec:
+        adversarial = self.conditions is not None and self.conditions.adversarial is not None
+        if adversarial and self.objective.kind != "scalar":
+            raise ValueError("adversarial conditions need the scalar objective")
+        return self
+
+    @model_validator(mode="after")
     def _scenarios(self) -> StudySpec:
+        if self.warm_start is not None and self.warm_start.split(":")[0] == self.name:
+            raise ValueError("a study cannot warm-start from itself")
         if not self.scenarios:
             raise ValueError("name at least one scenario or give a mission")
         if len(set(self.scenarios)) != len(self.scenarios):
@@ -319,6 +371,76 @@ class Tuning:
     space: SearchSpace
     objective: SdreObjective
     storage_url: str
+    #: Called when this process grew an adversarial study's condition set (the service's
+    #: worker resets the study's best: trials on the smaller set no longer compare).
+    on_grow: Callable[[], None] | None = None
+
+    @property
+    def adversarial(self) -> AdversarialSpec | None:
+        """The study's adversarial settings (None: its conditions do not grow)."""
+        return None if self.spec.conditions is None else self.spec.conditions.adversarial
+
+    def condition_set(self) -> int:
+        """How many conditions the study's set holds now (the drawn and the found ones), as
+        stored (another process may have grown it)."""
+        assert self.spec.conditions is not None
+        return self.spec.conditions.k + len(added_conditions(self.study))
+
+    def grow(self, number: int) -> None:
+        """Before trial ``number`` of an adversarial study: run the search it is due for
+        (the trial numbered ``every`` times the search's number runs it, once), then fly
+        every condition found so far (``tuner.adversary``)."""
+        adv = self.adversarial
+        assert adv is not None and self.spec.conditions is not None
+        added = added_conditions(self.study)
+        due = adv.searches_due(number)
+        # (Not in the last two trials: the best must be flown again on the grown set and
+        # beaten or not by a trial after it, or the search was for nothing.)
+        room = number < self.spec.n_trials - 2
+        if len(added) == due - 1 and number == due * adv.every and room:
+            self._search(due, number)
+            added = added_conditions(self.study)
+        have = len(self.objective.conditions) - self.spec.conditions.k
+        if len(added) > have:
+            self.objective.add_conditions(
+                [Condition.from_json(d["condition"]) for d in added[have:]]
+            )
+
+    def _search(self, r: int, number: int) -> None:
+        """Search ``r``: the worst condition for the current best, stored with the study; the
+        best is enqueued again, to be scored on the grown set."""
+        from tuner.adversary import search
+
+        adv, cspec = self.adversarial, self.spec.conditions
+        assert adv is not None and cspec is not None
+        best = chosen_trial(self.study) or self.paper_trial()
+        if best is None:
+            return  # nothing has run yet (the baseline lost): the next search will
+        scenario = self.objective.scenarios[0]
+        vehicle = None
+        if cspec.plants == "identified":
+            from sim_core.vehicle import load_params
+
+            p = plant_of(scenario)
+            vehicle = load_params(p) if isinstance(p, str) else p
+        found = search(
+            scenario,
+            st.trial_candidate(best),
+            cspec,
+            adv.budget,
+            [self.spec.seed or 0, r],
+            self.objective.condition_score,
+            vehicle,
+        )
+        self.study.set_user_attr(
+            f"{st.ADDED_CONDITION_PREFIX}{r}",
+            {**found.to_json(), "trial": number, "against": best.number},
+        )
+        self.study.enqueue_trial(
+            best.params, user_attrs={st.START: {"kind": "re-score", "trial": best.number}}
+        )
+        if self.on_grow is not None:
+            self.on_grow()
 
     @property
     def n_objectives(self) -> int:
@@ -374,6 +496,8 @@ class Tuning:
         hold_trial(self.study, trial)  # its writes go to the database with its final state
         # Read once, before the trial's own attributes (``user_attrs`` deep-copies them all).
         paper = bool(trial.user_attrs.get(st.PAPER))
+        if self.adversarial is not None and not paper:
+            self.grow(trial.number)
         candidate = self.space.suggest(trial)
         trial.set_user_attr(st.Q, list(candidate.gains.q))
         trial.set_user_attr(st.R, list(candidate.gains.r))
@@ -396,6 +520,8 @@ class Tuning:
         ev = self.objective.evaluate(candidate, report if prune else None, order)
         if self.objective.conditions:
             trial.set_user_attr(st.CONDITION_RUNS, round(ev.condition_runs, 3))
+        if self.adversarial is not None:
+            trial.set_user_attr(st.CONDITION_SET, len(self.objective.conditions))
         if self.spec.sampler in FAILURE_CONSTRAINED:
             trial.set_constraint(FAILED_CONSTRAINT, 1.0 if ev.failed else 0.0)
         if ev.pruned:
@@ -469,6 +595,8 @@ class Prepared:
     space: SearchSpace
     sampler: optuna.samplers.BaseSampler
     conditions: list[Condition] | None = None
+    #: The candidates carried from the study's warm start, if it has one (``resolve_starts``).
+    warm: WarmStart | None = None
 
 
 def prepare(spec: StudySpec) -> Prepared:
@@ -499,6 +627,63 @@ def prepare(spec: StudySpec) -> Prepared:
         except (ConditionsError, ModelInputError) as exc:
             raise TunerError(f"conditions: {exc}") from None
     return Prepared(scenarios, space, sampler, conds)
+
+
+def resolve_starts(
+    spec: StudySpec, storage: optuna.storages.BaseStorage, prepared: Prepared
+) -> Prepared:
+    """``prepared`` with its warm start resolved on ``storage``: the carried set the study
+    stored (it exists), else the source's best carried now; CMA-ES gets them as its prior.
+
+    Raises
+    ------
+    TunerError
+        The warm start cannot be made (no such source, N beyond the budget, candidates
+        outside the space: ``tuner.starts.carry``).
+    """
+    if spec.warm_start is None:
+        return prepared
+    try:
+        sid = storage.get_study_id_from_name(spec.name)
+        raw = storage.get_study_user_attrs(sid).get(st.STUDY_WARM_START)
+    except KeyError:
+        raw = None
+    try:
+        if raw is not None:
+            warm = WarmStart.from_json(raw)
+        else:
+            source, base = _warm_source(storage, spec.warm_start)
+            room = room_for_warm(prepared, spec.n_trials)
+            warm = carry(source, base, spec.warm_start, prepared, room)
+    except StartError as exc:
+        raise TunerError(str(exc)) from None
+    sampler = prepared.sampler
+    if spec.sampler == "cmaes" and warm.trials:
+        sampler = make_sampler(
+            spec.sampler,
+            seed=spec.seed,
+            n_objectives=spec.objective.n_objectives,
+            population_size=spec.population_size,
+            source_trials=warm.prior(prepared.space),
+        )
+    return dataclasses.replace(prepared, warm=warm, sampler=sampler)
+
+
+def _warm_source(storage: optuna.storages.BaseStorage, text: str) -> tuple[optuna.Study, Gains]:
+    """The study a warm start names, and its baseline's gains (its first scenario's)."""
+    name, _ = parse_warm(text)
+    try:
+        source = optuna.load_study(study_name=name, storage=storage)
+    except KeyError:
+        raise StartError(f"warm start: no study named {name!r} in this storage") from None
+    raw = source.user_attrs.get(st.STUDY_SPEC)
+    try:
+        if raw is None:
+            raise TunerError("it has no sdre-tune spec")
+        src = StudySpec.from_stored({**json.loads(raw), "n_trials": 1})
+        return source, src.build_scenarios()[0].paper_gains
+    except (TunerError, ModelInputError, ValueError) as exc:
+        raise StartError(f"warm start: cannot read study {name!r}: {exc}") from None
 
 
 def scenario_overrides(duration: float | None, loop: LoopSpec | None) -> dict[str, Any]:
@@ -549,13 +734,17 @@ def create_study(
     if st.STUDY_SPEC not in study.user_attrs:
         study.set_user_attr(st.STUDY_SPEC, json.dumps(spec.identity()))
         study.set_user_attr(st.STUDY_N_TRIALS, spec.n_trials)
+    if prepared.warm is not None and st.STUDY_WARM_START not in study.user_attrs:
+        study.set_user_attr(st.STUDY_WARM_START, prepared.warm.to_json())
     if prepared.conditions is not None and st.STUDY_CONDITIONS not in study.user_attrs:
         study.set_user_attr(st.STUDY_CONDITIONS, [c.to_json() for c in prepared.conditions])
     if spec.n_trials != study.user_attrs.get(st.STUDY_N_TRIALS):
         study.set_user_attr(st.STUDY_N_TRIALS, spec.n_trials)  # a resume may extend the budget
     # Asked of the storage itself, not the study's cache (which would keep every trial).
     if not st.has_paper_trial(storage, study_id(study)):
+        # A new study: its baseline, then its starts (``tuner.starts``).
         enqueue_paper(study, prepared)
+        enqueue_starts(study, prepared, prepared.warm, spec.n_trials)
     return study
 
 
@@ -596,6 +785,7 @@ def open_tuning(
     prepared = prepare(spec)
     if storage is None:
         storage = open_storage(storage_url)
+    prepared = resolve_starts(spec, storage, prepared)
     stored = stored_conditions(storage, spec.name)
     if stored is not None:
         prepared = dataclasses.replace(prepared, conditions=stored)
@@ -604,16 +794,25 @@ def open_tuning(
     aggregation = (
         (spec.conditions.aggregate, spec.conditions.alpha) if spec.conditions else ("mean", 1.0)
     )
+    adversarial = spec.conditions.adversarial if spec.conditions else None
     objective = SdreObjective(
         prepared.scenarios,
         spec.objective,
         engine=engine,
         conditions=prepared.conditions,
         aggregation=aggregation,
+        extra_conditions=adversarial.max_added if adversarial else 0,
     )
     study = create_study(spec, storage, prepared)
     use_light_reads(study)
     return Tuning(spec, study, prepared.space, objective, storage_url)
+
+
+def added_conditions(study: optuna.Study) -> list[dict[str, Any]]:
+    """An adversarial study's found conditions, in the order found (``Found.to_json`` with
+    the trial that searched and the trial searched against); [] for any other study. Read
+    from the storage, not the study's cache: another process may have added one."""
+    return st.added_conditions_of(storage_of(study).get_study_user_attrs(study_id(study)))
 
 
 def stored_conditions(storage: optuna.storages.BaseStorage, name: str) -> list[Condition] | None:
@@ -691,7 +890,11 @@ def _optimize(
     n_trials: int | None = None,
 ) -> None:
     cbs: list[Callable[[optuna.Study, FrozenTrial], None]] = [
-        optuna.study.MaxTrialsCallback(tuning.spec.n_trials, states=None),
+        # Every trial started counts (running ones too), but not the enqueued ones waiting.
+        optuna.study.MaxTrialsCallback(
+            tuning.spec.n_trials,
+            states=(TrialState.COMPLETE, TrialState.PRUNED, TrialState.FAIL, TrialState.RUNNING),
+        ),
         *callbacks,
     ]
     tuning.study.optimize(
@@ -740,9 +943,15 @@ def best_of(study: optuna.Study) -> list[FrozenTrial]:
         front = list(study.best_trials)
     except ValueError:
         return []
-    if not any(st.is_failure(t) for t in front):
+    grown = any(k.startswith(st.ADDED_CONDITION_PREFIX) for k in study.user_attrs)
+    if not grown and not any(st.is_failure(t) for t in front):
         return front
     ran = st.completed_candidates(study)
+    if grown:
+        # An adversarial study's values compare only on one set: its best is among the
+        # trials that flew the largest (the re-scored best of the set before among them).
+        largest = max((t.user_attrs.get(st.CONDITION_SET, 0) for t in ran), default=0)
+        ran = [t for t in ran if t.user_attrs.get(st.CONDITION_SET, 0) == largest]
     return [min(ran, key=lambda t: t.values[0])] if ran else []
 
 
@@ -767,6 +976,7 @@ __all__ = [
     "StudySpec",
     "TunerError",
     "Tuning",
+    "added_conditions",
     "best_of",
     "best_trials",
     "chosen_trial",
@@ -775,6 +985,7 @@ __all__ = [
     "open_storage",
     "open_tuning",
     "prepare",
+    "resolve_starts",
     "run_tuning",
     "scenario_overrides",
     "stored_conditions",

@@ -112,7 +112,12 @@ function buildFields(root, schema, prefix, meta) {
       continue;
     }
     const special = SPECIAL[path];
-    out.push(special ? special(path, s, meta) : fieldLabel(path, s, leafInput(path, s)));
+    const input = special ? null : leafInput(path, s);
+    if (input && s["x-robust-default"] !== undefined) {
+      input.dataset.nominal = input.placeholder;
+      input.dataset.robust = "robust study's default: " + shown(s["x-robust-default"]);
+    }
+    out.push(special ? special(path, s, meta) : fieldLabel(path, s, input));
   }
   return out;
 }
@@ -200,6 +205,21 @@ async function setupForm() {
     fs.append(grid);
     holder.append(fs);
   }
+  // A robust study (any robustness setting given) searches a narrower space by default
+  // (tuner.space.ROBUST_SPACE): the fields that default otherwise for it say so.
+  const robust = holder.querySelector('fieldset[data-group="robust"]');
+  const showSpaceDefaults = () => {
+    const isRobust = Array.from(robust.querySelectorAll("[name]")).some((f) => f.value !== "");
+    for (const f of holder.querySelectorAll("[data-robust]")) {
+      f.placeholder = isRobust ? f.dataset.robust : f.dataset.nominal;
+    }
+    document.getElementById("launch-kind").textContent = isRobust
+      ? "A robust study: the search space defaults to x/÷10 around the baseline with a Q scale in 0.1 .. 1000."
+      : "A nominal study: the search space defaults to x/÷1000 around the baseline.";
+  };
+  robust.addEventListener("input", showSpaceDefaults);
+  robust.addEventListener("change", showSpaceDefaults);
+  showSpaceDefaults();
   form.elements.token.value = token();
   form.addEventListener("submit", async (ev) => {
     ev.preventDefault();

@@ -94,6 +94,7 @@ function facts(s) {
   document.getElementById("ros2-link").href = `${API}/studies/${s.id}/export?format=ros2`;
   document.getElementById("json-link").href = `${API}/studies/${s.id}/export?format=json`;
   settingsTable(s.spec);
+  addedTable(s);
   if (s.optuna_study_id !== null) {
     document.getElementById("optuna-link").href = `/dashboard/studies/${s.optuna_study_id}`;
   }
@@ -107,6 +108,32 @@ function facts(s) {
     "in the paged trials API (GET /api/v1/studies/{id}/trials?offset=...&limit=500).";
   const cancel = document.getElementById("cancel");
   cancel.hidden = !["queued", "running"].includes(s.state);
+}
+
+// An adversarial study's found conditions (GET /studies/{id}: added_conditions), one row
+// each: when it was found, against which trial, how bad it was for that trial, the search's
+// cost, and what the condition is (its largest factor moves and its current).
+function addedTable(s) {
+  const card = document.getElementById("added-card");
+  const found = s.added_conditions;
+  const adv = s.spec.conditions && s.spec.conditions.adversarial;
+  card.hidden = !adv;
+  if (!adv) return;
+  document.getElementById("added-note").textContent =
+    `Every ${adv.every} trials a search of ${adv.budget} runs looks for the condition under which the current best does worst; ` +
+    `each one found joins the set every later trial flies (${(found || []).length} of at most ${adv.max_added} so far). ` +
+    "The best is chosen among the trials that flew the largest set.";
+  const moves = (c) => Object.entries(c.perturb).map(([k, f]) => [k, f - 1])
+    .sort((a, b) => Math.abs(b[1]) - Math.abs(a[1])).slice(0, 4)
+    .map(([k, d]) => `${k} ${d >= 0 ? "+" : ""}${(100 * d).toFixed(0)} %`).join(", ");
+  document.getElementById("added-table").replaceChildren(
+    el("thead", {}, el("tr", {}, ...["#", "at trial", "against", "score", "runs", "largest moves", "current, m/s"].map((t) => el("th", { text: t })))),
+    el("tbody", {}, ...(found || []).map((f, i) => el("tr", { "data-added": String(i + 1) },
+      el("td", { class: "num", text: String(i + 1) }), el("td", { class: "num", text: String(f.trial) }),
+      el("td", { class: "num", text: String(f.against) }),
+      el("td", { class: "num", text: f.diverged ? "diverged" : fmt(f.score) }),
+      el("td", { class: "num", text: String(f.runs) }), el("td", { text: moves(f.condition) }),
+      el("td", { text: f.condition.current.map((c) => c.toFixed(2)).join(", ") })))));
 }
 
 // Every setting of the study's spec, one row per leaf (conditions.alpha, loop.delay, ...),
@@ -143,6 +170,13 @@ async function settingsTable(spec) {
     el("tbody", {}, ...rows.map(([g, path, v, unit, help]) => el("tr", { "data-setting": path, title: help },
       el("td", { text: SETTING_SECTIONS[g] || g }), el("td", {}, el("code", { text: path })),
       el("td", { class: "num", text: v }), el("td", { text: unit })))));
+  // Say where the search started and, for a robust study, why its space is narrower.
+  const notes = [];
+  if (spec.conditions) notes.push("A robust study: its space defaults to factor 10 around the baseline and a Q scale in [0.1, 1000] (the nominal default, x/÷1000, is mostly candidates too stiff on some condition); the values above are the ones it searched.");
+  if (spec.warm_start) notes.push(`Warm-started from ${spec.warm_start}: that study's best candidates were enqueued after the baseline (weights carried relative to each study's baseline).`);
+  const cap = el("caption", { id: "settings-note", text: notes.join(" ") });
+  cap.hidden = notes.length === 0;
+  table.prepend(cap);
   table.dataset.done = "1";
 }
 
@@ -398,6 +432,13 @@ function robustPlots(best) {
         ...labels.map((l) => el("td", { class: "num", text: fmt(cert.gains[l].metrics[metric][q] * scale) }))));
     }
   }
+  if (labels.every((l) => cert.gains[l].worst_case)) {
+    // The worst case a search found within the ranges (tuner.adversary), beside the percentiles.
+    for (const [metric, unit] of [["position", "m"], ["yaw", "rad"]]) {
+      rows.push(el("tr", { "data-worst": metric }, el("td", { text: `${metric} worst case found (${unit}; ${cert.gains[labels[0]].worst_case.runs} runs)` }),
+        ...labels.map((l) => { const w = cert.gains[l].worst_case; return el("td", { class: "num", text: w.diverged ? "diverged" : fmt(w[metric]) }); })));
+    }
+  }
   if (cert.spec && Object.keys(cert.spec).length) {
     rows.push(el("tr", {}, el("td", { text: "meets " + Object.entries(cert.spec).map(([k, v]) => `${k} ≤ ${v}`).join(", ") }),
       ...labels.map((l) => el("td", { class: "num", text: fmt(100 * cert.gains[l].meets_spec, 3) + " %" }))));
@@ -431,7 +472,7 @@ function certifyControl(best) {
     button.disabled = true;
     try {
       let job = await api(`/studies/${STUDY_ID}/trials/${trial}/certify`, {
-        method: "POST", body: JSON.stringify({ conditions: n, spec }),
+        method: "POST", body: JSON.stringify({ conditions: n, spec, worst_case: Number(document.getElementById("certify-worst").value || 0) }),
       });
       certifying = job;
       while (job.state === "queued" || job.state === "running") {

@@ -19,7 +19,7 @@ from api.responses import job_out
 from api.schemas import CertifyRunIn, IdentifyIn, JobOut, JobPage
 from api.uploads import resolve_vehicle_ref
 from tuner.candidate import CandidateError, candidate_of, group_names, with_defaults
-from tuner.certify import CertifyError, check_spec
+from tuner.certify import CertifyError, check_spec, check_worst_case
 from tuner.conditions import ConditionsSpec
 
 router = APIRouter(tags=["jobs"])
@@ -82,6 +82,7 @@ def certify_gains(s: Db, ctx: Ctx, request: Request, body: CertifyRunIn) -> JSON
     if unknown:
         raise InputError(f"groups: unknown group {unknown[0]!r} (known: see /meta)")
     try:
+        check_worst_case(body.worst_case)
         check_spec(body.spec)
         tuned = candidate_of({"Q": body.Q, "R": body.R, **body.groups}, "body")
     except (CertifyError, CandidateError) as exc:
@@ -97,6 +98,7 @@ def certify_gains(s: Db, ctx: Ctx, request: Request, body: CertifyRunIn) -> JSON
         "n": body.conditions,
         "seed": body.seed,
         "spec": body.spec,
+        "worst_case": body.worst_case,
         "conditions": (body.conditions_spec or ConditionsSpec()).model_dump(mode="json"),
         "target": None,
     }

@@ -31,7 +31,7 @@ from api.schemas import (
 from api.specs import spec_of
 from tuner import storage as st
 from tuner.candidate import with_defaults
-from tuner.certify import CertifyError, check_spec
+from tuner.certify import CertifyError, check_spec, check_worst_case
 from tuner.conditions import ConditionsSpec
 from tuner.export import DEFAULT_NODE, FORMATS, ExportError, check_format, provenance_of, render
 from tuner.optuna_adapter import trial_id
@@ -368,6 +368,7 @@ def certify_trial(
     if spec.conditions is not None and spec.seed is not None and held_out == spec.seed:
         raise InputError(f"seed {held_out} is the study's own: held-out conditions need another")
     try:
+        check_worst_case(body.worst_case)
         check_spec(body.spec)
     except CertifyError as exc:
         raise InputError(str(exc)) from None
@@ -382,6 +383,7 @@ def certify_trial(
         "n": body.conditions,
         "seed": held_out,
         "spec": body.spec,
+        "worst_case": body.worst_case,
         "conditions": (spec.conditions or ConditionsSpec()).model_dump(mode="json"),
         "target": {"study": row.id, "name": row.name, "trial": number},
     }

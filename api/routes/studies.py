@@ -6,6 +6,7 @@ from typing import Annotated
 
 import sqlalchemy as sa
 from fastapi import APIRouter, Body, Query
+from starlette.concurrency import run_in_threadpool
 
 from api import queue
 from api.db import STATES, StudyRow
@@ -14,6 +15,7 @@ from api.errors import InputError
 from api.responses import study_out
 from api.schemas import StudyIn, StudyOut, StudyPage
 from api.uploads import resolve_study
+from tuner import storage as st
 
 router = APIRouter(prefix="/studies", tags=["studies"])
 
@@ -57,8 +59,13 @@ async def list_studies(
 
 @router.get("/{study_id}", response_model=StudyOut)
 async def get_study(row: Study, ctx: Ctx) -> StudyOut:
-    """One study."""
-    return study_out(row, ctx.optuna_id(row.name))
+    """One study (an adversarial one with the conditions it has found)."""
+    out = study_out(row, ctx.optuna_id(row.name))
+    if (row.spec.get("conditions") or {}).get("adversarial") and out.optuna_study_id is not None:
+        sid = out.optuna_study_id
+        attrs = await run_in_threadpool(ctx.storage.get_study_user_attrs, sid)
+        out.added_conditions = st.added_conditions_of(attrs)
+    return out
 
 
 @router.post("/{study_id}/cancel", response_model=StudyOut, dependencies=[AUTH])

@@ -275,6 +275,18 @@ def test_a_diverging_simulation_is_a_result_not_an_error(client: TestClient) -> 
         ({"name": "ok", "scenarios": ["station"], "duration": 0.1}, "duration"),
         ({"name": "ok", "scenarios": ["station"], "duration": 1e9}, "duration"),
         ({"name": "ok", "scenarios": ["station"], "extra": 1}, "extra"),
+        ({"name": "ok", "scenarios": ["station"], "warm_start": "nosuch"}, "no study named"),
+        ({"name": "ok", "scenarios": ["station"], "warm_start": "x:0"}, "between 1 and 1000"),
+        ({"name": "ok", "scenarios": ["station"], "warm_start": "a b"}, "STUDY or STUDY:N"),
+        ({"name": "ok", "scenarios": ["station"], "warm_start": "ok"}, "from itself"),
+        (
+            {"name": "ok", "scenarios": ["station"], "conditions": {"adversarial": {"budget": 2}}},
+            "the worst-case budget must be between 4 and 1024",
+        ),
+        (
+            {"name": "ok", "scenarios": ["station"], "conditions": {"adversarial": {"every": 0}}},
+            "conditions.adversarial.every",
+        ),
         (
             {"name": "ok", "scenarios": ["station"], "objective": {"weights": {"error": -1}}},
             "objective.weights.error",
@@ -503,6 +515,8 @@ def test_a_robust_study_is_certified_stored_and_exported(client: TestClient, db_
         ({"spec": {"depth": 1.0}}, 422, "unknown metric 'depth'"),
         ({"spec": {"position": -1.0}}, 422, ">= 0"),
         ({"seed": 4}, 422, "the study's own"),
+        ({"worst_case": 1}, 422, "worst-case search takes 0"),
+        ({"worst_case": 5000}, 422, "worst_case"),
     ],
 )
 def test_bad_certifications(

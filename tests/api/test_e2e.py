@@ -117,6 +117,13 @@ def test_cli_talks_to_the_service(server: LocalService, tmp_path: Path) -> None:
         run_cli("studies", "create", "--name", "bad", "--scenario", "moon", *url),
         "unknown scenario 'moon'",
     )
+    warm = ("studies", "create", "--name", "w", "--scenario", "station", "--trials", "3")
+    assert_one_line_error(run_cli(*warm, "--warm-start", "nope:2", *url), "no study named 'nope'")
+    proc = run_cli(*warm, "--duration", "5", "--warm-start", "via-cli:1", *url)
+    assert proc.returncode == 0, proc.stderr
+    wait_state(server, 2, ("completed",))
+    w = run_cli("studies", "export", "2", *url)
+    assert w.returncode == 0 and "warm_start: via-cli:1" in w.stdout
     assert_one_line_error(
         run_cli("studies", "list", "--url", f"http://127.0.0.1:{free_port()}"),
         "cannot reach the service",

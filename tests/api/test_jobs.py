@@ -131,6 +131,33 @@ def test_a_certification_is_the_same_whatever_its_split_and_the_same_as_the_cli_
     assert done["result"]["conditions"] == 130 and done["result"]["seed"] == 7
 
 
+def test_a_certification_job_reports_the_worst_case_found_as_the_cli_does(
+    client: TestClient, db_url: str
+) -> None:
+    job = _job(
+        client, client.post(f"{V1}/certify", json={**CERT, "conditions": 4, "worst_case": 4})
+    )
+    Worker(db_url, poll=0.1).run(exit_when_idle=True)
+    done = client.get(job["url"]).json()
+    assert done["state"] == "completed", done
+    sc = get_scenario("station", duration=5.0)
+    local = certify(
+        {"baseline": sc.paper_gains, "tuned": Gains(tuple(CERT["Q"]), tuple(CERT["R"]))},
+        sc,
+        n=4,
+        seed=CERT.get("seed", 1),
+        conditions=ConditionsSpec(),
+        worst_case=4,
+    ).to_json()
+    for label in ("baseline", "tuned"):
+        got, want = (
+            done["result"]["gains"][label]["worst_case"],
+            local["gains"][label]["worst_case"],
+        )
+        assert got["condition"] == want["condition"] and got["runs"] == 4
+        assert got["position"] == pytest.approx(want["position"], rel=1e-9)
+
+
 def test_a_trial_s_certification_job_is_stored_with_the_trial(
     client: TestClient, db_url: str
 ) -> None:
@@ -256,6 +283,7 @@ def test_a_cancelled_job_is_not_run_and_an_ended_one_cannot_be_cancelled(
         ("post", "/certify", {**CERT, "scenario": "nope"}, 422, "nope"),
         ("post", "/certify", {**CERT, "mission": "m"}, 422, "one of the two"),
         ("post", "/certify", {**CERT, "loop": {"delay": -1}}, 422, "delay"),
+        ("post", "/certify", {**CERT, "worst_case": 1}, 422, "worst-case search takes 0"),
     ],
 )
 def test_bad_job_requests_are_json_errors(

@@ -189,6 +189,59 @@ def test_reaper_returns_the_slot_and_reenqueues_the_paper(client: TestClient, db
     assert len(papers) == 1 and row.paper_value == pytest.approx(papers[0].value)
 
 
+def test_a_warm_start_through_the_service_and_a_lost_start_tried_again(
+    client: TestClient, db_url: str
+) -> None:
+    post_study(client, "src", n_trials=4)
+    run_worker(db_url)
+    s = post_study(client, "warm", n_trials=4, warm_start="src:2")
+    engine = make_engine(db_url)
+    storage = optuna.storages.RDBStorage(db_url)
+    study = _study(db_url, "warm")
+    # A worker takes the baseline and the first start, and dies in them.
+    for _ in range(2):
+        c = queue.claim(engine, "ghost")
+        assert c is not None
+        trial = study.ask()
+        queue.set_trial(engine, c.id, trial.number)
+    first = study.get_trials()[1].user_attrs["start"]
+    assert first["kind"] == "warm" and first["study"] == "src"
+    time.sleep(1.1)
+    assert queue.reap(engine, storage, lease=1.0) == 2
+    run_worker(db_url)
+    assert _row(db_url, s["id"]).state == "completed"
+    trials = _study(db_url, "warm").get_trials()
+    again = [
+        t for t in trials if t.user_attrs.get("start") == first and not t.user_attrs.get("lost")
+    ]
+    assert len(again) == 1 and again[0].state.is_finished()  # the lost start ran again
+    page = client.get(f"{V1}/studies/{s['id']}/trials").json()["items"]
+    carried = [t["trial"] for t in study.user_attrs["sdre_tune_warm_start"]["trials"][:2]]
+    assert {t["start"]["trial"] for t in page if t["start"]} == set(carried)
+    export = client.get(f"{V1}/studies/{s['id']}/export")
+    assert export.status_code == 200 and "warm_start: src:2" in export.text
+
+
+def test_an_adversarial_study_through_the_service(client: TestClient, db_url: str) -> None:
+    adversarial = {"every": 3, "budget": 4, "max_added": 1}
+    s = post_study(client, "adv", n_trials=7, conditions={"k": 2, "adversarial": adversarial})
+    run_worker(db_url)
+    out = client.get(f"{V1}/studies/{s['id']}").json()
+    assert out["state"] == "completed"
+    (found,) = out["added_conditions"]
+    assert found["trial"] == 3 and found["runs"] == 4 and "perturb" in found["condition"]
+    trials = {t.number: t for t in _study(db_url, "adv").get_trials()}
+    best = trials[out["best_trial"]]
+    # The best is among the trials that flew the grown set (3 conditions), the re-scored
+    # best of the two before among them.
+    assert best.user_attrs["condition_set"] == 3
+    grown = [t for t in trials.values() if t.user_attrs.get("condition_set") == 3 and t.values]
+    assert out["best_value"] == pytest.approx(min(t.values[0] for t in grown))
+    assert any(t.user_attrs.get("start", {}).get("kind") == "re-score" for t in grown)
+    plain = client.get(f"{V1}/studies/{post_study(client, 'plain')['id']}").json()
+    assert plain["added_conditions"] is None
+
+
 def test_an_orphaned_running_trial_is_failed(client: TestClient, db_url: str) -> None:
     # A worker that died between ask() and recording the trial on its claim.
     post_study(client, "orph", n_trials=2)

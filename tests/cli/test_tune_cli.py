@@ -68,6 +68,8 @@ def test_tune_export_resume_and_resimulate(tmp_path: Path) -> None:
         (("--weight", "variation=-1"), "weights.variation: Value error, must be a finite"),
         (("--failure-value", "1"), "failure_value: Value error, must be between 10"),
         (("--peak-cap", "0"), "peak_cap: Value error, must be between 0.1"),
+        (("--warm-start", "nosuch:3"), "warm start: no study named 'nosuch'"),
+        (("--warm-start", "x:5000"), "N must be between 1 and 1000"),
     ],
 )
 def test_tune_bad_input(tmp_path: Path, args: tuple[str, ...], needle: str) -> None:
