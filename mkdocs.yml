@@ -88,6 +88,7 @@ nav:
       - The navigation loop: results/navigation.md
       - Identification from a log: results/identification.md
       - The thrusters a vehicle has: results/thrusters.md
+      - Warm start: results/warm-start.md
       - Samplers compared: results/samplers.md
       - Studies of 100,000 trials: results/scale.md
       - Scale history: results/scale-history.md

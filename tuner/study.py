@@ -23,6 +23,7 @@ import json
 import math
 import re
 import time
+import warnings
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
@@ -563,6 +564,11 @@ def _pruner(name: str) -> optuna.pruners.BasePruner:
     if name == "halving":
         return optuna.pruners.SuccessiveHalvingPruner()
     if name == "wilcoxon":
+        # An adversarial study's set grows: a trial then has condition steps its best lacks,
+        # which the pruner leaves out (as it should) with a warning per trial.
+        warnings.filterwarnings(
+            "ignore", message="WilcoxonPruner finds steps existing", category=UserWarning
+        )
         # Each condition's value is one step: a candidate stops once it is significantly
         # worse than the best on the conditions seen so far (p < 0.1).
         return WilcoxonPruner(p_threshold=0.1, n_startup_steps=4)

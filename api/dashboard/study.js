@@ -113,22 +113,25 @@ function facts(s) {
 // An adversarial study's found conditions (GET /studies/{id}: added_conditions), one row
 // each: when it was found, against which trial, how bad it was for that trial, the search's
 // cost, and what the condition is (its largest factor moves and its current).
-function addedTable(s) {
+let addedSeen = -1; // n_done when the conditions were last read
+async function addedTable(s) {
   const card = document.getElementById("added-card");
-  const found = s.added_conditions;
   const adv = s.spec.conditions && s.spec.conditions.adversarial;
   card.hidden = !adv;
-  if (!adv) return;
+  if (!adv || s.n_done === addedSeen) return;
+  addedSeen = s.n_done;
+  // Not in the polled summary (kept small): the study itself, once per new trial.
+  const found = (await api(`/studies/${STUDY_ID}`)).added_conditions || [];
   document.getElementById("added-note").textContent =
     `Every ${adv.every} trials a search of ${adv.budget} runs looks for the condition under which the current best does worst; ` +
-    `each one found joins the set every later trial flies (${(found || []).length} of at most ${adv.max_added} so far). ` +
+    `each one found joins the set every later trial flies (${found.length} of at most ${adv.max_added} so far). ` +
     "The best is chosen among the trials that flew the largest set.";
   const moves = (c) => Object.entries(c.perturb).map(([k, f]) => [k, f - 1])
     .sort((a, b) => Math.abs(b[1]) - Math.abs(a[1])).slice(0, 4)
     .map(([k, d]) => `${k} ${d >= 0 ? "+" : ""}${(100 * d).toFixed(0)} %`).join(", ");
   document.getElementById("added-table").replaceChildren(
     el("thead", {}, el("tr", {}, ...["#", "at trial", "against", "score", "runs", "largest moves", "current, m/s"].map((t) => el("th", { text: t })))),
-    el("tbody", {}, ...(found || []).map((f, i) => el("tr", { "data-added": String(i + 1) },
+    el("tbody", {}, ...found.map((f, i) => el("tr", { "data-added": String(i + 1) },
       el("td", { class: "num", text: String(i + 1) }), el("td", { class: "num", text: String(f.trial) }),
       el("td", { class: "num", text: String(f.against) }),
       el("td", { class: "num", text: f.diverged ? "diverged" : fmt(f.score) }),

@@ -56,6 +56,17 @@ def live(tmp_path_factory: pytest.TempPathFactory) -> Iterator[LocalService]:
             "conditions": {"k": 3},
             "pruner": "none",
         },
+        # An adversarial robust study: a search at trial 2, the best flown again at 3.
+        {
+            "name": "robust-adv",
+            "scenarios": ["station-real"],
+            "sampler": "random",
+            "n_trials": 5,
+            "seed": 3,
+            "duration": 5.0,
+            "conditions": {"k": 2, "adversarial": {"every": 2, "budget": 4, "max_added": 1}},
+            "pruner": "none",
+        },
         # A mission of its own on the BlueROV2 Heavy (inline), its baseline from Bryson's rule.
         {
             "name": "rov-survey",
@@ -320,6 +331,49 @@ def test_robust_study_page_shows_conditions_and_certification(
     assert "unset" in settings.locator("tr[data-setting='loop']").inner_text()
     assert "best ÷ paper" in p.locator("#error-table").inner_text()
     assert "saturated steps (%)" in p.locator("#error-table").inner_text()
+
+
+def test_an_adversarial_study_page_shows_the_conditions_found_and_a_worst_case(
+    live: LocalService, page: tuple[Page, Console]
+) -> None:
+    p, _ = page
+    s = wait_study(live, "robust-adv")
+    (found,) = live.get(f"/api/v1/studies/{s['id']}").json()["added_conditions"]
+    p.goto(f"{live.url}/studies/{s['id']}")
+    row = p.locator("#added-table tr[data-added='1']")
+    row.wait_for()
+    cells = row.locator("td").all_inner_texts()
+    assert cells[1] == str(found["trial"]) and cells[2] == str(found["against"])
+    assert cells[4] == "4" and "%" in cells[5]
+    assert "Every 2 trials a search of 4 runs" in p.locator("#added-note").inner_text()
+    assert "1 of at most 1" in p.locator("#added-note").inner_text()
+    # The robust space the study searched, said on the page.
+    assert "A robust study" in p.locator("#settings-note").inner_text()
+    # A certification with a worst-case search, from the page.
+    p.fill("#certify-n", "2")
+    p.fill("#certify-worst", "4")
+    p.click("#certify-run")
+    p.locator("#certify-status", has_text="completed: 2 conditions").wait_for(timeout=120_000)
+    worst = p.locator("#cert-table tr[data-worst='position']")
+    worst.wait_for()
+    assert "4 runs" in worst.inner_text()
+
+
+def test_the_form_shows_a_robust_studys_space_defaults(
+    live: LocalService, page: tuple[Page, Console]
+) -> None:
+    p, _ = page
+    p.goto(live.url + "/")
+    factor = p.locator("#launch [name='space.factor']")
+    factor.wait_for()
+    assert factor.get_attribute("placeholder") == "default: 1000"
+    assert "nominal study" in p.locator("#launch-kind").inner_text()
+    p.locator("#launch [name='conditions.k']").fill("8")
+    assert factor.get_attribute("placeholder") == "robust study's default: 10"
+    scale = p.locator("#launch [name='space.scale']").get_attribute("placeholder") or ""
+    assert "[0.1,1000]" in scale and "robust study" in p.locator("#launch-kind").inner_text()
+    p.locator("#launch [name='conditions.k']").fill("")
+    assert factor.get_attribute("placeholder") == "default: 1000"
 
 
 def test_launch_with_uploaded_mission_and_vehicle_files(
