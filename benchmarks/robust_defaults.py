@@ -29,7 +29,11 @@ sys.path.insert(0, str(ROOT))
 
 def _args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scenarios", default="spiral-path-nav,station-nav")
+    ap.add_argument(
+        "--scenarios",
+        default="spiral-path-nav,station-nav",
+        help="scenario names or mission files (.yaml), comma-separated",
+    )
     ap.add_argument("--seeds", type=int, default=3, help="studies per scenario (seeds 1..N)")
     ap.add_argument("--trials", type=int, default=40)
     ap.add_argument("--k", type=int, default=8, help="conditions per candidate")
@@ -49,9 +53,14 @@ def study(scenario: str, seed: int, a: argparse.Namespace, url: str) -> dict[str
     from tuner.study import StudySpec, open_tuning, run_tuning
 
     optuna.logging.set_verbosity(optuna.logging.ERROR)
+    from tuner.missions import mission_from_file
+
+    # A name ending in .yaml is a mission file (a vehicle and mission no issue names).
+    mission = [mission_from_file(scenario)] if scenario.endswith(".yaml") else []
     body: dict[str, Any] = {
-        "name": f"{scenario}-{seed}",
-        "scenarios": [scenario],
+        "name": f"{Path(scenario).stem}-{seed}",
+        "scenarios": [] if mission else [scenario],
+        "missions": mission,
         "groups": ["filter", "command"],
         "sampler": "tpe",
         "n_trials": a.trials,
