@@ -89,6 +89,7 @@ nav:
       - Identification from a log: results/identification.md
       - The thrusters a vehicle has: results/thrusters.md
       - Warm start: results/warm-start.md
+      - "Robust studies: defaults and worst cases": results/adversarial.md
       - Samplers compared: results/samplers.md
       - Studies of 100,000 trials: results/scale.md
       - Scale history: results/scale-history.md
