@@ -22,7 +22,7 @@ matrix with the segments' starts eliminated, inflated by the residuals' autocorr
 (Bartlett) where the model does not explain everything.
 
 The model is the one of ``sim_core.vehicle`` (M diagonal, the origin at the centre of
-gravity) in the parameters' terms; ``tests/sim_core/test_output_error.py`` checks it against
+gravity) in the parameters' terms; ``tests/sim_core/test_identification.py`` checks it against
 the simulator's plant.
 """
 
@@ -50,6 +50,9 @@ _ADD, _LIN, _QUAD, _RES = 0, 6, 12, 18
 #: The final solve's tolerances (cost, step, gradient): 1e-10 and 1e-12 move no estimate by more
 #: than 0.02 of its standard error (measured on a 5-minute log, 2026-12-24).
 TOL = 1e-8
+#: Weighted solves at most, each with the noise of the one before's residuals, and the change
+#: of every channel's noise under which it has settled.
+RELAXATIONS, RELAXED = 4, 0.1
 #: Gauss-Newton steps of a segment's start for each candidate: to convergence (it stops when
 #: a step no longer lowers the residual), so that the residuals are a function of the
 #: parameters alone, as ``least_squares`` needs them; from the last solution 2-3 suffice.
@@ -57,8 +60,13 @@ INNER_ITERATIONS = 12
 
 
 @njit(cache=True)
-def _accel(th: Array, rigid: Array, tau: Array, nu: Array, eta2: Array, out: Array) -> None:
-    """nu_dot = M^-1 (tau - C(nu) nu - D(nu) nu - g(eta2)), M = diag(rigid - X_udot ..)."""
+def _accel(
+    th: Array, rigid: Array, tau: Array, nu: Array, sph: float, cph: float, sth: float,
+    cth: float, out: Array,
+) -> None:  # fmt: skip
+    """nu_dot = M^-1 (tau - C(nu) nu - D(nu) nu - g(eta2)), M = diag(rigid - X_udot ..); the
+    roll's and pitch's sines and cosines are the caller's (``_deriv`` needs them too: the
+    transcendental calls are most of a step's cost)."""
     m1 = rigid[0] - th[_ADD]
     m2 = rigid[1] - th[_ADD + 1]
     m3 = rigid[2] - th[_ADD + 2]
@@ -72,8 +80,6 @@ def _accel(th: Array, rigid: Array, tau: Array, nu: Array, eta2: Array, out: Arr
     c3 = (m3 - m2) * w * v + (i3 - i2) * r * q
     c4 = (m1 - m3) * u * w + (i1 - i3) * p * r
     c5 = (m2 - m1) * u * v + (i2 - i1) * p * q
-    sph, cph = math.sin(eta2[0]), math.cos(eta2[0])
-    sth, cth = math.sin(eta2[1]), math.cos(eta2[1])
     wb, bx, by, bz = th[_RES], th[_RES + 1], th[_RES + 2], th[_RES + 3]
     g0 = wb * sth
     g1 = -wb * cth * sph
@@ -93,9 +99,10 @@ def _accel(th: Array, rigid: Array, tau: Array, nu: Array, eta2: Array, out: Arr
 @njit(cache=True)
 def _deriv(th: Array, rigid: Array, tau: Array, s: Array, out: Array) -> None:
     """The 9-state's derivative: s = (nu, phi, theta, psi)."""
-    _accel(th, rigid, tau, s[:6], s[6:9], out[:6])
     sph, cph = math.sin(s[6]), math.cos(s[6])
-    cth, tth = math.cos(s[7]), math.tan(s[7])
+    sth, cth = math.sin(s[7]), math.cos(s[7])
+    _accel(th, rigid, tau, s[:6], sph, cph, sth, cth, out[:6])
+    tth = sth / cth
     p, q, r = s[3], s[4], s[5]
     out[6] = p + sph * tth * q + cph * tth * r
     out[7] = cph * q - sph * r
@@ -199,19 +206,24 @@ def _fit_start(
     meas: Array,
     w: Array,
     iterations: int,
-) -> None:
+    base: Array,
+    pert: Array,
+    js: Array,
+    r: Array,
+) -> bool:
     """The segment's start that best fits its measurements for these parameters:
     Levenberg-Marquardt from ``s0`` (in place; the last solution, so a few steps converge;
     the damping grows where a step would not lower the residual, so a start far off still
-    converges, and the residuals are a function of the parameters alone)."""
-    base = np.empty((n, 9))
-    pert = np.empty((n, 9))
-    js = np.empty((9 * n, 9))
-    r = np.empty(9 * n)
+    converges, and the residuals are a function of the parameters alone).
+
+    Returns whether ``r`` and ``js`` hold ``_start_columns`` at the final ``s0`` (the last
+    step was refused, as at convergence), so the caller need not integrate them again."""
     r_try = np.empty(9 * n)
     lam = 1e-3
+    current = False
     for _ in range(iterations):
         _start_columns(th, rigid, tau, dt, k0, n, s0, meas, w, base, pert, js, r)
+        current = True
         cost = float(r @ r)
         a = js.T @ js
         g = js.T @ r
@@ -232,12 +244,14 @@ def _fit_start(
             new = float(r_try @ r_try)
             if new < cost:
                 s0[:] = trial
+                current = False
                 lam = max(lam / 3.0, 1e-9)
                 improved = True
                 break
             lam *= 4.0
         if not improved or cost - new < 1e-12 * cost:
             break
+    return current
 
 
 @njit(cache=True, parallel=True)
@@ -258,22 +272,30 @@ def _project(
     want_jac: bool,
     res: Array,
     jac: Array,
+    js_all: Array,
 ) -> None:
     """Variable projection (Golub and Pereyra): for these parameters, each segment's start
     fitted (``_fit_start``, ``s0`` in place), its weighted residuals into ``res`` and, if
     ``want_jac``, the residuals' derivatives by the free parameters with the starts' share
     projected out, ``J_th - J_s (J_s^T J_s)^-1 J_s^T J_th``, into ``jac`` (forward
-    differences). The segments are independent: one thread each (``prange``)."""
+    differences). The segments are independent: one thread each (``prange``).
+
+    ``js_all`` (rows * 9, 9) keeps each segment's start columns between calls: with
+    ``iterations`` 0 (the Jacobian asked where the residuals were just fitted) they and
+    ``res`` are the last call's, at the same parameters, starts and weights."""
     for g in prange(len(starts)):
         n, k0, row = lengths[g], starts[g], 9 * offsets[g]
         mg = meas[offsets[g] : offsets[g] + n]
-        _fit_start(th, rigid, tau, dt, k0, n, s0[g], mg, w, iterations)
         base = np.empty((n, 9))
         pert = np.empty((n, 9))
-        js = np.empty((9 * n, 9))
-        r = np.empty(9 * n)
-        _start_columns(th, rigid, tau, dt, k0, n, s0[g], mg, w, base, pert, js, r)
-        res[row : row + 9 * n] = r
+        js = js_all[row : row + 9 * n]
+        r = res[row : row + 9 * n]
+        if iterations > 0:
+            current = _fit_start(
+                th, rigid, tau, dt, k0, n, s0[g], mg, w, iterations, base, pert, js, r
+            )
+            if not current:
+                _start_columns(th, rigid, tau, dt, k0, n, s0[g], mg, w, base, pert, js, r)
         if not want_jac:
             continue
         jt = np.empty((9 * n, len(free)))
@@ -389,6 +411,11 @@ class _Projected:
         self.s0 = np.ascontiguousarray(starts, dtype=np.float64).copy()
         self.base = np.asarray(theta0, dtype=np.float64).copy()
         self.fitted_at: Array | None = None  # the parameters s0 was last fitted for
+        self.fitted_w: Array | None = None  # and the weights
+        # The last call's residuals and start columns (``_project``'s ``js_all``): the
+        # Jacobian's call at the same point reuses them instead of integrating them again.
+        self.res = np.zeros(9 * seg.rows)
+        self.js = np.zeros((9 * seg.rows, 9))
 
     def full(self, x: Array) -> Array:
         """The full parameter vector of the free ones ``x``."""
@@ -400,18 +427,24 @@ class _Projected:
         """The weighted residuals at the measured entries (and their projected Jacobian)."""
         # least_squares asks the Jacobian where it has just asked the residuals: the starts
         # are fitted already there.
-        again = want_jac and self.fitted_at is not None and np.array_equal(self.fitted_at, x)
-        self.fitted_at = x.copy()
+        again = (
+            want_jac
+            and self.fitted_at is not None
+            and self.fitted_w is not None
+            and np.array_equal(self.fitted_at, x)
+            and np.array_equal(self.fitted_w, w)
+        )
+        self.fitted_at, self.fitted_w = x.copy(), np.array(w, dtype=np.float64)
         th, n_free, n_res = self.full(x), len(self.free), 9 * self.seg.rows
         h = 1e-6 * (np.abs(th[self.free]) + _scale(self.free, th)) if n_free else np.zeros(0)
-        res = np.empty(n_res)
         jac = np.empty((n_res, n_free)) if want_jac else np.empty((0, n_free))
         seg = self.seg
         _project(
             th, self.rigid, seg.tau, seg.dt, seg.starts, seg.lengths, self.offsets, self.s0,
-            self.meas, w, self.free, h, 0 if again else INNER_ITERATIONS, want_jac, res, jac,
+            self.meas, w, self.free, h, 0 if again else INNER_ITERATIONS, want_jac, self.res,
+            jac, self.js,
         )  # fmt: skip
-        return res[self.mask], (jac[self.mask] if want_jac else jac)
+        return self.res[self.mask], (jac[self.mask] if want_jac else jac)
 
     def solve(self, x: Array, w: Array, tol: float, max_nfev: int) -> Any:
         """``least_squares`` (trust-region reflective, bounded, exact) from ``x``."""
@@ -492,10 +525,22 @@ def refine(
         # Each channel's noise from the first solve's residuals, then the weighted solve.
         w = _rms_of(pb.evaluate(first.x, w, False)[0], w, mask)
         x = first.x
-    if n_free:
+    for _ in range(RELAXATIONS if n_free else 0):
         res = pb.solve(x, w, TOL, max_nfev)
         n_fev += int(res.nfev)
         x, converged, message = res.x, bool(res.status > 0), str(res.message)
+        if weights is not None:
+            break
+        # The relaxation of Jategaonkar's output-error method: the noise is the residuals'
+        # at the estimate, so solve again with it where the first solve's guess was off.
+        # Where the first solve stopped far from the answer its residuals overstate the
+        # noise (by up to 6 times on a 5-minute log, 2026-12-25), and the standard errors,
+        # which take the weights for the noise, with it.
+        w_new = _rms_of(pb.evaluate(x, w, False)[0], w, mask)
+        settled = bool(np.all(np.abs(w_new / w - 1.0) < RELAXED))
+        w = w_new
+        if settled:
+            break
     r, j = pb.evaluate(x, w, bool(n_free))
     d = np.full(len(mask), np.nan)
     d[mask] = r
