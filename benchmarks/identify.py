@@ -12,7 +12,8 @@ navigation loop with the typical sensors (noise seed = the vehicle's seed), logg
 ``simulate --save-log`` logs it, and identified from the bundled file as the start
 (``sdre-tune identify``'s path). Printed: per vehicle, the parameters within 3 standard
 errors and inside their 95 % interval, the held-back part's residual RMS over the noise
-(the largest channel's), and the seconds the identification took; then the totals.
+(the largest channel's), and the seconds the identification took (after a warm-up fit that
+compiles the kernels, as a first run after an install does once); then the totals.
 """
 
 from __future__ import annotations
@@ -91,10 +92,22 @@ def one(seed: int, seconds: float, folder: Path) -> dict[str, Any]:
     }
 
 
+def warm_up(folder: Path) -> float:
+    """Identify hidden vehicle 0 from a 1-minute log, untimed in the table: the first fit of
+    a process compiles the fit's kernels (or loads them from numba's cache), which a user
+    pays once per install, not once per log. Returns its seconds."""
+    t0 = time.perf_counter()
+    one(0, 60.0, folder)
+    return time.perf_counter() - t0
+
+
 def main(argv: list[str] | None = None) -> int:
     a = _args(argv)
     rows = []
     with tempfile.TemporaryDirectory() as d:
+        first = warm_up(Path(d))
+        if not a.json:
+            print(f"warm-up (compiles the fit, 1-minute log): {first:.1f} s", flush=True)
         for seed in range(a.first_seed, a.first_seed + a.vehicles):
             r = one(seed, a.seconds, Path(d))
             rows.append(r)
@@ -116,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
         "within_3se_share": sum(r["within_3se"] for r in rows) / n,
         "coverage_95": sum(r["within_95"] for r in rows) / n,
         "held_out_rms_over_noise_max": max(r["held_out_rms_over_noise_max"] for r in rows),
+        "warm_up_seconds": round(first, 2),
         "identify_seconds_median": float(np.median(times)),
         "identify_seconds_max": max(times),
         "runs": rows,
