@@ -62,6 +62,10 @@ def _random_set(seed: int, n: int) -> Thrusters:
 SETS = {
     "heavy": thrusters_from_list(HEAVY, "heavy"),
     "random-10": _random_set(7, 10),
+    # Eight and seven thrusters: the redundancy of two and one dimensions that stage 2
+    # solves directly (``_least_thrust_small``), on a vehicle other than the Heavy.
+    "random-8": _random_set(13, 8),
+    "random-7": _random_set(17, 7),
     "random-6": _random_set(11, 6),
 }
 
@@ -114,7 +118,7 @@ def _kkt_residual(B: np.ndarray, f: np.ndarray, lo: np.ndarray, hi: np.ndarray) 
     return float(np.linalg.norm(A @ r.x + f))
 
 
-@pytest.mark.parametrize("name", ["heavy", "random-10"])
+@pytest.mark.parametrize("name", ["heavy", "random-10", "random-8", "random-7"])
 def test_the_tie_break_is_the_least_sum_of_squares(name: str) -> None:
     """Where thrusters are redundant many thrusts give the closest wrench; lsq returns the
     one of least sum of squares: the optimality conditions hold (a certificate, for a convex
@@ -303,3 +307,48 @@ def test_the_deliverable_box_is_the_largest_the_thrusters_always_give() -> None:
     # The box file's hand-derived limits are inside it (a third of each group's reach with
     # the smaller, reverse, thrust).
     assert np.all(np.array(load_params("bluerov2-heavy-box").tau_max) <= d)
+
+
+def _after_stage_one(t: Thrusters, tau: np.ndarray) -> tuple[Any, ...]:
+    """``lsq_mix``'s first stage from the clipped mix, in plain Python: the thrusts, their
+    bounds' status, the tolerance and the scratch the second stage takes."""
+    from sim_core.engines import _allocation as al
+
+    B, lo, hi = t.matrix, t.lower, t.upper
+    pinv = np.linalg.pinv(B)
+    mix = pinv @ tau
+    f = np.clip(mix, lo, hi)
+    status = np.where(mix >= hi, 1, np.where(mix <= lo, -1, 0)).astype(np.int64)
+    tol = 1e-12 * max(hi.max(), -lo.min())
+    n = len(lo)
+    idx, vec, work = np.zeros(n, dtype=np.int64), np.empty(3 * n + 18), np.empty(al._WORK)
+    al._closest(B, tau, lo, hi, f, status, tol, idx, vec, work)
+    return B, pinv, lo, hi, f, status, tol, idx, vec, work
+
+
+@pytest.mark.parametrize("name", ["heavy", "random-8", "random-7", "random-10"])
+def test_the_direct_second_stage_is_the_active_sets_answer(name: str) -> None:
+    """Where the thrusters' redundancy has one or two dimensions, the second stage is solved
+    in the null space directly; from the same first-stage thrusts it gives the active set's
+    thrusts. With more (four on random-10) it declines and the active set runs."""
+    from sim_core.engines import _allocation as al
+
+    t = SETS[name]
+    taus = _wrenches(t, 300, seed=21)
+    taken = 0
+    for tau in taus:
+        B, pinv, lo, hi, f, status, tol, idx, vec, work = _after_stage_one(t, tau)
+        if np.all((pinv @ tau <= hi) & (pinv @ tau >= lo)):
+            continue  # the mix is the answer: lsq_mix never reaches the stages
+        direct = f.copy()
+        ok = al._least_thrust_small(B, pinv, lo, hi, direct, float(tol), np.empty(al._WORK))
+        active = f.copy()
+        al._least_thrust(B, lo, hi, active, status.copy(), float(tol), idx, vec, work)
+        if name == "random-10":
+            assert not ok and np.array_equal(direct, f)
+            continue
+        assert ok
+        taken += 1
+        assert np.abs(direct - active).max() < 1e-8
+        assert np.abs(B @ direct - B @ f).max() < 1e-9
+    assert name == "random-10" or taken > 100
