@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from sim_core import ScenarioError, get_scenario, simulate
-from sim_core.navigation import N_STATE, P0, S0, ekf, ekf_stage, hold_stage
+from sim_core.navigation import N_STATE, P0, S0, ekf_stage, hold_stage
 from sim_core.sensors import TYPICAL, load_suite, measured, suite_errors
 
 DT = 0.01
@@ -49,20 +49,21 @@ def _reports(x: np.ndarray, noise: np.ndarray) -> np.ndarray:
 
 @functools.cache
 def _compiled_run() -> Any:
-    """The filter's own step over a whole run, compiled (the Python step takes minutes)."""
+    """A loop over a whole run calling the filter's step as the fast engine does: through
+    the stage's compiled function (``Estimator.compiled``, numba's ``cfunc``, cached on disk
+    and compiled by ``./test.sh``'s warm-up), so that only this small loop compiles here
+    (compiling the step itself again took 30 s of each test run)."""
     from numba import njit
 
-    step = njit(ekf)
-
     @njit
-    def run(y: np.ndarray, state: np.ndarray, params: np.ndarray) -> tuple:
+    def run(y: np.ndarray, state: np.ndarray, params: np.ndarray, step: Any) -> tuple:
         n = y.shape[0]
         est = np.empty((n, 12))
         cov = np.empty((n, 144))
         out = np.zeros(12)
         cmd = np.zeros((1, 6))
         for k in range(n):
-            step(k, DT, y[k], cmd, state, params, out)
+            step(k, DT, np.ascontiguousarray(y[k]), cmd, state, params, out)
             est[k] = out
             cov[k] = state[P0 : P0 + 144]
         return est, cov
@@ -73,7 +74,9 @@ def _compiled_run() -> Any:
 def _run_filter(x: np.ndarray, y: np.ndarray, sig: np.ndarray, q: float) -> tuple:
     stage = ekf_stage(sig, 0, q, q, 1.0)
     state = stage.initial_state()
-    est, cov = _compiled_run()(np.ascontiguousarray(y), state, stage.params_array())
+    est, cov = _compiled_run()(
+        np.ascontiguousarray(y), state, stage.params_array(), stage.compiled()
+    )
     return est, cov.reshape(-1, 12, 12), state
 
 
