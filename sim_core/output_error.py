@@ -16,10 +16,11 @@ parameters. The model is integrated by RK4 at the log's step, the wrench held ov
 reflective, bounded: added mass and damping keep their SNAME signs) solves it on a sparse
 Jacobian (each segment's start touches its own residuals only), computed by forward
 differences in compiled code. Each channel is weighted by its own noise, estimated from the
-residuals of a first solve and solved again (the attitude in rad, velocities in m/s and rad/s
-differ in unit and noise). The parameters' covariance is the inverse of the weighted normal
-matrix with the segments' starts eliminated, inflated by the residuals' autocorrelation
-(Bartlett) where the model does not explain everything.
+residuals of a first solve and solved again, until the noise of the estimate's own residuals
+is the one it was weighted by (Jategaonkar's relaxation; the attitude in rad, velocities in
+m/s and rad/s differ in unit and noise). The parameters' covariance is the inverse of the
+weighted normal matrix with the segments' starts eliminated, inflated by the residuals'
+autocorrelation (Bartlett) where the model does not explain everything.
 
 The model is the one of ``sim_core.vehicle`` (M diagonal, the origin at the centre of
 gravity) in the parameters' terms; ``tests/sim_core/test_identification.py`` checks it against
@@ -483,7 +484,8 @@ def refine(
     The starts are eliminated by variable projection: ``least_squares`` searches the
     parameters only (a dense Jacobian of their few columns, solved exactly), and for each
     candidate every segment's start is fitted first. Each channel's residuals are divided by
-    its noise: estimated from the residuals of a first solve, or ``weights`` (9,) where given
+    its noise: estimated from the residuals of a first solve (then relaxed to the estimate's
+    own), or ``weights`` (9,) where given
     (then one solve; with no ``names``, only the starts are fitted: a held-back part
     replayed with the fitted parameters).
 
@@ -525,22 +527,9 @@ def refine(
         # Each channel's noise from the first solve's residuals, then the weighted solve.
         w = _rms_of(pb.evaluate(first.x, w, False)[0], w, mask)
         x = first.x
-    for _ in range(RELAXATIONS if n_free else 0):
-        res = pb.solve(x, w, TOL, max_nfev)
-        n_fev += int(res.nfev)
-        x, converged, message = res.x, bool(res.status > 0), str(res.message)
-        if weights is not None:
-            break
-        # The relaxation of Jategaonkar's output-error method: the noise is the residuals'
-        # at the estimate, so solve again with it where the first solve's guess was off.
-        # Where the first solve stopped far from the answer its residuals overstate the
-        # noise (by up to 6 times on a 5-minute log, 2026-12-25), and the standard errors,
-        # which take the weights for the noise, with it.
-        w_new = _rms_of(pb.evaluate(x, w, False)[0], w, mask)
-        settled = bool(np.all(np.abs(w_new / w - 1.0) < RELAXED))
-        w = w_new
-        if settled:
-            break
+    if n_free:
+        x, w, nfev, converged, message = _relaxed(pb, x, w, weights is None, max_nfev)
+        n_fev += nfev
     r, j = pb.evaluate(x, w, bool(n_free))
     d = np.full(len(mask), np.nan)
     d[mask] = r
@@ -567,6 +556,30 @@ def refine(
         iterations=n_fev,
         residuals=d,
     )
+
+
+def _relaxed(
+    pb: _Projected, x: Array, w: Array, relax: bool, max_nfev: int
+) -> tuple[Array, Array, int, bool, str]:
+    """The weighted solve from ``x``; with ``relax``, solved again with each channel's noise
+    of the estimate's residuals until none moves by ``RELAXED`` (the relaxation of
+    Jategaonkar's output-error method). Why: where the first solve stopped far from the
+    answer its residuals overstate the noise (by up to 6 times on a 5-minute log,
+    2026-12-25), and the standard errors, which take the weights for the noise, with it.
+    Returns the parameters, the weights, the evaluations, whether it converged and why."""
+    n_fev, converged, message = 0, True, ""
+    for _ in range(RELAXATIONS):
+        res = pb.solve(x, w, TOL, max_nfev)
+        n_fev += int(res.nfev)
+        x, converged, message = res.x, bool(res.status > 0), str(res.message)
+        if not relax:
+            break
+        w_new = _rms_of(pb.evaluate(x, w, False)[0], w, pb.mask)
+        settled = bool(np.all(np.abs(w_new / w - 1.0) < RELAXED))
+        w = w_new
+        if settled:
+            break
+    return x, w, n_fev, converged, message
 
 
 def _rms_of(r: Array, w: Array, mask: NDArray[np.bool_]) -> Array:

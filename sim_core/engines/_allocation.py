@@ -329,6 +329,45 @@ def _feasible(e: F, k: int, b_hi: F, b_lo: F, z0: float, z1: float, tol: float) 
 
 
 @register_jitable
+def _nearest_in_polygon(e: F, b_hi: F, b_lo: F, tol: float) -> tuple[bool, float, float]:
+    """The point z of the polygon b_lo <= e z <= b_hi (rows: thrusters; two columns) nearest
+    the origin, the origin itself being outside: the nearest of the bounds' lines' feet from
+    the origin and their crossings that lies inside (to ``tol``); False when none does."""
+    n = e.shape[0]
+    best, z0, z1, found = np.inf, 0.0, 0.0, False
+    # Each bound's line a . z = b (a thruster's upper and lower), its foot from the origin.
+    for q in range(2 * n):
+        i = q % n
+        a0, a1 = e[i, 0], e[i, 1]
+        b = b_hi[i] if q < n else b_lo[i]
+        aa = a0 * a0 + a1 * a1
+        if aa < 1e-24:
+            continue
+        c0, c1 = a0 * b / aa, a1 * b / aa
+        d = c0 * c0 + c1 * c1
+        if d < best and _feasible(e, 2, b_hi, b_lo, c0, c1, tol):
+            best, z0, z1, found = d, c0, c1, True
+    # The vertices: two lines' crossings.
+    for q in range(2 * n):
+        i = q % n
+        a0, a1 = e[i, 0], e[i, 1]
+        b = b_hi[i] if q < n else b_lo[i]
+        for r in range(q + 1, 2 * n):
+            j = r % n
+            g0, g1 = e[j, 0], e[j, 1]
+            det = a0 * g1 - a1 * g0
+            if abs(det) < 1e-12 * (abs(a0) + abs(a1)) * (abs(g0) + abs(g1)) + 1e-300:
+                continue  # parallel (a thruster's own two bounds, or twins)
+            h = b_hi[j] if r < n else b_lo[j]
+            c0 = (b * g1 - a1 * h) / det
+            c1 = (a0 * h - b * g0) / det
+            d = c0 * c0 + c1 * c1
+            if d < best and _feasible(e, 2, b_hi, b_lo, c0, c1, tol):
+                best, z0, z1, found = d, c0, c1, True
+    return found, z0, z1
+
+
+@register_jitable
 def _least_thrust_small(B: F, pinv: F, lo: F, hi: F, f: F, tol: float, vec: F) -> bool:
     """Stage 2 where the thrusters' redundancy is at most two-dimensional (the null space of
     B: eight thrusters of full rank, as the BlueROV2 Heavy's, or seven, or six), solved
@@ -400,36 +439,7 @@ def _least_thrust_small(B: F, pinv: F, lo: F, hi: F, f: F, tol: float, vec: F) -
             z0 = min(max(0.0, left), right)
             found = _feasible(e, k, b_hi, b_lo, z0, 0.0, tol)
     elif not found:
-        best = np.inf
-        # Each bound's line a . z = b (a thruster's upper and lower), its foot from the origin.
-        for q in range(2 * n):
-            i = q % n
-            a0, a1 = e[i, 0], e[i, 1]
-            b = b_hi[i] if q < n else b_lo[i]
-            aa = a0 * a0 + a1 * a1
-            if aa < 1e-24:
-                continue
-            c0, c1 = a0 * b / aa, a1 * b / aa
-            d = c0 * c0 + c1 * c1
-            if d < best and _feasible(e, k, b_hi, b_lo, c0, c1, tol):
-                best, z0, z1, found = d, c0, c1, True
-        # The vertices: two lines' crossings.
-        for q in range(2 * n):
-            i = q % n
-            a0, a1 = e[i, 0], e[i, 1]
-            b = b_hi[i] if q < n else b_lo[i]
-            for r in range(q + 1, 2 * n):
-                j = r % n
-                g0, g1 = e[j, 0], e[j, 1]
-                det = a0 * g1 - a1 * g0
-                if abs(det) < 1e-12 * (abs(a0) + abs(a1)) * (abs(g0) + abs(g1)) + 1e-300:
-                    continue  # parallel (a thruster's own two bounds, or twins)
-                h = b_hi[j] if r < n else b_lo[j]
-                c0 = (b * g1 - a1 * h) / det
-                c1 = (a0 * h - b * g0) / det
-                d = c0 * c0 + c1 * c1
-                if d < best and _feasible(e, k, b_hi, b_lo, c0, c1, tol):
-                    best, z0, z1, found = d, c0, c1, True
+        found, z0, z1 = _nearest_in_polygon(e, b_hi, b_lo, tol)
     if not found:
         return False
     for i in range(n):

@@ -325,11 +325,11 @@ def _chunk_rows(url: str, job_id: int) -> list[Any]:
 def test_a_worker_killed_in_a_chunk_loses_only_that_chunk(
     client: TestClient, db_url: str, tmp_path: Path
 ) -> None:
-    # Heavier chunks than the others' (the -real loop over 10 s: seconds each), so that the
+    # Heavier chunks than the others' (the -real loop over 5 s: seconds each), so that the
     # kill lands in one.
     body = {
         "scenario": "spiral-path-real",
-        "duration": 10.0,
+        "duration": 5.0,
         "Q": [2.0] * 12,
         "R": [0.5] * 6,
         "conditions": 96,
@@ -371,7 +371,7 @@ def test_a_worker_killed_in_a_chunk_loses_only_that_chunk(
     assert done["progress"]["chunks_done"] == 2  # nothing counted twice
     for label in ("baseline", "tuned"):
         assert sum(len(r.result["runs"][label]) for r in rows) == 96
-    sc = get_scenario("spiral-path-real", duration=10.0)
+    sc = get_scenario("spiral-path-real", duration=5.0)
     local = certify(
         {"baseline": sc.paper_gains, "tuned": Gains(tuple(body["Q"]), tuple(body["R"]))},
         sc,
