@@ -197,6 +197,23 @@ def _slowest(
     }
 
 
+def _first_trials(study_url: str, deadline_s: float) -> int:
+    """Wait until the workers have finished a trial and return how many are done.
+
+    The load is measured while the workers write, so it starts only once they do: a worker
+    imports the engine and loads its compiled kernels first, which takes from under a second
+    to tens of seconds depending on how busy the machine is (a fixed sleep was not enough on
+    a loaded CI host, and the window then saw no trial written)."""
+    t_end = time.monotonic() + deadline_s
+    while True:
+        n_done = int(httpx.get(study_url, timeout=30).json()["n_done"])
+        if n_done > 0:
+            return n_done
+        if time.monotonic() > t_end:
+            raise RuntimeError(f"no trial finished within {deadline_s:g} s of queueing the study")
+        time.sleep(0.2)
+
+
 def run(
     db: str | None, clients: int, seconds: float, workers: int, interval: float = 0.5
 ) -> dict[str, Any]:
@@ -215,8 +232,7 @@ def run(
                 "duration": 10.0,
             }
             sid = httpx.post(base + "/api/v1/studies", json=body, timeout=30).json()["id"]
-            time.sleep(3.0)  # workers started and writing
-            before = httpx.get(f"{base}/api/v1/studies/{sid}", timeout=30).json()["n_done"]
+            before = _first_trials(f"{base}/api/v1/studies/{sid}", deadline_s=180.0)
             out = asyncio.run(poll(base, sid, clients, seconds, interval))
             after = httpx.get(f"{base}/api/v1/studies/{sid}", timeout=30).json()["n_done"]
             out["trials_written"] = after - before
