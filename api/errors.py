@@ -13,18 +13,22 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Awaitable, Callable
+from typing import TYPE_CHECKING
 
 import optuna
-from fastapi import FastAPI, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse
 from sqlalchemy.exc import OperationalError
-from starlette.exceptions import HTTPException as StarletteHTTPException
 
 from api.jobs import QueueFullError
 from api.queue import ConflictError, NotFoundError
 from sim_core import ModelInputError
 from tuner.study import TunerError
+
+if TYPE_CHECKING:
+    # FastAPI only where the handlers are installed: the worker imports ``InputError`` (through
+    # the upload resolvers) and has no use for the web framework, a third of a second of
+    # every worker's start.
+    from fastapi import FastAPI, Request
+    from fastapi.responses import JSONResponse
 
 log = logging.getLogger("sdre_tune.api")
 
@@ -37,6 +41,8 @@ class InputError(Exception):
 
 
 def _detail(status: int) -> Callable[[Request, Exception], Awaitable[JSONResponse]]:
+    from fastapi.responses import JSONResponse
+
     async def handler(_r: Request, exc: Exception) -> JSONResponse:
         return JSONResponse({"detail": str(exc)}, status_code=status)
 
@@ -45,6 +51,10 @@ def _detail(status: int) -> Callable[[Request, Exception], Awaitable[JSONRespons
 
 def install_handlers(app: FastAPI) -> None:
     """Register the JSON error handlers on ``app``."""
+    from fastapi.exceptions import RequestValidationError
+    from fastapi.responses import JSONResponse
+    from starlette.exceptions import HTTPException as StarletteHTTPException
+
     app.add_exception_handler(NotFoundError, _detail(404))
     app.add_exception_handler(ConflictError, _detail(409))
 

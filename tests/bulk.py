@@ -69,18 +69,22 @@ def grow_study(url: str, study_id: int, n: int, *, seed: int = 0) -> dict[str, i
                 )
             ).all()
         )
+        names_ = list(paper.params)
+        lows = np.array([paper.distributions[k].low for k in names_])  # type: ignore[attr-defined]
+        highs = np.array([paper.distributions[k].high for k in names_])  # type: ignore[attr-defined]
+        cols = np.arange(len(names_)) % 18
+        # Every added trial's parameters at once (a clip per value was a second of 20,000).
+        pv = np.clip(np.array([paper.params[k] for k in names_]) * scale[:, cols], lows, highs)
         params, vals, attrs = [], [], []
         for i in range(n):
             tid = ids[first + i]
             w = base * scale[i]
-            for k, name in enumerate(paper.params):
-                d = paper.distributions[name]
-                v = float(np.clip(paper.params[name] * scale[i, k % 18], d.low, d.high))  # type: ignore[attr-defined]
+            for k, name in enumerate(names_):
                 params.append(
                     {
                         "trial_id": tid,
                         "param_name": name,
-                        "param_value": v,
+                        "param_value": float(pv[i, k]),
                         "distribution_json": dists[name],
                     }
                 )
@@ -119,6 +123,9 @@ def grow_study(url: str, study_id: int, n: int, *, seed: int = 0) -> dict[str, i
                 paper=False,
                 weights=w.tolist(),
                 seq=row.n_done + i + 1,
+                # The row as a worker's update would have returned it (its best stays the
+                # real one): one statement a trial instead of two.
+                study=(row.best_trial, row.n_done + i + 1),
             )
         c.execute(
             sa.update(StudyRow)

@@ -39,6 +39,23 @@ def _log_text() -> str:
     return log_text(log_of_run(simulate(sc)))
 
 
+@functools.cache
+def _cli_report() -> dict[str, Any]:
+    """``sdre-tune identify``'s report on the log, with the fit of ``BODY``: the command line
+    does not depend on the service's database, so both backends' tests compare with one run."""
+    import tempfile
+    from pathlib import Path
+
+    d = Path(tempfile.mkdtemp())
+    (d / "log.csv").write_text(_log_text())
+    code = main(["identify", str(d / "log.csv"), "--vehicle", "bluerov2-heavy-box",
+                 "--fit", "linear_damping", "--name", "fitted", "--hold-out", "0.5",
+                 "-o", str(d / "cli.toml"), "--report", str(d / "r.json")])  # fmt: skip
+    assert code == 0
+    report: dict[str, Any] = json.loads((d / "r.json").read_text())
+    return report
+
+
 BODY: dict[str, Any] = {
     "vehicle": "bluerov2-heavy-box",
     "fit": "linear_damping",
@@ -47,9 +64,7 @@ BODY: dict[str, Any] = {
 }
 
 
-def test_a_log_uploaded_is_identified_by_a_worker(
-    client: TestClient, db_url: str, tmp_path: Any
-) -> None:
+def test_a_log_uploaded_is_identified_by_a_worker(client: TestClient, db_url: str) -> None:
     text = _log_text()
     assert len(text.encode()) > 256 * 1024  # over the other routes' body limit
     r = client.post(f"{V1}/identify", json={**BODY, "log": text})
@@ -63,13 +78,7 @@ def test_a_log_uploaded_is_identified_by_a_worker(
     doc = tomllib.loads(toml_text)
     assert doc["name"] == "fitted" and doc["identification"]["parameters"][0] == "X_u"
     # The same fit as the command line's, on the same log.
-    (tmp_path / "log.csv").write_text(text)
-    out = tmp_path / "cli.toml"
-    code = main(["identify", str(tmp_path / "log.csv"), "--vehicle", "bluerov2-heavy-box",
-                 "--fit", "linear_damping", "--name", "fitted", "--hold-out", "0.5",
-                 "-o", str(out), "--report", str(tmp_path / "r.json")])  # fmt: skip
-    assert code == 0
-    cli = json.loads((tmp_path / "r.json").read_text())
+    cli = _cli_report()
     assert [p["value"] for p in cli["parameters"]] == [p["value"] for p in report["parameters"]]
     # The fitted file is a vehicle the service takes.
     up = client.post(f"{V1}/vehicles", json={"toml": toml_text})

@@ -57,14 +57,19 @@ def _commands(console: str) -> list[str]:
 
 
 #: What a page's commands fly less of in the test: every command of the page runs, with a
-#: smaller study and certification (the page's own figures are what its author measured with
-#: the full ones; here the commands' working together is what is checked). Each replacement
-#: must find its text, so an edit of the page cannot leave a full-size flight in the suite.
+#: smaller study (fewer trials and conditions, its mission cut to 30 s) and certification
+#: (the page's own figures are what its author measured with the full ones; here the
+#: commands' working together is what is checked). Each replacement must find its text, so
+#: an edit of the page cannot leave a full-size flight in the suite.
 SHORTER: dict[str, dict[str, str]] = {
-    "how-to/bluerov2-ros2.md": {"--trials 120": "--trials 8", "--conditions 200": "--conditions 6"},
+    "how-to/bluerov2-ros2.md": {
+        "--trials 120": "--trials 4 --duration 30",
+        "--conditions 4 --seed": "--conditions 2 --seed",
+        "--conditions 200": "--conditions 6",
+    },
     "how-to/identify.md": {
         "-o plan.yaml": "--seconds 90 -o plan.yaml",
-        "--trials 40": "--trials 4",
+        "--trials 40": "--trials 4 --duration 30",
         "--conditions 4 --plants": "--conditions 2 --plants",
         "--conditions 100": "--conditions 4",
     },
