@@ -38,8 +38,17 @@ import numpy as np
 from numba import njit, prange
 from numpy.typing import NDArray
 
+from sim_core.engines._cache import use_source_keyed_cache
 from sim_core.identify import PARAMETERS, IdentificationError, effective_share
 from sim_core.names import AXES, BODY_VELOCITIES
+
+# Before the kernels here are decorated (numba picks a function's cache folder then): the
+# same folder as the fast engine's, whichever was imported first. Without it, a process that
+# imported identification before the engine (the identify command, a service worker's fit)
+# used another folder than ``sim_core.engines.warm`` had filled, and compiled all six
+# kernels again (~30 s; measured in a fresh clone's test run, 2026-12-25). numba's own stamp
+# of this file keeps its compiled code true to it; none of its kernels calls another file's.
+use_source_keyed_cache()
 
 Array = NDArray[np.float64]
 
