@@ -9,5 +9,9 @@ set -euo pipefail
 cd "$(dirname "$0")"
 source scripts/bootstrap.sh dev
 source scripts/system-deps.sh
+# The project's bytecode, once: where PYTHONDONTWRITEBYTECODE is set (it is on the machines
+# measured), no process writes it, so every process the tests start (servers, workers,
+# commands: hundreds) compiled every module it imported from source (~0.15 s of CPU each).
+python -m compileall -q -j 0 sim_core tuner api sdre_tune tests benchmarks
 python -m sim_core.engines.warm
 exec python -m pytest -n "${SDRE_TUNE_TEST_WORKERS:-auto}" --dist loadfile "$@"

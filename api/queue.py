@@ -537,11 +537,13 @@ def _sweep_orphans(
         oid = storage.get_study_id_from_name(study_name)
     except KeyError:
         return
-    for t in storage.get_all_trials(oid, deepcopy=False, states=(TrialState.RUNNING,)):
+    # What the database holds as running, in one query (the service's tables and Optuna's
+    # share it): a running trial whose finish a worker has not written has its claim active.
+    for number, started in st.running_trials(engine, oid):
         # Optuna stores naive local times; astimezone() reads a naive time as local.
-        start = t.datetime_start.astimezone(dt.UTC) if t.datetime_start else None
-        if t.number not in known and start is not None and start < cutoff:
-            _fail_lost_trial(engine, storage, study_name, t.number, lease)
+        start = started.astimezone(dt.UTC) if started else None
+        if number not in known and start is not None and start < cutoff:
+            _fail_lost_trial(engine, storage, study_name, number, lease)
 
 
 def _fail_lost_trial(

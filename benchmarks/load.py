@@ -27,10 +27,9 @@ from pathlib import Path
 from typing import Any
 
 import aiohttp
-import httpx
 import numpy as np
 
-from sdre_tune.local import start_service
+from sdre_tune.local import LocalService, start_service
 
 #: The requests one polling client cycles through (the dashboard's own).
 PATHS = ("/api/v1/studies?limit=50", "/api/v1/studies/{id}", "/api/v1/studies/{id}/trials?limit=50")
@@ -197,7 +196,7 @@ def _slowest(
     }
 
 
-def _first_trials(study_url: str, deadline_s: float) -> int:
+def _first_trials(server: LocalService, study_path: str, deadline_s: float) -> int:
     """Wait until the workers have finished a trial and return how many are done.
 
     The load is measured while the workers write, so it starts only once they do: a worker
@@ -206,7 +205,7 @@ def _first_trials(study_url: str, deadline_s: float) -> int:
     a loaded CI host, and the window then saw no trial written)."""
     t_end = time.monotonic() + deadline_s
     while True:
-        n_done = int(httpx.get(study_url, timeout=30).json()["n_done"])
+        n_done = int(server.get(study_path).json()["n_done"])
         if n_done > 0:
             return n_done
         if time.monotonic() > t_end:
@@ -231,10 +230,10 @@ def run(
                 "n_trials": 100_000,
                 "duration": 10.0,
             }
-            sid = httpx.post(base + "/api/v1/studies", json=body, timeout=30).json()["id"]
-            before = _first_trials(f"{base}/api/v1/studies/{sid}", deadline_s=180.0)
+            sid = server.post("/api/v1/studies", json=body).json()["id"]
+            before = _first_trials(server, f"/api/v1/studies/{sid}", deadline_s=180.0)
             out = asyncio.run(poll(base, sid, clients, seconds, interval))
-            after = httpx.get(f"{base}/api/v1/studies/{sid}", timeout=30).json()["n_done"]
+            after = server.get(f"/api/v1/studies/{sid}").json()["n_done"]
             out["trials_written"] = after - before
             out["workers"] = workers
             out["database"] = "postgresql" if url.startswith("postgresql") else "sqlite"

@@ -96,14 +96,18 @@ class LocalService:
         self.proc = proc
         self.url = url
         self.log = log
+        # One client for the service's life: ``httpx.get`` makes a client, and with it an SSL
+        # context, at every call (35 ms of CPU each, measured 2026-12-25), and a test polls a
+        # service hundreds of times.
+        self.http = httpx.Client(timeout=30)
 
     def get(self, path: str, **kw: Any) -> httpx.Response:
         """GET ``path`` (30 s timeout)."""
-        return httpx.get(self.url + path, timeout=30, **kw)
+        return self.http.get(self.url + path, **kw)
 
     def post(self, path: str, **kw: Any) -> httpx.Response:
         """POST ``path`` (30 s timeout)."""
-        return httpx.post(self.url + path, timeout=30, **kw)
+        return self.http.post(self.url + path, **kw)
 
     def stop(self, timeout: float = 30.0) -> None:
         """Stop the server as Ctrl-C would (its workers finish their trial and exit)."""
@@ -114,6 +118,7 @@ class LocalService:
         except subprocess.TimeoutExpired:
             os.killpg(self.proc.pid, signal.SIGKILL)
             self.proc.wait()
+        self.http.close()
 
 
 def start_service(
@@ -155,12 +160,13 @@ def start_service(
 def wait_healthy(url: str, proc: subprocess.Popen[Any], log: Path, timeout: float = 60) -> None:
     """Wait until ``url``/healthz answers 200; RuntimeError with the log if it never does."""
     deadline = time.monotonic() + timeout
-    while True:
-        try:
-            if httpx.get(url + "/healthz", timeout=2).status_code == 200:
-                return
-        except httpx.HTTPError:
-            pass
-        if proc.poll() is not None or time.monotonic() > deadline:
-            raise RuntimeError(f"server at {url} did not start:\n{log.read_text()}")
-        time.sleep(0.2)
+    with httpx.Client(timeout=2) as http:  # one client for every poll (see LocalService)
+        while True:
+            try:
+                if http.get(url + "/healthz").status_code == 200:
+                    return
+            except httpx.HTTPError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"server at {url} did not start:\n{log.read_text()}")
+            time.sleep(0.2)

@@ -244,6 +244,21 @@ def study_user_attrs(
         return {k: json.loads(v) for k, v in c.execute(_STUDY_ATTRS, {"sid": study_id})}
 
 
+_RUNNING = sa.select(_T.c.number, _T.c.datetime_start).where(
+    _T.c.study_id == sa.bindparam("sid"), _T.c.state == TrialState.RUNNING
+)
+
+
+def running_trials(engine: sa.engine.Engine, study_id: int) -> list[tuple[int, Any]]:
+    """(number, start) of the study's trials the database holds as running, in one query on
+    Optuna's table (``engine``: any engine on the storage's database; the start as Optuna
+    stores it, a naive local time). Not the study's history: the reaper asks this of every
+    study touched in the last hour, and reading a 20,000-trial study whole to find its one
+    running trial was most of a worker's first seconds on it (profiled 2026-12-25)."""
+    with engine.connect() as c:
+        return [(int(n), start) for n, start in c.execute(_RUNNING, {"sid": study_id})]
+
+
 def _plain_rdb(storage: optuna.storages.BaseStorage) -> optuna.storages.RDBStorage | None:
     """The plain RDB storage behind ``storage`` (itself or the one Optuna's cache wraps: the
     service's API), which ``read_trials`` may read directly; None for any other, such as the

@@ -128,16 +128,16 @@ def test_the_compose_topology_runs_without_docker(pg_for_compose: PgServer, tmp_
             "n_trials": 30,
             "duration": 5.0,
         }
-        r = httpx.post(url + "/api/v1/studies", json=body, timeout=30)
+        http = httpx.Client(timeout=30)  # one client (and SSL context) for every poll
+        r = http.post(url + "/api/v1/studies", json=body)
         assert r.status_code == 201, r.text
         deadline = time.monotonic() + 180
-        while (s := httpx.get(url + "/api/v1/studies/1", timeout=30).json())[
-            "state"
-        ] != "completed":
+        while (s := http.get(url + "/api/v1/studies/1").json())["state"] != "completed":
             assert time.monotonic() < deadline, s
             time.sleep(0.5)
         assert s["n_done"] == 30 and s["n_lost"] == 0
-        health = httpx.get(url + "/healthz", timeout=30).json()
+        health = http.get(url + "/healthz").json()
+        http.close()
         assert health["database"] == "postgresql" and health["workers"] == 3
     finally:
         for p in procs:
