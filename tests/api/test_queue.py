@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import signal
 import subprocess
 import sys
@@ -42,12 +43,17 @@ def _start_workers(
     # A 2 s lease lets the kill tests see a lost claim reaped quickly.
     args = ["worker", "--db", db_url, "--lease", f"{lease:g}"]
     args += ["--exit-when-idle"] if idle_exit else []
+    # At the test's own priority, not the workers' default niceness of 10: beside busy test
+    # processes a niced survivor's heartbeat could be starved past the 2 s lease and its own
+    # live trial reaped (seen once with three test workers on the two cores, n_lost 2).
+    env = {**os.environ, "SDRE_TUNE_WORKER_NICE": "0"}
     return [
         subprocess.Popen(
             [*sdre_tune_command(), *args],
             stdout=subprocess.DEVNULL,
             stderr=(tmp_path / f"worker{i}.log").open("w"),
             text=True,
+            env=env,
         )
         for i in range(n)
     ]
