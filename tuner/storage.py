@@ -8,6 +8,7 @@ service's queue and workers, the REST API and the exporter all read it through t
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 import sqlite3
 from collections.abc import Iterable, Mapping
@@ -249,7 +250,7 @@ _RUNNING = sa.select(_T.c.number, _T.c.datetime_start).where(
 )
 
 
-def running_trials(engine: sa.engine.Engine, study_id: int) -> list[tuple[int, Any]]:
+def running_trials(engine: sa.engine.Engine, study_id: int) -> list[tuple[int, dt.datetime | None]]:
     """(number, start) of the study's trials the database holds as running, in one query on
     Optuna's table (``engine``: any engine on the storage's database; the start as Optuna
     stores it, a naive local time). Not the study's history: the reaper asks this of every
