@@ -5,6 +5,14 @@ from __future__ import annotations
 import os
 from collections.abc import Iterator
 
+# First, before NumPy loads in this process: sdre_tune keeps BLAS to one thread per process
+# (why: sdre_tune/__init__.py), as every service and command process already had it, and the
+# test workers and every process they start inherit it. Without it the tests' own processes
+# ran OpenBLAS's threads beside the service processes they start on the same two cores:
+# tests/sim_core/test_lanes.py took 305.6 s against 69.8 s (serial, beside two busy processes).
+import sdre_tune  # noqa: F401  (imported for its side effect)
+
+# isort: split
 import numpy as np
 import pytest
 
